@@ -1,0 +1,2 @@
+"""imuarray.calibration — batch calibrators, the Cramér–Rao bound,
+calibration results and the command-line interface."""

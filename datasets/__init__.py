@@ -1,0 +1,1 @@
+"""imuarray.datasets — boards, array logs, the simulator and file I/O."""

@@ -1,0 +1,326 @@
+"""The shared measurement model of an inertial sensor array (Eq. 1).
+
+For accelerometer triad ``k`` at sample ``i``, in the board frame, with the
+position ``r_k`` measured from the reference triad (fixed at the origin)::
+
+    a_k(i) = s(i) + w(i) x (w(i) x r_k) + dw(i) x r_k
+    g_j(i) = w(i)
+
+``s`` is the specific force at the reference point (m/s²), ``w`` the angular
+velocity (rad/s), ``dw`` the angular acceleration (rad/s²), ``r_k`` in metres.
+
+Every estimator of the library (the simulator, the per-sample ML motion
+estimator, the batch calibrators and the streaming filter) evaluates readings
+and Jacobians through the functions of this module; none writes Eq. 1 again.
+
+The intrinsic sensor model ``y = T u + b`` (gain/misalignment ``T``, bias
+``b``, ``u`` the physical quantity of Eq. 1) lives in one place too:
+:func:`apply_intrinsics` and :func:`remove_intrinsics`, which
+:class:`ArrayModel` uses when it is given gains and biases.
+
+This module imports numpy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "skew",
+    "centripetal_matrix",
+    "accel_physical",
+    "accel_jacobian_motion",
+    "accel_jacobian_position",
+    "apply_intrinsics",
+    "remove_intrinsics",
+    "ArrayModel",
+    "MOTION_SLICES",
+]
+
+#: Order of the 9 motion parameters of one sample: [s, w, dw].
+MOTION_SLICES = {"s": slice(0, 3), "w": slice(3, 6), "dw": slice(6, 9)}
+
+
+def skew(v):
+    """Cross-product matrix: ``skew(v) @ u == np.cross(v, u)``.
+
+    Parameters
+    ----------
+    v : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> skew([1.0, 2.0, 3.0]) @ np.array([0.0, 0.0, 1.0])
+    array([ 2., -1.,  0.])
+    """
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def centripetal_matrix(w, dw):
+    """The matrix ``[w]x² + [dw]x`` that maps a position to its rotational
+    acceleration, ``w x (w x r) + dw x r``; it is also the Jacobian of Eq. 1
+    with respect to ``r_k``.
+
+    Parameters
+    ----------
+    w : array_like, shape (..., 3) — angular velocity, rad/s
+    dw : array_like, shape (..., 3) — angular acceleration, rad/s²
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3) — in 1/s²
+    """
+    w = np.asarray(w, dtype=float)
+    dw = np.asarray(dw, dtype=float)
+    out = w[..., :, None] * w[..., None, :]
+    nw2 = np.einsum("...i,...i->...", w, w)
+    out[..., 0, 0] -= nw2
+    out[..., 1, 1] -= nw2
+    out[..., 2, 2] -= nw2
+    out += skew(dw)
+    return out
+
+
+def accel_physical(s, w, dw, positions):
+    """Eq. 1: the true specific force at every accelerometer triad.
+
+    Parameters
+    ----------
+    s : array_like, shape (n, 3) — specific force at the reference point, m/s²
+    w : array_like, shape (n, 3) — angular velocity, rad/s, board frame
+    dw : array_like, shape (n, 3) — angular acceleration, rad/s², board frame
+    positions : array_like, shape (K, 3) — triad positions, m, board frame,
+        relative to the reference triad
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3) — m/s², board frame
+
+    Examples
+    --------
+    Spinning at 10 rad/s about z, a triad 1 cm out along x feels 1 m/s²
+    towards the axis:
+
+    >>> import numpy as np
+    >>> a = accel_physical(np.zeros((1, 3)), [[0, 0, 10.0]], np.zeros((1, 3)),
+    ...                    [[0.0, 0, 0], [0.01, 0, 0]])
+    >>> np.round(a[0, 1], 12)
+    array([-1.,  0.,  0.])
+    """
+    s = np.atleast_2d(np.asarray(s, dtype=float))
+    positions = np.asarray(positions, dtype=float)
+    A = centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))  # (n, 3, 3)
+    # (n, K, 3) = s[:, None, :] + A @ r_k for every k, as one batched product
+    return s[:, None, :] + np.einsum("nij,kj->nki", A, positions)
+
+
+def accel_jacobian_motion(w, positions):
+    """Jacobian of Eq. 1 with respect to the motion ``[s, w, dw]``.
+
+    ``d a_k / d s = I``, ``d a_k / d w = (w·r_k) I + w r_kᵀ − 2 r_k wᵀ``,
+    ``d a_k / d dw = −[r_k]x``. It does not depend on ``s`` or ``dw``.
+
+    Parameters
+    ----------
+    w : array_like, shape (n, 3) — angular velocity, rad/s
+    positions : array_like, shape (K, 3) — m
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3, 9)
+    """
+    w = np.atleast_2d(np.asarray(w, dtype=float))
+    r = np.asarray(positions, dtype=float)
+    n, K = w.shape[0], r.shape[0]
+    J = np.zeros((n, K, 3, 9))
+    J[:, :, 0, 0] = J[:, :, 1, 1] = J[:, :, 2, 2] = 1.0
+    wr = w @ r.T  # (n, K)
+    Jw = -2.0 * r[None, :, :, None] * w[:, None, None, :]  # -2 r wᵀ
+    Jw += w[:, None, :, None] * r[None, :, None, :]  # + w rᵀ
+    idx = np.arange(3)
+    Jw[:, :, idx, idx] += wr[:, :, None]
+    J[:, :, :, 3:6] = Jw
+    J[:, :, :, 6:9] = -skew(r)[None]
+    return J
+
+
+def accel_jacobian_position(w, dw):
+    """Jacobian of Eq. 1 for triad ``k`` with respect to its own position
+    ``r_k`` (the same matrix for every triad): ``[w]x² + [dw]x``.
+
+    Parameters
+    ----------
+    w, dw : array_like, shape (n, 3)
+
+    Returns
+    -------
+    ndarray, shape (n, 3, 3)
+    """
+    return centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))
+
+
+def apply_intrinsics(u, gain=None, bias=None):
+    """Sensor readings from physical quantities: ``y = T u + b`` per triad.
+
+    Parameters
+    ----------
+    u : array_like, shape (n, K, 3) — physical quantity per triad (SI)
+    gain : array_like, shape (K, 3, 3), optional — ``T`` (identity if None)
+    bias : array_like, shape (K, 3), optional — ``b`` in the unit of ``u``
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3)
+    """
+    y = np.asarray(u, dtype=float)
+    if gain is not None:
+        y = np.einsum("kij,nkj->nki", np.asarray(gain, dtype=float), y)
+    if bias is not None:
+        y = y + np.asarray(bias, dtype=float)[None]
+    return y
+
+
+def remove_intrinsics(y, gain=None, bias=None):
+    """Physical quantities from readings: ``u = T⁻¹ (y − b)`` per triad.
+
+    Uses a solve per triad, never an explicit inverse.
+
+    Parameters
+    ----------
+    y : array_like, shape (n, K, 3)
+    gain : array_like, shape (K, 3, 3), optional
+    bias : array_like, shape (K, 3), optional
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3)
+    """
+    u = np.asarray(y, dtype=float)
+    if bias is not None:
+        u = u - np.asarray(bias, dtype=float)[None]
+    if gain is not None:
+        T = np.asarray(gain, dtype=float)
+        # solve T_k x = u_nk for all n at once: (K, 3, 3) against (K, 3, n)
+        u = np.linalg.solve(T, np.moveaxis(u, 0, -1)).transpose(2, 0, 1)
+    return u
+
+
+def _as_positions(positions, reference):
+    r = np.asarray(positions, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+        raise ValueError(
+            f"positions must have shape (K, 3) in metres; got shape {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("positions contain NaN or inf; pass finite metres")
+    if not (0 <= reference < r.shape[0]):
+        raise ValueError(
+            f"reference={reference} is not a triad index in 0..{r.shape[0] - 1}")
+    return r
+
+
+class ArrayModel:
+    """Eq. 1 for one array: positions, the reference triad and (optionally)
+    the intrinsics of every triad.
+
+    Positions are stored relative to the reference triad: whatever is passed,
+    ``model.positions[reference]`` is the origin.
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3)
+        Accelerometer triad positions in metres, board frame.
+    reference : int, keyword-only
+        Index of the triad fixed at the origin (the gauge). Default 0.
+    accel_gain : array_like, shape (K, 3, 3), optional
+    accel_bias : array_like, shape (K, 3), optional — m/s²
+    gyro_gain : array_like, shape (G, 3, 3), optional
+    gyro_bias : array_like, shape (G, 3), optional — rad/s
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = ArrayModel([[0.0, 0, 0], [0.01, 0, 0], [0, 0.01, 0]])
+    >>> m.accel(np.zeros((2, 3)), [[0, 0, 10.0]] * 2, np.zeros((2, 3))).shape
+    (2, 3, 3)
+    """
+
+    def __init__(self, positions, *, reference=0, accel_gain=None,
+                 accel_bias=None, gyro_gain=None, gyro_bias=None):
+        r = _as_positions(positions, reference)
+        self.reference = int(reference)
+        self.positions = r - r[self.reference]
+        self.accel_gain = None if accel_gain is None else np.asarray(accel_gain, float)
+        self.accel_bias = None if accel_bias is None else np.asarray(accel_bias, float)
+        self.gyro_gain = None if gyro_gain is None else np.asarray(gyro_gain, float)
+        self.gyro_bias = None if gyro_bias is None else np.asarray(gyro_bias, float)
+
+    @property
+    def n_accel(self):
+        """Number of accelerometer triads K."""
+        return self.positions.shape[0]
+
+    def accel(self, s, w, dw):
+        """Accelerometer readings (intrinsics applied if the model has them).
+
+        Parameters
+        ----------
+        s, w, dw : array_like, shape (n, 3) — m/s², rad/s, rad/s²
+
+        Returns
+        -------
+        ndarray, shape (n, K, 3) — m/s²
+        """
+        u = accel_physical(s, w, dw, self.positions)
+        return apply_intrinsics(u, self.accel_gain, self.accel_bias)
+
+    def gyro(self, w, n_gyro):
+        """Gyroscope readings of ``n_gyro`` triads (intrinsics applied).
+
+        Parameters
+        ----------
+        w : array_like, shape (n, 3) — rad/s
+        n_gyro : int
+
+        Returns
+        -------
+        ndarray, shape (n, n_gyro, 3) — rad/s
+        """
+        w = np.atleast_2d(np.asarray(w, dtype=float))
+        u = np.broadcast_to(w[:, None, :], (w.shape[0], n_gyro, 3))
+        return apply_intrinsics(u, self.gyro_gain, self.gyro_bias)
+
+    def jacobian_motion(self, w):
+        """d(physical accel)/d[s, w, dw], shape (n, K, 3, 9); with gains,
+        left-multiply each triad's block by its ``T_k``."""
+        J = accel_jacobian_motion(w, self.positions)
+        if self.accel_gain is not None:
+            J = np.einsum("kij,nkjm->nkim", self.accel_gain, J)
+        return J
+
+    def jacobian_position(self, w, dw):
+        """d a_k / d r_k, shape (n, K, 3, 3) (gains applied per triad)."""
+        A = accel_jacobian_position(w, dw)
+        if self.accel_gain is None:
+            return np.broadcast_to(A[:, None], (A.shape[0], self.n_accel, 3, 3))
+        return np.einsum("kij,njm->nkim", self.accel_gain, A)
+
+    def corrected_accel(self, y):
+        """Physical specific force from raw accelerometer readings."""
+        return remove_intrinsics(y, self.accel_gain, self.accel_bias)
+
+    def corrected_gyro(self, y):
+        """Physical angular velocity from raw gyroscope readings."""
+        return remove_intrinsics(y, self.gyro_gain, self.gyro_bias)
