@@ -1,7 +1,19 @@
 """imuarray.fusion — the shared measurement model, the per-sample ML motion
 estimator and the streaming filter. Imports nothing of ``datasets`` or
-``calibration``."""
+``calibration``, and neither matplotlib nor control at import time."""
 
+from importlib.metadata import PackageNotFoundError, version as _version
+
+from imuarray.fusion.errors import FilterDivergence, FormatError, ImuArrayError
 from imuarray.fusion.model import ArrayModel, accel_physical, skew
+from imuarray.fusion.motion import Motion, estimate_motion, motion_information
 
-__all__ = ["ArrayModel", "accel_physical", "skew"]
+try:
+    __version__ = _version("imuarray")
+except PackageNotFoundError:  # pragma: no cover - running from a bare tree
+    __version__ = "0+unknown"
+
+__all__ = [
+    "ArrayModel", "accel_physical", "skew", "Motion", "estimate_motion",
+    "motion_information", "ImuArrayError", "FilterDivergence", "FormatError",
+]

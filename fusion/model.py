@@ -31,6 +31,8 @@ __all__ = [
     "accel_physical",
     "accel_jacobian_motion",
     "accel_jacobian_position",
+    "centripetal_basis",
+    "quadratic_monomials",
     "apply_intrinsics",
     "remove_intrinsics",
     "ArrayModel",
@@ -155,6 +157,56 @@ def accel_jacobian_motion(w, positions):
     J[:, :, :, 3:6] = Jw
     J[:, :, :, 6:9] = -skew(r)[None]
     return J
+
+
+def centripetal_basis(positions):
+    """Eq. 1's centripetal term as a linear map of the six quadratic
+    monomials of ω: ``w x (w x r_k) = M_k q(w)`` with
+    ``q = [w0², w1², w2², w0 w1, w0 w2, w1 w2]``.
+
+    ``M`` is derived from :func:`accel_physical` itself by polarisation
+    (the term is a quadratic form in ω), so it cannot drift from Eq. 1.
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3) — m
+
+    Returns
+    -------
+    ndarray, shape (K, 3, 6) — m
+    """
+    r = np.asarray(positions, dtype=float)
+    e = np.eye(3)
+    probes = np.array([e[0], e[1], e[2], e[0] + e[1], e[0] + e[2], e[1] + e[2]])
+    zero = np.zeros((6, 3))
+    c = accel_physical(zero, probes, zero, r)  # (6, K, 3)
+    M = np.empty((r.shape[0], 3, 6))
+    M[:, :, 0:3] = np.moveaxis(c[0:3], 0, -1)
+    for col, (i, j) in zip((3, 4, 5), ((0, 1), (0, 2), (1, 2))):
+        M[:, :, col] = c[col] - c[i] - c[j]
+    return M
+
+
+def quadratic_monomials(w):
+    """``q(w) = [w0², w1², w2², w0 w1, w0 w2, w1 w2]``, shape (..., 6), and
+    its Jacobian ``dq/dw``, shape (..., 6, 3)."""
+    w = np.asarray(w, dtype=float)
+    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
+    q = np.empty(w.shape[:-1] + (6,))
+    q[..., 0] = w0 * w0
+    q[..., 1] = w1 * w1
+    q[..., 2] = w2 * w2
+    q[..., 3] = w0 * w1
+    q[..., 4] = w0 * w2
+    q[..., 5] = w1 * w2
+    dq = np.zeros(w.shape[:-1] + (6, 3))
+    dq[..., 0, 0] = 2 * w0
+    dq[..., 1, 1] = 2 * w1
+    dq[..., 2, 2] = 2 * w2
+    dq[..., 3, 0], dq[..., 3, 1] = w1, w0
+    dq[..., 4, 0], dq[..., 4, 2] = w2, w0
+    dq[..., 5, 1], dq[..., 5, 2] = w2, w1
+    return q, dq
 
 
 def accel_jacobian_position(w, dw):

@@ -1,0 +1,174 @@
+"""The per-sample ML motion estimator against exact data, the full
+(non-concentrated) least-squares problem, and the Cramér–Rao bound."""
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from conftest import random_motion
+from imuarray.fusion.model import ArrayModel
+from imuarray.fusion.motion import estimate_motion, motion_information
+
+SA = 0.04  # m/s², accelerometer σ per axis (MPU-9150 class at ~60 Hz)
+SG = np.deg2rad(0.2)  # rad/s, gyroscope σ per axis
+
+
+def readings(rng, positions, s, w, dw, sa=SA, sg=SG):
+    m = ArrayModel(positions)
+    ya = m.accel(s, w, dw) + sa * rng.normal(size=(len(w), len(positions), 3))
+    yg = m.gyro(w, len(positions)) + sg * rng.normal(size=(len(w), len(positions), 3))
+    return ya, yg
+
+
+def test_noiseless_data_is_recovered_exactly(positions32):
+    rng = np.random.default_rng(1)
+    s, w, dw = random_motion(rng, 500, rate=20.0)
+    ya, yg = readings(rng, positions32, s, w, dw, sa=0.0, sg=0.0)
+    est = estimate_motion(ya, yg, positions32, accel_std=SA, gyro_std=SG)
+    assert est.converged.all() and est.determined.all()
+    np.testing.assert_allclose(est.w, w, atol=1e-10)
+    np.testing.assert_allclose(est.dw, dw, atol=1e-8)
+    np.testing.assert_allclose(est.s, s, atol=1e-10)
+
+
+def test_reference_moves_where_s_is_estimated(positions8):
+    rng = np.random.default_rng(2)
+    s, w, dw = random_motion(rng, 50, rate=10.0)
+    m = ArrayModel(positions8, reference=3)  # triad 3 at the origin
+    ya, yg = m.accel(s, w, dw), m.gyro(w, 8)
+    est = estimate_motion(ya, yg, positions8, accel_std=SA, gyro_std=SG, reference=3)
+    np.testing.assert_allclose(est.s, s, atol=1e-9)
+
+
+def test_matches_the_full_least_squares_optimum(positions8):
+    # The concentrated Gauss–Newton must land on the optimum of the joint
+    # 9-parameter weighted least-squares problem (the ML estimate).
+    rng = np.random.default_rng(3)
+    s, w, dw = random_motion(rng, 6, rate=15.0)
+    ya, yg = readings(rng, positions8, s, w, dw, sa=0.3, sg=0.05)
+    est = estimate_motion(ya, yg, positions8, accel_std=0.3, gyro_std=0.05)
+    m = ArrayModel(positions8)
+    for i in range(6):
+        def resid(x):
+            a = m.accel(x[None, 0:3], x[None, 3:6], x[None, 6:9])[0]
+            return np.concatenate([((ya[i] - a) / 0.3).ravel(), ((yg[i] - x[3:6]) / 0.05).ravel()])
+        ref = least_squares(resid, np.concatenate([s[i], w[i], dw[i]]), xtol=1e-14, ftol=1e-14).x
+        np.testing.assert_allclose(est.w[i], ref[3:6], atol=1e-8)
+        np.testing.assert_allclose(est.s[i], ref[0:3], atol=1e-7)
+        np.testing.assert_allclose(est.dw[i], ref[6:9], atol=1e-5)
+
+
+def test_cov_is_the_inverse_information(positions8):
+    rng = np.random.default_rng(4)
+    s, w, dw = random_motion(rng, 20, rate=5.0)
+    ya, yg = readings(rng, positions8, s, w, dw)
+    est = estimate_motion(ya, yg, positions8, accel_std=SA, gyro_std=SG)
+    F = motion_information(est.w, positions8, accel_std=SA, gyro_std=SG)
+    np.testing.assert_allclose(est.cov @ F, np.broadcast_to(np.eye(9), F.shape), atol=1e-8)
+
+
+def _rmse_and_crb(rng, positions, rate, n, sa, sg, true_positions=None):
+    s, w, dw = random_motion(rng, n, rate)
+    ya, yg = readings(rng, positions if true_positions is None else true_positions, s, w, dw, sa, sg)
+    est = estimate_motion(ya, yg, positions, accel_std=sa, gyro_std=sg)
+    F = motion_information(w, positions, accel_std=sa, gyro_std=sg)
+    crb = np.linalg.solve(F, np.broadcast_to(np.eye(9), F.shape))[:, 3:6, 3:6]
+    rmse = np.sqrt(np.mean(np.sum((est.w - w) ** 2, axis=1)))
+    return rmse, np.sqrt(np.mean(np.trace(crb, axis1=1, axis2=2)))
+
+
+def test_low_rate_error_meets_the_crb(positions32):
+    # Gyroscopes dominate: the bound is the gyroscope mean's σ.
+    rmse, crb = _rmse_and_crb(np.random.default_rng(5), positions32, 0.5, 4000, SA, SG)
+    assert abs(rmse / crb - 1) < 0.10
+    assert crb == pytest.approx(SG * np.sqrt(3 / 32), rel=0.01)
+
+
+def test_high_rate_error_meets_the_crb_below_the_gyroscope_mean():
+    # A wide array (±5 cm) spun at 2000 °/s: the accelerometers dominate, so
+    # the error falls below the mean of the gyroscopes, σ_g·√(3/G).
+    rng = np.random.default_rng(6)
+    g = np.array([-0.05, 0.05])
+    r = np.array(np.meshgrid(g, g, [-0.01, 0.01])).reshape(3, -1).T  # 8 triads
+    sg = np.deg2rad(1.0)
+    rmse, crb = _rmse_and_crb(rng, r, np.deg2rad(2000), 4000, SA, sg)
+    assert abs(rmse / crb - 1) < 0.10
+    assert rmse < sg * np.sqrt(3 / len(r))
+
+
+def test_position_error_makes_the_error_grow_with_rate(positions32):
+    # The seed's Figure 2: with positions 0.5 mm off, the centripetal term is
+    # mis-modelled and the error grows with the angular rate instead.
+    rng = np.random.default_rng(7)
+    off = positions32 + 0.5e-3 * rng.normal(size=positions32.shape)
+    errs = []
+    for rate in np.deg2rad([100, 1000, 3000]):
+        rmse_true, _ = _rmse_and_crb(np.random.default_rng(8), positions32, rate, 2000, SA, SG)
+        rmse_off, _ = _rmse_and_crb(np.random.default_rng(8), positions32, rate, 2000, SA, SG,
+                                    true_positions=off)
+        errs.append((rmse_true, rmse_off))
+    errs = np.array(errs)
+    assert np.all(np.diff(errs[:, 1]) > 0)  # grows with rate
+    assert errs[-1, 1] > 2 * errs[0, 1]
+    assert np.all(np.diff(errs[:, 0]) <= 0)  # while with true positions it falls
+    assert errs[-1, 1] > 2 * errs[-1, 0]
+
+
+def test_masked_readings_are_left_out(positions8):
+    rng = np.random.default_rng(9)
+    s, w, dw = random_motion(rng, 40, rate=10.0)
+    ya, yg = readings(rng, positions8, s, w, dw)
+    av = np.ones((40, 8), bool)
+    gv = np.ones((40, 8), bool)
+    av[::3, 5] = False
+    gv[::2, 1] = False
+    ya_bad, yg_bad = ya.copy(), yg.copy()
+    ya_bad[~av] = np.nan  # masked readings may be garbage; they must not leak
+    yg_bad[~gv] = 1e6
+    est = estimate_motion(ya_bad, yg_bad, positions8, accel_std=SA, gyro_std=SG,
+                          accel_valid=av, gyro_valid=gv)
+    assert est.determined.all()
+    keep_a = [k for k in range(8) if k != 5]
+    keep_g = [j for j in range(8) if j != 1]
+    ref = estimate_motion(ya[::6][:, keep_a], yg[::6][:, keep_g], positions8[keep_a],
+                          accel_std=SA, gyro_std=SG)
+    np.testing.assert_allclose(est.w[::6], ref.w, atol=1e-12)
+    np.testing.assert_allclose(est.dw[::6], ref.dw, atol=1e-8)
+
+
+def test_undetermined_samples_are_nan_and_flagged(positions8):
+    rng = np.random.default_rng(10)
+    s, w, dw = random_motion(rng, 10, rate=10.0)
+    ya, yg = readings(rng, positions8, s, w, dw)
+    av = np.ones((10, 8), bool)
+    gv = np.ones((10, 8), bool)
+    gv[2] = False  # no gyroscope: ω's sign is lost
+    av[4, 2:] = False  # two accelerometers left: ω̇ along their baseline is lost
+    est = estimate_motion(ya, yg, positions8, accel_std=SA, gyro_std=SG,
+                          accel_valid=av, gyro_valid=gv)
+    assert not est.determined[2] and not est.determined[4]
+    assert np.isnan(est.w[[2, 4]]).all() and np.isnan(est.cov[[2, 4]]).all()
+    assert est.determined[[0, 1, 3, 5]].all() and np.isfinite(est.w[[0, 1, 3, 5]]).all()
+
+
+def test_collinear_positions_cannot_determine_motion():
+    rng = np.random.default_rng(11)
+    r = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.03, 0, 0]])
+    s, w, dw = random_motion(rng, 3, rate=10.0)
+    ya, yg = readings(rng, r, s, w, dw)
+    est = estimate_motion(ya, yg, r, accel_std=SA, gyro_std=SG)
+    assert not est.determined.any() and np.isnan(est.s).all()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(accel=np.zeros((5, 7, 3))), r"accel must have shape \(n, 8, 3\)"),
+    (dict(gyro=np.zeros((4, 8, 3))), r"gyro must have shape \(5, G, 3\)"),
+    (dict(accel_std=np.ones(3)), r"accel_std must be a scalar or have shape \(8,\)"),
+    (dict(gyro_std=-1.0), "gyro_std must be positive"),
+    (dict(accel_valid=np.ones((5, 3), bool)), r"accel_valid must have shape \(5, 8\)"),
+])
+def test_bad_input_is_named(positions8, kwargs, match):
+    args = dict(accel=np.zeros((5, 8, 3)), gyro=np.zeros((5, 8, 3)), accel_std=SA, gyro_std=SG)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        estimate_motion(args.pop("accel"), args.pop("gyro"), positions8, **args)
