@@ -1,1 +1,11 @@
-"""imuarray.datasets — boards, array logs, the simulator and file I/O."""
+"""imuarray.datasets — boards, array logs, the simulator and file I/O.
+
+Everything here speaks SI and the board frame; nanoseconds, degrees and raw
+sensor counts exist only inside the file readers and writers.
+"""
+
+from imuarray.datasets.board import Board, mimu4444
+from imuarray.datasets.log import ArrayLog, Sample, Truth
+from imuarray.datasets.simulator import simulate
+
+__all__ = ["Board", "mimu4444", "ArrayLog", "Truth", "Sample", "simulate"]

@@ -1,0 +1,239 @@
+"""Boards: where the sensors of an inertial sensor array sit and how their
+axes map into the board frame.
+
+A board carries ``K`` IMUs; IMU ``k`` has one accelerometer triad (index
+``k``) and the board has ``G`` gyroscope triads, gyroscope ``g`` belonging to
+IMU ``gyro_imu[g]``. Readings of an :class:`~imuarray.datasets.ArrayLog` are
+always in the board frame; the rotations ``C_board_accel`` and
+``C_board_gyro`` (``board = C · sensor``) are what a loader applies to the raw
+sensor-frame readings, and what an exporter to per-sensor frames undoes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Board", "mimu4444", "MIMU4444_C_BOTTOM", "MIMU4444_CORNERS"]
+
+#: Axis map of the bottom-side IMUs of the MIMU4444 (board = C · sensor),
+#: the same for accelerometer and gyroscope.
+MIMU4444_C_BOTTOM = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+#: The 8 corner IMUs streamed in the real recordings, 0-based in the 32-IMU
+#: numbering, in the order of ``IMU_positions.csv``.
+MIMU4444_CORNERS = (2, 3, 4, 5, 26, 27, 28, 29)
+
+_PITCH = 6.3e-3  # m, grid pitch in x and y
+_HALF_THICKNESS = 1.0e-3  # m, top side at +dz, bottom side at -dz
+_Y_SLOTS = np.array([0.5, 1.5, -1.5, -0.5])
+
+
+def _rotation_stack(C, count, what):
+    C = np.asarray(C, dtype=float)
+    if C.shape != (count, 3, 3):
+        raise ValueError(f"{what} must have shape ({count}, 3, 3); got {C.shape}")
+    err = np.abs(C @ np.swapaxes(C, -1, -2) - np.eye(3)).max(axis=(-1, -2))
+    bad = np.flatnonzero(err > 1e-9)
+    if bad.size:
+        raise ValueError(
+            f"{what}[{bad[0]}] is not orthonormal (|C Cᵀ − I| = {err[bad[0]]:.3g})")
+    return C
+
+
+@dataclass(frozen=True, eq=False)
+class Board:
+    """Geometry of an inertial sensor array.
+
+    Parameters
+    ----------
+    name : str
+        Human-readable name, stored in files.
+    positions : array_like, shape (K, 3)
+        Nominal accelerometer triad positions, m, board frame.
+    C_board_accel : array_like, shape (K, 3, 3)
+        Rotation of each accelerometer's axes into the board frame
+        (``u_board = C · u_sensor``).
+    C_board_gyro : array_like, shape (G, 3, 3)
+        The same for each gyroscope triad.
+    gyro_imu : array_like of int, shape (G,)
+        Index of the IMU (= accelerometer triad) each gyroscope belongs to.
+
+    Examples
+    --------
+    >>> b = Board.from_positions([[0.0, 0, 0], [0.01, 0, 0]])
+    >>> b.n_accel, b.n_gyro, b.name
+    (2, 2, 'custom')
+    """
+
+    name: str
+    positions: np.ndarray
+    C_board_accel: np.ndarray
+    C_board_gyro: np.ndarray
+    gyro_imu: np.ndarray
+
+    def __post_init__(self):
+        r = np.asarray(self.positions, dtype=float)
+        if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+            raise ValueError(f"positions must have shape (K, 3) in metres; got {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError("positions contain NaN or inf; pass finite metres")
+        K = r.shape[0]
+        gi = np.asarray(self.gyro_imu)
+        if gi.ndim != 1 or not np.issubdtype(gi.dtype, np.integer):
+            raise ValueError(f"gyro_imu must be a 1-D integer array; got {gi.dtype} {gi.shape}")
+        if gi.size and (gi.min() < 0 or gi.max() >= K):
+            raise ValueError(f"gyro_imu holds an IMU index outside 0..{K - 1}")
+        object.__setattr__(self, "name", str(self.name))
+        object.__setattr__(self, "positions", r)
+        object.__setattr__(self, "C_board_accel",
+                           _rotation_stack(self.C_board_accel, K, "C_board_accel"))
+        object.__setattr__(self, "C_board_gyro",
+                           _rotation_stack(self.C_board_gyro, gi.size, "C_board_gyro"))
+        object.__setattr__(self, "gyro_imu", gi.astype(np.int64))
+
+    @classmethod
+    def from_positions(cls, positions, *, name="custom"):
+        """A board with identity axes and one gyroscope per accelerometer.
+
+        Parameters
+        ----------
+        positions : array_like, shape (K, 3) — m, board frame
+        name : str, keyword-only
+
+        Returns
+        -------
+        Board
+        """
+        r = np.asarray(positions, dtype=float)
+        K = r.shape[0] if r.ndim == 2 else 0
+        eye = np.broadcast_to(np.eye(3), (K, 3, 3)).copy()
+        return cls(name, r, eye, eye.copy(), np.arange(K))
+
+    @property
+    def n_accel(self):
+        """Number of accelerometer triads K (= number of IMUs)."""
+        return self.positions.shape[0]
+
+    @property
+    def n_gyro(self):
+        """Number of gyroscope triads G."""
+        return self.gyro_imu.shape[0]
+
+    def select(self, indices):
+        """The board restricted to some IMUs (accelerometers and their gyros).
+
+        Parameters
+        ----------
+        indices : array_like of int, shape (m,)
+            IMU indices to keep, in the order wanted.
+
+        Returns
+        -------
+        board : Board
+        gyro_index : ndarray of int, shape (G',)
+            Which of the old gyroscope triads the new board keeps, in order.
+
+        Examples
+        --------
+        >>> b, g = mimu4444().select([3, 2])
+        >>> b.n_accel, g.tolist()
+        (2, [3, 2])
+        """
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == 0:
+            raise ValueError("select needs at least one IMU index")
+        if idx.min() < -self.n_accel or idx.max() >= self.n_accel:
+            raise ValueError(f"IMU index out of range 0..{self.n_accel - 1}: {idx.tolist()}")
+        idx = idx % self.n_accel
+        if np.unique(idx).size != idx.size:
+            raise ValueError(f"IMU indices repeat: {idx.tolist()}")
+        new_of_old = np.full(self.n_accel, -1)
+        new_of_old[idx] = np.arange(idx.size)
+        # gyros ordered by their new IMU index, stable within one IMU
+        keep = np.flatnonzero(new_of_old[self.gyro_imu] >= 0)
+        keep = keep[np.argsort(new_of_old[self.gyro_imu[keep]], kind="stable")]
+        board = Board(self.name, self.positions[idx], self.C_board_accel[idx],
+                      self.C_board_gyro[keep], new_of_old[self.gyro_imu[keep]])
+        return board, keep
+
+    def to_dict(self):
+        """A JSON-serialisable description (metres, plain lists)."""
+        return {"name": self.name, "positions_m": self.positions.tolist(),
+                "C_board_accel": self.C_board_accel.tolist(),
+                "C_board_gyro": self.C_board_gyro.tolist(),
+                "gyro_imu": self.gyro_imu.tolist()}
+
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of :meth:`to_dict`.
+
+        Examples
+        --------
+        >>> b = mimu4444(corners=True)
+        >>> Board.from_dict(json.loads(json.dumps(b.to_dict()))) == b
+        True
+        """
+        try:
+            return cls(d["name"], d["positions_m"], d["C_board_accel"],
+                       d["C_board_gyro"], np.asarray(d["gyro_imu"], dtype=np.int64))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a board description: missing or bad {exc}") from None
+
+    def __eq__(self, other):
+        if not isinstance(other, Board):
+            return NotImplemented
+        return (self.name == other.name
+                and all(np.array_equal(getattr(self, f), getattr(other, f))
+                        for f in ("positions", "C_board_accel", "C_board_gyro", "gyro_imu")))
+
+    __hash__ = None
+
+    def __repr__(self):
+        return f"Board(name={self.name!r}, n_accel={self.n_accel}, n_gyro={self.n_gyro})"
+
+
+def mimu4444(corners=False):
+    """The MIMU4444 board: 32 MPU-9150 IMUs, a 4 × 4 grid at 6.3 mm pitch
+    with one IMU on each side (z = ±1 mm) at every grid point.
+
+    IMU ``i`` (0-based) sits at ``x = (i // 8 − 1.5)·6.3 mm``,
+    ``y = [0.5, 1.5, −1.5, −0.5][(i // 2) % 4]·6.3 mm``, ``z = +1 mm`` for
+    even ``i`` (top, identity axes) and ``−1 mm`` for odd ``i`` (bottom, axes
+    mapped by :data:`MIMU4444_C_BOTTOM`). Every IMU has one gyroscope.
+
+    Parameters
+    ----------
+    corners : bool
+        If True, only the 8 corner IMUs of the real recordings, in the order
+        of ``IMU_positions.csv`` (32-IMU indices 2, 3, 4, 5, 26, 27, 28, 29).
+
+    Returns
+    -------
+    Board
+        ``positions`` shape (32, 3) or (8, 3), m.
+
+    Examples
+    --------
+    >>> b = mimu4444(corners=True)
+    >>> b.name, b.n_accel, b.n_gyro
+    ('MIMU4444-corners', 8, 8)
+    >>> (b.positions[0] * 1e3).round(2).tolist()
+    [-9.45, 9.45, 1.0]
+    """
+    i = np.arange(32)
+    positions = np.column_stack([
+        (i // 8 - 1.5) * _PITCH,
+        _Y_SLOTS[(i // 2) % 4] * _PITCH,
+        np.where(i % 2 == 0, _HALF_THICKNESS, -_HALF_THICKNESS),
+    ])
+    C = np.where((i % 2 == 1)[:, None, None], MIMU4444_C_BOTTOM, np.eye(3))
+    board = Board("MIMU4444", positions, C, C.copy(), i.copy())
+    if not corners:
+        return board
+    sub, _ = board.select(list(MIMU4444_CORNERS))
+    return Board("MIMU4444-corners", sub.positions, sub.C_board_accel,
+                 sub.C_board_gyro, sub.gyro_imu)
+

@@ -1,0 +1,369 @@
+"""Array logs: the readings of every sensor of a board over time, in SI units
+and the board frame, with validity masks, optional pose labels and, for
+simulated data, the ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from imuarray.datasets.board import Board
+from imuarray.fusion.model import accel_physical
+
+__all__ = ["ArrayLog", "Truth", "Sample"]
+
+
+class Sample(NamedTuple):
+    """One sample frame of an array, as a filter consumes it.
+
+    Attributes
+    ----------
+    time : float — s
+    accel : ndarray, shape (K, 3) — m/s², board frame
+    gyro : ndarray, shape (G, 3) — rad/s, board frame
+    accel_valid : ndarray of bool, shape (K,)
+    gyro_valid : ndarray of bool, shape (G,)
+    """
+
+    time: float
+    accel: np.ndarray
+    gyro: np.ndarray
+    accel_valid: np.ndarray
+    gyro_valid: np.ndarray
+
+
+_PER_SAMPLE = ("s", "w", "dw", "pose")
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Ground truth of a simulated log.
+
+    The intrinsics act on board-frame readings: ``y_board = T u_board + b``,
+    with ``u`` the physical quantity of Eq. 1 at the true positions.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (K, 3)
+        True sensing points, m, absolute board-frame coordinates.
+    accel_gain : ndarray, shape (K, 3, 3) — gain/misalignment ``T``
+    accel_bias : ndarray, shape (K, 3) — m/s²
+    gyro_gain : ndarray, shape (G, 3, 3)
+    gyro_bias : ndarray, shape (G, 3) — rad/s
+    s : ndarray, shape (n, 3)
+        Specific force at the true position of triad 0, m/s², board frame.
+    w : ndarray, shape (n, 3) — angular velocity, rad/s, board frame
+    dw : ndarray, shape (n, 3) — angular acceleration, rad/s², board frame
+    accel_std : ndarray, shape (K,) — white-noise std per sample, m/s²
+    gyro_std : ndarray, shape (G,) — white-noise std per sample, rad/s
+    pose : ndarray of int, shape (n,)
+        True static pose of each sample, -1 while moving.
+    """
+
+    positions: np.ndarray
+    accel_gain: np.ndarray
+    accel_bias: np.ndarray
+    gyro_gain: np.ndarray
+    gyro_bias: np.ndarray
+    s: np.ndarray
+    w: np.ndarray
+    dw: np.ndarray
+    accel_std: np.ndarray
+    gyro_std: np.ndarray
+    pose: np.ndarray
+
+    @property
+    def n_samples(self):
+        """Number of samples n."""
+        return self.s.shape[0]
+
+    def _take_samples(self, index):
+        return dataclasses.replace(self, **{f: getattr(self, f)[index] for f in _PER_SAMPLE})
+
+    def _select(self, accel_index, gyro_index):
+        r = self.positions
+        # s is defined at triad 0: move it to the new triad 0 through Eq. 1
+        offset = (r[accel_index[0]] - r[0])[None]
+        s = accel_physical(self.s, self.w, self.dw, offset)[:, 0]
+        return dataclasses.replace(
+            self, positions=r[accel_index], accel_gain=self.accel_gain[accel_index],
+            accel_bias=self.accel_bias[accel_index], accel_std=self.accel_std[accel_index],
+            gyro_gain=self.gyro_gain[gyro_index], gyro_bias=self.gyro_bias[gyro_index],
+            gyro_std=self.gyro_std[gyro_index], s=s)
+
+
+def _first_bad(mask):
+    """Index (tuple for n-D) of the first True entry of ``mask``."""
+    flat = np.flatnonzero(mask)
+    return np.unravel_index(flat[0], mask.shape) if flat.size else None
+
+
+def _fmt_index(idx):
+    return ", ".join(str(int(i)) for i in idx)
+
+
+def _as_float_array(x, name, shape):
+    a = np.asarray(x)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) \
+            or a.dtype == bool:
+        raise ValueError(f"{name} must hold real numbers; got dtype {a.dtype}")
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}; got {a.shape}")
+    return a.astype(np.float64, copy=False)
+
+
+def _as_mask(x, name, shape):
+    if x is None:
+        return np.ones(shape, dtype=bool)
+    m = np.asarray(x)
+    if m.dtype != bool:
+        raise ValueError(f"{name} must be a bool array; got dtype {m.dtype}")
+    if m.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}; got {m.shape}")
+    return m
+
+
+def _as_pose(pose, n):
+    if pose is None:
+        return None
+    p = np.asarray(pose)
+    if p.shape != (n,) or not np.issubdtype(p.dtype, np.integer):
+        raise ValueError(f"pose must be an integer array of shape ({n},); "
+                         f"got {p.dtype} {p.shape}")
+    bad = _first_bad(p < -1)
+    if bad is not None:
+        raise ValueError(f"pose must be -1 (moving) or a pose index >= 0; "
+                         f"pose[{bad[0]}] = {p[bad]}")
+    return p.astype(np.int64, copy=False)
+
+
+def _check_truth(truth, n, K, G):
+    if truth is None:
+        return None
+    if not isinstance(truth, Truth):
+        raise ValueError(f"truth must be a Truth or None; got {type(truth).__name__}")
+    expected = {"positions": (K, 3), "accel_gain": (K, 3, 3), "accel_bias": (K, 3),
+                "gyro_gain": (G, 3, 3), "gyro_bias": (G, 3), "s": (n, 3), "w": (n, 3),
+                "dw": (n, 3), "accel_std": (K,), "gyro_std": (G,), "pose": (n,)}
+    for field, shape in expected.items():
+        got = np.shape(getattr(truth, field))
+        if got != shape:
+            raise ValueError(f"truth.{field} must have shape {shape}; got {got}")
+    return truth
+
+
+class ArrayLog:
+    """Readings of every sensor of a board over time.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Sample times, s, strictly increasing.
+    accel : array_like, shape (n, K, 3)
+        Specific force, m/s², board frame.
+    gyro : array_like, shape (n, G, 3)
+        Angular velocity, rad/s, board frame.
+    board : Board, keyword-only
+    accel_valid : array_like of bool, shape (n, K), optional
+        False where a reading is missing or saturated (it may then hold NaN).
+        Default: all True.
+    gyro_valid : array_like of bool, shape (n, G), optional
+    pose : array_like of int, shape (n,), optional
+        Static pose labels: -1 while moving, ``p >= 0`` for static pose
+        ``p``. None means unknown.
+    truth : Truth, optional
+        Ground truth (simulated logs).
+    metadata : dict, optional
+        Free-form, JSON-serialisable.
+
+    Raises
+    ------
+    ValueError
+        Naming the field that is wrong and the first bad index.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> board = Board.from_positions(np.zeros((2, 3)))
+    >>> log = ArrayLog(np.arange(4) / 100.0, np.zeros((4, 2, 3)), np.zeros((4, 2, 3)),
+    ...                board=board)
+    >>> log.n_samples, log.n_accel, log.n_gyro, round(log.rate, 6)
+    (4, 2, 2, 100.0)
+    >>> ArrayLog([0.0, 0.02, 0.01, 0.03], np.zeros((4, 2, 3)), np.zeros((4, 2, 3)),
+    ...          board=board)
+    Traceback (most recent call last):
+    ...
+    ValueError: time must be strictly increasing; time[2] = 0.01 <= time[1] = 0.02
+    """
+
+    def __init__(self, time, accel, gyro, *, board, accel_valid=None, gyro_valid=None,
+                 pose=None, truth=None, metadata=None):
+        if not isinstance(board, Board):
+            raise ValueError(f"board must be a Board; got {type(board).__name__}")
+        t = np.asarray(time)
+        if t.ndim != 1:
+            raise ValueError(f"time must have shape (n,); got {t.shape}")
+        n, K, G = t.shape[0], board.n_accel, board.n_gyro
+        t = _as_float_array(t, "time", (n,))
+        bad = _first_bad(~np.isfinite(t))
+        if bad is not None:
+            raise ValueError(f"time must be finite; time[{bad[0]}] = {t[bad]}")
+        bad = _first_bad(np.diff(t) <= 0)
+        if bad is not None:
+            i = bad[0] + 1
+            raise ValueError(f"time must be strictly increasing; time[{i}] = {t[i]:.6g} "
+                             f"<= time[{i - 1}] = {t[i - 1]:.6g}")
+        self.time = t
+        self.board = board
+        self.accel = _as_float_array(accel, "accel", (n, K, 3))
+        self.gyro = _as_float_array(gyro, "gyro", (n, G, 3))
+        self.accel_valid = _as_mask(accel_valid, "accel_valid", (n, K))
+        self.gyro_valid = _as_mask(gyro_valid, "gyro_valid", (n, G))
+        for name, y, valid in (("accel", self.accel, self.accel_valid),
+                               ("gyro", self.gyro, self.gyro_valid)):
+            bad = _first_bad(~np.isfinite(y).all(axis=-1) & valid)
+            if bad is not None:
+                raise ValueError(f"{name} holds a non-finite reading marked valid at "
+                                 f"[sample, sensor] = [{_fmt_index(bad)}]; mark it "
+                                 f"invalid in {name}_valid or pass finite values")
+        self.pose = _as_pose(pose, n)
+        self.truth = _check_truth(truth, n, K, G)
+        self.metadata = dict(metadata or {})
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def n_samples(self):
+        """Number of samples n."""
+        return self.time.shape[0]
+
+    @property
+    def n_accel(self):
+        """Number of accelerometer triads K."""
+        return self.board.n_accel
+
+    @property
+    def n_gyro(self):
+        """Number of gyroscope triads G."""
+        return self.board.n_gyro
+
+    @property
+    def rate(self):
+        """Sample rate, Hz: the inverse of the median sample interval."""
+        if self.n_samples < 2:
+            raise ValueError(f"rate needs at least 2 samples; the log has {self.n_samples}")
+        return 1.0 / float(np.median(np.diff(self.time)))
+
+    def __len__(self):
+        return self.n_samples
+
+    def __repr__(self):
+        span = (f", {self.time[0]:.3f}..{self.time[-1]:.3f} s" if self.n_samples else "")
+        return (f"ArrayLog({self.board.name}, n_samples={self.n_samples}, "
+                f"n_accel={self.n_accel}, n_gyro={self.n_gyro}{span})")
+
+    # ------------------------------------------------------------- streaming
+    def samples(self):
+        """Yield the log sample by sample (what a streaming filter consumes).
+
+        Yields
+        ------
+        Sample
+            Views into the log's arrays, not copies.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> board = Board.from_positions(np.zeros((1, 3)))
+        >>> log = ArrayLog([0.0, 0.01], np.ones((2, 1, 3)), np.zeros((2, 1, 3)), board=board)
+        >>> [s.time for s in log]
+        [0.0, 0.01]
+        """
+        for i in range(self.n_samples):
+            yield Sample(float(self.time[i]), self.accel[i], self.gyro[i],
+                         self.accel_valid[i], self.gyro_valid[i])
+
+    def __iter__(self):
+        return self.samples()
+
+    # -------------------------------------------------------------- subsets
+    def _replace(self, **changes):
+        fields = dict(time=self.time, accel=self.accel, gyro=self.gyro, board=self.board,
+                      accel_valid=self.accel_valid, gyro_valid=self.gyro_valid,
+                      pose=self.pose, truth=self.truth, metadata=self.metadata)
+        fields.update(changes)
+        t, a, g = fields.pop("time"), fields.pop("accel"), fields.pop("gyro")
+        return ArrayLog(t, a, g, **fields)
+
+    def _take(self, index):
+        return self._replace(
+            time=self.time[index], accel=self.accel[index], gyro=self.gyro[index],
+            accel_valid=self.accel_valid[index], gyro_valid=self.gyro_valid[index],
+            pose=None if self.pose is None else self.pose[index],
+            truth=None if self.truth is None else self.truth._take_samples(index))
+
+    def slice_samples(self, start, stop):
+        """Samples ``start <= i < stop`` (Python slice semantics, negatives allowed).
+
+        Returns
+        -------
+        ArrayLog
+            Sharing memory with this log.
+        """
+        return self._take(slice(start, stop))
+
+    def slice_time(self, t0, t1):
+        """Samples with ``t0 <= time < t1`` (s); None means unbounded.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> board = Board.from_positions(np.zeros((1, 3)))
+        >>> log = ArrayLog(np.arange(10) * 0.1, np.zeros((10, 1, 3)), np.zeros((10, 1, 3)),
+        ...                board=board)
+        >>> log.slice_time(0.25, 0.55).time.round(2).tolist()
+        [0.3, 0.4, 0.5]
+        """
+        lo = 0 if t0 is None else int(np.searchsorted(self.time, t0, side="left"))
+        hi = self.n_samples if t1 is None else int(np.searchsorted(self.time, t1, side="left"))
+        return self._take(slice(lo, max(lo, hi)))
+
+    def select_imus(self, indices):
+        """Keep some IMUs (their accelerometers and gyroscopes), in the given order.
+
+        Truth stays consistent: positions and intrinsics are subset, and
+        ``truth.s`` is moved to the new triad 0 through Eq. 1.
+
+        Parameters
+        ----------
+        indices : array_like of int, shape (m,)
+
+        Returns
+        -------
+        ArrayLog
+
+        Examples
+        --------
+        >>> from imuarray.datasets import mimu4444, simulate
+        >>> log = simulate(mimu4444(), duration=0.1, rate=100.0, seed=1, n_poses=0)
+        >>> log.select_imus([5, 0]).accel.shape
+        (10, 2, 3)
+        """
+        board, gyro_index = self.board.select(indices)
+        accel_index = np.asarray(indices, dtype=np.int64).reshape(-1) % self.n_accel
+        truth = None if self.truth is None else self.truth._select(accel_index, gyro_index)
+        return self._replace(
+            board=board, accel=self.accel[:, accel_index], gyro=self.gyro[:, gyro_index],
+            accel_valid=self.accel_valid[:, accel_index],
+            gyro_valid=self.gyro_valid[:, gyro_index], truth=truth)
+
+    def with_pose(self, pose):
+        """The same log with other pose labels (e.g. from :func:`segment_static`).
+
+        Parameters
+        ----------
+        pose : array_like of int, shape (n,), or None
+        """
+        return self._replace(pose=pose)
