@@ -112,7 +112,7 @@ def _check_readings(accel, gyro, n_accel, accel_valid, gyro_valid):
 
 
 def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
-                       gyro_valid=None, reference=0):
+                       gyro_valid=None, reference=0, accel_gain=None, gyro_gain=None):
     """Fisher information of ``[s, w, dw]`` at every sample.
 
     The Cramér–Rao bound of the per-sample motion is its inverse; evaluated
@@ -124,11 +124,13 @@ def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
     positions : array_like, shape (K, 3) — m, board frame
     accel_std : float or array_like, shape (K,) — m/s² per axis
     gyro_std : float or array_like, shape (G,) — rad/s per axis; ``G`` is
-        taken from its length, or from ``gyro_valid``; a scalar with no mask
-        means one gyroscope triad per accelerometer triad
+        taken from its length, or from ``gyro_valid`` or ``gyro_gain``; a
+        scalar with neither means one gyroscope triad per accelerometer triad
     accel_valid : array_like, shape (n, K) bool, optional
     gyro_valid : array_like, shape (n, G) bool, optional
     reference : int, keyword-only
+    accel_gain : array_like, shape (K, 3, 3), optional — readings ``T u + b``
+    gyro_gain : array_like, shape (G, 3, 3), optional
 
     Returns
     -------
@@ -147,35 +149,54 @@ def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
     w = np.atleast_2d(np.asarray(w, dtype=float))
     n, K = w.shape[0], r.shape[0]
     gstd = np.asarray(gyro_std, dtype=float)
-    G = gstd.shape[0] if gstd.ndim else (K if gyro_valid is None else np.shape(gyro_valid)[1])
+    if gstd.ndim:
+        G = gstd.shape[0]
+    elif gyro_valid is not None:
+        G = np.shape(gyro_valid)[1]
+    elif gyro_gain is not None:
+        G = np.shape(gyro_gain)[0]
+    else:
+        G = K
     a_w = 1.0 / _per_triad(accel_std, K, "accel_std") ** 2
     g_w = 1.0 / _per_triad(gyro_std, G, "gyro_std") ** 2
     av = np.ones((n, K)) if accel_valid is None else np.asarray(accel_valid, float)
     gv = np.ones((n, G)) if gyro_valid is None else np.asarray(gyro_valid, float)
-    return _information(w, r, av * a_w, gv @ g_w)
+    Ta = _gains(accel_gain, K, "accel_gain")
+    Tg = _gains(gyro_gain, G, "gyro_gain")
+    Lam = (gv * g_w) @ np.einsum("gji,gjk->gik", Tg, Tg).reshape(G, 9)
+    return _information(w, r, av * a_w, Ta, Lam.reshape(n, 3, 3))
 
 
-def _information(w, r, aw, lam):
-    """Fisher information from per-sample accel weights aw (n, K) and the
-    total gyro weight lam (n,). Eq. 1's Jacobian is affine in r_k,
-    J_k = J0 + Σ_c r_kc J1_c, so the sum over triads needs only the weighted
-    moments Σ w_k, Σ w_k r_k, Σ w_k r_k r_kᵀ of the valid triads."""
+def _gains(gain, count, name):
+    if gain is None:
+        return np.broadcast_to(np.eye(3), (count, 3, 3))
+    T = np.asarray(gain, dtype=float)
+    if T.shape != (count, 3, 3):
+        raise ValueError(f"{name} must have shape ({count}, 3, 3); got {T.shape}")
+    return T
+
+
+def _information(w, r, aw, Ta, Lam):
+    """Fisher information of [s, w, dw] from per-sample accel weights
+    aw (n, K) (1/σ² of valid triads, 0 for masked), accel gains Ta (K, 3, 3)
+    and the gyroscopes' information about ω, Lam (n, 3, 3).
+
+    Eq. 1's Jacobian is affine in r_k: J_k = Σ_α ρ_kα J_α with
+    ρ_k = [1, r_k] and J_α ∈ {J0, J1_x, J1_y, J1_z}, so
+    Σ_k w_k J_kᵀ T_kᵀT_k J_k = Ĵᵀ Mom Ĵ, where Ĵ stacks the four J_α and
+    Mom = Σ_k w_k (ρ_k ρ_kᵀ ⊗ T_kᵀT_k) needs one product over triads.
+    """
     n = w.shape[0]
+    K = r.shape[0]
     J0 = accel_jacobian_motion(w, np.zeros((1, 3)))[:, 0]  # (n, 3, 9)
     J1 = accel_jacobian_motion(w, np.eye(3)) - J0[:, None]  # (n, 3c, 3a, 9)
-    W0 = aw.sum(axis=1)
-    R1 = aw @ r  # (n, 3)
-    S2 = (aw @ (r[:, :, None] * r[:, None, :]).reshape(-1, 9)).reshape(n, 3, 3)
-    # Σ_k w_k J_kᵀ J_k = W0 J0ᵀJ0 + Σ_c R1_c (J0ᵀJ1_c + J1_cᵀJ0) + Σ_ce S2_ce J1_cᵀJ1_e
-    X = J1.reshape(n, 9, 9)  # rows (c, a), columns i
-    XT = np.swapaxes(X, -1, -2)
-    J0T = np.swapaxes(J0, -1, -2)
-    F = W0[:, None, None] * (J0T @ J0)
-    R1J1 = (R1[:, None, :] @ J1.reshape(n, 3, 27)).reshape(n, 3, 9)  # Σ_c R1_c J1_c
-    cross = J0T @ R1J1
-    F += cross + np.swapaxes(cross, -1, -2)
-    F += XT @ (S2 @ J1.reshape(n, 3, 27)).reshape(n, 9, 9)  # Σ_c J1_cᵀ Σ_e S2_ce J1_e
-    F[:, 3:6, 3:6] += lam[:, None, None] * np.eye(3)
+    Jhat = np.concatenate([J0[:, None], J1], axis=1).reshape(n, 12, 9)
+    rho = np.concatenate([np.ones((K, 1)), r], axis=1)  # (K, 4)
+    TT = np.einsum("kji,kjl->kil", Ta, Ta)  # (K, 3, 3)
+    per_triad = np.einsum("ka,kb,kij->kaibj", rho, rho, TT).reshape(K, 144)
+    Mom = (aw @ per_triad).reshape(n, 12, 12)
+    F = np.swapaxes(Jhat, -1, -2) @ (Mom @ Jhat)
+    F[:, 3:6, 3:6] += Lam
     return F
 
 
@@ -198,23 +219,25 @@ def _mask_patterns(mask):
     return mask[first], inverse.reshape(-1)
 
 
-def _pattern_operators(r, a_w_sqrt, mask):
+def _pattern_operators(r, a_ws, Ta, mask):
     """Projection operators for one pattern of valid accelerometers.
 
-    Returns (PM, C, G, GM, rank_ok): whitened readings ỹ (3m,) map to the
-    sufficient statistics by ``b = ỹ @ PM`` (PM = P M̃, 3m × 6), C = M̃ᵀPM̃,
-    and ``[s, dw] = ỹ @ G.T − q @ GM.T``.
+    Whitened readings ỹ_k = (y_k − b_k)/σ_k are modelled as
+    ``L_k (s + Ω² r_k + [ω̇]x r_k)`` with ``L_k = T_k/σ_k``. Returns
+    (PM, C, G, GM) such that the sufficient statistics are ``b = ỹ @ PM``
+    (PM = P M̃, 3m × 6), ``C = M̃ᵀPM̃``, and ``[s, dw] = ỹ @ G.T − GM q``;
+    None when the pattern's triads cannot determine s and ω̇.
     """
     idx = np.flatnonzero(mask)
     m = idx.size
     if m == 0:
         return None
-    sw = a_w_sqrt[idx]  # (m,)
+    L = Ta[idx] * a_ws[idx, None, None]  # (m, 3, 3)
     H = np.zeros((m, 3, 6))
-    H[:, :, 0:3] = np.eye(3)
-    H[:, :, 3:6] = -skew(r[idx])
-    H = (H * sw[:, None, None]).reshape(3 * m, 6)
-    Mt = (centripetal_basis(r[idx]) * sw[:, None, None]).reshape(3 * m, 6)
+    H[:, :, 0:3] = L
+    H[:, :, 3:6] = -L @ skew(r[idx])
+    H = H.reshape(3 * m, 6)
+    Mt = (L @ centripetal_basis(r[idx])).reshape(3 * m, 6)
     Q, R = np.linalg.qr(H)
     d = np.abs(np.diag(R))
     if d.min() <= 1e-9 * max(d.max(), 1e-300):
@@ -228,15 +251,17 @@ def _pattern_operators(r, a_w_sqrt, mask):
 
 def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
                     accel_valid=None, gyro_valid=None, reference=0,
-                    max_iter=30, tol=1e-12):
-    """Maximum-likelihood ``s, ω, ω̇`` at every sample, given the positions.
+                    accel_gain=None, accel_bias=None, gyro_gain=None,
+                    gyro_bias=None, w_init=None, max_iter=30, tol=1e-12):
+    """Maximum-likelihood ``s, ω, ω̇`` at every sample, given the positions
+    (and, optionally, the intrinsics ``y = T u + b`` of every triad).
 
     Parameters
     ----------
     accel : array_like, shape (n, K, 3)
-        Accelerometer readings, m/s², board frame (intrinsics removed).
+        Accelerometer readings, m/s², board frame.
     gyro : array_like, shape (n, G, 3)
-        Gyroscope readings, rad/s, board frame (intrinsics removed).
+        Gyroscope readings, rad/s, board frame.
     positions : array_like, shape (K, 3)
         Accelerometer triad positions, m, board frame.
     accel_std : float or array_like, shape (K,)
@@ -249,6 +274,14 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     gyro_valid : array_like, shape (n, G) bool, optional
     reference : int, keyword-only
         The triad at which ``s`` is estimated (origin of the positions).
+    accel_gain, accel_bias : array_like, shapes (K, 3, 3) and (K, 3), optional
+        Intrinsics of the readings; identity and zero when omitted. The
+        likelihood is that of the raw readings (noise σ on ``y``).
+    gyro_gain, gyro_bias : array_like, shapes (G, 3, 3) and (G, 3), optional
+    w_init : array_like, shape (n, 3), optional
+        Starting ω for Gauss–Newton (default: the gyroscopes' weighted
+        mean). The cost never rises from it, which the alternating
+        calibrator relies on.
     max_iter : int
         Gauss–Newton iterations at most.
     tol : float
@@ -278,30 +311,35 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     K = r.shape[0]
     accel, gyro, av, gv = _check_readings(accel, gyro, K, accel_valid, gyro_valid)
     n, G = accel.shape[0], gyro.shape[1]
-    a_std = _per_triad(accel_std, K, "accel_std")
-    g_std = _per_triad(gyro_std, G, "gyro_std")
-    a_ws = 1.0 / a_std
-    g_w = 1.0 / g_std**2
+    a_ws = 1.0 / _per_triad(accel_std, K, "accel_std")
+    g_w = 1.0 / _per_triad(gyro_std, G, "gyro_std") ** 2
+    Ta = _gains(accel_gain, K, "accel_gain")
+    Tg = _gains(gyro_gain, G, "gyro_gain")
+    if accel_bias is not None:
+        accel = accel - np.asarray(accel_bias, float)[None]
+    if gyro_bias is not None:
+        gyro = gyro - np.asarray(gyro_bias, float)[None]
 
-    # Gyroscopes: total weight and weighted mean per sample.
+    # Gyroscopes: Σ_j |T_j ω − g_j|²/σ_j² = (ω − ḡ)ᵀ Λ (ω − ḡ) + const.
     gw = gv * g_w  # (n, G)
-    lam = gw.sum(axis=1)
+    Lam = (gw @ np.einsum("gji,gjk->gik", Tg, Tg).reshape(G, 9)).reshape(n, 3, 3)
     gyro0 = np.where(gv[..., None], gyro, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        gbar = np.einsum("ng,ngi->ni", gw, gyro0) / lam[:, None]
+    h = np.einsum("ng,gji,ngj->ni", gw, Tg, gyro0)
+    determined = gv.any(axis=1)
+    Lam_d = np.where(determined[:, None, None], Lam, np.eye(3))
+    gbar = np.linalg.solve(Lam_d, h[..., None])[..., 0]
 
     # Accelerometers: sufficient statistics per pattern of valid triads.
     b = np.zeros((n, 6))
     C = np.zeros((n, 6, 6))
     sd_lin = np.zeros((n, 6))
     GM = np.zeros((n, 6, 6))
-    determined = lam > 0
     patterns, inverse = _mask_patterns(av)
     if len(patterns) > 1 or not patterns[0].all():
         accel = np.where(av[..., None], accel, 0.0)  # masked NaNs must not leak
     flat = accel.reshape(n, 3 * K)
     for p, mask in enumerate(patterns):
-        ops = _pattern_operators(r, a_ws, mask)
+        ops = _pattern_operators(r, a_ws, Ta, mask)
         rows = slice(None) if len(patterns) == 1 else np.flatnonzero(inverse == p)
         if ops is None:
             determined[rows] = False
@@ -325,38 +363,43 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         GM[rows] = GMp
 
     # Gauss–Newton on the concentrated cost, vectorised over samples.
-    w = np.where(determined[:, None], gbar, 0.0)
-    lam_d = np.where(determined, lam, 1.0)
     gbar_d = np.where(determined[:, None], gbar, 0.0)
+    if w_init is None:
+        w = gbar_d.copy()
+    else:
+        w = np.array(w_init, dtype=float, copy=True)
+        if w.shape != (n, 3):
+            raise ValueError(f"w_init must have shape ({n}, 3); got {w.shape}")
+        w = np.where(determined[:, None] & np.isfinite(w), w, gbar_d)
 
-    def cost(w_, C_, b_, lam_, gbar_):
+    def cost(w_, C_, b_, Lam_, gbar_):
         q_ = quadratic_monomials(w_)[0]
         dev = w_ - gbar_
         Cq_ = (C_ @ q_[..., None])[..., 0]
-        return ((q_ * (Cq_ - 2 * b_)).sum(axis=1) + lam_ * (dev * dev).sum(axis=1))
+        Ld = (Lam_ @ dev[..., None])[..., 0]
+        return (q_ * (Cq_ - 2 * b_)).sum(axis=1) + (dev * Ld).sum(axis=1)
 
-    J = cost(w, C, b, lam_d, gbar_d)
+    J = cost(w, C, b, Lam_d, gbar_d)
     converged = ~determined
     it = 0
-    eye3 = np.eye(3)
     for it in range(1, max_iter + 1):
         act = np.flatnonzero(~converged)
         if act.size == 0:
             it -= 1
             break
-        wa, Ca, ba, la, ga, Ja = w[act], C[act], b[act], lam_d[act], gbar_d[act], J[act]
+        wa, Ca, ba, La, ga, Ja = w[act], C[act], b[act], Lam_d[act], gbar_d[act], J[act]
         q, dq = quadratic_monomials(wa)
         CQ = Ca @ dq  # (n, 6, 3)
         resid = ba - (Ca @ q[..., None])[..., 0]
         dqT = np.swapaxes(dq, -1, -2)
-        grad = (dqT @ resid[..., None])[..., 0] - la[:, None] * (wa - ga)
-        Hm = dqT @ CQ + la[:, None, None] * eye3
+        grad = (dqT @ resid[..., None])[..., 0] - (La @ (wa - ga)[..., None])[..., 0]
+        Hm = dqT @ CQ + La
         step = np.linalg.solve(Hm, grad[..., None])[..., 0]
         # Step halving keeps the cost from rising (Gauss–Newton can overshoot
         # far from the optimum, where the quadratic terms dominate).
         t = np.ones(act.size)
         for _ in range(40):
-            Jn = cost(wa + t[:, None] * step, Ca, ba, la, ga)
+            Jn = cost(wa + t[:, None] * step, Ca, ba, La, ga)
             bad = Jn > Ja + 1e-13 * np.abs(Ja)
             if not bad.any():
                 break
@@ -373,7 +416,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     sdw = sd_lin - (GM @ q[..., None])[..., 0]
     s, dw = sdw[:, 0:3], sdw[:, 3:6]
 
-    F = _information(w, r, av * a_ws**2, lam)
+    F = _information(w, r, av * a_ws**2, Ta, Lam)
     cov = np.full((n, 9, 9), np.nan)
     if determined.any():
         Fd = F[determined]
@@ -382,8 +425,8 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         # Information that is (numerically) singular leaves a direction of
         # the motion undetermined: flag the sample instead of reporting it.
         diag = np.diagonal(cd, axis1=-2, axis2=-1)
-        ok = np.all(np.isfinite(cd), axis=(1, 2)) & np.all(diag > 0, axis=1) & \
-            np.all(diag * np.diagonal(Fd, axis1=-2, axis2=-1) < 1e10, axis=1)
+        ok = (np.all(np.isfinite(cd), axis=(1, 2)) & np.all(diag > 0, axis=1)
+              & np.all(diag * np.diagonal(Fd, axis1=-2, axis2=-1) < 1e10, axis=1))
         dmask = np.flatnonzero(determined)
         cov[dmask[ok]] = cd[ok]
         determined[dmask[~ok]] = False

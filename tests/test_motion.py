@@ -172,3 +172,30 @@ def test_bad_input_is_named(positions8, kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         estimate_motion(args.pop("accel"), args.pop("gyro"), positions8, **args)
+
+
+def test_intrinsics_enter_the_likelihood_exactly(positions8):
+    # With gains and biases, the estimate is the ML estimate of the raw
+    # readings: the optimum of the full weighted least-squares problem.
+    rng = np.random.default_rng(12)
+    K = G = 8
+    Ta = np.eye(3) + 0.05 * rng.normal(size=(K, 3, 3))
+    Tg = np.eye(3) + 0.05 * rng.normal(size=(G, 3, 3))
+    ba, bg = 0.2 * rng.normal(size=(K, 3)), 0.05 * rng.normal(size=(G, 3))
+    m = ArrayModel(positions8, accel_gain=Ta, accel_bias=ba, gyro_gain=Tg, gyro_bias=bg)
+    s, w, dw = random_motion(rng, 4, rate=15.0)
+    ya = m.accel(s, w, dw) + 0.3 * rng.normal(size=(4, K, 3))
+    yg = m.gyro(w, G) + 0.05 * rng.normal(size=(4, G, 3))
+    est = estimate_motion(ya, yg, positions8, accel_std=0.3, gyro_std=0.05, accel_gain=Ta,
+                          accel_bias=ba, gyro_gain=Tg, gyro_bias=bg)
+    for i in range(4):
+        def resid(x):
+            a = m.accel(x[None, 0:3], x[None, 3:6], x[None, 6:9])[0]
+            g = m.gyro(x[None, 3:6], G)[0]
+            return np.concatenate([((ya[i] - a) / 0.3).ravel(), ((yg[i] - g) / 0.05).ravel()])
+        ref = least_squares(resid, np.concatenate([s[i], w[i], dw[i]]), xtol=1e-15, ftol=1e-15).x
+        np.testing.assert_allclose(est.w[i], ref[3:6], atol=1e-8)
+        np.testing.assert_allclose(est.s[i], ref[0:3], atol=1e-7)
+    F = motion_information(est.w, positions8, accel_std=0.3, gyro_std=0.05, accel_gain=Ta,
+                           gyro_gain=Tg)
+    np.testing.assert_allclose(est.cov @ F, np.broadcast_to(np.eye(9), F.shape), atol=1e-8)
