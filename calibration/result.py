@@ -1,0 +1,982 @@
+"""What a calibration returns: :class:`Calibration`, its :class:`Excitation`
+report, the file format and the errors of the calibration layer.
+
+A :class:`Calibration` holds numbers only (SI units, board frame, positions
+relative to the reference triad); it computes nothing but its summary, its
+file and the corrected log of :meth:`Calibration.apply`.
+
+File format (schema version :data:`SCHEMA_VERSION`)
+---------------------------------------------------
+YAML (``.yaml``/``.yml``) or JSON (``.json``), chosen by the extension, with
+the same content::
+
+    schema_version: 1            # refuse to read a newer one
+    library_version: 0.1.0       # the imuarray that wrote it
+    frame: board                 # every vector is in the board frame
+    reference: 0                 # the IMU at the origin of the positions
+    board_name, model, method, sigma, iterations, converged, cost_history,
+    n_dynamic, n_poses
+    units: {imus: {field: unit}, gyros: {field: unit}, excitation: {...}}
+    excitation: {threshold, ok, weak}
+    imus:                        # one entry per IMU (accelerometer triad k)
+      - {imu: k, position, position_std, position_cov, nominal_position,
+         predicted_std, noise_std, residual_rms, gain, gain_std, bias, bias_std}
+    gyros:                       # one entry per gyroscope triad g
+      - {gyro: g, noise_std, residual_rms, gain, gain_std, bias, bias_std}
+    metadata: {...}
+
+Floats are written with ``repr`` precision, so :meth:`Calibration.load`
+returns every array bit for bit. ``position_std`` is written for the reader
+and recomputed from ``position_cov`` on loading. The loader checks the units
+block against the units above and does not convert: a file in other units is
+refused with a :class:`SchemaError`.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import logging
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field, fields
+from importlib import metadata as _importlib_metadata
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from imuarray.fusion.errors import ImuArrayError
+from imuarray.fusion.model import remove_intrinsics
+
+__all__ = ["SCHEMA_VERSION", "SchemaError", "CalibrationError", "Excitation",
+           "Calibration"]
+
+log = logging.getLogger(__name__)
+
+#: Version of the calibration file schema this imuarray writes and reads.
+SCHEMA_VERSION = 1
+
+MODELS = ("positions", "full")
+_YAML_SUFFIXES = (".yaml", ".yml")
+_JSON_SUFFIXES = (".json",)
+
+#: Units of every entry field of the file (checked on loading, never converted).
+UNITS = {
+    "imus": {"position": "m", "position_std": "m", "position_cov": "m^2",
+             "nominal_position": "m", "predicted_std": "m", "noise_std": "m/s^2",
+             "residual_rms": "m/s^2", "gain": "1", "gain_std": "1",
+             "bias": "m/s^2", "bias_std": "m/s^2"},
+    "gyros": {"noise_std": "rad/s", "residual_rms": "rad/s", "gain": "1",
+              "gain_std": "1", "bias": "rad/s", "bias_std": "rad/s"},
+    "excitation": {"threshold": "m"},
+}
+
+
+class SchemaError(ImuArrayError, ValueError):
+    """A calibration file that this imuarray cannot read: written by a newer
+    schema version, not YAML/JSON, or with missing or ill-typed fields. The
+    message names the field (or version) and what to do."""
+
+
+class CalibrationError(ImuArrayError, ValueError):
+    """A calibration that cannot be trusted, raised by ``calibrate`` instead
+    of returning numbers (e.g. motion that leaves positions unidentifiable);
+    the message names the problem and what to do."""
+
+
+def _library_version():
+    try:
+        return _importlib_metadata.version("imuarray")
+    except _importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _frozen_array(value, name, shape, *, optional=False):
+    """A read-only float64 copy of ``value`` with the given shape."""
+    if value is None:
+        if optional:
+            return None
+        raise ValueError(f"{name} is required; got None")
+    a = np.array(value, dtype=float)  # a copy: the result never aliases the caller's
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}; got {a.shape}")
+    a.setflags(write=False)
+    return a
+
+
+def _check_nonneg(a, name):
+    bad = np.flatnonzero(~(np.asarray(a) >= 0))  # NaN counts as bad
+    if bad.size:
+        idx = np.unravel_index(bad[0], a.shape)
+        raise ValueError(f"{name} must be finite and >= 0; {name}[{', '.join(map(str, idx))}]"
+                         f" = {a[idx]!r}")
+
+
+def _values_equal(a, b):
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        if a is None or b is None:
+            return False
+        return np.array_equal(a, b, equal_nan=True)
+    return a == b
+
+
+def _dataclass_equal(a, b):
+    return all(_values_equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+
+
+# ---------------------------------------------------------------------------
+# Excitation
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Excitation:
+    """How well the motion of a log determines every position coordinate.
+
+    Parameters
+    ----------
+    predicted_std : array_like, shape (K, 3)
+        Cramér–Rao σ of every position coordinate (x, y, z of IMU k), m,
+        board frame; zero for the reference triad.
+    weak : list of str
+        Human-readable weak directions, e.g. ``"IMU 3 z"``; empty when every
+        coordinate is determined to within ``threshold``.
+    threshold : float
+        The σ (m) above which a coordinate counts as weak.
+    ok : bool
+        True when the motion excites every position coordinate.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> e = Excitation(np.array([[0, 0, 0], [2e-6, 3e-6, 4e-4]]), ["IMU 1 z"], 1e-4, False)
+    >>> print(e.summary())
+    excitation weak: 1 of 6 position coordinates have a predicted σ above 100 µm: IMU 1 z (largest σ 400 µm, IMU 1 z)
+    """
+
+    predicted_std: np.ndarray
+    weak: list
+    threshold: float
+    ok: bool
+
+    def __post_init__(self):
+        p = np.asarray(self.predicted_std)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"predicted_std must have shape (K, 3) in metres; got {p.shape}")
+        p = _frozen_array(p, "predicted_std", p.shape)
+        if isinstance(self.weak, str) or not all(isinstance(w, str) for w in self.weak):
+            raise ValueError("weak must be a list of str such as ['IMU 3 z']")
+        object.__setattr__(self, "predicted_std", p)
+        object.__setattr__(self, "weak", list(self.weak))
+        object.__setattr__(self, "threshold", float(self.threshold))
+        object.__setattr__(self, "ok", bool(self.ok))
+
+    def summary(self):
+        """One line: ok or weak, the weak directions and the largest σ.
+
+        Returns
+        -------
+        str
+        """
+        p = self.predicted_std
+        if p.size:
+            k, axis = np.unravel_index(int(np.nanargmax(p)), p.shape)
+            worst = f"largest σ {p[k, axis] * 1e6:.3g} µm, IMU {k} {'xyz'[axis]}"
+        else:
+            worst = "no positions"
+        if self.ok and not self.weak:
+            return (f"excitation ok: every position coordinate has a predicted σ within "
+                    f"{self.threshold * 1e6:.3g} µm ({worst})")
+        state = "ok" if self.ok else "weak"
+        return (f"excitation {state}: {len(self.weak)} of {p.size} position coordinates have "
+                f"a predicted σ above {self.threshold * 1e6:.3g} µm: "
+                f"{', '.join(self.weak) or '(none listed)'} ({worst})")
+
+    def __eq__(self, other):
+        if not isinstance(other, Excitation):
+            return NotImplemented
+        return _dataclass_equal(self, other)
+
+    __hash__ = None
+
+
+# ---------------------------------------------------------------------------
+# Calibration
+# ---------------------------------------------------------------------------
+
+#: (name of the Calibration field, name of the entry field, shape per entry)
+_IMU_ARRAYS = (
+    ("positions", "position", (3,)),
+    ("position_cov", "position_cov", (3, 3)),
+    ("accel_std", "noise_std", ()),
+    ("residual_rms_accel", "residual_rms", ()),
+)
+_IMU_OPTIONAL = (
+    ("nominal_positions", "nominal_position", (3,)),
+    ("accel_gain", "gain", (3, 3)),
+    ("accel_gain_std", "gain_std", (3, 3)),
+    ("accel_bias", "bias", (3,)),
+    ("accel_bias_std", "bias_std", (3,)),
+)
+_GYRO_ARRAYS = (
+    ("gyro_std", "noise_std", ()),
+    ("residual_rms_gyro", "residual_rms", ()),
+)
+_GYRO_OPTIONAL = (
+    ("gyro_gain", "gain", (3, 3)),
+    ("gyro_gain_std", "gain_std", (3, 3)),
+    ("gyro_bias", "bias", (3,)),
+    ("gyro_bias_std", "bias_std", (3,)),
+)
+_TOP_FIELDS = ("schema_version", "frame", "reference", "board_name", "model", "method",
+               "sigma", "iterations", "converged", "cost_history", "n_dynamic", "n_poses",
+               "units", "excitation", "imus", "gyros", "metadata")
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """The result of a batch calibration of an inertial sensor array.
+
+    All arrays are read-only float64 copies; every vector is in the board
+    frame; positions are relative to the reference triad.
+
+    Parameters
+    ----------
+    model : {"positions", "full"}
+        The unknowns: positions only, or positions and intrinsics.
+    method : str
+        The estimator, e.g. ``"gauss-newton"`` or ``"alternating"``.
+    reference : int
+        Index of the accelerometer triad fixed at the origin (the gauge).
+    positions : array_like, shape (K, 3)
+        Accelerometer triad positions, m, relative to the reference triad
+        (``positions[reference]`` is exactly zero).
+    position_cov : array_like, shape (K, 3, 3)
+        Marginal covariance of every position, m² (the reference block is
+        zero); which σ it is says ``sigma``.
+    accel_std : array_like, shape (K,)
+        Accelerometer white-noise std per sample used by the fit, m/s².
+    gyro_std : array_like, shape (G,)
+        Gyroscope white-noise std per sample used by the fit, rad/s.
+    sigma : str
+        Which σ the covariances report, e.g. ``"white-noise CRB"`` or
+        ``"sandwich (misfit-corrected)"``.
+    iterations : int
+    converged : bool
+    cost_history : sequence of float
+        Cost after each iteration (stored as a tuple).
+    residual_rms_accel : array_like, shape (K,)
+        RMS of the accelerometer residuals per triad, m/s².
+    residual_rms_gyro : array_like, shape (G,)
+        RMS of the gyroscope residuals per triad, rad/s.
+    excitation : Excitation
+        ``predicted_std`` of shape (K, 3).
+    nominal_positions : array_like, shape (K, 3), or None
+        Nominal (design) positions, m, relative to the nominal reference.
+    accel_gain, accel_gain_std : array_like, shape (K, 3, 3), or None
+        Gain/misalignment ``T`` of every accelerometer (``y = T u + b``,
+        dimensionless) and its std.
+    accel_bias, accel_bias_std : array_like, shape (K, 3), or None
+        Accelerometer bias ``b`` and its std, m/s².
+    gyro_gain, gyro_gain_std : array_like, shape (G, 3, 3), or None
+    gyro_bias, gyro_bias_std : array_like, shape (G, 3), or None
+        Gyroscope bias and its std, rad/s.
+    board_name : str
+    n_dynamic : int
+        Number of dynamic samples used.
+    n_poses : int
+        Number of static poses used.
+    metadata : dict
+        Free-form: str keys; values str, numbers, bools, None, lists and
+        dicts. Numpy arrays and scalars are turned into lists and Python
+        numbers here, so that what is held is what a file gives back.
+
+    Raises
+    ------
+    ValueError
+        Naming the field of a wrong shape, type or value.
+
+    Examples
+    --------
+    Three IMUs, positions model, by hand:
+
+    >>> import numpy as np
+    >>> K = G = 3
+    >>> cov = np.zeros((K, 3, 3)); cov[1:] = (2e-6) ** 2 * np.eye(3)
+    >>> cal = Calibration(
+    ...     model="positions", method="gauss-newton", reference=0,
+    ...     positions=[[0, 0, 0], [0.0063, 0, 0], [0, 0.0063, 1e-5]],
+    ...     position_cov=cov, accel_std=np.full(K, 0.04), gyro_std=np.full(G, 0.001),
+    ...     sigma="white-noise CRB", iterations=4, converged=True,
+    ...     cost_history=(10.0, 1.2, 1.0, 1.0),
+    ...     residual_rms_accel=np.full(K, 0.04), residual_rms_gyro=np.full(G, 0.001),
+    ...     excitation=Excitation(np.sqrt(np.diagonal(cov, axis1=1, axis2=2)), [], 1e-4, True),
+    ...     nominal_positions=[[0, 0, 0], [0.0063, 0, 0], [0, 0.0063, 0]])
+    >>> cal.n_accel, cal.n_gyro
+    (3, 3)
+    >>> (cal.deviation[2] * 1e6).round(3).tolist()   # µm
+    [0.0, 0.0, 10.0]
+    >>> cal.position_std[1].tolist()
+    [2e-06, 2e-06, 2e-06]
+    >>> print(str(cal).splitlines()[0])
+    Calibration: model positions, method gauss-newton, converged after 4 iterations; σ: white-noise CRB
+
+    Save and load give back the same numbers:
+
+    >>> import tempfile, os
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     cal.save(os.path.join(d, "cal.yaml"))
+    ...     Calibration.load(os.path.join(d, "cal.yaml")) == cal
+    True
+    """
+
+    model: str
+    method: str
+    reference: int
+    positions: np.ndarray
+    position_cov: np.ndarray
+    accel_std: np.ndarray
+    gyro_std: np.ndarray
+    sigma: str
+    iterations: int
+    converged: bool
+    cost_history: tuple
+    residual_rms_accel: np.ndarray
+    residual_rms_gyro: np.ndarray
+    excitation: Excitation
+    nominal_positions: np.ndarray | None = None
+    accel_gain: np.ndarray | None = None
+    accel_gain_std: np.ndarray | None = None
+    accel_bias: np.ndarray | None = None
+    accel_bias_std: np.ndarray | None = None
+    gyro_gain: np.ndarray | None = None
+    gyro_gain_std: np.ndarray | None = None
+    gyro_bias: np.ndarray | None = None
+    gyro_bias_std: np.ndarray | None = None
+    board_name: str = "custom"
+    n_dynamic: int = 0
+    n_poses: int = 0
+    metadata: dict = field(default_factory=dict)
+
+    # ------------------------------------------------------------ validation
+    def __post_init__(self):
+        set_ = object.__setattr__
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}; got {self.model!r}")
+        r = np.asarray(self.positions)
+        if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+            raise ValueError(f"positions must have shape (K, 3) in metres; got {r.shape}")
+        K = r.shape[0]
+        g = np.asarray(self.gyro_std)
+        if g.ndim != 1:
+            raise ValueError(f"gyro_std must have shape (G,) in rad/s; got {g.shape}")
+        G = g.shape[0]
+        if isinstance(self.reference, bool) or not isinstance(self.reference, (int, np.integer)):
+            raise ValueError(f"reference must be an int; got {self.reference!r}")
+        if not 0 <= self.reference < K:
+            raise ValueError(f"reference={self.reference} is not an IMU index in 0..{K - 1}")
+        set_(self, "reference", int(self.reference))
+        for name, shape in (("positions", (K, 3)), ("position_cov", (K, 3, 3)),
+                            ("accel_std", (K,)), ("gyro_std", (G,)),
+                            ("residual_rms_accel", (K,)), ("residual_rms_gyro", (G,))):
+            set_(self, name, _frozen_array(getattr(self, name), name, shape))
+        for name, shape in (("nominal_positions", (K, 3)), ("accel_gain", (K, 3, 3)),
+                            ("accel_gain_std", (K, 3, 3)), ("accel_bias", (K, 3)),
+                            ("accel_bias_std", (K, 3)), ("gyro_gain", (G, 3, 3)),
+                            ("gyro_gain_std", (G, 3, 3)), ("gyro_bias", (G, 3)),
+                            ("gyro_bias_std", (G, 3))):
+            set_(self, name, _frozen_array(getattr(self, name), name, shape, optional=True))
+        if not np.all(np.isfinite(self.positions)):
+            raise ValueError("positions contain NaN or inf; a calibration holds finite metres")
+        if np.any(self.positions[self.reference] != 0):
+            raise ValueError(f"positions[reference={self.reference}] must be the origin; got "
+                             f"{self.positions[self.reference].tolist()} — pass positions "
+                             f"relative to the reference triad")
+        if not np.all(np.isfinite(self.position_cov)):
+            raise ValueError("position_cov contains NaN or inf")
+        _check_nonneg(np.diagonal(self.position_cov, axis1=1, axis2=2), "position_cov diagonal")
+        for name in ("accel_std", "gyro_std", "residual_rms_accel", "residual_rms_gyro"):
+            _check_nonneg(getattr(self, name), name)
+        for name in ("method", "sigma", "board_name"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"{name} must be a str; got {getattr(self, name)!r}")
+        for name in ("iterations", "n_dynamic", "n_poses"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{name} must be an int >= 0; got {v!r}")
+            set_(self, name, int(v))
+        set_(self, "converged", bool(self.converged))
+        set_(self, "cost_history", tuple(float(c) for c in self.cost_history))
+        if not isinstance(self.excitation, Excitation):
+            raise ValueError(f"excitation must be an Excitation; "
+                             f"got {type(self.excitation).__name__}")
+        if self.excitation.predicted_std.shape != (K, 3):
+            raise ValueError(f"excitation.predicted_std must have shape {(K, 3)}; "
+                             f"got {self.excitation.predicted_std.shape}")
+        if not isinstance(self.metadata, dict):
+            raise ValueError(f"metadata must be a dict; got {type(self.metadata).__name__}")
+        set_(self, "metadata", _plain(self.metadata, "metadata"))
+
+    # ------------------------------------------------------------ properties
+    @property
+    def n_accel(self):
+        """Number of accelerometer triads K (= number of IMUs)."""
+        return self.positions.shape[0]
+
+    @property
+    def n_gyro(self):
+        """Number of gyroscope triads G."""
+        return self.gyro_std.shape[0]
+
+    @property
+    def position_std(self):
+        """Standard deviation of every position coordinate, shape (K, 3), m:
+        the square roots of the diagonals of ``position_cov``."""
+        return np.sqrt(np.diagonal(self.position_cov, axis1=1, axis2=2))
+
+    @property
+    def deviation(self):
+        """``positions − nominal_positions``, shape (K, 3), m; None without a
+        nominal layout."""
+        if self.nominal_positions is None:
+            return None
+        return self.positions - self.nominal_positions
+
+    def __eq__(self, other):
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return _dataclass_equal(self, other)
+
+    __hash__ = None
+
+    def __repr__(self):
+        return (f"Calibration(model={self.model!r}, method={self.method!r}, "
+                f"board_name={self.board_name!r}, n_accel={self.n_accel}, "
+                f"n_gyro={self.n_gyro}, converged={self.converged})")
+
+    # ------------------------------------------------------------- summary
+    def __str__(self):
+        return "\n".join(self._summary_lines())
+
+    def _summary_lines(self):
+        ref = self.reference
+        lines = [
+            f"Calibration: model {self.model}, method {self.method}, "
+            f"{'converged' if self.converged else 'NOT converged'} after "
+            f"{self.iterations} iterations; σ: {self.sigma}",
+            f"board {self.board_name}: {self.n_accel} IMUs, {self.n_gyro} gyroscopes, "
+            f"{self.n_dynamic} dynamic samples, {self.n_poses} static poses; positions in "
+            f"the board frame relative to IMU {ref}",
+            self.excitation.summary(),
+            "",
+            f"{'IMU':>4} {'x mm':>9} {'y mm':>9} {'z mm':>9}   {'dx µm':>8} {'dy µm':>8} "
+            f"{'dz µm':>8}   {'±σx µm':>7} {'±σy µm':>7} {'±σz µm':>7}   {'rms m/s²':>9}",
+        ]
+        dev = self.deviation
+        std = self.position_std
+        for k in range(self.n_accel):
+            pos = " ".join(f"{v * 1e3:9.3f}" for v in self.positions[k])
+            if dev is None:
+                d = " ".join(f"{'—':>8}" for _ in range(3))
+            else:
+                d = " ".join(f"{v * 1e6:8.1f}" for v in dev[k])
+            s = " ".join(f"{v * 1e6:7.2f}" for v in std[k])
+            mark = " (reference)" if k == ref else ""
+            lines.append(f"{k:>4} {pos}   {d}   {s}   {self.residual_rms_accel[k]:9.4f}{mark}")
+        if self.accel_bias is not None or self.accel_gain is not None:
+            lines += ["", "accelerometer intrinsics (bias m/s², gain diagonal, "
+                          "largest |off-diagonal|):"]
+            lines += self._intrinsics_rows(self.accel_bias, self.accel_bias_std,
+                                           self.accel_gain, 1.0, "m/s²")
+        lines += ["", "gyroscopes (bias °/s, gain diagonal, largest |off-diagonal|, "
+                      "residual rms °/s):"]
+        deg = 180.0 / math.pi
+        rows = self._intrinsics_rows(self.gyro_bias, self.gyro_bias_std, self.gyro_gain,
+                                     deg, "°/s")
+        for g in range(self.n_gyro):
+            rms = f"   rms {self.residual_rms_gyro[g] * deg:.4f} °/s"
+            lines.append((rows[g] if rows else f"{g:>4}   (no intrinsics)") + rms)
+        return lines
+
+    @staticmethod
+    def _intrinsics_rows(bias, bias_std, gain, scale, unit):
+        if bias is None and gain is None:
+            return []
+        rows = []
+        for i in range(len(bias if bias is not None else gain)):
+            parts = [f"{i:>4}"]
+            if bias is not None:
+                b = " ".join(f"{v * scale:9.4f}" for v in bias[i])
+                parts.append(f"bias {b} {unit}")
+                if bias_std is not None:
+                    parts.append("±" + " ".join(f"{v * scale:.2g}" for v in bias_std[i]))
+            if gain is not None:
+                off = np.abs(gain[i] - np.diag(np.diag(gain[i]))).max()
+                parts.append("gain " + " ".join(f"{v:.5f}" for v in np.diag(gain[i]))
+                             + f" off {off:.2e}")
+            rows.append("   ".join(parts))
+        return rows
+
+    # ------------------------------------------------------------ the file
+    def to_dict(self):
+        """The file content as plain Python (what :meth:`save` writes).
+
+        Returns
+        -------
+        dict
+            JSON- and YAML-serialisable; floats are Python floats.
+        """
+        def entries(count, index_key, required, optional, extra):
+            out = []
+            for i in range(count):
+                e = {index_key: i}
+                for attr, key, _ in required:
+                    e[key] = getattr(self, attr)[i].tolist()
+                e.update(extra(i))
+                for attr, key, _ in optional:
+                    a = getattr(self, attr)
+                    e[key] = None if a is None else a[i].tolist()
+                out.append(e)
+            return out
+
+        std = self.position_std
+        pred = self.excitation.predicted_std
+        imus = entries(self.n_accel, "imu", _IMU_ARRAYS, _IMU_OPTIONAL,
+                       lambda k: {"position_std": std[k].tolist(),
+                                  "predicted_std": pred[k].tolist()})
+        order = ("imu", "position", "position_std", "position_cov", "nominal_position",
+                 "predicted_std", "noise_std", "residual_rms")
+        imus = [{**{key: e[key] for key in order}, **e} for e in imus]  # readable order
+        gyros = entries(self.n_gyro, "gyro", _GYRO_ARRAYS, _GYRO_OPTIONAL, lambda g: {})
+        ex = self.excitation
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "library_version": _library_version(),
+            "frame": "board",
+            "reference": self.reference,
+            "board_name": self.board_name,
+            "model": self.model,
+            "method": self.method,
+            "sigma": self.sigma,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "cost_history": list(self.cost_history),
+            "n_dynamic": self.n_dynamic,
+            "n_poses": self.n_poses,
+            "units": {k: dict(v) for k, v in UNITS.items()},
+            "excitation": {"threshold": ex.threshold, "ok": ex.ok, "weak": list(ex.weak)},
+            "imus": imus,
+            "gyros": gyros,
+            "metadata": _plain(self.metadata, "metadata"),  # a copy
+        }
+
+    def save(self, path, *, overwrite=False):
+        """Write the calibration to a YAML or JSON file, atomically.
+
+        The content goes to a temporary file in the target directory, is
+        flushed to disk (``fsync``) and then renamed onto ``path``: a reader
+        never sees a half-written file, and an interrupted save leaves
+        whatever was there before.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            ``.yaml`` / ``.yml`` for YAML, ``.json`` for JSON.
+        overwrite : bool, keyword-only
+            Replace an existing file. Default False.
+
+        Raises
+        ------
+        ValueError
+            The extension is none of ``.yaml``, ``.yml``, ``.json``; or the
+            metadata is not serialisable.
+        FileExistsError
+            ``path`` exists and ``overwrite`` is False.
+        FileNotFoundError
+            The directory of ``path`` does not exist.
+        """
+        path = Path(path)
+        fmt = _format_of(path)
+        text = _dump(self.to_dict(), fmt, self.reference)
+        _atomic_write(path, text, overwrite=overwrite)
+        log.info("wrote calibration to %s", path)
+
+    @classmethod
+    def from_dict(cls, d, *, source="calibration"):
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+        source : str, keyword-only
+            Named in error messages (the file name).
+
+        Raises
+        ------
+        SchemaError
+            Naming the missing or ill-typed field, or the schema version.
+        """
+        return _from_dict(cls, d, source)
+
+    @classmethod
+    def load(cls, path):
+        """Read a calibration written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            JSON if it ends in ``.json``, otherwise YAML.
+
+        Returns
+        -------
+        Calibration
+            Equal, array for array, to the one saved.
+
+        Raises
+        ------
+        FileNotFoundError
+            No such file.
+        SchemaError
+            Not YAML/JSON, written by a newer imuarray, or with missing or
+            ill-typed fields (the message names them).
+        """
+        path = Path(path)
+        raw = path.read_bytes()
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise SchemaError(f"{path} is not a calibration file (not UTF-8 text); pass a "
+                              f"YAML or JSON file written by Calibration.save") from None
+        try:
+            if path.suffix.lower() in _JSON_SUFFIXES:
+                d = json.loads(text)
+            else:
+                d = yaml.safe_load(text)
+        except (ValueError, yaml.YAMLError) as exc:
+            kind = "JSON" if path.suffix.lower() in _JSON_SUFFIXES else "YAML"
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise SchemaError(f"{path} is not valid {kind} ({first}); pass a file written by "
+                              f"Calibration.save") from None
+        return _from_dict(cls, d, str(path))
+
+    # --------------------------------------------------------------- apply
+    def apply(self, log_):
+        """Correct a log's readings with the estimated intrinsics and attach
+        the calibrated positions.
+
+        Accelerometers: ``u = T⁻¹ (y − b)`` with ``accel_gain``/``accel_bias``
+        (identity/zero where the calibration has none); gyroscopes the same
+        with ``gyro_gain``/``gyro_bias``. Readings marked invalid are left as
+        they were (they may hold NaN) and stay marked invalid.
+
+        The returned log's board keeps the input board's name, axis maps
+        and gyroscope-to-IMU map; its ``positions`` are the calibrated ones
+        shifted by the input board's position of the reference triad,
+        ``positions + log.board.positions[reference]``: the origin of the
+        board frame stays where the board's nominal layout puts it, and the
+        reference triad stays at its nominal place (the calibration cannot
+        tell where it really is). ``metadata["calibration"]`` says what was
+        applied. Time, pose labels and truth are kept; the truth, if any,
+        still describes the raw sensors (its intrinsics are those of the
+        readings before correction).
+
+        Parameters
+        ----------
+        log_ : imuarray.datasets.ArrayLog
+            ``n_accel`` must equal K, ``n_gyro`` must equal G.
+
+        Returns
+        -------
+        imuarray.datasets.ArrayLog
+            New arrays; the input log is not changed.
+
+        Raises
+        ------
+        ValueError
+            The log has another number of accelerometer or gyroscope triads.
+        """
+        # imported here so that reading a calibration file does not need the
+        # datasets layer (file readers and their dependencies)
+        from imuarray.datasets import ArrayLog, Board
+
+        if not isinstance(log_, ArrayLog):
+            raise ValueError(f"apply needs an ArrayLog; got {type(log_).__name__}")
+        for what, here, there in (("accelerometer", self.n_accel, log_.n_accel),
+                                  ("gyroscope", self.n_gyro, log_.n_gyro)):
+            if here != there:
+                raise ValueError(
+                    f"the calibration has {here} {what} triads but the log has {there}; "
+                    f"apply it to a log of the board it was estimated on "
+                    f"(board {self.board_name!r})")
+        if self.board_name not in ("custom", log_.board.name):
+            log.warning("applying a calibration of board %r to a log of board %r",
+                        self.board_name, log_.board.name)
+        accel = _correct(log_.accel, log_.accel_valid, self.accel_gain, self.accel_bias)
+        gyro = _correct(log_.gyro, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
+        b = log_.board
+        origin = b.positions[self.reference]
+        board = Board(b.name, self.positions + origin, b.C_board_accel, b.C_board_gyro,
+                      b.gyro_imu)
+        meta = dict(log_.metadata)
+        meta["calibration"] = {
+            "schema_version": SCHEMA_VERSION,
+            "library_version": _library_version(),
+            "board_name": self.board_name,
+            "model": self.model,
+            "method": self.method,
+            "sigma": self.sigma,
+            "converged": self.converged,
+            "reference": self.reference,
+            "accel_corrected": self.accel_gain is not None or self.accel_bias is not None,
+            "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
+            "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
+            "positions": "calibrated, board frame, shifted by the board's nominal position "
+                         f"of the reference IMU {self.reference}",
+            "reference_origin_m": origin.tolist(),
+        }
+        return ArrayLog(log_.time.copy(), accel, gyro, board=board,
+                        accel_valid=log_.accel_valid.copy(),
+                        gyro_valid=log_.gyro_valid.copy(),
+                        pose=None if log_.pose is None else log_.pose.copy(),
+                        truth=log_.truth, metadata=meta)
+
+
+# ---------------------------------------------------------------------------
+# helpers: correction, serialisation, parsing
+# ---------------------------------------------------------------------------
+
+def _correct(y, valid, gain, bias):
+    """``T⁻¹ (y − b)`` where valid; invalid readings returned unchanged."""
+    if gain is None and bias is None:
+        return np.array(y, dtype=float)
+    filled = np.where(valid[..., None], y, 0.0)  # no NaN into the solve
+    u = remove_intrinsics(filled, gain, bias)
+    return np.where(valid[..., None], u, y)
+
+
+def _plain(value, where):
+    """``value`` as plain JSON types (numpy arrays → lists, scalars → numbers)."""
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"{where} keys must be str; got {k!r}")
+            out[k] = _plain(v, f"{where}[{k!r}]")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist(), where)
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise ValueError(f"{where} is a {type(value).__name__}, which a calibration file cannot "
+                     f"hold; store str, numbers, bools, lists or dicts in metadata")
+
+
+def _format_of(path):
+    suffix = path.suffix.lower()
+    if suffix in _YAML_SUFFIXES:
+        return "yaml"
+    if suffix in _JSON_SUFFIXES:
+        return "json"
+    raise ValueError(f"cannot tell the format of {str(path)!r} from its extension "
+                     f"{suffix or '(none)'!r}; use .yaml, .yml or .json")
+
+
+class _Dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):
+    """Safe YAML with inline lists of numbers and no line wrapping."""
+
+
+def _dump(d, fmt, reference):
+    if fmt == "json":
+        return json.dumps(d, indent=1, ensure_ascii=False) + "\n"
+    header = (f"# imuarray calibration, schema {SCHEMA_VERSION}. Positions in metres, "
+              f"board frame, relative to IMU {reference};\n# units of every field in "
+              f"'units'. Read with imuarray.calibration.Calibration.load.\n")
+    body = yaml.dump(d, Dumper=_Dumper, sort_keys=False, default_flow_style=None,
+                     allow_unicode=True, width=1 << 30)
+    return header + body
+
+
+def _atomic_write(path, text, *, overwrite):
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise FileNotFoundError(errno.ENOENT, f"directory {str(directory)!r} does not exist; "
+                                f"create it first", str(directory))
+    if not overwrite and os.path.lexists(path):
+        raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
+                              f"(CLI: --force) to replace it", str(path))
+    try:
+        mode = os.stat(path).st_mode & 0o777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = 0o666 & ~umask
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, mode)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            _rename_no_clobber(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(directory)
+
+
+def _rename_no_clobber(tmp, path):
+    """Move ``tmp`` onto ``path`` unless ``path`` appeared meanwhile."""
+    try:
+        os.link(tmp, path)  # atomic, fails if path exists
+    except FileExistsError:
+        raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
+                              f"(CLI: --force) to replace it", str(path)) from None
+    except OSError:  # no hard links on this file system: check, then rename
+        if os.path.lexists(path):
+            raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
+                                  f"(CLI: --force) to replace it", str(path)) from None
+        os.replace(tmp, path)
+        return
+    os.unlink(tmp)
+
+
+def _fsync_dir(directory):
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # not possible everywhere (Windows); the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _from_dict(cls, d, source):
+    def fail(msg):
+        raise SchemaError(f"{source}: {msg}")
+
+    if not isinstance(d, dict):
+        fail(f"not a calibration file (top level is {type(d).__name__}, not a mapping); pass "
+             f"a file written by Calibration.save")
+    if "schema_version" not in d:
+        fail("missing field 'schema_version'; not a file written by Calibration.save")
+    version = d["schema_version"]
+    if isinstance(version, bool) or not isinstance(version, int):
+        fail(f"field 'schema_version' must be an integer; got {version!r}")
+    if version > SCHEMA_VERSION:
+        fail(f"written by a newer imuarray (schema {version} > {SCHEMA_VERSION}, library "
+             f"{d.get('library_version', 'unknown')}); upgrade imuarray to read it")
+    if version < 1:
+        fail(f"field 'schema_version' = {version} is not a schema this imuarray knows "
+             f"(1..{SCHEMA_VERSION})")
+    missing = [f for f in _TOP_FIELDS if f not in d]
+    if missing:
+        fail(f"missing field(s) {', '.join(map(repr, missing))}; re-create the file with "
+             f"Calibration.save")
+    if d["frame"] != "board":
+        fail(f"field 'frame' = {d['frame']!r}; this imuarray reads board-frame files only")
+    units = d["units"]
+    for group, expected in UNITS.items():
+        got = units.get(group) if isinstance(units, dict) else None
+        for key, unit in expected.items():
+            have = got.get(key) if isinstance(got, dict) else None
+            if have != unit:
+                fail(f"field 'units.{group}.{key}' is {have!r}, expected {unit!r}; "
+                     f"convert the file to SI units")
+
+    def typed(name, kinds, what):
+        v = d[name]
+        if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds):
+            fail(f"field {name!r} must be {what}; got {v!r}")
+        return v
+
+    kw = {}
+    for name in ("board_name", "model", "method", "sigma"):
+        kw[name] = typed(name, (str,), "a string")
+    for name in ("reference", "iterations", "n_dynamic", "n_poses"):
+        kw[name] = typed(name, (int,), "an integer")
+    kw["converged"] = typed("converged", (bool,), "true or false")
+    kw["metadata"] = typed("metadata", (dict,), "a mapping")
+    costs = typed("cost_history", (list,), "a list of numbers")
+    if not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in costs):
+        fail("field 'cost_history' must be a list of numbers")
+    kw["cost_history"] = tuple(float(c) for c in costs)
+
+    def array(value, name, shape):
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
+        if a.shape != shape or (isinstance(value, bool)):
+            fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
+        return a
+
+    def stack(group, index_key, required, optional):
+        items = d[group]
+        if not isinstance(items, list) or not items and group == "imus":
+            fail(f"field {group!r} must be a non-empty list of entries")
+        for i, e in enumerate(items):
+            if not isinstance(e, dict):
+                fail(f"field '{group}[{i}]' must be a mapping; got {e!r}")
+            keys = [index_key] + [key for _, key, _ in required + optional]
+            gone = [k for k in keys if k not in e]
+            if gone:
+                fail(f"missing field(s) {', '.join(f'{group}[{i}].{k}' for k in gone)}; "
+                     f"re-create the file with Calibration.save")
+            if e[index_key] != i or isinstance(e[index_key], bool):
+                fail(f"field '{group}[{i}].{index_key}' = {e[index_key]!r}; entries must be "
+                     f"numbered 0, 1, 2, ... in order")
+        out = {}
+        for attr, key, shape in required:
+            out[attr] = np.array([array(e[key], f"{group}[{i}].{key}", shape)
+                                  for i, e in enumerate(items)]).reshape((len(items),) + shape)
+        for attr, key, shape in optional:
+            present = [e[key] is not None for e in items]
+            if not any(present):
+                out[attr] = None
+            elif not all(present):
+                fail(f"field '{group}[{present.index(False)}].{key}' is null but "
+                     f"'{group}[{present.index(True)}].{key}' is not; give it for every "
+                     f"entry or for none")
+            else:
+                out[attr] = np.array([array(e[key], f"{group}[{i}].{key}", shape)
+                                      for i, e in enumerate(items)])
+        return out
+
+    imus = stack("imus", "imu", list(_IMU_ARRAYS), list(_IMU_OPTIONAL))
+    for i, e in enumerate(d["imus"]):
+        if "predicted_std" not in e:
+            fail(f"missing field(s) imus[{i}].predicted_std; re-create the file with "
+                 f"Calibration.save")
+    predicted = np.array([array(e["predicted_std"], f"imus[{i}].predicted_std", (3,))
+                          for i, e in enumerate(d["imus"])])
+    gyros = stack("gyros", "gyro", list(_GYRO_ARRAYS), list(_GYRO_OPTIONAL))
+    ex = d["excitation"]
+    if not isinstance(ex, dict) or any(k not in ex for k in ("threshold", "ok", "weak")):
+        gone = [k for k in ("threshold", "ok", "weak")
+                if not isinstance(ex, dict) or k not in ex]
+        fail(f"missing field(s) {', '.join('excitation.' + k for k in gone)}")
+    if isinstance(ex["threshold"], bool) or not isinstance(ex["threshold"], (int, float)):
+        fail(f"field 'excitation.threshold' must be a number; got {ex['threshold']!r}")
+    if not isinstance(ex["ok"], bool):
+        fail(f"field 'excitation.ok' must be true or false; got {ex['ok']!r}")
+    if not isinstance(ex["weak"], list) or not all(isinstance(w, str) for w in ex["weak"]):
+        fail(f"field 'excitation.weak' must be a list of strings; got {ex['weak']!r}")
+    kw["excitation"] = Excitation(predicted, ex["weak"], float(ex["threshold"]), ex["ok"])
+    try:
+        return cls(**kw, **imus, **gyros)
+    except ValueError as exc:
+        raise SchemaError(f"{source}: inconsistent content: {exc}") from None
