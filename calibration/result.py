@@ -801,14 +801,18 @@ def _dump(d, fmt, reference):
     return header + body
 
 
+def _exists_error(path):
+    return FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
+                           f"(CLI: --force) to replace it", str(path))
+
+
 def _atomic_write(path, text, *, overwrite):
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
         raise FileNotFoundError(errno.ENOENT, f"directory {str(directory)!r} does not exist; "
                                 f"create it first", str(directory))
     if not overwrite and os.path.lexists(path):
-        raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
-                              f"(CLI: --force) to replace it", str(path))
+        raise _exists_error(path)
     try:
         mode = os.stat(path).st_mode & 0o777
     except FileNotFoundError:
@@ -840,12 +844,10 @@ def _rename_no_clobber(tmp, path):
     try:
         os.link(tmp, path)  # atomic, fails if path exists
     except FileExistsError:
-        raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
-                              f"(CLI: --force) to replace it", str(path)) from None
+        raise _exists_error(path) from None
     except OSError:  # no hard links on this file system: check, then rename
         if os.path.lexists(path):
-            raise FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
-                                  f"(CLI: --force) to replace it", str(path)) from None
+            raise _exists_error(path) from None
         os.replace(tmp, path)
         return
     os.unlink(tmp)
@@ -920,7 +922,7 @@ def _from_dict(cls, d, source):
             a = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
-        if a.shape != shape or (isinstance(value, bool)):
+        if a.shape != shape or isinstance(value, bool):
             fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
         return a
 
