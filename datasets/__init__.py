@@ -6,6 +6,11 @@ sensor counts exist only inside the file readers and writers.
 
 from imuarray.datasets.board import Board, mimu4444
 from imuarray.datasets.log import ArrayLog, Sample, Truth
+from imuarray.datasets.mcap_io import iter_mcap, read_mcap, write_mcap
+from imuarray.datasets.mimu4444_bin import load_mimu4444
+from imuarray.datasets.segment import Segmentation, segment_static
 from imuarray.datasets.simulator import simulate
 
-__all__ = ["Board", "mimu4444", "ArrayLog", "Truth", "Sample", "simulate"]
+__all__ = ["Board", "mimu4444", "ArrayLog", "Truth", "Sample", "simulate",
+           "segment_static", "Segmentation", "write_mcap", "read_mcap", "iter_mcap",
+           "load_mimu4444"]
