@@ -152,7 +152,7 @@ class Excitation:
     >>> import numpy as np
     >>> e = Excitation(np.array([[0, 0, 0], [2e-6, 3e-6, 4e-4]]), ["IMU 1 z"], 1e-4, False)
     >>> print(e.summary())
-    excitation weak: 1 of 6 position coordinates have a predicted σ above 100 µm: IMU 1 z (largest σ 400 µm, IMU 1 z)
+    excitation weak: 1 of 6 position coordinates have a predicted σ above 100 µm: IMU 1 z (largest σ 400 µm at index 1 z)
     """
 
     predicted_std: np.ndarray
@@ -182,7 +182,7 @@ class Excitation:
         p = self.predicted_std
         if p.size:
             k, axis = np.unravel_index(int(np.nanargmax(p)), p.shape)
-            worst = f"largest σ {p[k, axis] * 1e6:.3g} µm, IMU {k} {'xyz'[axis]}"
+            worst = f"largest σ {p[k, axis] * 1e6:.3g} µm at index {k} {'xyz'[axis]}"
         else:
             worst = "no positions"
         if self.ok and not self.weak:
@@ -467,7 +467,7 @@ class Calibration:
             f"{self.iterations} iterations; σ: {self.sigma}",
             f"board {self.board_name}: {self.n_accel} IMUs, {self.n_gyro} gyroscopes, "
             f"{self.n_dynamic} dynamic samples, {self.n_poses} static poses; positions in "
-            f"the board frame relative to IMU {ref}",
+            f"the board frame relative to index {ref} (indices 0-based)",
             self.excitation.summary(),
             "",
             f"{'IMU':>4} {'x mm':>9} {'y mm':>9} {'z mm':>9}   {'dx µm':>8} {'dy µm':>8} "
@@ -793,9 +793,10 @@ class _Dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):
 def _dump(d, fmt, reference):
     if fmt == "json":
         return json.dumps(d, indent=1, ensure_ascii=False) + "\n"
-    header = (f"# imuarray calibration, schema {SCHEMA_VERSION}. Positions in metres, "
-              f"board frame, relative to IMU {reference};\n# units of every field in "
-              f"'units'. Read with imuarray.calibration.Calibration.load.\n")
+    header = (f"# imuarray calibration, schema {SCHEMA_VERSION}. Positions in metres, board "
+              f"frame, relative to the\n# reference triad (0-based index {reference}). Units "
+              f"of every field in 'units'.\n# Read with "
+              f"imuarray.calibration.Calibration.load.\n")
     body = yaml.dump(d, Dumper=_Dumper, sort_keys=False, default_flow_style=None,
                      allow_unicode=True, width=1 << 30)
     return header + body
