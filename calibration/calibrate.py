@@ -1,0 +1,364 @@
+"""``calibrate``: the batch self-calibration of an inertial sensor array.
+
+How a run goes (each step logged at INFO):
+
+1. Split the log into static poses and motion (``log.pose`` if it has
+   one, else :func:`imuarray.datasets.segment_static`). The positions model
+   fits the moving samples; the full model fits both.
+2. Noise levels: from the scatter of the readings within the static poses
+   (pooled over poses and axes, per triad), unless given. A log without a
+   static phase gets them from the residuals: a first solve with provisional
+   levels, the levels re-estimated from its residual RMS, a second solve.
+3. Initial estimate with no guess (``initial=None``): for the full model,
+   gravity per pose from the mean over triads, then every accelerometer's
+   gain and bias by linear least squares over the poses and the gyroscope
+   biases as the static means; then the positions in closed form
+   (:func:`.solvers.closed_form_positions`: differencing every
+   accelerometer against the reference removes ``s``).
+4. The ML motion of every sample given that estimate, then the solver
+   (``"gauss-newton"``: joint LM with the motion eliminated by the Schur
+   complement; ``"alternating"``: the seed's scheme).
+5. Uncertainty from the reduced information at the optimum, and the
+   excitation report from the same matrix.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from imuarray.calibration.crb import advice, excitation_report
+from imuarray.calibration.problem import GRAVITY, Data, Layout, Params, reduced_covariance
+from imuarray.calibration.result import Calibration, CalibrationError
+from imuarray.calibration import solvers
+
+log = logging.getLogger(__name__)
+
+__all__ = ["calibrate"]
+
+MODELS = ("positions", "full")
+METHODS = ("gauss-newton", "alternating")
+COVARIANCES = ("sandwich", "white")
+
+
+def _noise_from_poses(y, valid, pose, n_poses):
+    """Pooled within-pose standard deviation per triad: (count,) or NaN."""
+    n, K, _ = y.shape
+    ss = np.zeros(K)
+    dof = np.zeros(K)
+    for p in range(n_poses):
+        sel = pose == p
+        v = valid[sel]  # (m, K)
+        yp = np.where(v[..., None], y[sel], 0.0)
+        cnt = v.sum(axis=0)
+        mean = yp.sum(axis=0) / np.maximum(cnt, 1)[:, None]
+        dev = np.where(v[..., None], y[sel] - mean[None], 0.0)
+        ss += (dev ** 2).sum(axis=(0, 2))
+        dof += 3 * np.maximum(cnt - 1, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(ss / dof)
+
+
+def _pose_means(y, valid, pose, n_poses, std):
+    """Mean reading per pose and triad, counts, and the whitened scatter."""
+    K = y.shape[1]
+    means = np.zeros((n_poses, K, 3))
+    counts = np.zeros((n_poses, K))
+    const = 0.0
+    for p in range(n_poses):
+        sel = pose == p
+        v = valid[sel]
+        cnt = v.sum(axis=0)
+        yp = np.where(v[..., None], y[sel], 0.0)
+        means[p] = yp.sum(axis=0) / np.maximum(cnt, 1)[:, None]
+        counts[p] = cnt
+        dev = np.where(v[..., None], y[sel] - means[p][None], 0.0) / std[None, :, None]
+        const += float((dev ** 2).sum())
+    return means, counts, const
+
+
+def _check_std(std, count, name):
+    std = np.asarray(std, float)
+    if std.ndim == 0:
+        std = np.full(count, float(std))
+    if std.shape != (count,) or not np.all(np.isfinite(std) & (std > 0)):
+        raise ValueError(f"{name} must be a positive scalar or have shape ({count},); got {std!r}")
+    return std
+
+
+def _segments(n, rate, seconds, minimum=30):
+    """Time segments for the sandwich: ``seconds`` long, but at least
+    ``minimum`` segments when the record is short."""
+    length = max(1, min(int(round(seconds * rate)), n // minimum))
+    return np.arange(n) // length, int(np.ceil(n / length))
+
+
+def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, initial=None,
+              accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
+              gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
+              excitation_threshold=1e-3):
+    """Calibrate an inertial sensor array from ordinary motion of the board.
+
+    Parameters
+    ----------
+    log_ : imuarray.datasets.ArrayLog
+        Readings in SI units and the board frame.
+    model : {"positions", "full"}
+        ``"positions"``: the accelerometer positions (the readings are taken
+        as free of gain and bias errors, e.g. already corrected).
+        ``"full"``: also a gain/misalignment matrix and a bias per
+        accelerometer and gyroscope triad, from the static poses and the
+        motion. Gauge: see :mod:`imuarray.calibration.problem`.
+    method : {"gauss-newton", "alternating"}
+        The joint solver, or the seed's alternating scheme (positions model).
+    reference : int, keyword-only
+        The accelerometer triad fixed at the origin.
+    initial : array_like, shape (K, 3), optional
+        Initial positions, m. Default: the closed-form estimate.
+    accel_std, gyro_std : float or array_like, optional
+        Noise per axis and sample (m/s², rad/s). Default: estimated.
+    max_iter : int, optional
+        Default 30 for Gauss–Newton, 2000 for the alternating scheme.
+    tol : float
+        Stop when the relative cost decrease per iteration is below this.
+    progress : bool
+        Show a progress bar with the cost per iteration on stderr.
+    gravity : float
+        Known magnitude of gravity, m/s² (full model).
+    covariance : {"sandwich", "white"}
+        Which σ to report. ``"white"``: the inverse Fisher information of
+        the white-noise model. ``"sandwich"``: corrected for the misfit,
+        ``S⁻¹ (Σ_b g_b g_bᵀ) S⁻¹`` over the reduced scores ``g_b`` summed in
+        time segments of ``segment_seconds`` (errors correlated within a
+        segment are accounted for); on data that fit the model the two agree.
+    excitation_threshold : float
+        A position coordinate whose predicted σ exceeds this (m) is reported
+        as not excited, and the calibration refused.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    CalibrationError
+        When the motion does not determine the positions (naming the weak
+        directions and the motion that would fix them), or too little data.
+    ValueError
+        On bad arguments.
+
+    Examples
+    --------
+    >>> from imuarray.datasets import mimu4444, simulate
+    >>> log_ = simulate(mimu4444(corners=True), duration=8.0, rate=100.0, seed=1, n_poses=0)
+    >>> cal = calibrate(log_, accel_std=0.04, gyro_std=0.0035)
+    >>> cal.converged, cal.positions.shape
+    (True, (8, 3))
+    """
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}; got {model!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+    if covariance not in COVARIANCES:
+        raise ValueError(f"covariance must be one of {COVARIANCES}; got {covariance!r}")
+    full = model == "full"
+    K, G, n = log_.n_accel, log_.n_gyro, log_.n_samples
+    if not 0 <= reference < K:
+        raise ValueError(f"reference={reference} is not an accelerometer index in 0..{K - 1}")
+    if K < 3:
+        raise CalibrationError(
+            f"the log has {K} accelerometer triad(s); at least 3 non-collinear ones are "
+            "needed to determine the motion")
+    if max_iter is None:
+        max_iter = 30 if method == "gauss-newton" else 2000
+
+    # 1. static poses and motion
+    pose = log_.pose
+    if pose is None:
+        from imuarray.datasets import segment_static
+
+        seg = segment_static(log_)
+        pose = seg.pose
+    pose = np.asarray(pose)
+    n_poses = int(pose.max()) + 1 if pose.size and pose.max() >= 0 else 0
+    moving = pose < 0
+    av = np.asarray(log_.accel_valid, bool)
+    gv = np.asarray(log_.gyro_valid, bool)
+    usable = moving & gv.any(axis=1) & (av.sum(axis=1) >= 3) & av[:, reference]
+    log.info("calibrate: %d samples, %d static poses, %d moving samples usable", n, n_poses,
+             int(usable.sum()))
+    if usable.sum() < 10:
+        raise CalibrationError(
+            f"only {int(usable.sum())} moving samples with valid readings; record the board "
+            "in motion (rotations about all three axes) for at least a few seconds")
+    if full and n_poses < 4:
+        raise CalibrationError(
+            f"the full model needs static poses (at least 4 orientations; 20 as in the "
+            f"published protocol) before the motion; found {n_poses}")
+    if full and method == "alternating":
+        raise CalibrationError(
+            "the alternating scheme is implemented for model='positions' only; use "
+            "method='gauss-newton' for the full model")
+
+    # 2. noise levels
+    a_est = g_est = None
+    if n_poses:
+        a_est = _noise_from_poses(log_.accel, av, pose, n_poses)
+        g_est = _noise_from_poses(log_.gyro, gv, pose, n_poses)
+    from_residuals = False
+    if accel_std is None:
+        if a_est is not None and np.all(np.isfinite(a_est) & (a_est > 0)):
+            accel_std = a_est
+        else:
+            accel_std, from_residuals = 0.05, True
+    if gyro_std is None:
+        if g_est is not None and np.all(np.isfinite(g_est) & (g_est > 0)):
+            gyro_std = g_est
+        else:
+            gyro_std, from_residuals = np.deg2rad(0.2), True
+    a_std = _check_std(accel_std, K, "accel_std")
+    g_std = _check_std(gyro_std, G, "gyro_std")
+
+    idx = np.flatnonzero(usable)
+    data = Data(np.asarray(log_.accel)[idx], np.asarray(log_.gyro)[idx], av[idx], gv[idx],
+                a_std, g_std, gravity=float(gravity))
+    t_dyn = np.asarray(log_.time)[idx]
+    if full:
+        data.pose_accel, data.pose_accel_n, ca = _pose_means(log_.accel, av, pose, n_poses, a_std)
+        data.pose_gyro, data.pose_gyro_n, cg = _pose_means(log_.gyro, gv, pose, n_poses, g_std)
+        data.pose_const = ca + cg
+    layout = Layout(K, G, full=full, reference=reference)
+
+    # 3. initial estimate
+    g = None
+    if full:
+        prm, g = solvers.intrinsics_from_poses(data, reference=reference)
+    else:
+        prm = Params.identity(np.zeros((K, 3)), G)
+    if initial is None:
+        ya, yg = solvers.corrected(data, prm)
+        r0 = solvers.closed_form_positions(ya, yg, t_dyn, data.accel_valid, data.gyro_valid,
+                                           reference=reference)
+    else:
+        r0 = np.asarray(initial, float)
+        if r0.shape != (K, 3) or not np.all(np.isfinite(r0)):
+            raise ValueError(f"initial must be finite positions of shape ({K}, 3) in metres")
+        r0 = r0 - r0[reference]
+    prm = Params(r0, prm.Ta, prm.ba, prm.Tg, prm.bg)
+
+    # 4. solve
+    bar = _progress(progress, max_iter, method)
+    callback = None if bar is None else (lambda it, cost: (bar.update(1), bar.set_postfix(cost=f"{cost:.6g}")))
+    try:
+        st, rep = _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback)
+        if from_residuals:
+            # re-estimate the noise levels from the residuals, solve again
+            a_std, g_std = _residual_std(data, st, layout)
+            data.accel_std, data.gyro_std = a_std, g_std
+            log.info("noise levels from the residuals: accel %.4g m/s², gyro %.4g rad/s (median)",
+                     np.median(a_std), np.median(g_std))
+            st, rep2 = _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
+                              callback, x=st.x)
+            rep.iterations += rep2.iterations
+            rep.converged = rep2.converged
+            rep.cost_history += rep2.cost_history
+    finally:
+        if bar is not None:
+            bar.close()
+    log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
+
+    # 5. uncertainty and excitation
+    seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
+    acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id, n_segments=n_seg)
+    names = [f"index {k}" for k in range(K)]
+    exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
+    if not exc.ok:
+        raise CalibrationError(
+            f"the motion does not determine {', '.join(exc.weak[:6])}"
+            f"{' …' if len(exc.weak) > 6 else ''} (predicted σ above {excitation_threshold * 1e3:g} mm): "
+            + advice(exc.weak))
+    cov_white = reduced_covariance(acc.S, layout)
+    if covariance == "sandwich":
+        meat = acc.scores.T @ acc.scores
+        cov = cov_white @ meat @ cov_white
+        sigma = (f"sandwich: white-noise inverse information corrected for the misfit over "
+                 f"{n_seg} time segments of {data.n / n_seg / log_.rate:.2g} s"
+                 + (f" and {data.n_poses} poses" if data.n_poses else ""))
+    else:
+        cov = cov_white
+        sigma = "white-noise inverse Fisher information (CRB at the estimate)"
+    pc = layout.position_columns()
+    position_cov = cov[pc[:, :, None], pc[:, None, :]]
+    ra, rg = _residual_rms(data, st)
+    nominal = None
+    board = getattr(log_, "board", None)
+    if board is not None and getattr(board, "positions", None) is not None:
+        nominal = np.asarray(board.positions, float) - np.asarray(board.positions, float)[reference]
+    extra = {}
+    if full:
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        a = sd[:K * 15].reshape(K, 15)
+        gg = sd[K * 15:].reshape(G, 12)
+        extra = dict(accel_gain=st.prm.Ta, accel_gain_std=a[:, 3:12].reshape(K, 3, 3),
+                     accel_bias=st.prm.ba, accel_bias_std=a[:, 12:15],
+                     gyro_gain=st.prm.Tg, gyro_gain_std=gg[:, 0:9].reshape(G, 3, 3),
+                     gyro_bias=st.prm.bg, gyro_bias_std=gg[:, 9:12])
+    white_std = np.sqrt(np.maximum(np.diagonal(cov_white)[pc], 0.0))
+    return Calibration(
+        model=model, method=method, reference=reference, positions=st.prm.r,
+        position_cov=position_cov, accel_std=a_std, gyro_std=g_std, sigma=sigma,
+        iterations=rep.iterations, converged=rep.converged,
+        cost_history=tuple(float(c) for c in rep.cost_history),
+        residual_rms_accel=ra, residual_rms_gyro=rg, excitation=exc,
+        nominal_positions=nominal, board_name=getattr(board, "name", "custom"),
+        n_dynamic=int(data.n), n_poses=int(data.n_poses),
+        metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
+                  "noise_from": "residuals" if from_residuals else
+                  ("given/static poses")},
+        **extra)
+
+
+def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback, x=None):
+    _, x0 = solvers.motion_given_params(data, prm, None if x is None else x[:, 3:6])
+    bad = ~np.all(np.isfinite(x0), axis=1)
+    if bad.any():
+        # a sample the motion estimator cannot determine is left out
+        log.info("%d samples leave the motion undetermined; left out", int(bad.sum()))
+        data.accel_valid[bad] = False
+        data.gyro_valid[bad] = False
+        x0[bad] = 0.0
+    st = solvers.State(prm, x0, g)
+    if method == "gauss-newton":
+        return solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
+                                    callback=callback)
+    return solvers.alternating(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
+                               callback=callback)
+
+
+def _residual_rms(data, st):
+    ea, eg, _ = solvers.dynamic_residuals(st.prm, st.x, data, slice(None))
+    ea = ea * data.accel_std[None, :, None]
+    eg = eg * data.gyro_std[None, :, None]
+    na = np.maximum(data.accel_valid.sum(axis=0), 1)
+    ng = np.maximum(data.gyro_valid.sum(axis=0), 1)
+    return (np.sqrt((ea ** 2).sum(axis=(0, 2)) / (3 * na)),
+            np.sqrt((eg ** 2).sum(axis=(0, 2)) / (3 * ng)))
+
+
+def _residual_std(data, st, layout):
+    """Noise levels from the residuals, corrected for the degrees of freedom
+    the fit used (9 per sample and the sensor parameters)."""
+    ra, rg = _residual_rms(data, st)
+    n_obs = 3 * (data.accel_valid.sum() + data.gyro_valid.sum())
+    dof = n_obs - 9 * data.n - layout.free_index.size
+    factor = np.sqrt(n_obs / max(dof, 1))
+    return np.maximum(ra * factor, 1e-12), np.maximum(rg * factor, 1e-12)
+
+
+def _progress(progress, total, method):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"calibrate ({method})", unit="it", leave=False)

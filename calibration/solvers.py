@@ -1,0 +1,360 @@
+"""Solvers of the joint calibration problem (:mod:`.problem`): the closed-
+form initial estimate, the joint Gauss–Newton / Levenberg–Marquardt solver
+with the motion eliminated by the Schur complement, and the alternating
+scheme of the seed (ML motion given the parameters, least squares
+parameters given the motion)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from imuarray.fusion.model import centripetal_matrix, remove_intrinsics
+from imuarray.fusion.motion import estimate_motion
+from imuarray.calibration.problem import (
+    Accumulator,
+    Params,
+    dynamic_blocks,
+    dynamic_residuals,
+    move_gravity,
+    pose_blocks,
+    pose_residuals,
+    solve_reduced,
+    tangent_basis,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class State:
+    """Everything the solvers iterate on: parameters, the motion of every
+    dynamic sample ``x`` (n, 9) = [s, ω, ω̇], gravity of every pose ``g``
+    (P, 3) or None, and the cost (sum of squared whitened residuals)."""
+
+    prm: Params
+    x: np.ndarray
+    g: np.ndarray | None
+    cost: float = np.inf
+
+
+@dataclass
+class SolveReport:
+    iterations: int = 0
+    converged: bool = False
+    cost_history: list = field(default_factory=list)
+    reason: str = ""
+
+
+def chunk_size(layout, m=9, budget=4_000_000):
+    """Blocks per chunk so that one chunk's W (c, m, P) stays near
+    ``budget`` numbers (32 MB): bounded memory whatever the record length."""
+    return int(max(64, budget // (m * layout.size)))
+
+
+def total_cost(data, st, *, chunk=20000):
+    """Sum of squared whitened residuals (with the within-pose constant)."""
+    cost = 0.0
+    for a in range(0, data.n, chunk):
+        rows = slice(a, min(a + chunk, data.n))
+        ea, eg, _ = dynamic_residuals(st.prm, st.x[rows], data, rows)
+        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
+    if data.n_poses and st.g is not None:
+        ea, eg = pose_residuals(st.prm, st.g, data)
+        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2)) + data.pose_const
+    return cost
+
+
+def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0):
+    """Pass over all blocks: the reduced normal equations at ``st``.
+
+    ``score_segment`` (n,) int assigns each dynamic sample to a time segment
+    whose reduced scores are summed (sandwich covariance); poses get a
+    segment each after the last.
+    """
+    acc = Accumulator(layout, n_score_blocks=(n_segments + data.n_poses) if score_segment is not None else 0)
+    c = chunk_size(layout)
+    for a in range(0, data.n, c):
+        rows = slice(a, min(a + c, data.n))
+        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
+        acc.add(blk, None if score_segment is None else score_segment[rows])
+    if data.n_poses and st.g is not None:
+        blk = pose_blocks(st.prm, st.g, data)
+        acc.add(blk, None if score_segment is None else n_segments + np.arange(data.n_poses))
+        acc.cost += data.pose_const
+    return acc.finish()
+
+
+def _trial(data, st, layout, delta, *, full):
+    """Back-substitute the motion for a parameter step and return the new
+    state with its cost (one pass, chunk by chunk)."""
+    prm_new = layout.unpack(layout.pack(st.prm) + delta, st.prm)
+    x_new = np.empty_like(st.x)
+    acc = Accumulator(layout)
+    c = chunk_size(layout)
+    cost = 0.0
+    for a in range(0, data.n, c):
+        rows = slice(a, min(a + c, data.n))
+        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
+        U, gx = acc._U(blk)
+        W, _ = acc._W(blk)
+        dx = np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
+        x_new[rows] = st.x[rows] + dx
+        ea, eg, _ = dynamic_residuals(prm_new, x_new[rows], data, rows)
+        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
+    g_new = st.g
+    if data.n_poses and st.g is not None:
+        blk = pose_blocks(st.prm, st.g, data)
+        U, gx = acc._U(blk)
+        W, _ = acc._W(blk)
+        dg = np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
+        g_new = move_gravity(st.g, tangent_basis(st.g), dg, data.gravity)
+        ea, eg = pose_residuals(prm_new, g_new, data)
+        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2)) + data.pose_const
+    return State(prm_new, x_new, g_new, cost)
+
+
+def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=None):
+    """Joint Levenberg–Marquardt over the sensor parameters and every
+    sample's motion, the motion eliminated by the Schur complement.
+
+    The damping acts on the reduced system (a trust region on the sensor
+    parameters); the motion is back-substituted exactly. Stops when the
+    relative cost decrease falls below ``tol``. Returns (state, report).
+    """
+    rep = SolveReport()
+    st = replace(st, cost=total_cost(data, st))
+    rep.cost_history.append(st.cost)
+    lam = 1e-6
+    for it in range(1, max_iter + 1):
+        acc = accumulate(data, st, layout, full=full)
+        accepted = False
+        while lam < 1e10:
+            delta = solve_reduced(acc.S, acc.rhs, layout, lam)
+            if delta is None:
+                lam *= 10
+                continue
+            trial = _trial(data, st, layout, delta, full=full)
+            if np.isfinite(trial.cost) and trial.cost <= st.cost:
+                accepted = True
+                lam = max(lam / 10, 1e-12)
+                break
+            lam *= 10
+        rep.iterations = it
+        if not accepted:
+            rep.converged = True
+            rep.reason = "no step lowers the cost: at a minimum"
+            break
+        rel = (st.cost - trial.cost) / max(st.cost, 1e-300)
+        st = trial
+        rep.cost_history.append(st.cost)
+        if callback is not None:
+            callback(it, st.cost)
+        log.debug("gauss-newton iteration %d: cost %.9g (relative decrease %.3g)", it, st.cost, rel)
+        if rel < tol:
+            rep.converged = True
+            rep.reason = f"relative cost decrease {rel:.2g} < tol {tol:g}"
+            break
+    else:
+        rep.reason = f"max_iter={max_iter} reached"
+    return st, rep
+
+
+def motion_given_params(data, prm, w_init=None):
+    """Step (1) of the alternating scheme: the ML motion of every dynamic
+    sample given the parameters (intrinsics in the likelihood)."""
+    mot = estimate_motion(data.accel, data.gyro, prm.r, accel_std=data.accel_std,
+                          gyro_std=data.gyro_std, accel_valid=data.accel_valid,
+                          gyro_valid=data.gyro_valid, accel_gain=prm.Ta, accel_bias=prm.ba,
+                          gyro_gain=prm.Tg, gyro_bias=prm.bg, w_init=w_init)
+    return mot, np.concatenate([mot.s, mot.w, mot.dw], axis=1)
+
+
+def positions_given_motion(data, prm, x, reference):
+    """Step (2), positions model: every triad's position by linear least
+    squares given the motion: ``T_k⁻¹(y_k − b_k) − s = Ā r_k``; the
+    reference stays at the origin."""
+    A = centripetal_matrix(x[:, 3:6], x[:, 6:9])  # (n, 3, 3)
+    K = prm.r.shape[0]
+    r = prm.r.copy()
+    TT = np.einsum("kji,kjl->kil", prm.Ta, prm.Ta)
+    for k in range(K):
+        if k == reference:
+            continue
+        v = data.accel_valid[:, k]
+        Av = A[v]
+        d = data.accel[v, k] - prm.ba[k] - x[v, 0:3] @ prm.Ta[k].T
+        # min Σ |T_k Ā r − d|²: normal equations Σ ĀᵀTᵀT Ā r = Σ ĀᵀTᵀ d
+        N = np.einsum("nji,jl,nlm->im", Av, TT[k], Av)
+        rhs = np.einsum("nji,lj,nl->i", Av, prm.Ta[k], d)
+        r[k] = np.linalg.solve(N, rhs)
+    return replace(prm, r=r)
+
+
+def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None):
+    """The seed's scheme for the positions model: (1) ML motion per sample
+    given the positions, (2) least-squares positions given the motion,
+    repeated until the relative cost change is below ``tol``. Each step
+    minimises the cost over its block exactly (step (1) starts from the
+    previous ω and never raises its cost), so the cost never rises."""
+    rep = SolveReport()
+    prm = st.prm
+    w_prev = st.x[:, 3:6] if st.x is not None else None
+    _, x = motion_given_params(data, prm, w_prev)
+    cur = State(prm, x, None)
+    cur.cost = total_cost(data, cur)
+    rep.cost_history.append(cur.cost)
+    for it in range(1, max_iter + 1):
+        prm = positions_given_motion(data, cur.prm, cur.x, reference)
+        _, x = motion_given_params(data, prm, cur.x[:, 3:6])
+        new = State(prm, x, None)
+        new.cost = total_cost(data, new)
+        rel = (cur.cost - new.cost) / max(cur.cost, 1e-300)
+        cur = new
+        rep.cost_history.append(cur.cost)
+        rep.iterations = it
+        if callback is not None:
+            callback(it, cur.cost)
+        if abs(rel) < tol:
+            rep.converged = True
+            rep.reason = f"relative cost change {rel:.2g} < tol {tol:g}"
+            break
+    else:
+        rep.reason = f"max_iter={max_iter} reached"
+    return cur, rep
+
+
+def closed_form_positions(accel, gyro, time, accel_valid, gyro_valid, *, reference,
+                          gyro_weight=None):
+    """Initial positions with no guess: differencing every accelerometer
+    against the reference removes s, ``y_k − y_ref = (Ω² + [ω̇]x) r_k``; with
+    ω the gyroscopes' mean and ω̇ its central-difference derivative
+    (smoothed over three samples), the positions follow by linear least
+    squares. Samples next to a masked gyroscope or a time gap are skipped.
+
+    Parameters
+    ----------
+    accel : (n, K, 3) m/s² (intrinsics removed); gyro : (n, G, 3) rad/s;
+    time : (n,) s; accel_valid : (n, K); gyro_valid : (n, G)
+
+    Returns
+    -------
+    ndarray, shape (K, 3) — m, the reference at the origin
+    """
+    n, K = accel.shape[:2]
+    gv = gyro_valid.astype(float)
+    cnt = gv.sum(axis=1)
+    ok = cnt > 0
+    w = np.einsum("ng,ngi->ni", gv, np.where(gyro_valid[..., None], gyro, 0.0)) / np.maximum(cnt, 1)[:, None]
+    # fill gaps by interpolation so the derivative is defined; mark neighbours
+    if not ok.all():
+        idx = np.flatnonzero(ok)
+        for i in range(3):
+            w[:, i] = np.interp(time, time[idx], w[idx, i])
+    dw = np.gradient(w, time, axis=0)
+    if n >= 3:
+        kernel = np.ones(3) / 3
+        dw = np.stack([np.convolve(dw[:, i], kernel, mode="same") for i in range(3)], axis=1)
+    good = ok.copy()
+    good[1:] &= ok[:-1]
+    good[:-1] &= ok[1:]
+    dt = np.diff(time)
+    gap = np.zeros(n, bool)
+    if n > 2:
+        med = np.median(dt)
+        big = dt > 1.5 * med
+        gap[1:] |= big
+        gap[:-1] |= big
+    good &= ~gap
+    good[[0, -1]] = False
+    A = centripetal_matrix(w, dw)
+    r = np.zeros((K, 3))
+    for k in range(K):
+        if k == reference:
+            continue
+        v = good & accel_valid[:, k] & accel_valid[:, reference]
+        if v.sum() < 3:
+            continue
+        d = accel[v, k] - accel[v, reference]
+        Av = A[v]
+        N = np.einsum("nji,njl->il", Av, Av)
+        rhs = np.einsum("nji,nj->i", Av, d)
+        try:
+            r[k] = np.linalg.solve(N, rhs)
+        except np.linalg.LinAlgError:
+            r[k] = np.linalg.lstsq(N, rhs, rcond=None)[0]
+    return r
+
+
+def intrinsics_from_poses(data, *, reference):
+    """Initial accelerometer gains and biases from the static poses:
+    gravity of each pose from the mean over triads, then ``ȳ_pk = T_k g_p +
+    b_k`` by linear least squares per triad; gyroscope biases as the static
+    means, gains identity. The frame's rotation is then put in the gauge
+    (reference gain upper triangular). Returns (Params with r = 0, g)."""
+    P, K = data.pose_accel.shape[:2]
+    G = data.pose_gyro.shape[1]
+    if P < 4:
+        raise ValueError(f"the full model needs at least 4 static poses; the log has {P}")
+    wk = data.pose_accel_n > 0
+    mean = np.einsum("pk,pki->pi", wk, data.pose_accel) / np.maximum(wk.sum(1), 1)[:, None]
+    g = data.gravity * mean / np.linalg.norm(mean, axis=1, keepdims=True)
+    Ta = np.tile(np.eye(3), (K, 1, 1))
+    ba = np.zeros((K, 3))
+    X = np.concatenate([g, np.ones((P, 1))], axis=1)  # (P, 4)
+    for k in range(K):
+        v = wk[:, k]
+        if v.sum() < 4:
+            continue
+        coef, *_ = np.linalg.lstsq(X[v], data.pose_accel[v, k], rcond=None)  # (4, 3)
+        Ta[k] = coef[:3].T
+        ba[k] = coef[3]
+    gw = data.pose_gyro_n
+    bg = np.einsum("pg,pgi->gi", gw, data.pose_gyro) / np.maximum(gw.sum(0), 1)[:, None]
+    prm = Params(np.zeros((K, 3)), Ta, ba, np.tile(np.eye(3), (G, 1, 1)), bg)
+    prm, g, _ = rotate_gauge(prm, g, None, reference)
+    return prm, g
+
+
+def rotate_gauge(prm, g, x, reference):
+    """Rotate the frame so that the reference accelerometer's gain is upper
+    triangular (T_ref = R_up Q → every gain T Qᵀ, positions, gravity and
+    motion Q·). Leaves every reading unchanged."""
+    import scipy.linalg
+
+    Rup, Q = scipy.linalg.rq(prm.Ta[reference])
+    D = np.diag(np.sign(np.diag(Rup)))
+    if np.linalg.det(D) > 0:  # flip signs only when it keeps Q a rotation
+        Rup, Q = Rup @ D, D @ Q
+    if np.linalg.det(Q) < 0:
+        return prm, g, x  # a reflection is not a gauge: leave the frame as it is
+    Ta = prm.Ta @ Q.T
+    Ta[reference][np.tril_indices(3, -1)] = 0.0
+    new = Params(prm.r @ Q.T, Ta, prm.ba, prm.Tg @ Q.T, prm.bg)
+    g2 = None if g is None else g @ Q.T
+    x2 = None
+    if x is not None:
+        x2 = np.concatenate([x[:, 0:3] @ Q.T, x[:, 3:6] @ Q.T, x[:, 6:9] @ Q.T], axis=1)
+    return new, g2, x2
+
+
+def corrected(data, prm):
+    """Dynamic readings with the intrinsics removed (for the closed form)."""
+    return (remove_intrinsics(np.where(data.accel_valid[..., None], data.accel, 0.0), prm.Ta, prm.ba),
+            remove_intrinsics(np.where(data.gyro_valid[..., None], data.gyro, 0.0), prm.Tg, prm.bg))
+
+
+def truth_in_gauge(positions, accel_gain, accel_bias, gyro_gain, gyro_bias, *, reference=0):
+    """True sensor parameters expressed in the calibration's gauge, so that
+    estimates can be compared with them: positions relative to the
+    reference, the frame rotated until the reference accelerometer's gain is
+    upper triangular, and the gyroscope gains scaled to a mean diagonal of
+    one (positions by the inverse square of that scale). Returns Params."""
+    r = np.asarray(positions, float)
+    prm = Params(r - r[reference], np.array(accel_gain, float), np.array(accel_bias, float),
+                 np.array(gyro_gain, float), np.array(gyro_bias, float))
+    prm, _, _ = rotate_gauge(prm, None, None, reference)
+    alpha = np.mean(np.diagonal(prm.Tg, axis1=1, axis2=2))
+    return Params(prm.r / alpha ** 2, prm.Ta, prm.ba, prm.Tg / alpha, prm.bg)
