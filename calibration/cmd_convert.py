@@ -1,0 +1,103 @@
+"""``imuarray convert INPUT OUTPUT``: between MIMU4444 ``data.bin``, imuarray
+MCAP and ROS 2 MCAP (one ``sensor_msgs/msg/Imu`` topic per IMU).
+
+The input kind is recognised from the file's first bytes and, for MCAP,
+its schemas; the output kind is ``--to`` (default ``mcap``).
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+from pathlib import Path
+
+from imuarray.datasets import load_mimu4444, read_mcap, read_ros2_mcap, write_mcap, write_ros2_mcap
+from imuarray.datasets.mcap_io import MAGIC, SCHEMA_NAME, _Reader
+from imuarray.datasets.mimu4444_bin import ACK
+from imuarray.datasets.ros2_io import imu_topics
+from imuarray.fusion.errors import FormatError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["register", "run", "read_any"]
+
+
+def register(subparsers):
+    """Add the ``convert`` subcommand to the CLI's subparsers."""
+    p = subparsers.add_parser(
+        "convert", help="convert a recording (data.bin, MCAP, ROS 2 MCAP) to MCAP or ROS 2 MCAP",
+        description=__doc__)
+    p.add_argument("input", metavar="INPUT", help="data.bin, imuarray MCAP or ROS 2 MCAP")
+    p.add_argument("output", metavar="OUTPUT", help="file to write")
+    p.add_argument("--to", choices=("mcap", "ros2"), default="mcap",
+                   help="output form: imuarray MCAP (default) or ROS 2 sensor_msgs/msg/Imu")
+    p.add_argument("--topics", default=None,
+                   help="ROS 2 input: comma-separated topics, IMU 0 first "
+                        "(default: the stored order, else all Imu topics by name)")
+    p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
+    p.set_defaults(func=run)
+
+
+def _kind(path):
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head[:len(ACK)] == ACK:
+        return "mimu4444"
+    if head != MAGIC:
+        raise FormatError(f"{path}: neither a MIMU4444 data.bin nor an MCAP file")
+    reader = _Reader(path)
+    for opcode, *_ in reader.records():
+        if any(name == SCHEMA_NAME for name, _, _ in reader.schemas.values()):
+            return "mcap"
+        if opcode == 5:  # first message: its schema has been seen
+            break
+    return "ros2"
+
+
+def read_any(path, *, topics=None):
+    """Read a recording of any supported kind into an ArrayLog.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    topics : list of str, optional
+        For ROS 2 input, the topic of each IMU in order.
+
+    Returns
+    -------
+    ArrayLog
+    """
+    kind = _kind(path)
+    if kind == "mimu4444":
+        return load_mimu4444(path)
+    if kind == "mcap":
+        return read_mcap(path)
+    topics = topics or imu_topics(path)
+    if not topics:
+        raise FormatError(f"{path}: MCAP file with neither {SCHEMA_NAME} nor "
+                          f"sensor_msgs/msg/Imu messages")
+    log.info("ROS 2 input: IMU k is topic k of %s", topics)
+    return read_ros2_mcap(path, topics)
+
+
+def run(args):
+    """Execute ``convert``; returns the exit code."""
+    src, dst = Path(args.input), Path(args.output)
+    if not src.exists():
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
+    if dst.exists() and not args.force:
+        raise FileExistsError(errno.EEXIST, "output exists", str(dst))
+    if dst.exists() and src.resolve() == dst.resolve():
+        raise ValueError(f"{dst} is also the input; write to another file")
+    topics = args.topics.split(",") if args.topics else None
+    array_log = read_any(src, topics=topics)
+    tmp = dst.with_name(dst.name + ".part")
+    if args.to == "ros2":
+        write_ros2_mcap(array_log, tmp)
+    else:
+        write_mcap(array_log, tmp)
+    os.replace(tmp, dst)  # never leave a half-written OUTPUT behind
+    print(f"wrote {array_log.n_samples} samples of {array_log.n_accel} IMUs "
+          f"({array_log.board.name}) to {dst} [{args.to}]")
+    return 0
