@@ -28,7 +28,7 @@ import logging
 
 import numpy as np
 
-from imuarray.calibration.crb import advice, excitation_report
+from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import GRAVITY, Data, Layout, Params, reduced_covariance
 from imuarray.calibration.result import Calibration, CalibrationError
 from imuarray.calibration import solvers
@@ -230,6 +230,21 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         data.pose_const = ca + cg
     layout = Layout(K, G, full=full, reference=reference)
 
+    # excitation before solving: the information of the positions at the
+    # nominal layout (or the initial guess) and the gyroscopes' motion. An
+    # unexcited direction would let the solver wander (and bias the rest).
+    names = [f"index {k}" for k in range(K)]
+    w_g, dw_g, good = solvers.gyro_motion(data.gyro, t_dyn, data.gyro_valid)
+    board = getattr(log_, "board", None)
+    r_check = initial if initial is not None else getattr(board, "positions", None)
+    if r_check is not None and np.shape(r_check) == (K, 3) and good.sum() >= 3:
+        S0 = position_information(w_g[good], dw_g[good], np.asarray(r_check, float),
+                                  accel_std=a_std, gyro_std=g_std, n_gyro=G, reference=reference,
+                                  accel_valid=data.accel_valid[good], gyro_valid=data.gyro_valid[good])
+        _refuse_unexcited(excitation_report(S0, Layout(K, G, full=False, reference=reference),
+                                            threshold=excitation_threshold, names=names),
+                          excitation_threshold)
+
     # 3. initial estimate
     g = None
     if full:
@@ -271,13 +286,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # 5. uncertainty and excitation
     seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
     acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id, n_segments=n_seg)
-    names = [f"index {k}" for k in range(K)]
     exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
-    if not exc.ok:
-        raise CalibrationError(
-            f"the motion does not determine {', '.join(exc.weak[:6])}"
-            f"{' …' if len(exc.weak) > 6 else ''} (predicted σ above {excitation_threshold * 1e3:g} mm): "
-            + advice(exc.weak))
+    _refuse_unexcited(exc, excitation_threshold)
     cov_white = reduced_covariance(acc.S, layout)
     if covariance == "sandwich":
         meat = acc.scores.T @ acc.scores
@@ -292,7 +302,6 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     position_cov = cov[pc[:, :, None], pc[:, None, :]]
     ra, rg = _residual_rms(data, st)
     nominal = None
-    board = getattr(log_, "board", None)
     if board is not None and getattr(board, "positions", None) is not None:
         nominal = np.asarray(board.positions, float) - np.asarray(board.positions, float)[reference]
     extra = {}
@@ -317,6 +326,14 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                   "noise_from": "residuals" if from_residuals else
                   ("given/static poses")},
         **extra)
+
+
+def _refuse_unexcited(exc, threshold):
+    if not exc.ok:
+        raise CalibrationError(
+            f"the motion does not determine {', '.join(exc.weak[:6])}"
+            f"{' …' if len(exc.weak) > 6 else ''} (predicted σ above {threshold * 1e3:g} mm): "
+            + advice(exc.weak))
 
 
 def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback, x=None):

@@ -122,9 +122,19 @@ def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, 
 def excitation_report(S, layout, *, threshold=1e-3, names=None):
     """Which position coordinates the motion determined.
 
-    From the reduced information ``S`` (white noise): the predicted σ of
-    every position coordinate, and the coordinates that a direction of
-    (near) zero information touches or whose σ exceeds ``threshold`` m.
+    From the reduced information ``S`` (white noise): its eigenvectors
+    whose σ (``1/√λ``) exceeds ``threshold`` m, or whose eigenvalue is
+    numerically zero, span the weak subspace; a position coordinate that
+    lies mostly in it (squared projection above 1/4) is weak, and its
+    predicted σ is reported as infinite (capped at 1 km). The others get the
+    σ of the pseudo-inverse over the well-determined directions.
+
+    Parameters
+    ----------
+    S : ndarray, shape (P, P) — reduced information of the sensor parameters
+    layout : Layout
+    threshold : float — m
+    names : list of str, optional — one per triad (default "index k")
 
     Returns
     -------
@@ -136,25 +146,26 @@ def excitation_report(S, layout, *, threshold=1e-3, names=None):
     Sf = S[np.ix_(f, f)]
     vals, vecs = np.linalg.eigh(0.5 * (Sf + Sf.T))
     top = max(vals[-1], 1e-300)
-    null = vals <= 1e-10 * top
-    pos = np.full(layout.size, np.inf)
-    safe = np.where(null, np.inf, vals)
-    var = (vecs ** 2 / safe[None, :]).sum(axis=1)
-    pos[f] = np.sqrt(var)
-    weight = (vecs[:, null] ** 2).sum(axis=1) if null.any() else np.zeros(f.size)
-    touched = np.zeros(layout.size, bool)
-    touched[f] = weight > 1e-3
+    null = vals <= 1e-12 * top
+    weak_dir = null | (vals < 1.0 / threshold ** 2)
+    # σ from the well-determined directions only: a weak direction's huge
+    # 1/λ would otherwise leak into every coordinate it grazes numerically
+    inv = np.where(weak_dir, 0.0, 1.0 / np.where(weak_dir, 1.0, vals))
+    var = np.full(layout.size, np.inf)
+    var[f] = (vecs ** 2 * inv[None, :]).sum(axis=1)
+    in_weak = np.zeros(layout.size)
+    in_weak[f] = (vecs[:, weak_dir] ** 2).sum(axis=1)
     idx = layout.position_columns()
-    predicted = pos[idx]
+    predicted = np.sqrt(var[idx])
+    predicted[in_weak[idx] > 0.25] = np.inf
     predicted[layout.reference] = 0.0
     weak = []
     for k in range(K):
         if k == layout.reference:
             continue
         for a in range(3):
-            if touched[idx[k, a]] or predicted[k, a] > threshold:
+            if in_weak[idx[k, a]] > 0.25:
                 weak.append(f"{names[k]} {_AXES[a]}")
-    predicted = np.where(np.isfinite(predicted), predicted, np.inf)
     return Excitation(predicted_std=np.minimum(predicted, 1e3), weak=weak, threshold=float(threshold),
                       ok=not weak)
 

@@ -226,6 +226,37 @@ def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callbac
     return cur, rep
 
 
+def gyro_motion(gyro, time, gyro_valid):
+    """ω as the gyroscopes' mean and ω̇ as its central-difference derivative
+    smoothed over three samples; ``good`` (n,) marks the samples whose
+    neighbours had a valid gyroscope and no time gap. Shapes (n, 3), (n, 3),
+    (n,)."""
+    n = gyro.shape[0]
+    gv = gyro_valid.astype(float)
+    cnt = gv.sum(axis=1)
+    ok = cnt > 0
+    w = np.einsum("ng,ngi->ni", gv, np.where(gyro_valid[..., None], gyro, 0.0)) / np.maximum(cnt, 1)[:, None]
+    if not ok.any():
+        return w, np.zeros_like(w), ok
+    if not ok.all():  # fill gaps by interpolation so the derivative is defined
+        idx = np.flatnonzero(ok)
+        for i in range(3):
+            w[:, i] = np.interp(time, time[idx], w[idx, i])
+    dw = np.gradient(w, time, axis=0) if n > 1 else np.zeros_like(w)
+    if n >= 3:
+        kernel = np.ones(3) / 3
+        dw = np.stack([np.convolve(dw[:, i], kernel, mode="same") for i in range(3)], axis=1)
+    good = ok.copy()
+    good[1:] &= ok[:-1]
+    good[:-1] &= ok[1:]
+    if n > 2:
+        big = np.diff(time) > 1.5 * np.median(np.diff(time))
+        good[1:] &= ~big
+        good[:-1] &= ~big
+    good[[0, -1]] = False
+    return w, dw, good
+
+
 def closed_form_positions(accel, gyro, time, accel_valid, gyro_valid, *, reference,
                           gyro_weight=None):
     """Initial positions with no guess: differencing every accelerometer
@@ -244,31 +275,7 @@ def closed_form_positions(accel, gyro, time, accel_valid, gyro_valid, *, referen
     ndarray, shape (K, 3) — m, the reference at the origin
     """
     n, K = accel.shape[:2]
-    gv = gyro_valid.astype(float)
-    cnt = gv.sum(axis=1)
-    ok = cnt > 0
-    w = np.einsum("ng,ngi->ni", gv, np.where(gyro_valid[..., None], gyro, 0.0)) / np.maximum(cnt, 1)[:, None]
-    # fill gaps by interpolation so the derivative is defined; mark neighbours
-    if not ok.all():
-        idx = np.flatnonzero(ok)
-        for i in range(3):
-            w[:, i] = np.interp(time, time[idx], w[idx, i])
-    dw = np.gradient(w, time, axis=0)
-    if n >= 3:
-        kernel = np.ones(3) / 3
-        dw = np.stack([np.convolve(dw[:, i], kernel, mode="same") for i in range(3)], axis=1)
-    good = ok.copy()
-    good[1:] &= ok[:-1]
-    good[:-1] &= ok[1:]
-    dt = np.diff(time)
-    gap = np.zeros(n, bool)
-    if n > 2:
-        med = np.median(dt)
-        big = dt > 1.5 * med
-        gap[1:] |= big
-        gap[:-1] |= big
-    good &= ~gap
-    good[[0, -1]] = False
+    w, dw, good = gyro_motion(gyro, time, gyro_valid)
     A = centripetal_matrix(w, dw)
     r = np.zeros((K, 3))
     for k in range(K):
@@ -315,6 +322,9 @@ def intrinsics_from_poses(data, *, reference):
     bg = np.einsum("pg,pgi->gi", gw, data.pose_gyro) / np.maximum(gw.sum(0), 1)[:, None]
     prm = Params(np.zeros((K, 3)), Ta, ba, np.tile(np.eye(3), (G, 1, 1)), bg)
     prm, g, _ = rotate_gauge(prm, g, None, reference)
+    # the rotation moved the gyroscope gains off the scale gauge: put them back
+    alpha = np.mean(np.diagonal(prm.Tg, axis1=1, axis2=2))
+    prm = replace(prm, Tg=prm.Tg / alpha)
     return prm, g
 
 
