@@ -109,7 +109,7 @@ def decode_mimu4444(buf, *, source="<bytes>"):
         in m/s² and rad/s, board frame; saturated triads masked.
         ``metadata`` holds ``source``, ``n_frames``, ``n_bad_frames``
         (corrupted frames skipped), ``n_lost_frames`` (gaps in the packet
-        counter: frames never received), ``trailing_bytes`` and the raw
+        counter beyond the skipped frames: frames never received), ``trailing_bytes`` and the raw
         timestamp of the first frame ``first_tick``.
 
     Raises
@@ -147,7 +147,8 @@ def decode_mimu4444(buf, *, source="<bytes>"):
         dticks = np.diff(rec["timestamp"].astype(np.int64)) % (1 << 32)
     ticks = np.concatenate([[0], np.cumsum(dticks)])
     dcount = np.diff(rec["counter"].astype(np.int64)) % (1 << 16)
-    n_lost = int(np.sum(dcount[dcount > 1] - 1))
+    # counter gaps not explained by the corrupted frames skipped above
+    n_lost = max(0, int(np.sum(dcount[dcount > 1] - 1)) - n_bad)
 
     raw = rec["imu"].astype(np.int64)  # (n, 8, 6)
     sat = np.abs(raw) >= _SATURATED
