@@ -165,7 +165,8 @@ class ObservabilityReport:
     ----------
     rank : int — numerical rank of the stacked observability matrix
     n_states : int
-    singular_values : ndarray, shape (n_states,) — descending
+    singular_values : ndarray — of the stacked observability matrix,
+        descending (one per state of the model with a motion copy per point)
     unobservable : ndarray, shape (n_states, n_states - rank) — an orthonormal
         basis of the unobservable subspace, rows in state order
     state_names : tuple of str — one name per state, e.g. ``'r3.z'``
@@ -201,18 +202,21 @@ def observability(positions, w, dw, *, reference=0, reference_free=False,
                   n_gyro=1, estimate_accel_bias=False, rtol=1e-9):
     """Observability of the filter's model linearised at given motions.
 
-    For every operating point ``(w_i, dw_i)`` the continuous-time model
-    (motion chain of integrators, positions and biases constant) is built as
-    a ``control.StateSpace`` whose output matrix is the measurement Jacobian
-    there; the ``control.obsv`` matrices of all points are stacked and their
-    rank taken. With the reference fixed and a motion that is not a rotation
-    about one axis the rank is full. With ``reference_free=True`` (the
-    reference triad's position a state too) the rank drops by 3: shifting
-    every triad by ``c`` and ``s`` by ``-A c`` changes nothing. A rotation
-    about one fixed axis ``u`` (``w`` and ``dw`` parallel to ``u``) leaves the
-    component along ``u`` of every position unobservable (rank loss K − 1).
-    With accelerometer biases in the state, a bias common to every triad is
-    indistinguishable from ``s`` (rank loss 3).
+    The continuous-time model (motion a chain of integrators, positions and
+    biases constant) is built as one ``control.StateSpace`` holding a copy
+    of the motion states for every operating point ``(w_i, dw_i)`` (the
+    motion changes between samples, the positions and biases do not), with
+    the measurement Jacobians at those points as outputs; the rank of its
+    ``control.obsv`` matrix is reported, as the filter's state count minus
+    the unobservable dimension. With the reference fixed and a motion that
+    is not a rotation about one axis the rank is full. With
+    ``reference_free=True`` (the reference triad's position a state too) the
+    rank drops by 3: shifting every triad by ``c`` and each ``s_i`` by
+    ``-A_i c`` changes nothing. A rotation about one fixed axis ``u``
+    (``w`` and ``dw`` parallel to ``u``) leaves the component along ``u`` of
+    every position unobservable (rank loss K − 1). With accelerometer biases
+    in the state, a bias common to every triad is indistinguishable from
+    ``s`` (rank loss 3).
 
     Parameters
     ----------
@@ -246,32 +250,45 @@ def observability(positions, w, dw, *, reference=0, reference_free=False,
     w = np.atleast_2d(np.asarray(w, dtype=float))
     dw = np.atleast_2d(np.asarray(dw, dtype=float))
     pos_idx = [k for k in range(K) if reference_free or k != reference]
-    n = _N_MOTION + 3 * len(pos_idx) + (3 * K if estimate_accel_bias else 0)
-    A = np.zeros((n, n))
-    A[_W, _DW] = np.eye(3)
-    blocks = []
-    for wi, dwi in zip(w, dw):
+    n_const = 3 * len(pos_idx) + (3 * K if estimate_accel_bias else 0)
+    n_pts = w.shape[0]
+    n_all = _N_MOTION * n_pts + n_const
+    A = np.zeros((n_all, n_all))
+    Cs = []
+    for i, (wi, dwi) in enumerate(zip(w, dw)):
+        m0 = _N_MOTION * i
+        A[m0 + 3:m0 + 6, m0 + 6:m0 + 9] = np.eye(3)  # w' = dw
         Jm = accel_jacobian_motion(wi[None], r)[0]  # (K, 3, 9)
         Ar = accel_jacobian_position(wi[None], dwi[None])[0]
-        C = np.zeros((3 * K + 3 * n_gyro, n))
+        C = np.zeros((3 * K + 3 * n_gyro, n_all))
+        c0 = _N_MOTION * n_pts
         for k in range(K):
-            C[3 * k:3 * k + 3, :9] = Jm[k]
+            C[3 * k:3 * k + 3, m0:m0 + 9] = Jm[k]
             if k in pos_idx:
-                j = _N_MOTION + 3 * pos_idx.index(k)
+                j = c0 + 3 * pos_idx.index(k)
                 C[3 * k:3 * k + 3, j:j + 3] = Ar
             if estimate_accel_bias:
-                j = n - 3 * K + 3 * (k - (k > reference) if k != reference else K - 1)
+                kb = k - (k > reference) if k != reference else K - 1
+                j = n_all - 3 * K + 3 * kb
                 C[3 * k:3 * k + 3, j:j + 3] = np.eye(3)
         for g in range(n_gyro):
-            C[3 * K + 3 * g:3 * K + 3 * g + 3, _W] = np.eye(3)
-        sys = control.StateSpace(A, np.zeros((n, 1)), C, np.zeros((C.shape[0], 1)))
-        blocks.append(control.obsv(sys.A, sys.C))
-    O = np.vstack(blocks)
+            C[3 * K + 3 * g:3 * K + 3 * g + 3, m0 + 3:m0 + 6] = np.eye(3)
+        Cs.append(C)
+    C = np.vstack(Cs)
+    sys = control.StateSpace(A, np.zeros((n_all, 1)), C, np.zeros((C.shape[0], 1)))
+    O = control.obsv(sys.A, sys.C)
     _, sv, Vt = np.linalg.svd(O, full_matrices=True)
-    sv = np.concatenate([sv, np.zeros(n - sv.size)])
-    rank = int(np.sum(sv > rtol * sv[0]))
+    sv = np.concatenate([sv, np.zeros(n_all - sv.size)])
+    loss = int(np.sum(sv <= rtol * sv[0]))
+    n = _N_MOTION + n_const
+    # the unobservable directions seen in the filter's layout: the motion
+    # copy of the first point and the constant states
+    null = Vt[n_all - loss:].T
+    null = np.vstack([null[:_N_MOTION], null[_N_MOTION * n_pts:]])
+    basis = np.linalg.qr(null)[0] if loss else np.zeros((n, 0))
+    rank = n - loss
     return ObservabilityReport(rank=rank, n_states=n, singular_values=sv,
-                               unobservable=Vt[rank:].T.copy(),
+                               unobservable=basis,
                                state_names=_state_names(K, reference, reference_free,
                                                         estimate_accel_bias))
 
@@ -406,7 +423,9 @@ class ArrayEKF:
     >>> ekf = ArrayEKF(r, accel_std=0.01, gyro_std=0.001)
     >>> w, dw, s = np.array([3.0, -2, 1]), np.array([20.0, 5, -10]), np.array([0, 0, 9.81])
     >>> a = accel_physical(s[None], w[None], dw[None], r)[0]
-    >>> res = ekf.update(a, np.tile(w, (2, 1)))
+    >>> g = np.tile(w, (2, 1))
+    >>> ekf.initialize(a, g)  # the motion from this sample (run() does it)
+    >>> res = ekf.update(a, g)
     >>> bool(res.accel_used.all()), res.dof
     (True, 15)
     >>> ekf.predict(0.001)
@@ -471,6 +490,17 @@ class ArrayEKF:
         cols = np.r_[i3, i3 + 3, i3 + 6, i3 + 3, i3 + 6]
         self._q_flat = rows * n + cols
         self._r_o = np.zeros((K, 3))  # ordered positions, reference last
+        # per ordered triad: the state indices its rows touch, and H there
+        d = 12 + (3 if self.estimate_accel_bias else 0)
+        blk = np.zeros((K, d), dtype=int)
+        blk[:, :9] = np.arange(9)
+        blk[:K - 1, 9:12] = _N_MOTION + 3 * np.arange(K - 1)[:, None] + i3
+        if self.estimate_accel_bias:
+            blk[:, 12:15] = self._bias.start + 3 * np.arange(K)[:, None] + i3
+        self._blk_idx = blk
+        self._blk_H = np.zeros((K, 3, d))
+        if self.estimate_accel_bias:
+            self._blk_H[:, :, 12:15] = np.eye(3)
 
         rel = r - r[self.reference]
         x = np.zeros(n)
@@ -573,10 +603,25 @@ class ArrayEKF:
         """State vector, shape (n_states,) (a copy). Order: see the module."""
         return self._x.copy()
 
+    @x.setter
+    def x(self, value):
+        v = np.array(value, dtype=float)
+        if v.shape != (self.n_states,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"x must be finite with shape ({self.n_states},); got {v.shape}")
+        self._x = v
+
     @property
     def P(self):
         """State covariance, shape (n_states, n_states) (a copy)."""
         return self._P.copy()
+
+    @P.setter
+    def P(self, value):
+        v = np.array(value, dtype=float)
+        n = self.n_states
+        if v.shape != (n, n) or not np.all(np.isfinite(v)):
+            raise ValueError(f"P must be finite with shape ({n}, {n}); got {v.shape}")
+        self._P = np.ascontiguousarray(0.5 * (v + v.T))
 
     @property
     def specific_force(self):
@@ -866,44 +911,36 @@ class ArrayEKF:
         else:
             self._rejected_streak = 0
 
-        # rows that enter the update; the gyro triads fused into one
-        rows = None
-        if not keep_o.all():
-            rows = np.r_[(3 * np.flatnonzero(keep_o)[:, None] + np.arange(3)).ravel(),
-                         m_a + np.arange(3)]
+        # gyro triads that pass the gate are fused into one
         if use_g.any():
             wgt = np.where(use_g[:, None], 1.0 / gvar, 0.0)
             r_g = 1.0 / wgt.sum(axis=0)
             z_g = r_g * np.sum(wgt * nu_g, axis=0)
-        else:  # no gyro: drop its three rows
-            keep_rows = np.arange(m_a) if rows is None else rows[:-3]
-            rows, r_g, z_g = keep_rows, np.zeros(0), np.zeros(0)
-        if rows is not None:
-            HP = HP[rows]
-            S = S[np.ix_(rows, rows)]
-        nu = np.concatenate([nu_o[keep_o].ravel(), z_g])
-        rvar = np.concatenate([var_o[keep_o].ravel(), r_g])
-        nis_total = 0.0
-        if nu.size:
-            S[np.diag_indices(nu.size)] += rvar
-            L, info = dpotrf(S.T, lower=1, clean=0, overwrite_a=1)
-            if info != 0:
-                raise FilterDivergence(
-                    f"innovation covariance is not positive definite (LAPACK info {info}); "
-                    "the covariance has degenerated: re-initialise the filter")
-            W = dtrsm(1.0, L, HP.T, side=1, lower=1, trans_a=1)  # (HP)ᵀ L⁻ᵀ, (n, m)
-            e = dtrsm(1.0, L, nu[:, None], side=0, lower=1)[:, 0]  # L⁻¹ ν
-            nis_total = float(e @ e)
-            x_new = x + W @ e
-            # P − K S Kᵀ with K = W L⁻¹: the optimal-gain form, then symmetrised
-            P -= W @ W.T
-            P += P.T
-            P *= 0.5
-            if not (np.all(np.isfinite(x_new)) and np.all(np.diagonal(P) > 0)):
-                raise FilterDivergence(
-                    "the state became non-finite or the covariance lost positive "
-                    "definiteness; check the readings' units and noise levels")
-            self._x = x_new
+        else:
+            r_g = z_g = None
+        # update; then the leave-one-out test (each kept triad against the
+        # estimate from all the others) drops the worst outlier and redoes
+        # the update, at most K // 2 times
+        keep = keep_o.copy()
+        loo = np.zeros(T)
+        for attempt in range(K // 2 + 1):
+            if attempt:
+                S = self._apply_H(HP.T, J, Ar, sel)
+            x_new, P_new, nis_total, dof, dx = self._solve(
+                HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
+            if self._gate is None or not keep.any():
+                break
+            loo = self._leave_one_out(P_new, dx, J, Ar, sel, keep, nu_o, var_o)
+            worst = int(np.argmax(loo))
+            if loo[worst] <= self._gate:
+                break
+            keep[worst] = False
+        if not (np.all(np.isfinite(x_new)) and np.all(np.diagonal(P_new) > 0)):
+            raise FilterDivergence(
+                "the state became non-finite or the covariance lost positive "
+                "definiteness; check the readings' units and noise levels")
+        self._x, self._P = x_new, P_new
+        keep_o = keep
 
         # results in triad order
         accel_nu = np.zeros((K, 3))
@@ -919,7 +956,59 @@ class ArrayEKF:
             accel_innovation=accel_nu, gyro_innovation=nu_g,
             accel_innovation_cov=accel_S, accel_nis=accel_nis, gyro_nis=nis_g,
             accel_used=used, gyro_used=use_g, accel_gated=av & ~used,
-            gyro_gated=gated_g, nis=nis_total, dof=int(nu.size))
+            gyro_gated=gated_g, nis=nis_total, dof=dof)
+
+    def _solve(self, HP, S, keep, m_a, nu_o, var_o, z_g, r_g):
+        """One Cholesky update with the kept accel triads and the fused gyro
+        triad (if ``z_g`` is not None). ``S`` (no noise yet) may be
+        overwritten; ``HP`` is not. Returns the new state, covariance, NIS,
+        its dof and the state change."""
+        rows = None
+        if not keep.all() or z_g is None:
+            rows = (3 * np.flatnonzero(keep)[:, None] + np.arange(3)).ravel()
+            if z_g is not None:
+                rows = np.r_[rows, m_a + np.arange(3)]
+        if z_g is None:
+            z_g, r_g = np.zeros(0), np.zeros(0)
+        if rows is not None:
+            HP = HP[rows]
+            S = S[np.ix_(rows, rows)]
+        nu = np.concatenate([nu_o[keep].ravel(), z_g])
+        if nu.size == 0:
+            return self._x.copy(), self._P.copy(), 0.0, 0, np.zeros(self.n_states)
+        rvar = np.concatenate([var_o[keep].ravel(), r_g])
+        S[np.diag_indices(nu.size)] += rvar
+        L, info = dpotrf(S.T, lower=1, clean=0, overwrite_a=1)
+        if info != 0:
+            raise FilterDivergence(
+                f"innovation covariance is not positive definite (LAPACK info {info}); "
+                "the covariance has degenerated: re-initialise the filter")
+        W = dtrsm(1.0, L, HP.T, side=1, lower=1, trans_a=1)  # (HP)ᵀ L⁻ᵀ, (n, m)
+        e = dtrsm(1.0, L, nu[:, None], side=0, lower=1)[:, 0]  # L⁻¹ ν
+        dx = W @ e
+        # P − K S Kᵀ with K = W L⁻¹ (the optimal-gain form), symmetrised
+        P = self._P - W @ W.T
+        P += P.T
+        P *= 0.5
+        return self._x + dx, P, float(e @ e), int(nu.size), dx
+
+    def _leave_one_out(self, P_new, dx, J, Ar, sel, keep, nu_o, var_o):
+        """χ²(3) statistic of each kept accel triad against the estimate from
+        all the other readings: the posterior residual ``ε = ν − H δx`` over
+        its covariance ``R_k − H_k P⁺ H_kᵀ`` (zero for triads not kept)."""
+        I, Hb = self._blk_idx, self._blk_H
+        Hb[:, :, :9] = J
+        Hb[:self.n_accel - 1, :, 9:12] = Ar
+        if sel is not None:
+            I, Hb = I[sel], Hb[sel]
+        Pb = P_new[I[:, :, None], I[:, None, :]]
+        HPH = np.matmul(np.matmul(Hb, Pb), np.swapaxes(Hb, 1, 2))
+        eps = nu_o - np.einsum("kid,kd->ki", Hb, dx[I])
+        D = var_o[:, :, None] * np.eye(3) - HPH
+        out = np.zeros(nu_o.shape[0])
+        out[keep] = np.einsum("ki,ki->k", eps[keep],
+                              np.linalg.solve(D[keep], eps[keep][..., None])[..., 0])
+        return out
 
     # ------------------------------------------------------------------ run --
     def run(self, source, *, progress=False, decimate=1, initialize=True):
