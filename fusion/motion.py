@@ -194,10 +194,36 @@ def _information(w, r, aw, Ta, Lam):
     rho = np.concatenate([np.ones((K, 1)), r], axis=1)  # (K, 4)
     TT = np.einsum("kji,kjl->kil", Ta, Ta)  # (K, 3, 3)
     per_triad = np.einsum("ka,kb,kij->kaibj", rho, rho, TT).reshape(K, 144)
-    Mom = (aw @ per_triad).reshape(n, 12, 12)
-    F = np.swapaxes(Jhat, -1, -2) @ (Mom @ Jhat)
+    if np.all(aw == aw[:1]):  # one weight pattern: one GEMM for all samples
+        Mom0 = (aw[0] @ per_triad).reshape(12, 12)
+        MJ = (Mom0 @ Jhat.transpose(1, 0, 2).reshape(12, -1)).reshape(12, n, 9).transpose(1, 0, 2)
+    else:
+        MJ = (aw @ per_triad).reshape(n, 12, 12) @ Jhat
+    F = np.swapaxes(Jhat, -1, -2) @ MJ
     F[:, 3:6, 3:6] += Lam
     return F
+
+
+def _solve3(A, b):
+    """Batched solve of symmetric positive definite 3 × 3 systems by the
+    adjugate (Cramer's rule): ~4 times faster than LAPACK for tiny matrices,
+    and exact enough for a Gauss–Newton step (A is well conditioned: it
+    contains the gyroscopes' information)."""
+    a00, a01, a02 = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    a11, a12, a22 = A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty_like(b)
+    out[:, 0] = (c00 * b0 + c01 * b1 + c02 * b2) / det
+    out[:, 1] = (c01 * b0 + c11 * b1 + c12 * b2) / det
+    out[:, 2] = (c02 * b0 + c12 * b1 + c22 * b2) / det
+    return out
 
 
 def _mask_patterns(mask):
@@ -394,7 +420,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         dqT = np.swapaxes(dq, -1, -2)
         grad = (dqT @ resid[..., None])[..., 0] - (La @ (wa - ga)[..., None])[..., 0]
         Hm = dqT @ CQ + La
-        step = np.linalg.solve(Hm, grad[..., None])[..., 0]
+        step = _solve3(Hm, grad)
         # Step halving keeps the cost from rising (Gauss–Newton can overshoot
         # far from the optimum, where the quadratic terms dominate).
         t = np.ones(act.size)
@@ -421,7 +447,11 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     if determined.any():
         Fd = F[determined]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            cd = np.linalg.solve(Fd, np.broadcast_to(np.eye(9), Fd.shape))
+            try:  # the covariance itself is the output here, so invert
+                cd = np.linalg.inv(Fd)
+            except np.linalg.LinAlgError:
+                cd = np.stack([np.full((9, 9), np.nan) if np.linalg.matrix_rank(f) < 9
+                               else np.linalg.inv(f) for f in Fd])
         # Information that is (numerically) singular leaves a direction of
         # the motion undetermined: flag the sample instead of reporting it.
         diag = np.diagonal(cd, axis1=-2, axis2=-1)
