@@ -23,9 +23,10 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
   log's own metadata (JSON);
 - zstd-compressed chunks of about 1 MiB, with the usual indexes and summary.
 
-Writing uses the ``mcap`` library's writer; every message is encoded by
-numpy in one pass (fixed-size ``sfixed64``/packed fields make every frame the
-same length). Reading walks the records with a small sequential reader of
+Writing lays the frames, their message records and message indexes out
+with numpy in one pass (fixed-size ``sfixed64``/packed fields make every
+frame the same length) and takes every other record from the ``mcap``
+library's record classes; the files read back with ``mcap``'s own readers. Reading walks the records with a small sequential reader of
 its own (no footer needed), so that a truncated file — a recorder that
 crashed — is recovered up to its last whole message, partial last chunk
 included, with a warning, and frames are decoded in vectorised batches;
@@ -229,11 +230,125 @@ def _time_to_ns(time):
     return np.round(np.asarray(time, dtype=float) * 1e9).astype(np.int64)
 
 
+def _record(rec):
+    """Bytes of one mcap.records record."""
+    from mcap.data_stream import RecordBuilder
+
+    builder = RecordBuilder()
+    rec.write(builder)
+    return builder.end()
+
+
+class _Out:
+    """A binary file that knows its offset."""
+
+    def __init__(self, f):
+        self.f, self.pos = f, 0
+
+    def write(self, data):
+        self.f.write(data)
+        self.pos += len(data)
+
+
+def _write_chunks(out, frames, log_times, channel_id):
+    """Chunks of message records, each followed by its message index.
+
+    The message records (opcode, length, channel, sequence, log and publish
+    time, payload) are laid out by numpy for all frames at once, since every
+    frame has the same size. Returns the chunk indexes."""
+    import zstandard
+    from mcap.records import Chunk, ChunkIndex
+
+    n, size = frames.shape
+    rec_dtype = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"),
+                          ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))])
+    recs = np.empty(n, dtype=rec_dtype)
+    recs["op"], recs["len"], recs["channel"] = _MESSAGE, 22 + size, channel_id
+    recs["seq"] = np.arange(n) & 0xFFFFFFFF
+    recs["log_time"] = recs["publish_time"] = log_times
+    recs["data"] = frames
+    per_chunk = max(1, _CHUNK_SIZE // rec_dtype.itemsize)
+    compressor = zstandard.ZstdCompressor()
+    index_dtype = np.dtype([("time", "<u8"), ("offset", "<u8")])
+    indexes = []
+    for lo in range(0, n, per_chunk):
+        block = recs[lo:lo + per_chunk]
+        data = block.tobytes()
+        packed = compressor.compress(data)
+        t0, t1 = int(log_times[lo]), int(log_times[lo + len(block) - 1])
+        chunk = _record(Chunk(message_start_time=t0, message_end_time=t1,
+                              uncompressed_size=len(data), uncompressed_crc=zlib.crc32(data),
+                              compression="zstd", data=packed))
+        start = out.pos
+        out.write(chunk)
+        # message index: opcode, length, channel, byte length, (time, offset) pairs
+        pairs = np.empty(len(block), dtype=index_dtype)
+        pairs["time"] = block["log_time"]
+        pairs["offset"] = np.arange(len(block), dtype=np.uint64) * rec_dtype.itemsize
+        body = struct.pack("<HI", channel_id, pairs.nbytes) + pairs.tobytes()
+        index_start = out.pos
+        out.write(struct.pack("<BQ", 7, len(body)) + body)
+        indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=start,
+            chunk_length=len(chunk), message_index_offsets={channel_id: index_start},
+            message_index_length=out.pos - index_start, compression="zstd",
+            compressed_size=len(packed), uncompressed_size=len(data)))
+    return indexes
+
+
+def _write_file(f, frames, log_times, meta):
+    """A complete MCAP file: header, metadata, schema, channel, chunks with
+    message indexes, data end, summary (schema, channel, statistics, chunk
+    and metadata indexes), summary offsets and footer."""
+    from mcap.records import (Channel, DataEnd, Footer, Header, Metadata, MetadataIndex,
+                              Schema, Statistics, SummaryOffset)
+
+    out = _Out(f)
+    out.write(MAGIC)
+    out.write(_record(Header(profile="", library=f"imuarray {meta['library_version']}")))
+    meta_start = out.pos
+    out.write(_record(Metadata(name=METADATA_NAME, metadata=meta)))
+    meta_index = MetadataIndex(offset=meta_start, length=out.pos - meta_start,
+                               name=METADATA_NAME)
+    schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=frame_descriptor_set())
+    channel = Channel(id=0, schema_id=1, topic=TOPIC, message_encoding="protobuf", metadata={})
+    out.write(_record(schema) + _record(channel))
+    chunk_indexes = _write_chunks(out, frames, log_times, channel.id)
+    out.write(_record(DataEnd(data_section_crc=0)))
+
+    n = len(log_times)
+    stats = Statistics(
+        message_count=n, schema_count=1, channel_count=1, attachment_count=0,
+        metadata_count=1, chunk_count=len(chunk_indexes),
+        message_start_time=int(log_times[0]) if n else 0,
+        message_end_time=int(log_times[-1]) if n else 0,
+        channel_message_counts={channel.id: n})
+    summary_start = out.pos
+    groups = [(_SCHEMA, [schema]), (_CHANNEL, [channel]), (0x0B, [stats]),
+              (0x08, chunk_indexes), (0x0D, [meta_index])]
+    summary, offsets = bytearray(), []
+    for opcode, records in groups:
+        start = len(summary)
+        summary += b"".join(_record(r) for r in records)
+        offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                     group_length=len(summary) - start))
+    summary_offset_start = summary_start + len(summary)
+    summary += b"".join(_record(o) for o in offsets)
+    crc = zlib.crc32(struct.pack("<BQQQ", 0x02, 20, summary_start, summary_offset_start),
+                     zlib.crc32(bytes(summary)))
+    out.write(bytes(summary))
+    out.write(_record(Footer(summary_start=summary_start,
+                             summary_offset_start=summary_offset_start, summary_crc=crc)))
+    out.write(MAGIC)
+
+
 def write_mcap(log, path):
     """Write an array log to an MCAP file (see the module docstring).
 
     Times are stored as integer nanoseconds (rounded), so they read back
-    within 0.5 ns; readings, masks and pose labels exactly.
+    within 0.5 ns; readings, masks and pose labels exactly. The records other
+    than the frames come from the ``mcap`` library's record classes; the
+    frames, their message records and indexes are laid out by numpy.
 
     Parameters
     ----------
@@ -255,8 +370,6 @@ def write_mcap(log, path):
     >>> bool((back.accel == log.accel).all()), back.board == log.board
     (True, True)
     """
-    from mcap.writer import CompressionType, Writer
-
     if not isinstance(log, ArrayLog):
         raise ValueError(f"write_mcap needs an ArrayLog; got {type(log).__name__}")
     path = Path(os.fspath(path))
@@ -266,24 +379,14 @@ def write_mcap(log, path):
     offset = min(0, int(time_ns[0])) if log.n_samples else 0
     layout = _Layout(log.n_accel, log.n_gyro, log.pose is not None)
     frames = layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid,
-                           log.pose).tobytes()
-    size = layout.size
-    log_times = (time_ns - offset).tolist()
+                           log.pose)
     meta = {"board": json.dumps(log.board.to_dict()), "units": json.dumps(UNITS),
             "library_version": _library_version(), "format_version": FORMAT_VERSION,
             "n_accel": str(log.n_accel), "n_gyro": str(log.n_gyro),
             "has_pose": "true" if layout.has_pose else "false",
             "log_time_offset_ns": str(offset), "metadata": json.dumps(log.metadata)}
     with open(path, "wb") as f:
-        writer = Writer(f, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
-        writer.start(profile="", library=f"imuarray {meta['library_version']}")
-        writer.add_metadata(METADATA_NAME, meta)
-        schema = writer.register_schema(SCHEMA_NAME, "protobuf", frame_descriptor_set())
-        channel = writer.register_channel(TOPIC, "protobuf", schema)
-        add = writer.add_message
-        for i, t in enumerate(log_times):
-            add(channel, t, frames[i * size:(i + 1) * size], t, i & 0xFFFFFFFF)
-        writer.finish()
+        _write_file(f, frames, time_ns - offset, meta)
     return path
 
 

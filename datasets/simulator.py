@@ -219,21 +219,20 @@ def _sines(rng, n_out):
     return f, amp, phase
 
 
-def _eval_sines(params, t, deriv):
+def _eval_sines(params, t, deriv=False):
+    """The sums of sinusoids at times ``t`` (s), shape (n, out), and with
+    ``deriv`` also their exact time derivative (same shape)."""
     f, amp, phase = params
-    n_out = f.shape[1]
+    n, (S, n_out) = t.shape[0], f.shape
     arg = np.multiply.outer(t, 2 * np.pi * f.ravel())  # (n, S * out)
     arg += phase.ravel()
-    if deriv == 0:
-        weight = amp
-        val = np.sin(arg, out=arg)
-    else:
-        weight = amp * 2 * np.pi * f
-        val = np.cos(arg, out=arg)
-    # sum over the sinusoids of each output as one product with a
-    # block matrix (S * out, out)
-    block = (weight[:, :, None] * np.eye(n_out)[None]).reshape(-1, n_out)
-    return val @ block
+    # weighted sums over the S sinusoids of each output; no BLAS (threads
+    # make such thin products slower on small machines)
+    value = (np.sin(arg).reshape(n, S, n_out) * amp).sum(axis=1)
+    if not deriv:
+        return value
+    rate = (np.cos(arg, out=arg).reshape(n, S, n_out) * (amp * 2 * np.pi * f)).sum(axis=1)
+    return value, rate
 
 
 def _pose_orientations(rng, n_poses):
@@ -294,33 +293,33 @@ def _dynamic_phase(rng_motion, rng_linear, t, q0, peak_rate, linear_accel, motio
     params = _sines(rng_motion, 3 if motion == "random" else 1)
     env, denv, _ = _smoothstep(t / ramp)
     denv = denv / ramp
-    raw = env[:, None] * _eval_sines(params, t, 0)
-    peak_raw = np.linalg.norm(raw, axis=1).max() if n else 0.0
+    base, dbase = _eval_sines(params, t, deriv=True)
+    peak_raw = np.linalg.norm(env[:, None] * base, axis=1).max() if n else 0.0
     scale = peak_rate / peak_raw if peak_raw > 0 else 0.0
 
-    def omega(tt):
-        e, de, _ = _smoothstep(tt / ramp)
-        w = scale * (e[:, None] * _eval_sines(params, tt, 0))
-        dw = scale * (de[:, None] / ramp * _eval_sines(params, tt, 0)
-                      + e[:, None] * _eval_sines(params, tt, 1))
-        if motion == "single-axis":
-            w = np.column_stack([np.zeros(tt.size), np.zeros(tt.size), w[:, 0]])
-            dw = np.column_stack([np.zeros(tt.size), np.zeros(tt.size), dw[:, 0]])
-        return w, dw
+    def axes(v):
+        if motion == "single-axis":  # about board z
+            return np.column_stack([np.zeros(v.shape[0]), np.zeros(v.shape[0]), v[:, 0]])
+        return v
 
-    w, dw = omega(t)
+    w = axes(scale * env[:, None] * base)
+    dw = axes(scale * (denv[:, None] * base + env[:, None] * dbase))
+
+    def omega(tt):
+        return axes(scale * _smoothstep(tt / ramp)[0][:, None] * _eval_sines(params, tt))
+
     # fourth-order Magnus steps: phi = h/2 (w1 + w2) + √3/12 h² w1 × w2
     sub = max(1, int(np.ceil(peak_rate / rate / _MAX_STEP_ANGLE))) if n > 1 else 1
     h = 1.0 / (rate * sub)
     starts = t[0] + h * np.arange((n - 1) * sub)
     c = np.sqrt(3.0) / 6.0
-    w1, _ = omega(starts + (0.5 - c) * h)
-    w2, _ = omega(starts + (0.5 + c) * h)
+    w1 = omega(starts + (0.5 - c) * h)
+    w2 = omega(starts + (0.5 + c) * h)
     phi = 0.5 * h * (w1 + w2) + (np.sqrt(3.0) / 12.0) * h * h * np.cross(w1, w2)
     q = _prefix_product(np.vstack([q0[None], quat_exp(phi)]))[::sub]
 
     lin = _sines(rng_linear, 3)
-    a = env[:, None] * _eval_sines(lin, t, 0)
+    a = env[:, None] * _eval_sines(lin, t)
     peak_a = np.linalg.norm(a, axis=1).max() if n else 0.0
     a = a * (linear_accel / peak_a if peak_a > 0 else 0.0)
     return q, w, dw, a

@@ -65,6 +65,24 @@ def test_standard_tools_decode_the_file(log8, written):
             assert list(msg.gyro_valid) == log8.gyro_valid[i].tolist()
             if i == 50:
                 break
+        # the chunk index serves time-range queries, CRCs hold
+        f.seek(0)
+        crc_reader = make_reader(f, validate_crcs=True)
+        window = [m.log_time for _, _, m in crc_reader.iter_messages(
+            starting_at=round(10e9), ending_before=round(12e9))]
+        assert len(window) == 200 and window[0] == round(10e9)
+    # a linear (non-seeking) pass sees the same messages and the message indexes
+    from mcap.reader import NonSeekingReader
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    with open(written, "rb") as f:
+        assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) \
+            == log8.n_samples
+    with open(written, "rb") as f:
+        indexed = sum(len(r.records) for r in StreamReader(f, emit_chunks=True).records
+                      if isinstance(r, MessageIndex))
+    assert indexed == log8.n_samples
 
 
 def test_log_without_pose_and_nan_invalid(tmp_path):
