@@ -1,0 +1,112 @@
+"""Throughput of imuarray.datasets (issue 3).
+
+- ``simulate``: 32 IMUs × 100,000 samples (default options: 20 static poses,
+  noise, saturation); target ≤ 2 s.
+- ``write_mcap`` / ``read_mcap`` of that log; targets ≤ 2 s each; file size.
+- ``iter_mcap`` over the same file (lazy, per sample).
+- ``load_mimu4444`` and ``segment_static`` on the real runs, if present
+  (``../shared/data/mimu4444`` from the repository root, or
+  ``$IMUARRAY_MIMU4444``), with their frame counts and poses found.
+- ROS 2 export/import (one ``sensor_msgs/msg/Imu`` per IMU per sample),
+  8 IMUs × 2,000 samples, as time per message.
+
+Every figure is the median of ``--repeat`` runs (default 5).
+
+Usage::
+
+    /work/venv/bin/python benchmarks/bench_datasets.py [--repeat N] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from imuarray.datasets import (iter_mcap, load_mimu4444, mimu4444, read_mcap, read_ros2_mcap,
+                               segment_static, simulate, write_mcap, write_ros2_mcap)
+from imuarray.datasets.ros2_io import default_topics
+
+
+def median_time(fn, repeat):
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def data_dir():
+    env = os.environ.get("IMUARRAY_MIMU4444")
+    path = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mimu4444"
+    return path if (path / "exp_1" / "data.bin").exists() else None
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="10,000 samples instead of 100,000")
+    args = ap.parse_args(argv)
+    n = 10_000 if args.quick else 100_000
+    rate = 100.0
+    print(f"# {platform.node()} · {platform.processor() or platform.machine()} · "
+          f"{os.cpu_count()} CPUs · Python {platform.python_version()} · numpy {np.__version__}")
+    print(f"# median of {args.repeat} runs")
+    board = mimu4444()
+    t, log = median_time(lambda: simulate(board, duration=n / rate, rate=rate, seed=1),
+                         args.repeat)
+    print(f"simulate 32 IMUs x {n} samples          {t:7.3f} s")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "log.mcap"
+        t, _ = median_time(lambda: write_mcap(log, path), args.repeat)
+        size = path.stat().st_size
+        raw = log.n_samples * (log.n_accel + log.n_gyro) * 3 * 8
+        print(f"write_mcap                              {t:7.3f} s   "
+              f"{size / 1e6:.1f} MB ({size / raw:.2f} of the raw doubles)")
+        t, back = median_time(lambda: read_mcap(path), args.repeat)
+        assert np.array_equal(back.accel, log.accel)
+        print(f"read_mcap                               {t:7.3f} s")
+        t, count = median_time(lambda: sum(1 for _ in iter_mcap(path)), max(1, args.repeat // 2))
+        print(f"iter_mcap (all {count} samples)          {t:7.3f} s   "
+              f"{t / count * 1e6:.1f} µs/sample")
+
+        small = simulate(mimu4444(corners=True), duration=20.0, rate=rate, seed=2, n_poses=0)
+        rpath = Path(tmp) / "ros2.mcap"
+        n_msg = small.n_samples * small.n_accel
+        t, _ = median_time(lambda: write_ros2_mcap(small, rpath), max(1, args.repeat // 2))
+        print(f"write_ros2_mcap 8 IMUs x {small.n_samples} samples     {t:7.3f} s   "
+              f"{t / n_msg * 1e6:.1f} µs/message")
+        t, _ = median_time(lambda: read_ros2_mcap(rpath, default_topics(8)),
+                           max(1, args.repeat // 2))
+        print(f"read_ros2_mcap                          {t:7.3f} s   "
+              f"{t / n_msg * 1e6:.1f} µs/message")
+
+    root = data_dir()
+    if root is None:
+        print("real MIMU4444 runs: absent, skipped")
+        return 0
+    for run in sorted(root.glob("exp_*/data.bin")):
+        t_load, real = median_time(lambda: load_mimu4444(run), args.repeat)
+        t_seg, seg = median_time(lambda: segment_static(real), args.repeat)
+        m = real.metadata
+        a = np.where(real.accel_valid[..., None], real.accel, np.nan)
+        means = np.array([np.nanmean(a[s:e], axis=0) for s, e in seg.static])
+        arr = np.linalg.norm(means.mean(axis=1), axis=-1) / 9.81 - 1
+        imu = np.linalg.norm(means, axis=-1) / 9.81 - 1
+        print(f"{run.parent.name}: load {t_load * 1e3:6.1f} ms, segment {t_seg * 1e3:5.1f} ms; "
+              f"{m['n_frames']} frames, {m['n_bad_frames']} bad, {m['n_lost_frames']} lost; "
+              f"{seg.n_poses} poses; static |mean accel| {100 * arr.min():+.2f}..{100 * arr.max():+.2f} %, "
+              f"per IMU {100 * imu.min():+.2f}..{100 * imu.max():+.2f} %; "
+              f"gyro saturated {100 * (~real.gyro_valid).mean():.2f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
