@@ -111,7 +111,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         accelerometer and gyroscope triad, from the static poses and the
         motion. Gauge: see :mod:`imuarray.calibration.problem`.
     method : {"gauss-newton", "alternating"}
-        The joint solver, or the seed's alternating scheme (positions model).
+        The joint solver, or the seed's alternating scheme (ML motion given
+        the parameters, least squares parameters given the motion).
     reference : int, keyword-only
         The accelerometer triad fixed at the origin.
     initial : array_like, shape (K, 3), optional
@@ -196,10 +197,6 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         raise CalibrationError(
             f"the full model needs static poses (at least 4 orientations; 20 as in the "
             f"published protocol) before the motion; found {n_poses}")
-    if full and method == "alternating":
-        raise CalibrationError(
-            "the alternating scheme is implemented for model='positions' only; use "
-            "method='gauss-newton' for the full model")
 
     # 2. noise levels
     a_est = g_est = None
@@ -349,8 +346,9 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
     if method == "gauss-newton":
         return solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
                                     callback=callback)
-    return solvers.alternating(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
-                               callback=callback)
+    scheme = solvers.alternating_full if full else solvers.alternating
+    return scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
+                  callback=callback)
 
 
 def _residual_rms(data, st):

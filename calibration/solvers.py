@@ -368,3 +368,133 @@ def truth_in_gauge(positions, accel_gain, accel_bias, gyro_gain, gyro_bias, *, r
     prm, _, _ = rotate_gauge(prm, None, None, reference)
     alpha = np.mean(np.diagonal(prm.Tg, axis1=1, axis2=2))
     return Params(prm.r / alpha ** 2, prm.Ta, prm.ba, prm.Tg / alpha, prm.bg)
+
+
+def _weighted_lstsq(X, Y, w):
+    """min Σ_i w_i |Y_i − X_i β|²: β of shape (p, q) by the normal
+    equations (X (m, p), Y (m, q), w (m,))."""
+    Xw = X * w[:, None]
+    return np.linalg.solve(Xw.T @ X, Xw.T @ Y)
+
+
+def _gains_given_motion(data, prm, x, g, reference):
+    """Accelerometer gains and biases of every triad by linear least
+    squares given the motion (u = s + Ā r_k) and the poses' gravity; the
+    reference gain keeps its gauge (upper triangular)."""
+    from imuarray.fusion.model import accel_physical
+
+    K = prm.r.shape[0]
+    u = accel_physical(x[:, 0:3], x[:, 3:6], x[:, 6:9], prm.r)  # (n, K, 3)
+    Ta, ba = prm.Ta.copy(), prm.ba.copy()
+    for k in range(K):
+        v = data.accel_valid[:, k]
+        X = np.concatenate([u[v, k], g], axis=0)
+        X = np.concatenate([X, np.ones((X.shape[0], 1))], axis=1)  # (m, 4): [u, 1]
+        Y = np.concatenate([data.accel[v, k], data.pose_accel[:, k]], axis=0)
+        w = np.concatenate([np.ones(v.sum()), data.pose_accel_n[:, k]])
+        if k != reference:
+            beta = _weighted_lstsq(X, Y, w)  # (4, 3)
+            Ta[k], ba[k] = beta[:3].T, beta[3]
+            continue
+        for a in range(3):  # row a of T_ref uses u components a.. only
+            cols = list(range(a, 3)) + [3]
+            beta = _weighted_lstsq(X[:, cols], Y[:, [a]], w)[:, 0]
+            Ta[k, a] = 0.0
+            Ta[k, a, a:] = beta[:-1]
+            ba[k, a] = beta[-1]
+    return replace(prm, Ta=Ta, ba=ba)
+
+
+def _gyros_given_motion(data, prm, x):
+    """Gyroscope gains and biases by linear least squares: dynamic samples
+    ``g = T ω + b`` and static poses ``ḡ = b`` (ω = 0)."""
+    G = prm.Tg.shape[0]
+    Tg, bg = prm.Tg.copy(), prm.bg.copy()
+    for j in range(G):
+        v = data.gyro_valid[:, j]
+        X = np.concatenate([x[v, 3:6], np.zeros((data.n_poses, 3))], axis=0)
+        X = np.concatenate([X, np.ones((X.shape[0], 1))], axis=1)
+        Y = np.concatenate([data.gyro[v, j], data.pose_gyro[:, j]], axis=0)
+        w = np.concatenate([np.ones(v.sum()), data.pose_gyro_n[:, j]])
+        beta = _weighted_lstsq(X, Y, w)
+        Tg[j], bg[j] = beta[:3].T, beta[3]
+    return replace(prm, Tg=Tg, bg=bg)
+
+
+def _gravity_given_params(data, prm, g, n_iter=10):
+    """Each pose's gravity vector given the intrinsics: min Σ_k w_pk
+    |T_k g + b_k − ȳ_pk|² on the sphere |g| = gravity, by Gauss–Newton in
+    the tangent plane with step halving (the cost never rises)."""
+    def cost(gg):
+        ea, _ = pose_residuals(prm, gg, data)
+        return (ea ** 2).sum(axis=(1, 2))
+
+    wa = np.sqrt(data.pose_accel_n) / data.accel_std[None, :]
+    c0 = cost(g)
+    for _ in range(n_iter):
+        E = tangent_basis(g)
+        ea, _ = pose_residuals(prm, g, data)
+        A = (prm.Ta[None] @ E[:, None]) * wa[..., None, None]  # (P, K, 3, 2)
+        A = A.reshape(g.shape[0], -1, 2)
+        rhs = np.einsum("pri,pr->pi", A, ea.reshape(g.shape[0], -1))
+        d = np.linalg.solve(np.swapaxes(A, 1, 2) @ A, rhs[..., None])[..., 0]
+        t = np.ones(g.shape[0])
+        for _ in range(30):
+            gn = move_gravity(g, E, t[:, None] * d, data.gravity)
+            cn = cost(gn)
+            worse = cn > c0
+            if not worse.any():
+                break
+            t = np.where(worse, 0.5 * t, t)
+        gn = np.where((cn > c0)[:, None], g, gn)
+        c0 = np.minimum(cn, c0)
+        g = gn
+    return g
+
+
+def _scale_gauge(prm, x):
+    """Put the gyroscope gains back on the scale gauge (mean diagonal one):
+    ``T_j/α``, ``ω·α``, ``ω̇·α²``, ``r/α²`` leave every reading unchanged."""
+    alpha = np.mean(np.diagonal(prm.Tg, axis1=1, axis2=2))
+    prm = Params(prm.r / alpha ** 2, prm.Ta, prm.ba, prm.Tg / alpha, prm.bg)
+    x = np.concatenate([x[:, 0:3], x[:, 3:6] * alpha, x[:, 6:9] * alpha ** 2], axis=1)
+    return prm, x
+
+
+def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None):
+    """The seed's scheme for the full model. Each iteration minimises the
+    cost exactly over one block at a time, so the cost never rises:
+    (1) the ML motion of every sample given the sensor parameters;
+    (2) every pose's gravity direction given the intrinsics;
+    (3) every accelerometer's gain and bias given the motion (linear), then
+    (4) its position given the motion and the gain (linear);
+    (5) every gyroscope's gain and bias given ω (linear);
+    then the scale gauge is restored by a transformation that leaves the
+    cost unchanged."""
+    rep = SolveReport()
+    _, x = motion_given_params(data, st.prm, st.x[:, 3:6] if st.x is not None else None)
+    cur = State(st.prm, x, st.g)
+    cur.cost = total_cost(data, cur)
+    rep.cost_history.append(cur.cost)
+    for it in range(1, max_iter + 1):
+        g = _gravity_given_params(data, cur.prm, cur.g)
+        prm = _gains_given_motion(data, cur.prm, cur.x, g, reference)
+        prm = positions_given_motion(data, prm, cur.x, reference)
+        prm = _gyros_given_motion(data, prm, cur.x)
+        prm, xs = _scale_gauge(prm, cur.x)
+        _, x = motion_given_params(data, prm, xs[:, 3:6])
+        new = State(prm, x, g)
+        new.cost = total_cost(data, new)
+        rel = (cur.cost - new.cost) / max(cur.cost, 1e-300)
+        cur = new
+        rep.cost_history.append(cur.cost)
+        rep.iterations = it
+        if callback is not None:
+            callback(it, cur.cost)
+        if abs(rel) < tol:
+            rep.converged = True
+            rep.reason = f"relative cost change {rel:.2g} < tol {tol:g}"
+            break
+    else:
+        rep.reason = f"max_iter={max_iter} reached"
+    return cur, rep

@@ -213,3 +213,16 @@ def test_bad_arguments_are_named(kwargs, match):
     lg = sim_positions(0, duration=2.0)
     with pytest.raises(ValueError, match=match):
         calibrate(lg, **kwargs)
+
+
+def test_full_model_alternating_cost_never_rises():
+    lg = simulate(mimu4444(corners=True), duration=36.0, rate=100.0, seed=17, n_poses=20,
+                  pose_duration=1.0)
+    alt = calibrate(lg, model="full", method="alternating", max_iter=12, tol=1e-15)
+    hist = np.array(alt.cost_history)
+    assert len(hist) == 13 and not alt.converged
+    assert np.all(np.diff(hist) <= 1e-12 * hist[:-1])
+    assert hist[-1] < 0.05 * hist[0]  # it does make progress
+    # the gauge holds along the way
+    assert np.all(alt.accel_gain[0][np.tril_indices(3, -1)] == 0)
+    assert np.mean(np.diagonal(alt.gyro_gain, axis1=1, axis2=2)) == pytest.approx(1, abs=1e-12)
