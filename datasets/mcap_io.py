@@ -67,6 +67,7 @@ _BATCH = 2048  # frames decoded at a time by iter_mcap
 
 # opcodes of the MCAP records read here
 _HEADER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _METADATA, _DATA_END = 1, 3, 4, 5, 6, 12, 15
+_BULK = -1  # not an MCAP opcode: a chunk's worth of equal-size message records
 
 
 # ------------------------------------------------------------------ schema
@@ -170,30 +171,52 @@ class _Layout:
         return buf
 
     def decode(self, datas, source):
-        """Decode a list of frame payloads (bytes) into arrays."""
-        n, K, G = len(datas), self.n_accel, self.n_gyro
+        """Decode frame payloads into arrays: a list of bytes, or an (n, m)
+        uint8 array of n payloads of m bytes each."""
+        if isinstance(datas, np.ndarray):
+            if datas.shape[1] == self.size:
+                return self._decode_fixed(datas, source)
+            datas = [row.tobytes() for row in datas]
+        n = len(datas)
         fixed = np.fromiter((len(d) == self.size for d in datas), dtype=bool, count=n)
-        out = {"time_ns": np.zeros(n, dtype=np.int64), "accel": np.empty((n, K, 3)),
-               "gyro": np.empty((n, G, 3)), "accel_valid": np.empty((n, K), dtype=bool),
-               "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64)}
         idx = np.flatnonzero(fixed)
+        if idx.size == n:
+            return self._decode_fixed(
+                np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, self.size), source,
+                datas)
+        out = self._empty(n)
         if idx.size:
-            buf = np.frombuffer(b"".join(datas[i] for i in idx) if idx.size < n
-                                else b"".join(datas), dtype=np.uint8).reshape(-1, self.size)
-            ok = (buf[:, self.header_cols] == self.header_vals).all(axis=1)
-            if not ok.all():
-                fixed[idx[~ok]] = False
-                buf, idx = buf[ok], idx[ok]
-            s = self.slices
-            out["time_ns"][idx] = buf[:, s["time_ns"]].copy().view("<i8")[:, 0]
-            out["accel"][idx] = buf[:, s["accel"]].copy().view("<f8").reshape(-1, K, 3)
-            out["gyro"][idx] = buf[:, s["gyro"]].copy().view("<f8").reshape(-1, G, 3)
-            out["accel_valid"][idx] = buf[:, s["accel_valid"]] != 0
-            out["gyro_valid"][idx] = buf[:, s["gyro_valid"]] != 0
-            if self.has_pose:
-                out["pose"][idx] = buf[:, s["pose"]].copy().view("<i4")[:, 0]
+            part = self._decode_fixed(np.frombuffer(b"".join(datas[i] for i in idx),
+                                                    dtype=np.uint8).reshape(-1, self.size),
+                                      source, [datas[i] for i in idx])
+            for k, v in part.items():
+                out[k][idx] = v
         for i in np.flatnonzero(~fixed):  # frames from another encoder
             self._decode_one(datas[i], i, out, source)
+        return out
+
+    def _empty(self, n):
+        K, G = self.n_accel, self.n_gyro
+        return {"time_ns": np.zeros(n, dtype=np.int64), "accel": np.empty((n, K, 3)),
+                "gyro": np.empty((n, G, 3)), "accel_valid": np.empty((n, K), dtype=bool),
+                "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64)}
+
+    def _decode_fixed(self, buf, source, datas=None):
+        """Decode payloads of the writer's length; those whose field headers
+        differ (another encoder, same length by chance) go to protobuf."""
+        n, K, G = buf.shape[0], self.n_accel, self.n_gyro
+        ok = (buf[:, self.header_cols] == self.header_vals).all(axis=1)
+        s = self.slices
+        out = {"time_ns": buf[:, s["time_ns"]].copy().view("<i8")[:, 0].astype(np.int64),
+               "accel": buf[:, s["accel"]].copy().view("<f8").reshape(n, K, 3),
+               "gyro": buf[:, s["gyro"]].copy().view("<f8").reshape(n, G, 3),
+               "accel_valid": buf[:, s["accel_valid"]] != 0,
+               "gyro_valid": buf[:, s["gyro_valid"]] != 0,
+               "pose": (buf[:, s["pose"]].copy().view("<i4")[:, 0].astype(np.int64)
+                        if self.has_pose else np.zeros(n, dtype=np.int64))}
+        for i in np.flatnonzero(~ok):
+            self._decode_one(datas[i] if datas is not None else buf[i].tobytes(), i, out,
+                             source)
         return out
 
     def _decode_one(self, data, i, out, source):
@@ -463,6 +486,16 @@ class _Reader:
             data = self._decompress(data, compression, usize)
             if crc and zlib.crc32(data) != crc:
                 raise FormatError(f"{self.path}: a chunk fails its CRC check (corrupt file)")
+        if len(data) >= 9 and data[0] == _MESSAGE and not self.truncated:
+            # a chunk of equal-size messages only (what write_mcap makes):
+            # one (m, record size) array instead of m records
+            size = 9 + struct.unpack_from("<Q", data, 1)[0]
+            if size >= 31 and len(data) % size == 0:
+                recs = np.frombuffer(data, dtype=np.uint8).reshape(-1, size)
+                if (recs[:, 0] == _MESSAGE).all() and \
+                        (recs[:, 1:9].copy().view("<u8")[:, 0] == size - 9).all():
+                    yield _BULK, recs, 0, 0
+                    return
         pos, end = 0, len(data)
         unpack = struct.unpack_from
         while pos + 9 <= end:
@@ -574,19 +607,30 @@ class _FrameStream:
             return (None if start_ns is None else start_ns - self.offset,
                     None if end_ns is None else end_ns - self.offset)
 
-        for opcode, buf, b, e in self.reader.records(bounds):
-            if opcode != _MESSAGE:
-                continue
-            cid, = struct.unpack_from("<H", buf, b)
-            if cid not in ours:
-                if cid in others:
-                    continue
+        def accept(cid):
+            if cid in ours:
+                return True
+            if cid not in others:
                 if self.layout is None and self._setup(cid):
                     ours.add(cid)
-                else:
-                    others.add(cid)
+                    return True
+                others.add(cid)
+            return False
+
+        for opcode, buf, b, e in self.reader.records(bounds):
+            if opcode == _BULK:
+                cids = buf[:, 9:11].copy().view("<u2")[:, 0]
+                if (cids == cids[0]).all():
+                    if accept(int(cids[0])):
+                        if datas:
+                            yield self._decode(datas, start_ns, end_ns)
+                            datas = []
+                        for lo in range(0, buf.shape[0], batch):
+                            yield self._decode(buf[lo:lo + batch, 31:], start_ns, end_ns)
                     continue
-            datas.append(buf[b + 22:e])
+                datas.extend(row[31:].tobytes() for row, c in zip(buf, cids) if accept(int(c)))
+            elif opcode == _MESSAGE and accept(struct.unpack_from("<H", buf, b)[0]):
+                datas.append(buf[b + 22:e])
             if len(datas) >= batch:
                 yield self._decode(datas, start_ns, end_ns)
                 datas = []
@@ -597,7 +641,7 @@ class _FrameStream:
 
     def _decode(self, datas, start_ns, end_ns):
         out = self.layout.decode(datas, self.source)
-        keep = np.ones(len(datas), dtype=bool)
+        keep = np.ones(out["time_ns"].shape[0], dtype=bool)
         if start_ns is not None:
             keep &= out["time_ns"] >= start_ns
         if end_ns is not None:
