@@ -66,6 +66,7 @@ __all__ = ["ArrayEKF", "UpdateResult", "FilterResult", "ObservabilityReport",
 log = logging.getLogger(__name__)
 
 _N_MOTION = 9
+_I3_IDX = np.arange(3)
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
 
 
@@ -489,6 +490,10 @@ class ArrayEKF:
         rows = np.r_[i3, i3 + 3, i3 + 3, i3 + 6, i3 + 6]
         cols = np.r_[i3, i3 + 3, i3 + 6, i3 + 3, i3 + 6]
         self._q_flat = rows * n + cols
+        qj, qs = self.jerk_density, self.specific_force_density
+        self._q_c1 = np.repeat([qs, 0.0, 0.0, 0.0, qj], 3)
+        self._q_c2 = np.repeat([0.0, 0.0, qj / 2, qj / 2, 0.0], 3)
+        self._q_c3 = np.repeat([0.0, qj / 3, 0.0, 0.0, 0.0], 3)
         self._r_o = np.zeros((K, 3))  # ordered positions, reference last
         # per ordered triad: the state indices its rows touch, and H there
         d = 12 + (3 if self.estimate_accel_bias else 0)
@@ -519,6 +524,8 @@ class ArrayEKF:
         self._x = x
         self._P = P
         self._rejected_streak = 0
+        self._total_gates = {}
+        self._has_intrinsics = any(a is not None for a in self._intrinsics)
 
     # ------------------------------------------------------------ builders --
     @classmethod
@@ -718,9 +725,8 @@ class ArrayEKF:
         x[_W] += dt * x[_DW]
         P[_W, :] += dt * P[_DW, :]
         P[:, _W] += dt * P[:, _DW]
-        qj, qs = self.jerk_density, self.specific_force_density
-        q3, q2, q1 = qj * dt ** 3 / 3.0, qj * dt ** 2 / 2.0, qj * dt
-        P.ravel()[self._q_flat] += np.repeat([qs * dt, q3, q2, q2, q1], 3)
+        # noise entries s-s, w-w, w-dw, dw-w, dw-dw: qs dt, qj dt³/3, qj dt²/2, qj dt
+        P.ravel()[self._q_flat] += ((self._q_c3 * dt + self._q_c2) * dt + self._q_c1) * dt
         if self.position_density > 0:
             i = np.arange(self._pos.start, self._pos.stop)
             P[i, i] += self.position_density * dt
@@ -838,8 +844,11 @@ class ArrayEKF:
         """Measurement update with one sample of the array.
 
         The readings are not changed. Triads that are masked (or hold NaN)
-        are left out; so is every triad whose NIS against the prior exceeds
-        the gate.
+        are left out. The gate: a triad whose NIS against the prior exceeds
+        the χ²(3) bound is left out; and when the NIS of the whole update
+        exceeds its χ² bound, the triad that fits worst with all the others
+        (its leave-one-out statistic above the χ²(3) bound) is left out and
+        the update redone, until none is left or half the triads are out.
 
         Parameters
         ----------
@@ -870,38 +879,51 @@ class ArrayEKF:
         G = gyro.shape[0]
         av = _valid_mask(accel_valid, accel, "accel_valid")
         gv = _valid_mask(gyro_valid, gyro, "gyro_valid")
-        accel, gyro = self._correct(accel, gyro)
+        if self._has_intrinsics:
+            accel, gyro = self._correct(accel, gyro)
         gvar = self._gyro_variances(G)
-        x, P = self._x, self._P
         o = self._order
 
         a_pred, J, Ar = self._linearize_ordered()
         av_o = av[o]
-        sel = None if av_o.all() else np.flatnonzero(av_o)
-        T = K if sel is None else sel.size
-        nu_o = accel[o] - a_pred if sel is None else (accel[o] - a_pred)[sel]
-        nu_g = np.where(gv[:, None], gyro - x[_W], 0.0)
+        if av_o.all():
+            sel, T = None, K
+            nu_o = accel[o] - a_pred
+            var_o = self._accel_var_o
+        else:
+            sel = np.flatnonzero(av_o)
+            T = sel.size
+            nu_o = accel[o[sel]] - a_pred[sel]
+            var_o = self._accel_var_o[sel]
+        nu_g = gyro - self._x[_W]
+        all_g = gv.all()
+        if not all_g:
+            nu_g[~gv] = 0.0
 
-        # H P and H P Hᵀ of every valid triad (+ the gyro rows), no noise
-        HP = self._apply_H(P, J, Ar, sel)
+        # H P and H P Hᵀ of every valid triad and the gyro rows, no noise
+        HP = self._apply_H(self._P, J, Ar, sel)
         S = self._apply_H(HP.T, J, Ar, sel)
         m_a = 3 * T
-        # gate: per-triad prior innovation covariance and NIS
-        Sk = np.einsum("kikj->kij", S[:m_a, :m_a].reshape(T, 3, T, 3))
-        var_o = self._accel_var_o if sel is None else self._accel_var_o[sel]
-        Sk = Sk + var_o[:, :, None] * np.eye(3)
-        nis_o = np.einsum("ki,ki->k", nu_o, np.linalg.solve(Sk, nu_o[..., None])[..., 0])
-        Sg = S[m_a:, m_a:][None] + gvar[:, :, None] * np.eye(3)
-        nis_g = np.einsum("gi,gi->g", nu_g, np.linalg.solve(Sg, nu_g[..., None])[..., 0])
-        nis_g[~gv] = 0.0
-        if self._gate is not None:
-            keep_o = nis_o <= self._gate
-            gated_g = gv & (nis_g > self._gate)
+        # per-triad NIS against the prior, accel and gyro in one solve
+        blk = np.empty((T + G, 3, 3))
+        blk[:T] = np.einsum("kikj->kij", S[:m_a, :m_a].reshape(T, 3, T, 3))
+        blk[T:] = S[m_a:, m_a:]
+        blk[:, _I3_IDX, _I3_IDX] += np.concatenate([var_o, gvar])
+        nus = np.concatenate([nu_o, nu_g])
+        nis = np.einsum("ki,ki->k", nus, np.linalg.solve(blk, nus[..., None])[..., 0])
+        nis_o, nis_g = nis[:T], nis[T:]
+        if not all_g:
+            nis_g[~gv] = 0.0
+        gate = self._gate
+        if gate is not None:
+            keep = nis_o <= gate
+            gated_g = nis_g > gate
+            use_g = gv & ~gated_g if gated_g.any() else gv
         else:
-            keep_o = np.ones(T, bool)
+            keep = np.ones(T, bool)
             gated_g = np.zeros(G, bool)
-        use_g = gv & ~gated_g
-        if T and not keep_o.any():
+            use_g = gv
+        if T and not keep.any():
             self._rejected_streak += 1
             if self._rejected_streak >= 100:
                 raise FilterDivergence(
@@ -911,73 +933,84 @@ class ArrayEKF:
         else:
             self._rejected_streak = 0
 
-        # gyro triads that pass the gate are fused into one
+        # the gyro triads in the update are fused into one
         if use_g.any():
-            wgt = np.where(use_g[:, None], 1.0 / gvar, 0.0)
+            if use_g.all():
+                wgt = 1.0 / gvar
+            else:
+                wgt = np.where(use_g[:, None], 1.0 / gvar, 0.0)
             r_g = 1.0 / wgt.sum(axis=0)
-            z_g = r_g * np.sum(wgt * nu_g, axis=0)
+            z_g = r_g * np.einsum("gi,gi->i", wgt, nu_g)
         else:
             r_g = z_g = None
-        # update; then the leave-one-out test (each kept triad against the
-        # estimate from all the others) drops the worst outlier and redoes
-        # the update, at most K // 2 times
-        keep = keep_o.copy()
-        loo = np.zeros(T)
-        for attempt in range(K // 2 + 1):
-            if attempt:
+        x_new, P_new, nis_total, dof, dx = self._solve(HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
+        if gate is not None and keep.any() and nis_total > self._total_gate(dof):
+            # something does not fit: leave out the worst triad (if it is
+            # bad by itself) and redo, at most K // 2 times
+            for _ in range(K // 2):
+                loo = self._leave_one_out(P_new, dx, J, Ar, sel, keep, nu_o, var_o)
+                worst = int(np.argmax(loo))
+                if loo[worst] <= gate:
+                    break
+                keep[worst] = False
                 S = self._apply_H(HP.T, J, Ar, sel)
-            x_new, P_new, nis_total, dof, dx = self._solve(
-                HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
-            if self._gate is None or not keep.any():
-                break
-            loo = self._leave_one_out(P_new, dx, J, Ar, sel, keep, nu_o, var_o)
-            worst = int(np.argmax(loo))
-            if loo[worst] <= self._gate:
-                break
-            keep[worst] = False
-        if not (np.all(np.isfinite(x_new)) and np.all(np.diagonal(P_new) > 0)):
+                x_new, P_new, nis_total, dof, dx = self._solve(
+                    HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
+                if not keep.any() or nis_total <= self._total_gate(dof):
+                    break
+        if not (math.isfinite(nis_total) and math.isfinite(float(dx.sum()))
+                and np.diagonal(P_new).min() > 0):
             raise FilterDivergence(
                 "the state became non-finite or the covariance lost positive "
                 "definiteness; check the readings' units and noise levels")
         self._x, self._P = x_new, P_new
-        keep_o = keep
 
         # results in triad order
-        accel_nu = np.zeros((K, 3))
-        accel_S = np.zeros((K, 3, 3))
-        accel_nis = np.zeros(K)
-        used = np.zeros(K, bool)
         idx = o if sel is None else o[sel]
+        accel_nu = np.zeros((K, 3))
         accel_nu[idx] = nu_o
-        accel_S[idx] = Sk
+        accel_S = np.zeros((K, 3, 3))
+        accel_S[idx] = blk[:T]
+        accel_nis = np.zeros(K)
         accel_nis[idx] = nis_o
-        used[idx] = keep_o
+        used = np.zeros(K, bool)
+        used[idx] = keep
         return UpdateResult(
             accel_innovation=accel_nu, gyro_innovation=nu_g,
             accel_innovation_cov=accel_S, accel_nis=accel_nis, gyro_nis=nis_g,
             accel_used=used, gyro_used=use_g, accel_gated=av & ~used,
             gyro_gated=gated_g, nis=nis_total, dof=dof)
 
+    def _total_gate(self, dof):
+        """χ²(dof) bound of the whole update's NIS at the gate probability."""
+        bound = self._total_gates.get(dof)
+        if bound is None:
+            bound = self._total_gates[dof] = _chi2_ppf(self.gate_probability, dof)
+        return bound
+
     def _solve(self, HP, S, keep, m_a, nu_o, var_o, z_g, r_g):
         """One Cholesky update with the kept accel triads and the fused gyro
         triad (if ``z_g`` is not None). ``S`` (no noise yet) may be
         overwritten; ``HP`` is not. Returns the new state, covariance, NIS,
         its dof and the state change."""
-        rows = None
-        if not keep.all() or z_g is None:
-            rows = (3 * np.flatnonzero(keep)[:, None] + np.arange(3)).ravel()
+        all_kept = keep.all()
+        if all_kept and z_g is not None:
+            nu = np.concatenate([nu_o.ravel(), z_g])
+            rvar = np.concatenate([var_o.ravel(), r_g])
+        else:
+            rows = (3 * np.flatnonzero(keep)[:, None] + _I3_IDX).ravel()
             if z_g is not None:
-                rows = np.r_[rows, m_a + np.arange(3)]
-        if z_g is None:
-            z_g, r_g = np.zeros(0), np.zeros(0)
-        if rows is not None:
+                rows = np.r_[rows, m_a + _I3_IDX]
+            else:
+                z_g = r_g = np.zeros(0)
             HP = HP[rows]
             S = S[np.ix_(rows, rows)]
-        nu = np.concatenate([nu_o[keep].ravel(), z_g])
-        if nu.size == 0:
+            nu = np.concatenate([nu_o[keep].ravel(), z_g])
+            rvar = np.concatenate([var_o[keep].ravel(), r_g])
+        m = nu.size
+        if m == 0:
             return self._x.copy(), self._P.copy(), 0.0, 0, np.zeros(self.n_states)
-        rvar = np.concatenate([var_o[keep].ravel(), r_g])
-        S[np.diag_indices(nu.size)] += rvar
+        S.ravel()[::m + 1] += rvar
         L, info = dpotrf(S.T, lower=1, clean=0, overwrite_a=1)
         if info != 0:
             raise FilterDivergence(
@@ -990,7 +1023,7 @@ class ArrayEKF:
         P = self._P - W @ W.T
         P += P.T
         P *= 0.5
-        return self._x + dx, P, float(e @ e), int(nu.size), dx
+        return self._x + dx, P, float(e @ e), m, dx
 
     def _leave_one_out(self, P_new, dx, J, Ar, sel, keep, nu_o, var_o):
         """χ²(3) statistic of each kept accel triad against the estimate from

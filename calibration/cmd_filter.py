@@ -1,0 +1,178 @@
+"""``imuarray filter LOG``: stream a recording (MIMU4444 ``data.bin``,
+imuarray MCAP or ROS 2 MCAP) through the streaming EKF whose state holds the
+accelerometer positions, and write the motion and the position estimates
+over time (``-o out.csv`` or ``-o out.mcap``).
+
+The filter starts from a batch calibration (``--init cal.yaml``: positions,
+their covariance, intrinsics and noise levels) or, without one, from the
+log's nominal layout with the noise levels given by ``--accel-std`` and
+``--gyro-std``.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "run", "write_csv", "write_mcap_estimates"]
+
+SCHEMA_NAME = "imuarray.FilterEstimate"
+TOPIC = "/imuarray/filter"
+
+
+def register(subparsers):
+    """Add the ``filter`` subcommand to the CLI's subparsers."""
+    p = subparsers.add_parser(
+        "filter", help="stream a recording through the EKF (motion and sensor positions "
+        "over time)", description=__doc__)
+    p.add_argument("log", metavar="LOG", help="data.bin, imuarray MCAP or ROS 2 MCAP")
+    p.add_argument("-o", "--output", help="write the estimates over time here (.csv or .mcap)")
+    p.add_argument("--init", metavar="CAL",
+                   help="calibration (.yaml, .yml or .json) to start from")
+    p.add_argument("--accel-std", type=float,
+                   help="accelerometer noise σ per sample, m/s² (required without --init)")
+    p.add_argument("--gyro-std", type=float,
+                   help="gyroscope noise σ per sample, rad/s (required without --init)")
+    p.add_argument("--position-std", type=float, default=1e-3,
+                   help="prior σ of the nominal positions without --init, m (default 1e-3)")
+    p.add_argument("--jerk-density", type=float, default=1e5,
+                   help="angular jerk spectral density, (rad/s³)²/Hz (default 1e5)")
+    p.add_argument("--reference", type=int, default=0,
+                   help="IMU index fixed at the origin without --init (default 0)")
+    p.add_argument("--decimate", type=int, default=1,
+                   help="keep one estimate in N (default 1: every sample)")
+    p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    """Execute ``filter``; returns the exit code."""
+    from imuarray.calibration.cli import UserError
+    from imuarray.calibration.cmd_convert import read_any
+    from imuarray.fusion.ekf import ArrayEKF
+
+    src = Path(args.log)
+    if not src.exists():
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
+    out = Path(args.output) if args.output else None
+    if out is not None:
+        if out.exists() and not args.force:
+            raise FileExistsError(errno.EEXIST, "output exists", str(out))
+        if not out.parent.exists():
+            raise FileNotFoundError(errno.ENOENT, "no such directory", str(out.parent))
+        if out.suffix.lower() not in (".csv", ".mcap"):
+            raise UserError(f"{out}: the output must end in .csv or .mcap")
+        if out.exists() and out.resolve() == src.resolve():
+            raise UserError(f"{out} is also the input; write to another file")
+    if args.decimate < 1:
+        raise UserError(f"--decimate must be >= 1; got {args.decimate}")
+    log_ = read_any(src)
+    if args.init:
+        from imuarray.calibration import Calibration
+
+        cal = Calibration.load(args.init)
+        if np.shape(cal.positions)[0] != log_.n_accel:
+            raise UserError(f"{args.init} calibrates {np.shape(cal.positions)[0]} IMUs but "
+                            f"{src} has {log_.n_accel}")
+        ekf = ArrayEKF.from_calibration(
+            cal, accel_std=args.accel_std, gyro_std=args.gyro_std,
+            jerk_density=args.jerk_density)
+    else:
+        if args.accel_std is None or args.gyro_std is None:
+            raise UserError("without --init, give the noise levels: --accel-std (m/s²) and "
+                            "--gyro-std (rad/s)")
+        ekf = ArrayEKF(log_.board.positions, accel_std=args.accel_std,
+                       gyro_std=args.gyro_std, position_std=args.position_std,
+                       jerk_density=args.jerk_density, reference=args.reference)
+    start = ekf.positions
+    res = ekf.run(log_, progress=not args.no_progress, decimate=args.decimate)
+    _print_summary(res, start, ekf.reference)
+    if out is not None:
+        tmp = out.with_name(out.name + ".part")
+        if out.suffix.lower() == ".csv":
+            write_csv(res, tmp)
+        else:
+            write_mcap_estimates(res, tmp, source=src.name)
+        os.replace(tmp, out)  # never leave a half-written OUTPUT behind
+        print(f"wrote {res.time.size} estimates to {out}")
+    return 0
+
+
+def _print_summary(res, start, reference):
+    K = res.final_positions.shape[0]
+    moved = np.linalg.norm(res.final_positions - start, axis=1) * 1e3
+    sd = np.sqrt(np.trace(res.final_position_cov, axis1=1, axis2=2)) * 1e3
+    used = res.dof > 0
+    nis = float(np.sum(res.nis[used]) / max(np.sum(res.dof[used]), 1))
+    print(f"filtered {res.n_samples} samples ({res.n_skipped} skipped), reference IMU "
+          f"{reference}; mean NIS/dof {nis:.2f}; gated accel {int(res.accel_gated.sum())}, "
+          f"gyro {int(res.gyro_gated.sum())}")
+    print(" IMU     x (mm)     y (mm)     z (mm)   moved (mm)   σ (mm)   gated")
+    for k in range(K):
+        x, y, z = res.final_positions[k] * 1e3
+        print(f"{k:4d} {x:10.3f} {y:10.3f} {z:10.3f} {moved[k]:12.3f} {sd[k]:8.4f} "
+              f"{int(res.accel_gated[k]):7d}")
+
+
+def _columns(K):
+    cols = ["time_s"]
+    cols += [f"{q}_{c}_{u}" for q, u in (("s", "mps2"), ("w", "radps"), ("dw", "radps2"))
+             for c in "xyz"]
+    cols += [f"r{k}_{c}_m" for k in range(K) for c in "xyz"]
+    cols += [f"r{k}_{c}_std_m" for k in range(K) for c in "xyz"]
+    return cols + ["nis", "dof"]
+
+
+def _table(res):
+    n, K = res.positions.shape[:2]
+    return np.column_stack([res.time, res.specific_force, res.omega, res.domega,
+                            res.positions.reshape(n, 3 * K), res.position_std.reshape(n, 3 * K),
+                            res.nis, res.dof])
+
+
+def write_csv(res, path):
+    """Write a :class:`~imuarray.fusion.ekf.FilterResult` as CSV: one row
+    per kept estimate; ``s`` in m/s², ``w`` in rad/s, ``dw`` in rad/s²,
+    positions and their σ in m."""
+    K = res.positions.shape[1]
+    np.savetxt(path, _table(res), delimiter=",", header=",".join(_columns(K)), comments="",
+               fmt="%.10g")
+
+
+def write_mcap_estimates(res, path, *, source=""):
+    """Write a :class:`~imuarray.fusion.ekf.FilterResult` as MCAP: one JSON
+    message per kept estimate on ``/imuarray/filter`` (SI units, log time
+    in ns from the recording's clock)."""
+    from mcap.writer import Writer
+
+    schema = {"type": "object", "title": SCHEMA_NAME, "properties": {
+        "time": {"type": "number", "description": "s"},
+        "specific_force": {"type": "array", "description": "m/s², board frame"},
+        "omega": {"type": "array", "description": "rad/s"},
+        "domega": {"type": "array", "description": "rad/s²"},
+        "positions": {"type": "array", "description": "(K, 3) m, relative to the reference"},
+        "position_std": {"type": "array", "description": "(K, 3) m"},
+        "nis": {"type": "number"}, "dof": {"type": "integer"}}}
+    t0 = min(0.0, float(res.time[0])) if res.time.size else 0.0
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="imuarray")
+        sid = w.register_schema(name=SCHEMA_NAME, encoding="jsonschema",
+                                data=json.dumps(schema).encode())
+        ch = w.register_channel(topic=TOPIC, message_encoding="json", schema_id=sid,
+                                metadata={"source": str(source)})
+        for i in range(res.time.size):
+            msg = {"time": float(res.time[i]), "specific_force": res.specific_force[i].tolist(),
+                   "omega": res.omega[i].tolist(), "domega": res.domega[i].tolist(),
+                   "positions": res.positions[i].tolist(),
+                   "position_std": res.position_std[i].tolist(),
+                   "nis": float(res.nis[i]), "dof": int(res.dof[i])}
+            ns = int(round((res.time[i] - t0) * 1e9))
+            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, sequence=i,
+                          data=json.dumps(msg).encode())
+        w.finish()

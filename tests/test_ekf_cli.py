@@ -1,0 +1,62 @@
+"""The ``imuarray filter`` subcommand, end to end on a small simulated log."""
+
+import json
+
+import numpy as np
+import pytest
+
+from imuarray.calibration.cli import main
+from imuarray.datasets import Board, simulate, write_mcap
+
+from conftest import mimu4444_positions
+
+
+@pytest.fixture
+def log_file(tmp_path):
+    r = mimu4444_positions()[[2, 3, 4, 5, 26, 27, 28, 29]]
+    board = Board.from_positions(r - r[0])
+    log = simulate(board, duration=2.0, rate=100.0, seed=3, n_poses=0, position_std=0.0,
+                   accel_gain_std=0.0, accel_bias_std=0.0, gyro_gain_std=0.0,
+                   gyro_bias_std=0.0)
+    path = tmp_path / "log.mcap"
+    write_mcap(log, path)
+    return path, log
+
+
+def test_filter_writes_csv_and_refuses_to_overwrite(log_file, tmp_path, capsys):
+    path, log = log_file
+    out = tmp_path / "est.csv"
+    args = ["filter", str(path), "-o", str(out), "--accel-std", "0.05", "--gyro-std", "0.005",
+            "--decimate", "10", "--no-progress"]
+    assert main(args) == 0
+    head = out.read_text().splitlines()[0].split(",")
+    assert head[:4] == ["time_s", "s_x_mps2", "s_y_mps2", "s_z_mps2"] and head[-1] == "dof"
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape == (20, len(head))
+    np.testing.assert_allclose(data[:, 0], log.time[::10])
+    # the positions stay near the truth (the simulated log has no offsets)
+    r = data[-1, 10:10 + 24].reshape(8, 3)
+    assert np.abs(r - log.board.positions).max() < 2e-3
+    assert "filtered 200 samples" in capsys.readouterr().out
+    assert main(args) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert main(args + ["--force"]) == 0
+
+
+def test_filter_writes_mcap(log_file, tmp_path):
+    from mcap.reader import make_reader
+
+    path, _ = log_file
+    out = tmp_path / "est.mcap"
+    assert main(["filter", str(path), "-o", str(out), "--accel-std", "0.05",
+                 "--gyro-std", "0.005", "--no-progress"]) == 0
+    with open(out, "rb") as fh:
+        msgs = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
+    assert len(msgs) == 200
+    assert np.shape(msgs[-1]["positions"]) == (8, 3) and msgs[-1]["dof"] > 0
+
+
+def test_filter_needs_noise_levels_without_init(log_file, capsys):
+    path, _ = log_file
+    assert main(["filter", str(path), "--no-progress"]) == 2
+    assert "--accel-std" in capsys.readouterr().err
