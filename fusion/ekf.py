@@ -725,6 +725,12 @@ class ArrayEKF:
         x[_W] += dt * x[_DW]
         P[_W, :] += dt * P[_DW, :]
         P[:, _W] += dt * P[:, _DW]
+        # every entry but the w-w block was computed the same way on both
+        # sides of the diagonal; symmetrising that block keeps P exactly
+        # symmetric
+        Pww = P[_W, _W]
+        Pww += Pww.T.copy()
+        Pww *= 0.5
         # noise entries s-s, w-w, w-dw, dw-w, dw-dw: qs dt, qj dt³/3, qj dt²/2, qj dt
         P.ravel()[self._q_flat] += ((self._q_c3 * dt + self._q_c2) * dt + self._q_c1) * dt
         if self.position_density > 0:
@@ -1019,10 +1025,10 @@ class ArrayEKF:
         W = dtrsm(1.0, L, HP.T, side=1, lower=1, trans_a=1)  # (HP)ᵀ L⁻ᵀ, (n, m)
         e = dtrsm(1.0, L, nu[:, None], side=0, lower=1)[:, 0]  # L⁻¹ ν
         dx = W @ e
-        # P − K S Kᵀ with K = W L⁻¹ (the optimal-gain form), symmetrised
+        # P − K S Kᵀ with K = W L⁻¹ (the optimal-gain form). W @ W.T is a
+        # symmetric rank-m product (numpy calls syrk), so P stays exactly
+        # symmetric without a separate symmetrisation pass
         P = self._P - W @ W.T
-        P += P.T
-        P *= 0.5
         return self._x + dx, P, float(e @ e), m, dx
 
     def _leave_one_out(self, P_new, dx, J, Ar, sel, keep, nu_o, var_o):

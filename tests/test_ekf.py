@@ -245,6 +245,9 @@ def test_run_skips_non_increasing_time_and_keeps_decimated_history(capfd):
     assert isinstance(res, FilterResult)
     assert res.n_samples == 100 and res.n_skipped == 1
     assert res.time.shape == (10,) and res.positions.shape == (10, 8, 3)
+    P = ekf.P
+    assert np.array_equal(P, P.T)  # symmetric to the last bit after 100 steps
+    assert np.linalg.eigvalsh(P).min() > 0
     np.testing.assert_allclose(res.time, t[::10])
     assert np.all(res.position_std[:, 0] == 0) and np.all(res.position_std[:, 1:] > 0)
     out, err = capfd.readouterr()
@@ -315,6 +318,27 @@ def test_observability_rank():
     assert np.abs(resid).max() < 1e-8 and np.abs(one.unobservable[:9]).max() < 1e-8
     ekf = ArrayEKF(r, accel_std=1, gyro_std=1, accel_bias_std=0.1)
     assert ekf.observability(w, dw).n_states - ekf.observability(w, dw).rank == 3
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    import imuarray.fusion.ekf as module
+
+    failed, tried = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert tried >= 4 and failed == 0
+
+
+def test_position_random_walk_grows_only_the_position_variances():
+    r = board8()
+    ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD, position_density=1e-10,
+                   accel_bias_std=0.1, accel_bias_density=1e-6)
+    P0 = ekf.P
+    ekf.predict(0.5)
+    d = np.diagonal(ekf.P - P0)
+    sl = ekf.state_slices()
+    np.testing.assert_allclose(d[sl["positions"]], 0.5e-10, rtol=1e-6)
+    np.testing.assert_allclose(d[sl["accel_bias"]], 0.5e-6, rtol=1e-9)
 
 
 def test_import_stays_light():
