@@ -25,6 +25,7 @@ import platform
 import statistics
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +35,20 @@ from imuarray.datasets import (iter_mcap, load_mimu4444, mimu4444, read_mcap, re
 from imuarray.datasets.ros2_io import default_topics
 
 
+CPU = {}  # label -> median CPU time of the last median_time call
+
+
 def median_time(fn, repeat):
-    times, out = [], None
+    """Median wall time (s) of ``repeat`` calls and the last result; the
+    median CPU time of the process goes to ``CPU["last"]`` (on a shared
+    machine the wall time includes waiting for the other jobs)."""
+    times, cpu, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU["last"] = statistics.median(cpu)
     return statistics.median(times), out
 
 
@@ -58,24 +67,32 @@ def main(argv=None):
     rate = 100.0
     print(f"# {platform.node()} · {platform.processor() or platform.machine()} · "
           f"{os.cpu_count()} CPUs · Python {platform.python_version()} · numpy {np.__version__}")
-    print(f"# median of {args.repeat} runs")
+    print(f"# median of {args.repeat} runs; load average {os.getloadavg()[0]:.2f}")
     board = mimu4444()
     t, log = median_time(lambda: simulate(board, duration=n / rate, rate=rate, seed=1),
                          args.repeat)
-    print(f"simulate 32 IMUs x {n} samples          {t:7.3f} s")
+    print(f"simulate 32 IMUs x {n} samples          {t:7.3f} s   (CPU {CPU['last']:.3f} s)")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "log.mcap"
         t, _ = median_time(lambda: write_mcap(log, path), args.repeat)
         size = path.stat().st_size
         raw = log.n_samples * (log.n_accel + log.n_gyro) * 3 * 8
-        print(f"write_mcap                              {t:7.3f} s   "
+        print(f"write_mcap                              {t:7.3f} s   (CPU {CPU['last']:.3f} s)   "
               f"{size / 1e6:.1f} MB ({size / raw:.2f} of the raw doubles)")
         t, back = median_time(lambda: read_mcap(path), args.repeat)
         assert np.array_equal(back.accel, log.accel)
-        print(f"read_mcap                               {t:7.3f} s")
+        print(f"read_mcap                               {t:7.3f} s   (CPU {CPU['last']:.3f} s)")
         t, count = median_time(lambda: sum(1 for _ in iter_mcap(path)), max(1, args.repeat // 2))
         print(f"iter_mcap (all {count} samples)          {t:7.3f} s   "
               f"{t / count * 1e6:.1f} µs/sample")
+
+        tracemalloc.start()
+        for _ in iter_mcap(path):
+            pass
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        print(f"iter_mcap peak Python memory            {peak / 1e6:7.1f} MB "
+              f"(file {size / 1e6:.0f} MB: bounded by a chunk and a batch)")
 
         small = simulate(mimu4444(corners=True), duration=20.0, rate=rate, seed=2, n_poses=0)
         rpath = Path(tmp) / "ros2.mcap"

@@ -224,6 +224,8 @@ class ArrayLog:
         self.gyro_valid = _as_mask(gyro_valid, "gyro_valid", (n, G))
         for name, y, valid in (("accel", self.accel, self.accel_valid),
                                ("gyro", self.gyro, self.gyro_valid)):
+            if np.isfinite(np.add.reduce(y, axis=None)):
+                continue  # NaN and inf propagate through a sum: all finite
             bad = _first_bad(~np.isfinite(y).all(axis=-1) & valid)
             if bad is not None:
                 raise ValueError(f"{name} holds a non-finite reading marked valid at "

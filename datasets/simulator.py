@@ -163,15 +163,32 @@ def quat_to_matrix(q):
     return R
 
 
-def _prefix_product(q):
-    """Inclusive prefix product ``q[0] q[1] … q[i]`` for every i, in
-    ``log2(n)`` vectorised passes (Hillis–Steele scan; the product is
-    associative, not commutative, so the earlier factor stays on the left)."""
+def _prefix_product(q, block=64):
+    """Inclusive prefix product ``q[0] q[1] … q[i]`` for every i (the product
+    is associative, not commutative: earlier factors stay on the left).
+
+    Blocked scan: the products inside blocks of ``block`` quaternions are
+    formed for all blocks at once (``block`` vectorised passes), the block
+    totals are scanned the same way recursively, then each block is
+    left-multiplied by the product of the blocks before it — about three
+    quaternion products per element instead of a Hillis–Steele scan's
+    ``log2(n)``.
+    """
     q = np.array(q, dtype=float)
-    step = 1
-    while step < q.shape[0]:
-        q[step:] = quat_multiply(q[:-step], q[step:])
-        step *= 2
+    n = q.shape[0]
+    if n <= block:
+        for i in range(1, n):
+            q[i] = quat_multiply(q[i - 1], q[i])
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    n_blocks = -(-n // block)
+    pad = np.zeros((n_blocks * block - n, 4))
+    pad[:, 0] = 1.0  # identity quaternions
+    b = np.concatenate([q, pad]).reshape(n_blocks, block, 4)
+    for i in range(1, block):
+        b[:, i] = quat_multiply(b[:, i - 1], b[:, i])
+    before = _prefix_product(b[:, -1])  # totals up to and including each block
+    b[1:] = quat_multiply(before[:-1, None, :], b[1:])
+    q = b.reshape(-1, 4)[:n]
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
