@@ -430,11 +430,13 @@ class _Reader:
         self.channels = {}  # id -> (schema_id, topic, encoding)
         self.metadata = {}  # name -> dict
 
-    def records(self, bounds=None):
+    def records(self, bounds=None, *, bulk=False):
         """Yield ``(opcode, buf, begin, end)`` per record; the content is
         ``buf[begin:end]``. ``bounds()``, called at every chunk, gives the
         log-time window ``(lo, hi)`` in ns (None: open); chunks entirely
-        outside it are skipped undecompressed."""
+        outside it are skipped undecompressed. With ``bulk``, a chunk that
+        holds only message records of one size comes as a single
+        ``(_BULK, records, 0, 0)`` with ``records`` an (m, size) uint8 array."""
         with open(self.path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 raise FormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
@@ -447,7 +449,7 @@ class _Reader:
                 if opcode == _DATA_END:
                     return
                 if opcode == _CHUNK:
-                    yield from self._chunk(f, bounds() if bounds else (None, None))
+                    yield from self._chunk(f, bounds() if bounds else (None, None), bulk)
                     if self.truncated:
                         return
                     continue
@@ -464,7 +466,7 @@ class _Reader:
             self.truncated = True
         return data
 
-    def _chunk(self, f, window):
+    def _chunk(self, f, window, bulk):
         head = self._read_exactly(f, 32)
         if self.truncated:
             return
@@ -486,7 +488,7 @@ class _Reader:
             data = self._decompress(data, compression, usize)
             if crc and zlib.crc32(data) != crc:
                 raise FormatError(f"{self.path}: a chunk fails its CRC check (corrupt file)")
-        if len(data) >= 9 and data[0] == _MESSAGE and not self.truncated:
+        if bulk and len(data) >= 9 and data[0] == _MESSAGE and not self.truncated:
             # a chunk of equal-size messages only (what write_mcap makes):
             # one (m, record size) array instead of m records
             size = 9 + struct.unpack_from("<Q", data, 1)[0]
@@ -617,7 +619,7 @@ class _FrameStream:
                 others.add(cid)
             return False
 
-        for opcode, buf, b, e in self.reader.records(bounds):
+        for opcode, buf, b, e in self.reader.records(bounds, bulk=True):
             if opcode == _BULK:
                 cids = buf[:, 9:11].copy().view("<u2")[:, 0]
                 if (cids == cids[0]).all():

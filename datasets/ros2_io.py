@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import warnings
 from pathlib import Path
 
@@ -212,42 +213,48 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
 
 
 def _read_topics(path, wanted):
-    """Per wanted topic: stamps (ns), accel (m, 3), gyro (m, 3); the file's
-    imuarray metadata (or {}) and whether reading stopped early."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    """Per wanted topic, rows (stamp ns, accel xyz, gyro xyz, accel cov[0],
+    gyro cov[0]); the file's imuarray metadata (or {}); whether the file
+    was truncated. Records are walked by the sequential reader of
+    :mod:`imuarray.datasets.mcap_io` (no footer needed), messages decoded
+    by ``mcap-ros2-support``."""
+    from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
 
+    from imuarray.datasets.mcap_io import _MESSAGE, _Reader
+
+    reader = _Reader(path)
+    factory = DecoderFactory()
     rows = {t: [] for t in wanted}
-    truncated, meta = False, {}
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for schema, channel, message, msg in reader.iter_decoded_messages(
-                    topics=list(wanted), log_time_order=False):
-                if schema is None or schema.name != IMU_TYPE:
-                    raise FormatError(f"{path}: topic {channel.topic} carries "
-                                      f"{schema.name if schema else 'no schema'}, "
-                                      f"not {IMU_TYPE}")
-                st = msg.header.stamp
-                a, g = msg.linear_acceleration, msg.angular_velocity
-                rows[channel.topic].append(
-                    (st.sec * 1_000_000_000 + st.nanosec, a.x, a.y, a.z, g.x, g.y, g.z,
-                     msg.linear_acceleration_covariance[0],
-                     msg.angular_velocity_covariance[0]))
-            try:
-                for m in reader.iter_metadata():
-                    if m.name == _METADATA_NAME:
-                        meta = dict(m.metadata)
-            except McapError:
-                pass
-    except FormatError:
-        raise
-    except (McapError, EOFError, ValueError, KeyError) as exc:
-        if not any(rows.values()):
-            raise FormatError(f"{path}: not a readable ROS 2 MCAP recording ({exc})") from None
-        truncated = True
-    return rows, meta, truncated
+    decoders = {}  # channel id -> (topic, decode function) or None (not wanted)
+    for opcode, buf, b, e in reader.records():
+        if opcode != _MESSAGE:
+            continue
+        cid, = struct.unpack_from("<H", buf, b)
+        if cid not in decoders:
+            sid, topic, encoding = reader.channels.get(cid, (0, None, ""))
+            decoders[cid] = None
+            if topic in rows:
+                name, s_enc, data = reader.schemas.get(sid, ("no schema", "", b""))
+                if name != IMU_TYPE or encoding != "cdr":
+                    raise FormatError(
+                        f"{path}: topic {topic} carries {name} ({encoding}), not {IMU_TYPE} "
+                        f"(cdr); for imuarray's own recordings use read_mcap")
+                decoders[cid] = (topic, factory.decoder_for(
+                    encoding, Schema(id=sid, name=name, encoding=s_enc, data=bytes(data))))
+        if decoders[cid] is None:
+            continue
+        topic, decode = decoders[cid]
+        try:
+            msg = decode(bytes(buf[b + 22:e]))
+        except Exception as exc:  # noqa: BLE001 - whatever the CDR decoder raises
+            raise FormatError(f"{path}: a message on {topic} does not decode as "
+                              f"{IMU_TYPE} ({exc})") from None
+        st, a, g = msg.header.stamp, msg.linear_acceleration, msg.angular_velocity
+        rows[topic].append((st.sec * 1_000_000_000 + st.nanosec, a.x, a.y, a.z, g.x, g.y, g.z,
+                            msg.linear_acceleration_covariance[0],
+                            msg.angular_velocity_covariance[0]))
+    return rows, reader.metadata.get(_METADATA_NAME, {}), reader.truncated
 
 
 def _frames(stamps, tolerance):
@@ -300,9 +307,6 @@ def read_ros2_mcap(path, topics, *, board=None, tolerance=None, frame=None):
         raise ValueError("topics must map at least one topic to an IMU")
     if frame not in (None, "board", "sensor"):
         raise ValueError(f"frame must be 'board' or 'sensor'; got {frame!r}")
-    with open(path, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
-            raise FormatError(f"{path}: not an MCAP file (bad magic bytes)")
     rows, meta, truncated = _read_topics(path, mapping)
     missing = sorted(t for t, r in rows.items() if not r)
     if missing:

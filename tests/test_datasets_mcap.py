@@ -211,3 +211,18 @@ def test_ros2_alignment_tolerance_and_masks(tmp_path):
         warnings.simplefilter("ignore")
         split = read_ros2_mcap(path, ["/left/imu", "/right/imu", "/top/imu"], tolerance=1e-6)
     assert split.n_samples > n
+
+
+def test_ros2_truncated_and_foreign(log8, written, tmp_path):
+    path = write_ros2_mcap(log8.slice_samples(0, 400), tmp_path / "r.mcap")
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    with pytest.warns(UserWarning, match=r"ROS 2 recording is truncated; recovered \d+ messages"):
+        back = read_ros2_mcap(cut, default_topics(8))
+    assert 50 < back.n_samples < 350
+    full = log8.slice_samples(0, back.n_samples)
+    complete = back.accel_valid.all(axis=1)  # the last frame may be partial
+    assert np.array_equal(back.accel[complete], full.accel[complete])
+    with pytest.raises(FormatError, match=r"carries imuarray.ArrayFrame \(protobuf\).*read_mcap"):
+        read_ros2_mcap(written, [TOPIC])
