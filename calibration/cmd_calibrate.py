@@ -99,6 +99,7 @@ def run(args):
     from imuarray.calibration import calibrate
     from imuarray.calibration.cmd_convert import read_any
 
+    threshold = _threshold_m(args)
     src = Path(args.log[0])
     if not src.exists():
         raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
@@ -121,8 +122,8 @@ def run(args):
                     progress=not args.no_progress)
     print(cal)
     passed = True
-    if args.threshold is not None:
-        passed = _print_judgement(cal, _threshold_m(args))
+    if threshold is not None:
+        passed = _print_judgement(cal, threshold)
     if out is not None:
         cal.save(out, overwrite=args.force)
         print(f"wrote {out}")
