@@ -36,9 +36,16 @@ structured products: each accelerometer row touches only the nine motion
 states, its own position and its own bias, so ``H P`` costs
 ``O(rows · 12 · n)``, never a dense ``O(rows · n²)`` product, and ``H P Hᵀ``
 is ``H`` applied to the columns of ``H P``. The covariance update is
-``P − W Wᵀ`` with ``W = (H P)ᵀ L⁻ᵀ`` (``S = L Lᵀ``), then symmetrised.
-Innovations are gated one triad at a time against a χ² bound from the prior
-covariance.
+``P − W Wᵀ`` with ``W = (H P)ᵀ L⁻ᵀ`` (``S = L Lᵀ``); ``W Wᵀ`` is a
+symmetric rank-m product and the prediction symmetrises the one block it
+could make asymmetric, so ``P`` stays exactly symmetric.
+
+Gating, in two stages: each triad's innovation against its prior covariance
+(a χ²(3) bound); then, if the NIS of the whole update exceeds its χ²(dof)
+bound, the triad that fits worst with all the others (its leave-one-out
+statistic ``εᵀ (R − H P⁺ Hᵀ)⁻¹ ε`` above the χ²(3) bound) is left out and the
+update redone. The second stage finds a glitch on one accelerometer even
+when the prior of ``s`` is too vague for the first stage to see it.
 
 This module imports numpy and scipy; python-control, threadpoolctl and tqdm
 are imported only by the functions that need them.
@@ -408,7 +415,9 @@ class ArrayEKF:
         Prior σ of the initial motion (rad/s, rad/s², m/s²). Defaults 10,
         1000, 30: nothing is known, the first update decides.
     gate_probability : float or None
-        Each triad whose NIS exceeds the χ²(3) quantile of this probability is
+        Probability of the χ² bounds of the gate (see the module): a triad
+        whose NIS against the prior, or whose leave-one-out statistic when
+        the whole update fails its bound, exceeds the χ²(3) quantile is
         left out of the update and counted. ``None`` disables gating.
         Default 0.9999.
     accel_gain, accel_bias : array_like, shapes (K, 3, 3), (K, 3), optional
