@@ -1,0 +1,416 @@
+"""Figures of the notebooks (``notebooks/*.ipynb``): one function per kind of
+figure, each drawing on a matplotlib ``Axes`` and returning it.
+
+Needs the ``notebooks`` extra (matplotlib). matplotlib is imported inside the
+functions, never at the import of :mod:`imuarray.calibration`, so the library
+runs without it. Every function labels both axes with their units (``name
+[unit]``) and draws a legend; the arrays it takes are in SI units (m, rad/s,
+m/s², s) unless the parameter says otherwise, and each function converts to
+the display unit named on its axis (mm, µm, °/s).
+
+Examples
+--------
+>>> import numpy as np
+>>> import matplotlib
+>>> matplotlib.use("Agg")
+>>> from imuarray.calibration import plots
+>>> ax = plots.rmse_vs_rate(np.array([10.0, 100.0]), {"perfect positions": np.array([0.2, 0.1])})
+>>> ax.get_xlabel()
+'angular rate |ω| [°/s]'
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["new_axes", "rmse_vs_rate", "residual_vs_rate", "position_iterates",
+           "error_vs_iterations", "convergence_basin", "position_error_over_time", "nees",
+           "positions_vs_nominal", "scatter_vs_sigma", "residual_histograms",
+           "cross_validation", "cost_history", "timing_bars", "accuracy_bars"]
+
+_COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9")
+
+
+def new_axes(ncols=1, *, width=6.0, height=4.2, nrows=1, squeeze=True):
+    """A new figure with ``nrows × ncols`` axes (constrained layout).
+
+    Returns
+    -------
+    ax : Axes or ndarray of Axes
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(nrows, ncols, figsize=(width * ncols, height * nrows),
+                           layout="constrained", squeeze=squeeze)
+    return ax
+
+
+def _axes(ax):
+    return new_axes() if ax is None else ax
+
+
+def _finish(ax, xlabel, ylabel, title=None, *, legend=True, loc="best", fontsize="small"):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, which="major", alpha=0.3)
+    if legend:
+        ax.legend(loc=loc, fontsize=fontsize)
+    return ax
+
+
+# ------------------------------------------------------------------ Figure 2
+def rmse_vs_rate(rate, curves, *, bands=None, ax=None, title=None, ylabel=None):
+    """RMSE of the angular-velocity estimate against the angular rate.
+
+    Parameters
+    ----------
+    rate : array_like, shape (n,) — angular rate |ω|, rad/s (shown in °/s)
+    curves : dict of label -> array_like, shape (n,)
+        RMSE per axis in units of the single-gyroscope σ (dimensionless).
+        A label containing "CRB" is drawn as a dashed black line.
+    bands : dict of label -> (lo, hi), optional — shaded intervals
+    """
+    ax = _axes(ax)
+    x = np.rad2deg(np.asarray(rate, float))
+    for i, (label, y) in enumerate(curves.items()):
+        style = dict(color="k", ls="--", lw=1.5) if "CRB" in label else dict(
+            marker="o", ms=4, color=_COLORS[i % 10])
+        ax.plot(x, np.asarray(y, float), label=label, **style)
+        if bands and label in bands:
+            lo, hi = bands[label]
+            ax.fill_between(x, lo, hi, alpha=0.2, color=style["color"], lw=0)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    return _finish(ax, "angular rate |ω| [°/s]",
+                   ylabel or "RMSE of ω per axis [single-gyroscope σ]", title)
+
+
+def residual_vs_rate(rate_edges, curves, *, ax=None, title=None,
+                     ylabel="accelerometer residual RMS [accelerometer σ]"):
+    """A statistic per bin of angular rate (real data: no ground truth).
+
+    Parameters
+    ----------
+    rate_edges : array_like, shape (m + 1,) — bin edges of |ω|, rad/s
+    curves : dict of label -> array_like, shape (m,) — value per bin (NaN:
+        empty bin), in the unit of ``ylabel``
+    """
+    ax = _axes(ax)
+    e = np.rad2deg(np.asarray(rate_edges, float))
+    centre = np.sqrt(e[:-1] * e[1:])
+    for i, (label, y) in enumerate(curves.items()):
+        ax.plot(centre, np.asarray(y, float), marker="s", ms=4, label=label, color=_COLORS[i % 10])
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    return _finish(ax, "angular rate |ω| [°/s]", ylabel, title)
+
+
+# ------------------------------------------------------------------ Figure 3
+def position_iterates(iterates, truth, *, reference=0, ax=None, title=None, scale=1e3):
+    """Iterates of the accelerometer positions in the board's xy-plane.
+
+    Parameters
+    ----------
+    iterates : array_like, shape (n_iter + 1, K, 3) — positions, m; row 0 is
+        the initial guess
+    truth : array_like, shape (K, 3) — true positions, m
+    reference : int — the triad fixed at the origin (marked)
+    scale : float — metres to display unit (1e3: mm)
+    """
+    ax = _axes(ax)
+    P = np.asarray(iterates, float) * scale
+    T = np.asarray(truth, float) * scale
+    K = P.shape[1]
+    for k in range(K):
+        if k == reference:
+            continue
+        c = _COLORS[k % 10]
+        ax.plot(P[:, k, 0], P[:, k, 1], "-", color=c, lw=1, marker=".", ms=4, alpha=0.8,
+                label="iterates" if k == (1 if reference == 0 else 0) else None)
+        ax.plot(P[0, k, 0], P[0, k, 1], "o", mfc="none", mec=c, ms=8,
+                label="initial guess" if k == (1 if reference == 0 else 0) else None)
+    others = [k for k in range(K) if k != reference]
+    ax.plot(T[others, 0], T[others, 1], "k+", ms=14, mew=2, label="true position")
+    ax.plot(T[reference, 0], T[reference, 1], "r*", ms=14, label="reference (origin)")
+    ax.set_aspect("equal", adjustable="datalim")
+    return _finish(ax, "x [mm]", "y [mm]", title)
+
+
+# ------------------------------------------------------------------ Figure 4
+def error_vs_iterations(iterations, errors, *, floors=None, ax=None, title=None, scale=1e3,
+                        unit="mm"):
+    """Position error against the iteration number, with the CRB as a floor.
+
+    Parameters
+    ----------
+    iterations : array_like, shape (m,) — iteration numbers (0: initial guess)
+    errors : dict of label -> array_like, shape (m,) — RMS position error, m
+    floors : dict of label -> float, optional — CRB (RMS σ), m; drawn dashed
+        in the colour of the curve with the same label
+    """
+    ax = _axes(ax)
+    it = np.asarray(iterations)
+    for i, (label, y) in enumerate(errors.items()):
+        c = _COLORS[i % 10]
+        ax.plot(it, np.asarray(y, float) * scale, marker="o", ms=3, color=c, label=label)
+        if floors and label in floors:
+            ax.axhline(floors[label] * scale, color=c, ls="--", lw=1,
+                       label=f"CRB, {label}")
+    ax.set_yscale("log")
+    return _finish(ax, "iteration [-]", f"RMS position error [{unit}]", title)
+
+
+def convergence_basin(initial_error, fractions, *, ax=None, title=None, scale=1e3):
+    """Fraction of converged runs against the size of the initial error.
+
+    Parameters
+    ----------
+    initial_error : array_like, shape (m,) — norm of each triad's initial
+        position error, m (shown in mm)
+    fractions : dict of label -> array_like, shape (m,) — in [0, 1]
+    """
+    ax = _axes(ax)
+    x = np.asarray(initial_error, float) * scale
+    for i, (label, y) in enumerate(fractions.items()):
+        ax.plot(x, 100 * np.asarray(y, float), marker="o", color=_COLORS[i % 10], label=label)
+    ax.set_xscale("log")
+    ax.set_ylim(-5, 105)
+    return _finish(ax, "initial position error per triad [mm]", "converged runs [%]", title)
+
+
+def cost_history(histories, *, ax=None, title=None):
+    """Cost (sum of squared whitened residuals) above its minimum per iteration.
+
+    Parameters
+    ----------
+    histories : dict of label -> array_like — cost per iteration (row 0:
+        the start), dimensionless
+    """
+    ax = _axes(ax)
+    best = min(float(np.min(h)) for h in histories.values())
+    for i, (label, h) in enumerate(histories.items()):
+        h = np.asarray(h, float)
+        ax.plot(np.arange(h.size), np.maximum(h - best, 1e-12 * max(best, 1.0)), marker=".",
+                color=_COLORS[i % 10], label=label)
+    ax.set_yscale("log")
+    ax.set_xscale("symlog", linthresh=10)
+    return _finish(ax, "iteration [-]", "cost − lowest cost [-] (χ² units)", title)
+
+
+# ------------------------------------------------------------- online/batch
+def position_error_over_time(time, error, std, *, lines=None, ax=None, title=None, scale=1e6,
+                             unit="µm", label="EKF error"):
+    """One position coordinate's error over time with its ±σ band.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — s
+    error : array_like, shape (n,) — estimate minus truth, m
+    std : array_like, shape (n,) — the filter's σ, m
+    lines : dict of label -> float, optional — horizontal levels, m (e.g.
+        the batch error and ±CRB σ); a label containing "±" is drawn at ±value
+    """
+    ax = _axes(ax)
+    t = np.asarray(time, float)
+    e = np.asarray(error, float) * scale
+    s = np.asarray(std, float) * scale
+    ax.plot(t, e, color="C0", lw=1, label=label)
+    ax.fill_between(t, -s, s, color="C0", alpha=0.2, lw=0, label="EKF ±σ")
+    for i, (name, v) in enumerate((lines or {}).items()):
+        c = _COLORS[(i + 1) % 10]
+        if "±" in name:
+            ax.axhline(v * scale, color=c, ls="--", lw=1, label=name)
+            ax.axhline(-v * scale, color=c, ls="--", lw=1)
+        else:
+            ax.axhline(v * scale, color=c, ls="-", lw=1.5, label=name)
+    return _finish(ax, "time [s]", f"position error [{unit}]", title)
+
+
+def nees(time, values, *, dof, n_runs, probability=0.95, ax=None, title=None,
+         label="average NEES"):
+    """Average normalised estimation error squared over ``n_runs`` Monte Carlo
+    runs against time, with the two-sided χ² acceptance band.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — s
+    values : array_like, shape (n,) — NEES averaged over the runs (dimensionless)
+    dof : int — state dimension of the NEES
+    n_runs : int — runs averaged (the band is χ²(n_runs·dof)/n_runs)
+    """
+    from scipy.stats import chi2
+
+    ax = _axes(ax)
+    a = (1 - probability) / 2
+    lo, hi = chi2.ppf([a, 1 - a], n_runs * dof) / n_runs
+    ax.plot(np.asarray(time, float), np.asarray(values, float), lw=1, color="C0", label=label)
+    ax.axhspan(lo, hi, color="C2", alpha=0.2, label=f"{100 * probability:g} % χ² band")
+    ax.axhline(dof, color="k", ls=":", lw=1, label=f"expected ({dof})")
+    ax.set_yscale("log")
+    return _finish(ax, "time [s]", "NEES [-]", title)
+
+
+# ---------------------------------------------------------------- real data
+def _ellipse_xy(ax, centre, cov, n_sigma, **kw):
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    t = np.linspace(0, 2 * np.pi, 60)
+    circle = np.stack([np.cos(t), np.sin(t)])
+    pts = vecs @ (n_sigma * np.sqrt(np.maximum(vals, 0))[:, None] * circle)
+    return ax.plot(centre[0] + pts[0], centre[1] + pts[1], **kw)
+
+
+def positions_vs_nominal(positions, covs, nominal, *, labels=None, n_sigma=2.0, ax=None,
+                         title=None, scale=1e6, unit="µm", names=None, reference=0):
+    """Calibrated positions minus the nominal layout in the xy-plane, every
+    triad in its own colour, every run a marker with its ``n_sigma`` ellipse.
+
+    Parameters
+    ----------
+    positions : array_like, shape (R, K, 3) — R runs, m
+    covs : array_like, shape (R, K, 3, 3) — position covariances, m²
+    nominal : array_like, shape (K, 3) — m
+    labels : list of str, optional — run names (markers)
+    """
+    ax = _axes(ax)
+    P = np.asarray(positions, float)
+    C = np.asarray(covs, float)
+    d = (P - np.asarray(nominal, float)[None]) * scale
+    R, K = P.shape[:2]
+    markers = "osD^vP*X"
+    for k in range(K):
+        if k == reference:
+            continue
+        c = _COLORS[k % 10]
+        for r in range(R):
+            ax.plot(d[r, k, 0], d[r, k, 1], markers[r % len(markers)], color=c, ms=5,
+                    mfc="none" if r else c)
+            _ellipse_xy(ax, d[r, k, :2], C[r, k, :2, :2] * scale ** 2, n_sigma, color=c, lw=0.8,
+                        alpha=0.7)
+        ax.plot([], [], "s", color=c, label=(names[k] if names else f"IMU {k}"))
+    for r in range(R):
+        ax.plot([], [], markers[r % len(markers)], color="gray", mfc="none" if r else "gray",
+                label=(labels[r] if labels else f"run {r + 1}"))
+    ax.plot([], [], "-", color="gray", lw=0.8, label=f"{n_sigma:g}σ ellipse (reported)")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.axvline(0, color="k", lw=0.5)
+    ax.set_aspect("equal", adjustable="datalim")
+    return _finish(ax, f"x − nominal x [{unit}]", f"y − nominal y [{unit}]", title,
+                   fontsize="x-small", loc="upper left")
+
+
+def scatter_vs_sigma(scatter, sigmas, *, ax=None, title=None, scale=1e6, unit="µm"):
+    """Run-to-run scatter of each coordinate against the σ the calibration
+    reported, with the line of agreement.
+
+    Parameters
+    ----------
+    scatter : array_like, shape (m,) — run-to-run standard deviation, m
+    sigmas : dict of label -> array_like, shape (m,) — reported σ, m
+    """
+    ax = _axes(ax)
+    x = np.asarray(scatter, float) * scale
+    lo, hi = x.min(), x.max()
+    for i, (label, y) in enumerate(sigmas.items()):
+        y = np.asarray(y, float) * scale
+        ax.plot(x, y, "o", ms=5, color=_COLORS[i % 10], label=label)
+        lo, hi = min(lo, y.min()), max(hi, y.max())
+    g = np.geomspace(lo / 1.5, hi * 1.5, 10)
+    ax.plot(g, g, "k-", lw=1, label="σ = scatter")
+    ax.fill_between(g, g / 2, 2 * g, color="k", alpha=0.08, lw=0, label="within a factor 2")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    return _finish(ax, f"run-to-run standard deviation [{unit}]", f"reported σ [{unit}]", title)
+
+
+def residual_histograms(residuals, *, bins=200, ax=None, title=None, limit=None):
+    """Histograms of residuals (m/s²), log counts.
+
+    Parameters
+    ----------
+    residuals : dict of label -> array_like — residuals, m/s² (any shape;
+        NaN ignored); the legend gives each one's RMS
+    """
+    ax = _axes(ax)
+    vals = {k: np.asarray(v, float).ravel() for k, v in residuals.items()}
+    vals = {k: v[np.isfinite(v)] for k, v in vals.items()}
+    if limit is None:
+        limit = max(float(np.percentile(np.abs(v), 99.9)) for v in vals.values())
+    edges = np.linspace(-limit, limit, bins + 1)
+    for i, (label, v) in enumerate(vals.items()):
+        rms = float(np.sqrt(np.mean(v ** 2)))
+        ax.hist(v, bins=edges, histtype="step", lw=1.3, color=_COLORS[i % 10],
+                label=f"{label} (RMS {rms:.3g} m/s²)")
+    ax.set_yscale("log")
+    return _finish(ax, "accelerometer residual [m/s²]", "count [samples·axes]", title)
+
+
+def cross_validation(matrix, *, row_labels, col_labels, baseline=None,
+                     baseline_label="nominal layout, no calibration", ax=None, title=None,
+                     ylabel="accelerometer residual RMS [m/s²]"):
+    """Grouped bars: the residual on each evaluation run (columns) of the
+    calibration from each run (rows), with an optional baseline per run.
+
+    Parameters
+    ----------
+    matrix : array_like, shape (R_cal, R_eval) — residual RMS, m/s²;
+        ``matrix[i, j]``: calibrated on run i, evaluated on run j
+    baseline : array_like, shape (R_eval,), optional
+    """
+    ax = _axes(ax)
+    M = np.asarray(matrix, float)
+    nr, nc = M.shape
+    groups = nr + (baseline is not None)
+    w = 0.8 / groups
+    x = np.arange(nc)
+    for i in range(nr):
+        ax.bar(x + (i - (groups - 1) / 2) * w, M[i], w, color=_COLORS[i % 10],
+               label=f"calibrated on {row_labels[i]}")
+    if baseline is not None:
+        ax.bar(x + (nr - (groups - 1) / 2) * w, np.asarray(baseline, float), w, color="0.6",
+               hatch="//", label=baseline_label)
+    ax.set_xticks(x, col_labels)
+    return _finish(ax, "evaluation run [-]", ylabel, title, fontsize="x-small")
+
+
+# -------------------------------------------------------------------- peers
+def timing_bars(times, *, ax=None, title=None, unit="s", log=True):
+    """Horizontal bars of run times.
+
+    Parameters
+    ----------
+    times : dict of label -> float — seconds (or the unit given)
+    """
+    ax = _axes(ax)
+    labels = list(times)
+    v = np.array([times[k] for k in labels], float)
+    y = np.arange(len(labels))
+    for i in range(len(labels)):
+        ax.barh(y[i], v[i], color=_COLORS[i % 10], label=f"{labels[i]}: {v[i]:.3g} {unit}")
+    ax.set_yticks(y, labels)
+    ax.invert_yaxis()
+    if log:
+        ax.set_xscale("log")
+    return _finish(ax, f"time [{unit}]", "implementation [-]", title, fontsize="x-small")
+
+
+def accuracy_bars(values, *, ylabel, ax=None, title=None, reference=None,
+                  reference_label="CRB"):
+    """Vertical bars of one accuracy figure per implementation, with an
+    optional reference level (e.g. the CRB).
+
+    Parameters
+    ----------
+    values : dict of label -> float — in the unit of ``ylabel``
+    """
+    ax = _axes(ax)
+    labels = list(values)
+    v = np.array([values[k] for k in labels], float)
+    x = np.arange(len(labels))
+    for i in range(len(labels)):
+        ax.bar(x[i], v[i], color=_COLORS[i % 10], label=f"{labels[i]}: {v[i]:.4g}")
+    if reference is not None:
+        ax.axhline(reference, color="k", ls="--", lw=1, label=f"{reference_label}: {reference:.4g}")
+    ax.set_xticks(x, labels, rotation=15)
+    return _finish(ax, "implementation [-]", ylabel, title, fontsize="x-small")
