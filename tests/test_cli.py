@@ -50,6 +50,17 @@ def test_calibrate_writes_a_loadable_result(recording, tmp_path, capsys):
     (["calibrate", "{rec}", "-o", "/nonexistent-dir/cal.yaml"], "/nonexistent-dir"),
     (["calibrate", "{rec}", "-o", "{tmp}/cal.txt"], r"must end in \.yaml, \.yml or \.json"),
     (["calibrate", "{rec}", "--board", "mimu4444"], "has 32 IMUs but the log has 8"),
+    # fleet runs (imuarray.calibration.fleet)
+    (["calibrate", "{rec}", "{tmp}/b.mcap"], "several LOGs need --summary FLEET.csv"),
+    (["calibrate", "{rec}", "{tmp}/b.mcap", "--summary", "{tmp}/f.csv", "-o", "{tmp}/c.yaml"],
+     "-o/--output is for one LOG"),
+    (["calibrate", "{rec}", "--workers", "2"], "--workers and --scheduler are for a fleet run"),
+    (["calibrate", "{rec}", "--summary", "{tmp}/f.txt"], r"must end in \.csv"),
+    (["calibrate", "{rec}", "--summary", "{tmp}/no/f.csv"], "no such file: .*/no"),
+    (["calibrate", "{rec}", "--summary", "{tmp}/f.csv", "--workers", "0"],
+     "--workers must be at least 1"),
+    (["calibrate", "{rec}", "--threshold", "0"], "--threshold must be a positive number"),
+    (["montecarlo", "--trials", "0"], "--trials must be at least 1"),
 ])
 def test_calibrate_errors_are_one_line(recording, tmp_path, capsys, argv, match):
     argv = [a.format(rec=recording[0], tmp=tmp_path) for a in argv]

@@ -242,27 +242,6 @@ def test_cli_fleet_run(boards, tmp_path, capsys):
     assert "ok (earlier)" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["calibrate", "{a}", "{b}"], "several LOGs need --summary FLEET.csv"),
-    (["calibrate", "{a}", "{b}", "--summary", "{tmp}/f.csv", "-o", "{tmp}/c.yaml"],
-     "-o/--output is for one LOG"),
-    (["calibrate", "{a}", "--workers", "2"], "--workers and --scheduler are for a fleet run"),
-    (["calibrate", "{a}", "--summary", "{tmp}/f.txt"], r"must end in \.csv"),
-    (["calibrate", "{a}", "--summary", "{tmp}/no/f.csv"], "no such file: .*/no"),
-    (["calibrate", "{a}", "--summary", "{tmp}/f.csv", "--workers", "0"],
-     "--workers must be at least 1"),
-    (["calibrate", "{a}", "--threshold", "0"], "--threshold must be a positive number"),
-    (["montecarlo", "--trials", "0"], "--trials must be at least 1"),
-])
-def test_cli_fleet_errors_are_one_line(boards, tmp_path, capsys, argv, match):
-    argv = [a.format(a=boards[0], b=boards[1], tmp=tmp_path) for a in argv]
-    assert main(argv + ["--no-progress"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("imuarray: error: ")
-    import re
-    assert re.search(match, err[0])
-
-
 def test_cli_montecarlo(tmp_path, capsys):
     out = tmp_path / "trials.csv"
     assert main(["montecarlo", "--trials", "3", "--seed", "4", "--motion", "1", "--workers", "1",
