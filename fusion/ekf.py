@@ -917,7 +917,7 @@ class ArrayEKF:
 
         # H P and H P Hᵀ of every valid triad and the gyro rows, no noise
         HP = self._apply_H(self._P, J, Ar, sel)
-        S = self._apply_H(HP.T, J, Ar, sel)
+        S = self._apply_H(np.ascontiguousarray(HP.T), J, Ar, sel)
         m_a = 3 * T
         # per-triad NIS against the prior, accel and gyro in one solve
         blk = np.empty((T + G, 3, 3))
@@ -925,7 +925,7 @@ class ArrayEKF:
         blk[T:] = S[m_a:, m_a:]
         blk[:, _I3_IDX, _I3_IDX] += np.concatenate([var_o, gvar])
         nus = np.concatenate([nu_o, nu_g])
-        nis = np.einsum("ki,ki->k", nus, np.linalg.solve(blk, nus[..., None])[..., 0])
+        nis = _quadratic_3x3(blk, nus)
         nis_o, nis_g = nis[:T], nis[T:]
         if not all_g:
             nis_g[~gv] = 0.0
@@ -1200,6 +1200,32 @@ class ArrayEKF:
         return observability(self.positions, w, dw, reference=self.reference,
                              reference_free=reference_free, n_gyro=n_gyro,
                              estimate_accel_bias=self.estimate_accel_bias)
+
+
+def _quadratic_3x3(B, v):
+    """``v_iᵀ B_i⁻¹ v_i`` for a stack of 3×3 SPD matrices, by an LDLᵀ
+    factorisation written out over the stack (no inverse; numpy's batched
+    solve costs more for small 3×3 blocks).
+
+    Parameters
+    ----------
+    B : ndarray, shape (N, 3, 3) — symmetric positive definite
+    v : ndarray, shape (N, 3)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    d0 = B[:, 0, 0]
+    l10 = B[:, 1, 0] / d0
+    l20 = B[:, 2, 0] / d0
+    d1 = B[:, 1, 1] - l10 * B[:, 1, 0]
+    l21 = (B[:, 2, 1] - l20 * B[:, 1, 0]) / d1
+    d2 = B[:, 2, 2] - l20 * B[:, 2, 0] - l21 * l21 * d1
+    y0 = v[:, 0]
+    y1 = v[:, 1] - l10 * y0
+    y2 = v[:, 2] - l20 * y0 - l21 * y1
+    return y0 * y0 / d0 + y1 * y1 / d1 + y2 * y2 / d2
 
 
 def _valid_mask(valid, readings, name):

@@ -114,6 +114,9 @@ def test_update_equals_filterpy_dense(seed, bias):
     x_fp, P_fp = filterpy_update(ekf, accel, gyro)
     res = ekf.update(accel, gyro)
     assert isinstance(res, UpdateResult) and res.dof == 3 * 6 + 3
+    nis = np.einsum("ki,ki->k", res.accel_innovation,
+                    np.linalg.solve(res.accel_innovation_cov, res.accel_innovation[..., None])[..., 0])
+    np.testing.assert_allclose(res.accel_nis, nis, rtol=1e-10)
     scale = np.sqrt(np.outer(np.diagonal(P_fp), np.diagonal(P_fp)))
     assert np.max(np.abs(ekf.P - P_fp) / scale) < 1e-9
     assert np.max(np.abs(ekf.x - x_fp) / np.sqrt(np.diagonal(P_fp))) < 1e-9
