@@ -160,6 +160,8 @@ class _Layout:
         """All frames at once, shape (n, size) uint8."""
         n = time_ns.shape[0]
         buf = np.empty((n, self.size), dtype=np.uint8)
+        if n == 0:
+            return buf
         buf[:, self.header_cols] = self.header_vals
         cols = {"time_ns": time_ns.astype("<i8"), "accel": accel.astype("<f8"),
                 "gyro": gyro.astype("<f8"), "accel_valid": accel_valid.astype(np.uint8),
@@ -247,6 +249,31 @@ def _library_version():
         return importlib.metadata.version("imuarray")
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover
         return "unknown"
+
+
+def _plain(value):
+    """JSON fallback for numpy scalars and arrays in user metadata."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"metadata value {value!r} of type {type(value).__name__} "
+                    f"is not JSON-serialisable")
+
+
+def metadata_json(metadata):
+    """A log's metadata as JSON (numpy scalars and arrays become plain values).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> metadata_json({"seed": np.int64(3), "gain": np.array([1.0, 2.0])})
+    '{"seed": 3, "gain": [1.0, 2.0]}'
+    """
+    try:
+        return json.dumps(metadata, default=_plain)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"the log's metadata cannot be stored: {exc}") from None
 
 
 def _time_to_ns(time):
@@ -407,7 +434,7 @@ def write_mcap(log, path):
             "library_version": _library_version(), "format_version": FORMAT_VERSION,
             "n_accel": str(log.n_accel), "n_gyro": str(log.n_gyro),
             "has_pose": "true" if layout.has_pose else "false",
-            "log_time_offset_ns": str(offset), "metadata": json.dumps(log.metadata)}
+            "log_time_offset_ns": str(offset), "metadata": metadata_json(log.metadata)}
     with open(path, "wb") as f:
         _write_file(f, frames, time_ns - offset, meta)
     return path
@@ -657,6 +684,8 @@ class _FrameStream:
         r = self.reader
         if not r.channels and r.truncated:
             raise FormatError(f"{self.source}: truncated before the first frame")
+        if any(self._setup(cid) for cid in r.channels):
+            return  # our channel, but an empty log
         found = sorted({f"{topic} ({r.schemas.get(sid, ('no schema',))[0]})"
                         for sid, topic, _ in r.channels.values()})
         if found:

@@ -59,13 +59,13 @@ def _frame_starts(buf):
     """
     body = len(buf) - len(ACK)
     n_slots = body // FRAME_SIZE
+    if n_slots == 0:
+        return np.zeros(0, dtype=np.int64), 0
     b = np.frombuffer(buf, dtype=np.uint8)
     grid = len(ACK) + FRAME_SIZE * np.arange(n_slots)
-    if n_slots:
-        frames = b[len(ACK):len(ACK) + n_slots * FRAME_SIZE].reshape(n_slots, FRAME_SIZE)
-        ok = _frames_ok(frames)
-        if ok.all():
-            return grid, 0
+    frames = b[len(ACK):len(ACK) + n_slots * FRAME_SIZE].reshape(n_slots, FRAME_SIZE)
+    if _frames_ok(frames).all():
+        return grid, 0
     # resynchronise: candidate offsets with the start byte and the length byte
     last = len(b) - FRAME_SIZE
     cand = np.flatnonzero((b[:last + 1] == START_BYTE)

@@ -22,6 +22,7 @@ import numpy as np
 
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog
+from imuarray.datasets.mcap_io import metadata_json
 from imuarray.fusion.errors import FormatError
 
 __all__ = ["read_ros2_mcap", "write_ros2_mcap", "IMU_MSGDEF", "default_topics",
@@ -184,7 +185,7 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
         writer = Writer(f)
         writer.add_metadata(_METADATA_NAME, {
             "board": json.dumps(log.board.to_dict()), "topics": json.dumps(topics),
-            "frame": frame, "metadata": json.dumps(log.metadata)})
+            "frame": frame, "metadata": metadata_json(log.metadata)})
         schema = writer.register_msgdef(IMU_TYPE, IMU_MSGDEF)
         for i, t in enumerate(stamps):
             sec, nsec = divmod(t, 1_000_000_000)

@@ -18,7 +18,8 @@ Motion, in two phases:
    ``transition_duration`` seconds that rotate about a fixed axis with a
    quintic (minimum-jerk) profile, so ``w`` and ``dw`` are exact and vanish
    at both ends. The samples of pose ``p`` carry ``pose = p``, transitions
-   ``-1``.
+   ``-1``; the phase lasts ``n_poses · pose_duration + (n_poses − 1) ·
+   transition_duration``.
 2. **Dynamic phase** (the rest of ``duration``): ``w`` is a sum of
    sinusoids (0.2–2 Hz, random amplitudes and phases) scaled so that the
    largest ``|w|`` over the samples equals ``peak_rate``, multiplied by a
@@ -387,8 +388,8 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     n_poses : int
         Static orientations before the dynamic phase (0: no static phase).
     pose_duration : float, optional
-        Still time per pose, s. Default: the static phase takes half of
-        ``duration``, 70 % of each pose's slot still and 30 % transition.
+        Still time per pose, s. Default: the static phase takes about half
+        of ``duration``, 70 % of each pose's slot still and 30 % transition.
     transition_duration : float, optional
         Time of each transition between poses, s. Default with an explicit
         ``pose_duration``: ``min(1 s, pose_duration / 2)``.
@@ -460,12 +461,13 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
             transition_duration = auto_transition
         if not (pose_duration > 0 and transition_duration > 0):
             raise ValueError("pose_duration and transition_duration must be > 0")
-        static_end = n_poses * (pose_duration + transition_duration)
+        # the dynamic phase starts where the last pose ends
+        static_end = n_poses * pose_duration + (n_poses - 1) * transition_duration
         if static_end >= duration:
             raise ValueError(
-                f"the static phase ({n_poses} poses × ({pose_duration:g} + "
-                f"{transition_duration:g}) s = {static_end:g} s) does not fit in "
-                f"duration={duration:g} s; lower n_poses or pose_duration")
+                f"the static phase ({n_poses} poses × {pose_duration:g} s + "
+                f"{n_poses - 1} transitions × {transition_duration:g} s = {static_end:g} s) "
+                f"does not fit in duration={duration:g} s; lower n_poses or pose_duration")
     else:
         static_end = 0.0
 
@@ -484,9 +486,10 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         q[:n_static], w[:n_static], dw[:n_static], pose[:n_static] = _static_phase(
             t[:n_static], q_pose, pose_duration, transition_duration)
         q0 = q_pose[-1]
-    q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
-        rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
-        linear_accel, motion, rate)
+    if n_static < n:
+        q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
+            rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
+            linear_accel, motion, rate)
     C = quat_to_matrix(q)  # board → world
     s = np.einsum("nji,nj->ni", C, a - _G_WORLD)  # Cᵀ (a − g)
 

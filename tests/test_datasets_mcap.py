@@ -226,3 +226,16 @@ def test_ros2_truncated_and_foreign(log8, written, tmp_path):
     assert np.array_equal(back.accel[complete], full.accel[complete])
     with pytest.raises(FormatError, match=r"carries imuarray.ArrayFrame \(protobuf\).*read_mcap"):
         read_ros2_mcap(written, [TOPIC])
+
+
+def test_empty_log_and_numpy_metadata(tmp_path):
+    board = Board.from_positions(np.zeros((2, 3)))
+    empty = ArrayLog(np.zeros(0), np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), board=board,
+                     metadata={"seed": np.int64(4), "gains": np.ones(2)})
+    back = read_mcap(write_mcap(empty, tmp_path / "empty.mcap"))
+    assert back.n_samples == 0 and back.board == board
+    assert back.metadata["seed"] == 4 and back.metadata["gains"] == [1.0, 1.0]
+    bad = ArrayLog(np.zeros(1), np.zeros((1, 2, 3)), np.zeros((1, 2, 3)), board=board,
+                   metadata={"x": object()})
+    with pytest.raises(ValueError, match="metadata cannot be stored"):
+        write_mcap(bad, tmp_path / "bad.mcap")

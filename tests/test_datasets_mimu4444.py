@@ -93,9 +93,10 @@ def test_not_a_recording(tmp_path):
     p.write_bytes(b"\x00" * 300)
     with pytest.raises(FormatError, match="not a MIMU4444 data.bin"):
         load_mimu4444(p)
-    p.write_bytes(bytes.fromhex("a02800c8") + b"\x00" * 300)
-    with pytest.raises(FormatError, match="no valid MIMU4444 frame"):
-        load_mimu4444(p)
+    for tail in (b"\x00" * 300, b"\xaa\x00\x01"):  # no frame / only a partial one
+        p.write_bytes(bytes.fromhex("a02800c8") + tail)
+        with pytest.raises(FormatError, match="no valid MIMU4444 frame"):
+            load_mimu4444(p)
 
 
 def test_moving_std_matches_numpy():

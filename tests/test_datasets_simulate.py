@@ -153,8 +153,15 @@ def test_drops_and_jitter(board8):
     assert log.truth.s.shape == (log.n_samples, 3)
 
 
+def test_static_phase_filling_the_log(board8):
+    # the poses end between the last sample and `duration`: no dynamic sample
+    log = simulate(board8, duration=10.0, rate=100.0, seed=0, n_poses=2, pose_duration=4.0,
+                   transition_duration=1.995)
+    assert log.n_samples == 1000 and log.pose[-1] == 1 and np.all(log.truth.w[-10:] == 0)
+
+
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(n_poses=20, pose_duration=5.0), r"static phase .* does not fit in duration=10 s"),
+    (dict(n_poses=20, pose_duration=5.0), r"static phase .* = 119 s\) does not fit in duration=10 s"),
     (dict(motion="circle"), "motion must be 'random' or 'single-axis'"),
     (dict(accel_noise_density=-1.0), "accel_noise_density must be a finite number >= 0"),
     (dict(drop_prob=1.0), r"drop_prob must be in \[0, 1\)"),
