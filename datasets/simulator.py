@@ -26,9 +26,10 @@ Motion, in two phases:
    quintic ramp over the first second; ``dw`` is its exact analytic
    derivative. The orientation is integrated with the fourth-order Magnus
    (exponential-map) scheme on a grid fine enough that ``|w| h ≤ 0.1`` rad
-   per step, composed by a parallel prefix product of quaternions. The
-   linear acceleration is a sum of sinusoids with peak norm
-   ``linear_accel``, ramped like ``w``.
+   per step, composed by a blocked prefix product of quaternions; against a
+   ten times finer grid, gravity in the board frame differs by about
+   3e-6 m/s² (3e-7 rad) after 1000 s at 1000 °/s. The linear acceleration
+   is a sum of sinusoids with peak norm ``linear_accel``, ramped like ``w``.
 
 Default sensor errors, MPU-9150-class (document of record for the values):
 
