@@ -319,8 +319,10 @@ class Accumulator:
         c, m, P = W.shape
         Y = np.linalg.solve(U, np.concatenate([W, gx[..., None]], axis=2))  # U⁻¹[W | gx]
         Wf = W.reshape(c * m, P)
-        self.S -= Wf.T @ Y[..., :P].reshape(c * m, P)
-        red = gth - np.einsum("cmp,cm->cp", W, Y[..., P])  # per-block reduced score
+        # contiguous, or numpy's matmul falls back from BLAS to a slow loop
+        Yf = np.ascontiguousarray(Y[..., :P]).reshape(c * m, P)
+        self.S -= Wf.T @ Yf
+        red = gth - (W.transpose(0, 2, 1) @ Y[..., P:])[..., 0]  # per-block reduced score
         self.rhs += red.sum(axis=0)
         # block-diagonal BᵀB, per triad
         K = blk.Ba.shape[1]
@@ -404,3 +406,142 @@ def reduced_covariance(S, layout):
     out = np.zeros((layout.size, layout.size))
     out[np.ix_(f, f)] = 0.5 * (Ci + Ci.T)
     return out
+
+
+# --------------------------------------------------------------------------
+# The positions model, structured: W_i = Z_i Π_i
+#
+# With identity intrinsics, triad k's motion Jacobian is affine in its
+# position, J_ik = Σ_α ρ_kα J_α(ω_i) with ρ_k = [1, r_k], and its position
+# Jacobian is Ā_i = [ω_i]x² + [ω̇_i]x for every triad. So the coupling block
+# W_i = A_iᵀ B_i = Z_i Π_i, with Z_i = [J_αᵀ Ā_i]_α (9 × 12) per sample and
+# Π_i = (ρᵀ diag(v_i/σ²)) ⊗ I₃ (12 × 3K) fixed for every sample that has the
+# same valid triads. The Schur term Σ_i W_iᵀ U_i⁻¹ W_i is then
+# Σ_p Π_pᵀ (Σ_{i∈p} Z_iᵀ U_i⁻¹ Z_i) Π_p: a 12 × 12 accumulation per sample
+# instead of a 3K × 3K one — 64 times less work on a 32-IMU board.
+# --------------------------------------------------------------------------
+
+
+class StructuredPositions:
+    """Reduced normal equations of the positions model, accumulated with
+    the W = Z Π structure; the same S, rhs, cost and reduced scores as
+    :class:`Accumulator` on :func:`dynamic_blocks` (tested)."""
+
+    def __init__(self, data, layout):
+        from imuarray.fusion.motion import _mask_patterns
+
+        self.data, self.layout = data, layout
+        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
+        K = layout.K
+        self.wk2 = 1.0 / data.accel_std ** 2
+        self.gw2 = 1.0 / data.gyro_std ** 2
+
+    def _rho(self, prm):
+        return np.concatenate([np.ones((self.layout.K, 1)), prm.r], axis=1)  # (K, 4)
+
+    def _Pi(self, prm, p):
+        R = (self._rho(prm) * (self.patterns[p] * self.wk2)[:, None]).T  # (4, K)
+        return np.kron(R, np.eye(3))  # (12, 3K)
+
+    def _chunk(self, prm, x, rows):
+        """Per-sample pieces of a chunk: U (c,9,9), gx (c,9), Z (c,9,12),
+        the position gradient per sample (c, K, 3), the cost."""
+        from imuarray.fusion.motion import information_from_weights
+
+        d = self.data
+        K = self.layout.K
+        w, dw = x[:, 3:6], x[:, 6:9]
+        c = x.shape[0]
+        v = d.accel_valid[rows]
+        aw = v * self.wk2[None]
+        gv = d.gyro_valid[rows]
+        gw = gv * self.gw2[None]
+        Abar = accel_jacobian_position(w, dw)  # (c, 3, 3)
+        u = accel_physical(x[:, 0:3], w, dw, prm.r)
+        E = np.where(v[..., None], d.accel[rows] - u, 0.0)  # (c, K, 3)
+        Eg = np.where(gv[..., None], d.gyro[rows] - w[:, None], 0.0)  # (c, G, 3)
+        cost = float((aw[..., None] * E * E).sum() + (gw[..., None] * Eg * Eg).sum())
+        lam = gw.sum(axis=1)
+        U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
+                                     lam[:, None, None] * np.eye(3))
+        probes = np.concatenate([np.zeros((1, 3)), np.eye(3)])
+        Jall = accel_jacobian_motion(w, probes)  # (c, 4, 3, 9)
+        Jhat = Jall - np.concatenate([np.zeros_like(Jall[:, :1]),
+                                      np.repeat(Jall[:, :1], 3, axis=1)], axis=1)
+        rho = self._rho(prm)
+        awE = aw[..., None] * E  # (c, K, 3)
+        Qe = rho.T[None] @ awE  # (c, 4, 3): Σ_k aw ρ_kα E_k
+        gx = (np.swapaxes(Jhat.reshape(c, 12, 9), 1, 2) @ Qe.reshape(c, 12, 1))[..., 0]
+        gx[:, 3:6] += (gw[:, None, :] @ Eg)[:, 0]
+        # Z[:, m, (α, b)] = Σ_a J_α[a, m] Ā[a, b]
+        Z = (np.swapaxes(Jhat, 2, 3) @ Abar[:, None]).transpose(0, 2, 1, 3).reshape(c, 9, 12)
+        gth = awE @ Abar  # (c, K, 3): Āᵀ (aw E) per triad, as rows
+        return U, gx, Z, Abar, gth, aw, cost
+
+    def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=20000):
+        L, d = self.layout, self.data
+        K, P = L.K, L.size
+        n_p = len(self.patterns)
+        M = np.zeros((n_p, 12, 12))
+        h = np.zeros((n_p, 12))
+        V = np.zeros((K, 9))
+        g_theta = np.zeros((K, 3))
+        cost = 0.0
+        scores = np.zeros((n_segments, P)) if score_segment is not None else None
+        Pis = [self._Pi(prm, p) for p in range(n_p)]
+        for a in range(0, d.n, chunk):
+            rows = slice(a, min(a + chunk, d.n))
+            U, gx, Z, Abar, gth, aw, cst = self._chunk(prm, x[rows], rows)
+            cost += cst
+            Y = np.linalg.solve(U, np.concatenate([Z, gx[..., None]], axis=2))  # (c, 9, 13)
+            YZ = np.ascontiguousarray(Y[..., :12])
+            ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., 12:])[..., 0]  # (c, 12)
+            pat = self.pattern_of[rows]
+            for p in np.unique(pat):
+                sel = np.flatnonzero(pat == p)
+                c9 = sel.size * 9
+                M[p] += Z[sel].reshape(c9, 12).T @ YZ[sel].reshape(c9, 12)
+                h[p] += ZtYg[sel].sum(axis=0)
+            AtA = (np.swapaxes(Abar, 1, 2) @ Abar).reshape(-1, 9)
+            V += aw.T @ AtA
+            g_theta += gth.sum(axis=0)
+            if scores is not None:
+                rho = self._rho(prm)
+                red = gth - aw[..., None] * (rho[None] @ ZtYg.reshape(-1, 4, 3))
+                np.add.at(scores, score_segment[rows], red.reshape(-1, P))
+        S = np.zeros((P, P))
+        for k in range(K):
+            S[3 * k:3 * k + 3, 3 * k:3 * k + 3] = V[k].reshape(3, 3)
+        rhs = g_theta.reshape(-1).copy()
+        for p in range(n_p):
+            S -= Pis[p].T @ (0.5 * (M[p] + M[p].T)) @ Pis[p]
+            rhs -= Pis[p].T @ h[p]
+        acc = Accumulator.__new__(Accumulator)
+        acc.layout, acc.S, acc.rhs, acc.cost, acc.scores = L, 0.5 * (S + S.T), rhs, cost, scores
+        return acc
+
+    def step(self, prm, x, delta, prm_new, *, chunk=20000):
+        """Back-substitute the motion for the position step ``delta`` and
+        return (x_new, cost at (prm_new, x_new))."""
+        d = self.data
+        x_new = np.empty_like(x)
+        cost = 0.0
+        Pd = [self._Pi(prm, p) @ delta for p in range(len(self.patterns))]  # (12,) each
+        for a in range(0, d.n, chunk):
+            rows = slice(a, min(a + chunk, d.n))
+            U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
+            PdI = np.stack(Pd)[self.pattern_of[rows]]  # (c, 12)
+            rhs = gx - (Z @ PdI[..., None])[..., 0]
+            x_new[rows] = x[rows] + np.linalg.solve(U, rhs[..., None])[..., 0]
+            cost += self._cost(prm_new, x_new[rows], rows)
+        return x_new, cost
+
+    def _cost(self, prm, x, rows):
+        d = self.data
+        v = d.accel_valid[rows]
+        gv = d.gyro_valid[rows]
+        u = accel_physical(x[:, 0:3], x[:, 3:6], x[:, 6:9], prm.r)
+        E = np.where(v[..., None], d.accel[rows] - u, 0.0)
+        Eg = np.where(gv[..., None], d.gyro[rows] - x[:, None, 3:6], 0.0)
+        return float(((v * self.wk2)[..., None] * E * E).sum()
+                     + ((gv * self.gw2)[..., None] * Eg * Eg).sum())

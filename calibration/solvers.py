@@ -16,6 +16,7 @@ from imuarray.fusion.motion import estimate_motion
 from imuarray.calibration.problem import (
     Accumulator,
     Params,
+    StructuredPositions,
     dynamic_blocks,
     dynamic_residuals,
     move_gravity,
@@ -67,6 +68,16 @@ def total_cost(data, st, *, chunk=20000):
     return cost
 
 
+def _structured(data, layout):
+    """The positions model's structured accumulator, built once per data
+    (it holds the mask patterns)."""
+    cached = getattr(data, "_structured", None)
+    if cached is None or cached.layout is not layout:
+        cached = StructuredPositions(data, layout)
+        data._structured = cached
+    return cached
+
+
 def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0):
     """Pass over all blocks: the reduced normal equations at ``st``.
 
@@ -74,6 +85,9 @@ def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0):
     whose reduced scores are summed (sandwich covariance); poses get a
     segment each after the last.
     """
+    if not full:
+        return _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
+                                                    n_segments=n_segments)
     acc = Accumulator(layout, n_score_blocks=(n_segments + data.n_poses) if score_segment is not None else 0)
     c = chunk_size(layout)
     for a in range(0, data.n, c):
@@ -91,6 +105,9 @@ def _trial(data, st, layout, delta, *, full):
     """Back-substitute the motion for a parameter step and return the new
     state with its cost (one pass, chunk by chunk)."""
     prm_new = layout.unpack(layout.pack(st.prm) + delta, st.prm)
+    if not full:
+        x_new, cost = _structured(data, layout).step(st.prm, st.x, delta, prm_new)
+        return State(prm_new, x_new, None, cost)
     x_new = np.empty_like(st.x)
     acc = Accumulator(layout)
     c = chunk_size(layout)

@@ -126,7 +126,7 @@ def accel_physical(s, w, dw, positions):
     positions = np.asarray(positions, dtype=float)
     A = centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))  # (n, 3, 3)
     # (n, K, 3) = s[:, None, :] + A @ r_k for every k, as one batched product
-    return s[:, None, :] + np.einsum("nij,kj->nki", A, positions)
+    return s[:, None, :] + np.swapaxes(A @ positions.T, 1, 2)
 
 
 def accel_jacobian_motion(w, positions):

@@ -37,7 +37,7 @@ from imuarray.fusion.model import (
     skew,
 )
 
-__all__ = ["Motion", "estimate_motion", "motion_information"]
+__all__ = ["Motion", "estimate_motion", "motion_information", "information_from_weights"]
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
     Ta = _gains(accel_gain, K, "accel_gain")
     Tg = _gains(gyro_gain, G, "gyro_gain")
     Lam = (gv * g_w) @ np.einsum("gji,gjk->gik", Tg, Tg).reshape(G, 9)
-    return _information(w, r, av * a_w, Ta, Lam.reshape(n, 3, 3))
+    return information_from_weights(w, r, av * a_w, Ta, Lam.reshape(n, 3, 3))
 
 
 def _gains(gain, count, name):
@@ -176,10 +176,11 @@ def _gains(gain, count, name):
     return T
 
 
-def _information(w, r, aw, Ta, Lam):
-    """Fisher information of [s, w, dw] from per-sample accel weights
-    aw (n, K) (1/σ² of valid triads, 0 for masked), accel gains Ta (K, 3, 3)
-    and the gyroscopes' information about ω, Lam (n, 3, 3).
+def information_from_weights(w, r, aw, Ta, Lam):
+    """Fisher information of [s, w, dw], shape (n, 9, 9), from per-sample
+    accel weights ``aw`` (n, K) (1/σ² of valid triads, 0 for masked), the
+    positions ``r`` (K, 3) relative to the reference, accel gains ``Ta``
+    (K, 3, 3) and the gyroscopes' information about ω, ``Lam`` (n, 3, 3).
 
     Eq. 1's Jacobian is affine in r_k: J_k = Σ_α ρ_kα J_α with
     ρ_k = [1, r_k] and J_α ∈ {J0, J1_x, J1_y, J1_z}, so
@@ -442,7 +443,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     sdw = sd_lin - (GM @ q[..., None])[..., 0]
     s, dw = sdw[:, 0:3], sdw[:, 3:6]
 
-    F = _information(w, r, av * a_ws**2, Ta, Lam)
+    F = information_from_weights(w, r, av * a_ws**2, Ta, Lam)
     cov = np.full((n, 9, 9), np.nan)
     if determined.any():
         Fd = F[determined]

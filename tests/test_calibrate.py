@@ -226,3 +226,31 @@ def test_full_model_alternating_cost_never_rises():
     # the gauge holds along the way
     assert np.all(alt.accel_gain[0][np.tril_indices(3, -1)] == 0)
     assert np.mean(np.diagonal(alt.gyro_gain, axis1=1, axis2=2)) == pytest.approx(1, abs=1e-12)
+
+
+def test_structured_positions_accumulation_equals_the_generic_schur():
+    # The W = ZΠ shortcut of the positions model against the generic
+    # per-triad Schur accumulation, with masks and away from the optimum.
+    from imuarray.calibration.problem import Accumulator, Data, Layout, Params, StructuredPositions
+    from imuarray.calibration.problem import dynamic_blocks
+    lg = sim_positions(31, duration=2.0)
+    t = lg.truth
+    av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
+    av[::5, 3] = av[::7, 1] = False
+    gv[::3, 2] = False
+    data = Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std)
+    layout = Layout(8, 8, full=False, reference=0)
+    rng = np.random.default_rng(31)
+    prm = Params.identity(true_rel(lg) + 1e-4 * rng.normal(size=(8, 3)), 8)
+    x = np.concatenate([t.s, t.w, t.dw], axis=1) + 0.01 * rng.normal(size=(lg.n_samples, 9))
+    seg = np.arange(data.n) // 50
+    generic = Accumulator(layout, n_score_blocks=seg.max() + 1)
+    generic.add(dynamic_blocks(prm, x, data, slice(None), full=False), seg)
+    generic.finish()
+    ours = StructuredPositions(data, layout).accumulate(prm, x, score_segment=seg,
+                                                        n_segments=seg.max() + 1, chunk=37)
+    scale = np.abs(generic.S).max()
+    np.testing.assert_allclose(ours.S, generic.S, atol=1e-12 * scale)
+    np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
+    np.testing.assert_allclose(ours.scores, generic.scores, atol=1e-12 * np.abs(generic.scores).max())
+    assert ours.cost == pytest.approx(generic.cost, rel=1e-12)
