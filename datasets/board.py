@@ -33,6 +33,8 @@ _Y_SLOTS = np.array([0.5, 1.5, -1.5, -0.5])
 
 def _rotation_stack(C, count, what):
     C = np.asarray(C, dtype=float)
+    if count == 0 and C.size == 0:
+        C = C.reshape(0, 3, 3)  # e.g. [] from JSON: a board without gyroscopes
     if C.shape != (count, 3, 3):
         raise ValueError(f"{what} must have shape ({count}, 3, 3); got {C.shape}")
     err = np.abs(C @ np.swapaxes(C, -1, -2) - np.eye(3)).max(axis=(-1, -2))

@@ -5,6 +5,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imuarray.datasets import (ArrayLog, Board, iter_mcap, mimu4444, read_mcap,
                                read_ros2_mcap, simulate, write_mcap, write_ros2_mcap)
@@ -239,3 +241,26 @@ def test_empty_log_and_numpy_metadata(tmp_path):
                    metadata={"x": object()})
     with pytest.raises(ValueError, match="metadata cannot be stored"):
         write_mcap(bad, tmp_path / "bad.mcap")
+
+
+@settings(max_examples=25, deadline=None)
+@given(K=st.integers(1, 5), n=st.integers(1, 40), seed=st.integers(0, 2**31 - 1),
+       with_pose=st.booleans())
+def test_roundtrip_property(tmp_path_factory, K, n, seed, with_pose):
+    rng = np.random.default_rng(seed)
+    G = int(rng.integers(0, K + 1))
+    board = Board("b", rng.normal(size=(K, 3)) * 1e-2, np.broadcast_to(np.eye(3), (K, 3, 3)),
+                  np.broadcast_to(np.eye(3), (G, 3, 3)), rng.integers(0, K, size=G))
+    time = np.cumsum(rng.uniform(1e-3, 1.0, size=n)) - 0.5  # may start below 0
+    accel, gyro = rng.normal(size=(n, K, 3)) * 50, rng.normal(size=(n, G, 3))
+    av, gv = rng.random((n, K)) > 0.2, rng.random((n, G)) > 0.2
+    accel[~av] = np.nan
+    pose = rng.integers(-1, 4, size=n) if with_pose else None
+    log = ArrayLog(time, accel, gyro, board=board, accel_valid=av, gyro_valid=gv, pose=pose)
+    path = tmp_path_factory.mktemp("prop") / "p.mcap"
+    back = read_mcap(write_mcap(log, path))
+    _same(log, back, atol_time=0.5e-9 + 1e-15)
+    assert (back.pose is None) == (pose is None)
+    if pose is not None:
+        assert np.array_equal(back.pose, pose)
+    assert [s.time for s in iter_mcap(path)] == pytest.approx(back.time.tolist(), abs=0)
