@@ -6,7 +6,9 @@ over time (``-o out.csv`` or ``-o out.mcap``).
 The filter starts from a batch calibration (``--init cal.yaml``: positions,
 their covariance, intrinsics and noise levels) or, without one, from the
 log's nominal layout with the noise levels given by ``--accel-std`` and
-``--gyro-std``.
+``--gyro-std``; then no gain or bias is removed from the readings, which
+suits only an ideal (simulated) array: on real boards, gains off by 0.5 %
+during spins of 1000 °/s are errors far above the noise.
 """
 
 from __future__ import annotations
@@ -112,6 +114,10 @@ def _print_summary(res, start, reference):
     print(f"filtered {res.n_samples} samples ({res.n_skipped} skipped), reference IMU "
           f"{reference}; mean NIS/dof {nis:.2f}; gated accel {int(res.accel_gated.sum())}, "
           f"gyro {int(res.gyro_gated.sum())}")
+    if not 0.5 <= nis <= 2.0:
+        print(f"warning: mean NIS/dof {nis:.2f} is far from 1: the noise levels, the "
+              "jerk density or the intrinsics (--init) do not fit this recording, and the "
+              "σ below are not to be trusted")
     print(" IMU     x (mm)     y (mm)     z (mm)   moved (mm)   σ (mm)   gated")
     for k in range(K):
         x, y, z = res.final_positions[k] * 1e3
