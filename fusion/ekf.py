@@ -38,7 +38,13 @@ states, its own position and its own bias, so ``H P`` costs
 is ``H`` applied to the columns of ``H P``. The covariance update is
 ``P − W Wᵀ`` with ``W = (H P)ᵀ L⁻ᵀ`` (``S = L Lᵀ``); ``W Wᵀ`` is a
 symmetric rank-m product and the prediction symmetrises the one block it
-could make asymmetric, so ``P`` stays exactly symmetric.
+could make asymmetric, so ``P`` stays exactly symmetric. This stands in for
+the Joseph form: Joseph guards against a gain that is not the optimal one,
+whereas here the gain comes from the same Cholesky factor as the update, and
+``P − W Wᵀ`` is the Schur complement that the Cholesky factorisation of the
+joint covariance of (innovation, state) forms; Joseph's two extra dense
+products (≈ 4 n³ flops) would buy nothing, and the divergence guard checks
+the diagonal of ``P`` after every update.
 
 Gating, in two stages: each triad's innovation against its prior covariance
 (a χ²(3) bound); then, if the NIS of the whole update exceeds its χ²(dof)
