@@ -51,56 +51,80 @@ def make_data(r, n_gyro, rate, n, seed=0):
     return t, accel, gyro
 
 
-def time_ours(r, t, accel, gyro, steps, warmup=200):
-    ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)
-    ekf.initialize(accel[0], gyro[0])
-    ekf.update(accel[0], gyro[0])
-    dts = np.diff(t)
-    out = np.empty(steps)
-    for i in range(1, warmup + steps + 1):
+class _Ours:
+    def __init__(self, r, accel, gyro):
+        self.ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)
+        self.ekf.initialize(accel[0], gyro[0])
+
+    def step(self, dt, accel, gyro):
+        if dt:
+            self.ekf.predict(dt)
+        self.ekf.update(accel, gyro)
+
+    @property
+    def x(self):
+        return self.ekf.x
+
+
+class _FilterPy:
+    """filterpy's ExtendedKalmanFilter with the same model, prior and exact
+    discretisation; the dense Jacobian comes from the same Eq. 1 functions
+    (``measurement_matrix``), every gyroscope triad is its own 3 rows."""
+
+    def __init__(self, r, accel, gyro, dt):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        K, G = accel.shape[1], gyro.shape[1]
+        self.ref = ref = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)
+        ref.initialize(accel[0], gyro[0])
+        n = ref.n_states
+        self.fp = fp = ExtendedKalmanFilter(dim_x=n, dim_z=3 * K + 3 * G)
+        fp.x, fp.P = ref.x, ref.P
+        fp.R = np.diag(np.r_[np.full(3 * K, ACCEL_STD ** 2), np.full(3 * G, GYRO_STD ** 2)])
+        # constant rate: F and Q once, outside the timing (as a filterpy user would)
+        Phi, Q = ref.discretize(dt)
+        fp.F = np.eye(n)
+        fp.F[:9, :9] = Phi
+        fp.Q = np.zeros((n, n))
+        fp.Q[:9, :9] = Q
+        self.G = G
+
+    def _jac(self, x):
+        self.ref._x = x
+        return self.ref.measurement_matrix(self.G)
+
+    def _hx(self, x):
+        self.ref._x = x
+        return np.r_[self.ref.linearize()[0].ravel(), np.tile(x[3:6], self.G)]
+
+    def step(self, dt, accel, gyro):
+        if dt:
+            self.fp.predict()
+        self.fp.update(np.r_[accel.ravel(), gyro.ravel()], self._jac, self._hx)
+
+    @property
+    def x(self):
+        return self.fp.x
+
+
+def time_both(r, t, accel, gyro, steps, warmup=50):
+    """Interleaved: both filters take sample i, one after the other, so that
+    both see the same load on a shared machine. Returns the per-step times
+    (s) of ours and of filterpy, and the largest state difference at the
+    end relative to our σ."""
+    ours, theirs = _Ours(r, accel, gyro), _FilterPy(r, accel, gyro, t[1] - t[0])
+    t_ours, t_fp = np.empty(steps), np.empty(steps)
+    for i in range(warmup + steps + 1):
+        dt = t[i] - t[i - 1] if i else 0.0
         t0 = time.perf_counter()
-        ekf.predict(dts[i - 1])
-        ekf.update(accel[i], gyro[i])
+        ours.step(dt, accel[i], gyro[i])
+        t1 = time.perf_counter()
+        theirs.step(dt, accel[i], gyro[i])
+        t2 = time.perf_counter()
         if i > warmup:
-            out[i - warmup - 1] = time.perf_counter() - t0
-    return out, ekf
-
-
-def time_filterpy(r, t, accel, gyro, steps, warmup=50):
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    K, G = accel.shape[1], gyro.shape[1]
-    ref = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)  # same prior, same model
-    ref.initialize(accel[0], gyro[0])
-    fp = ExtendedKalmanFilter(dim_x=ref.n_states, dim_z=3 * K + 3 * G)
-    fp.x = ref.x
-    fp.P = ref.P
-    fp.R = np.diag(np.r_[np.full(3 * K, ACCEL_STD ** 2), np.full(3 * G, GYRO_STD ** 2)])
-    n = ref.n_states
-
-    def jac(x):
-        ref._x = x  # evaluate Eq. 1 and its Jacobian through the shared model
-        return ref.measurement_matrix(G)
-
-    def hx(x):
-        ref._x = x
-        return np.r_[ref.linearize()[0].ravel(), np.tile(x[3:6], G)]
-
-    # constant rate: F and Q once, outside the timing (as a filterpy user would)
-    Phi, Q = ref.discretize(t[1] - t[0])
-    fp.F = np.eye(n)
-    fp.F[:9, :9] = Phi
-    fp.Q = np.zeros((n, n))
-    fp.Q[:9, :9] = Q
-    out = np.empty(steps)
-    for i in range(0, warmup + steps + 1):
-        t0 = time.perf_counter()
-        if i:
-            fp.predict()
-        fp.update(np.r_[accel[i].ravel(), gyro[i].ravel()], jac, hx)
-        if i > warmup:
-            out[i - warmup - 1] = time.perf_counter() - t0
-    return out, fp
+            t_ours[i - warmup - 1], t_fp[i - warmup - 1] = t1 - t0, t2 - t1
+    gap = np.max(np.abs(ours.x - theirs.x) / np.sqrt(np.diagonal(ours.ekf.P)))
+    return t_ours, t_fp, gap
 
 
 def machine():
@@ -120,8 +144,7 @@ def machine():
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=2000, help="timed steps of our filter")
-    ap.add_argument("--filterpy-steps", type=int, default=400)
+    ap.add_argument("--steps", type=int, default=600, help="timed steps per configuration")
     ap.add_argument("--write", metavar="MD", help="also write the table to this file")
     args = ap.parse_args(argv)
     r32 = mimu4444_positions()
@@ -130,21 +153,19 @@ def main(argv=None):
                ("8 accel + 8 gyro, 1 kHz", r8 - r8[0], 8, 1000.0),
                ("8 accel + 8 gyro, 62.5 Hz", r8 - r8[0], 8, 62.5)]
     rows = []
+    load0 = os.getloadavg()[0]
     with threadpool_limits(limits=1, user_api="blas"):
         for name, r, G, rate in configs:
-            n = max(args.steps, args.filterpy_steps) + 300
-            t, accel, gyro = make_data(r, G, rate, n)
-            ours, ekf = time_ours(r, t, accel, gyro, args.steps)
-            theirs, fp = time_filterpy(r, t, accel, gyro, args.filterpy_steps)
-            # the same samples through both filters: how far apart they end
-            _, same = time_ours(r, t, accel, gyro, args.filterpy_steps, warmup=50)
-            gap = np.abs(same.x[9:] - fp.x[9:]).max()
-            m_ours, m_fp = np.median(ours) * 1e6, np.median(theirs) * 1e6
-            rows.append((name, ekf.n_states, m_ours, m_fp, m_fp / m_ours,
-                         1e6 / rate / m_ours, gap))
-            print(f"{name:28s} n={ekf.n_states:3d}  ours {m_ours:7.1f} µs  filterpy "
-                  f"{m_fp:8.1f} µs  ×{m_fp / m_ours:4.1f}  real time ×{1e6 / rate / m_ours:6.1f}"
-                  f"  |Δr| ours−filterpy {gap:.1e} m", flush=True)
+            t, accel, gyro = make_data(r, G, rate, args.steps + 100)
+            ours, theirs, gap = time_both(r, t, accel, gyro, args.steps)
+            n = ArrayEKF(r, accel_std=1, gyro_std=1).n_states
+            m_o, m_f = np.median(ours) * 1e6, np.median(theirs) * 1e6
+            p_o, p_f = np.percentile(ours, 10) * 1e6, np.percentile(theirs, 10) * 1e6
+            rows.append((name, n, m_o, p_o, m_f, p_f, 1e6 / rate / m_o, gap))
+            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f})  filterpy "
+                  f"{m_f:7.1f} µs (p10 {p_f:7.1f})  ×{m_f / m_o:4.1f}  real time "
+                  f"×{1e6 / rate / m_o:6.1f}  max |x_ours − x_filterpy|/σ {gap:.1e}", flush=True)
+    args.load = (load0, os.getloadavg()[0])
     if args.write:
         with open(args.write, "w") as fh:
             fh.write(_markdown(rows, args))
@@ -153,19 +174,23 @@ def main(argv=None):
 
 def _markdown(rows, args):
     lines = ["# EKF benchmark results", "",
-             "Median wall time per predict + update step, BLAS limited to one thread for "
-             "both filters, same data, same process. filterpy's `ExtendedKalmanFilter` "
-             "runs the same model with the dense Jacobian (`measurement_matrix`, every "
-             "gyro triad a separate 3-row measurement) and the same exact discretisation.",
+             "Time per predict + update step, BLAS limited to one thread for both filters, "
+             "same data, same process, interleaved step by step (both see the same load). "
+             "filterpy's `ExtendedKalmanFilter` runs the same model with the dense Jacobian "
+             "(`measurement_matrix`, each gyro triad its own 3 rows) and the same exact "
+             "discretisation (F, Q set once). Median and 10th percentile over the timed steps.",
              "", f"- Machine: {machine()}",
-             f"- Command: `python benchmarks/bench_ekf.py --steps {args.steps} "
-             f"--filterpy-steps {args.filterpy_steps} --write {args.write}`",
+             f"- Load average (1 min) at start / end: {args.load[0]:.2f} / {args.load[1]:.2f} "
+             "(other sessions share these 2 cores; the p10 column is the less loaded figure)",
+             f"- Command: `python benchmarks/bench_ekf.py --steps {args.steps} --write {args.write}`",
              f"- Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", "",
-             "| configuration | states | ours (µs/step) | filterpy (µs/step) | filterpy / ours "
-             "| real-time factor (ours) | max position gap ours vs filterpy (m) |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for name, n, a, b, ratio, rt, gap in rows:
-        lines.append(f"| {name} | {n} | {a:.1f} | {b:.1f} | {ratio:.1f} | {rt:.1f} | {gap:.1e} |")
+             "| configuration | states | ours median (µs) | ours p10 (µs) | filterpy median (µs) "
+             "| filterpy p10 (µs) | filterpy / ours (median) | real-time factor (ours, median) "
+             "| max state gap / σ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for name, n, m_o, p_o, m_f, p_f, rt, gap in rows:
+        lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {m_f:.1f} | {p_f:.1f} | "
+                     f"{m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
     lines.append("")
     return "\n".join(lines)
 
