@@ -60,3 +60,21 @@ def test_filter_needs_noise_levels_without_init(log_file, capsys):
     path, _ = log_file
     assert main(["filter", str(path), "--no-progress"]) == 2
     assert "--accel-std" in capsys.readouterr().err
+
+
+def test_filter_starts_from_a_calibration(log_file, tmp_path, capsys):
+    from imuarray.calibration import calibrate
+
+    path, log = log_file
+    cal = calibrate(log, model="positions")
+    cal_path = tmp_path / "cal.yaml"
+    cal.save(cal_path)
+    out = tmp_path / "est.csv"
+    assert main(["filter", str(path), "--init", str(cal_path), "-o", str(out),
+                 "--no-progress"]) == 0
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    r0 = data[0, 10:10 + 24].reshape(8, 3)
+    # the first estimate starts from the calibration (one update away from it)
+    assert np.abs(r0 - cal.positions).max() < 1e-4
+    assert main(["filter", str(path), "--init", str(tmp_path / "missing.yaml"),
+                 "--no-progress"]) == 2
