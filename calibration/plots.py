@@ -24,9 +24,11 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["new_axes", "rmse_vs_rate", "residual_vs_rate", "position_iterates",
-           "error_vs_iterations", "convergence_basin", "position_error_over_time", "nees",
+           "error_vs_iterations", "convergence_basin", "position_error_over_time",
+           "rms_over_time", "nees",
            "positions_vs_nominal", "scatter_vs_sigma", "residual_histograms",
-           "cross_validation", "cost_history", "timing_bars", "accuracy_bars"]
+           "cross_validation", "cost_history", "timing_bars", "accuracy_bars",
+           "time_vs_size"]
 
 _COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9")
 
@@ -200,17 +202,19 @@ def cost_history(histories, *, ax=None, title=None):
 
 
 # ------------------------------------------------------------- online/batch
-def position_error_over_time(time, error, std, *, lines=None, ax=None, title=None, scale=1e6,
-                             unit="µm", label="EKF error"):
-    """One position coordinate's error over time with its ±σ band.
+def position_error_over_time(time, error, std, *, batch=None, crb=None, ax=None, title=None,
+                             scale=1e6, unit="µm", label="EKF error"):
+    """One position coordinate's error over time with the filter's ±σ band,
+    optionally the batch estimates at checkpoints and the ±CRB σ.
 
     Parameters
     ----------
     time : array_like, shape (n,) — s
     error : array_like, shape (n,) — estimate minus truth, m
     std : array_like, shape (n,) — the filter's σ, m
-    lines : dict of label -> float, optional — horizontal levels, m (e.g.
-        the batch error and ±CRB σ); a label containing "±" is drawn at ±value
+    batch : tuple (t, err, std), optional — batch estimate errors and their
+        reported σ on the data up to ``t`` (s, m, m), drawn as error bars
+    crb : tuple (t, std), optional — CRB σ of the data up to ``t`` (s, m)
     """
     ax = _axes(ax)
     t = np.asarray(time, float)
@@ -218,14 +222,39 @@ def position_error_over_time(time, error, std, *, lines=None, ax=None, title=Non
     s = np.asarray(std, float) * scale
     ax.plot(t, e, color="C0", lw=1, label=label)
     ax.fill_between(t, -s, s, color="C0", alpha=0.2, lw=0, label="EKF ±σ")
-    for i, (name, v) in enumerate((lines or {}).items()):
-        c = _COLORS[(i + 1) % 10]
-        if "±" in name:
-            ax.axhline(v * scale, color=c, ls="--", lw=1, label=name)
-            ax.axhline(-v * scale, color=c, ls="--", lw=1)
-        else:
-            ax.axhline(v * scale, color=c, ls="-", lw=1.5, label=name)
+    if crb is not None:
+        tc, sc = np.asarray(crb[0], float), np.asarray(crb[1], float) * scale
+        ax.plot(tc, sc, "k--", lw=1, label="±CRB σ")
+        ax.plot(tc, -sc, "k--", lw=1)
+    if batch is not None:
+        tb, eb, sb = (np.asarray(v, float) for v in batch)
+        ax.errorbar(tb, eb * scale, yerr=sb * scale, fmt="s", color="C3", ms=5, capsize=3,
+                    label="batch error ±σ (data up to t)")
+    ax.set_xscale("log")
     return _finish(ax, "time [s]", f"position error [{unit}]", title)
+
+
+def rms_over_time(curves, *, ax=None, title=None, scale=1e6, unit="µm"):
+    """RMS error and σ over the position coordinates against time, log-log.
+
+    Parameters
+    ----------
+    curves : dict of label -> (t, value) — s, m. Labels containing "batch"
+        are drawn as markers, "CRB" dashed black, "σ" dotted.
+    """
+    ax = _axes(ax)
+    for i, (label, (t, v)) in enumerate(curves.items()):
+        c = _COLORS[i % 10]
+        v = np.asarray(v, float) * scale
+        if "CRB" in label:
+            ax.plot(t, v, "k--", lw=1.5, label=label)
+        elif "batch" in label:
+            ax.plot(t, v, "s" if "σ" not in label else "x", color=c, ms=6, label=label)
+        else:
+            ax.plot(t, v, ":" if "σ" in label else "-", color=c, lw=1.3, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    return _finish(ax, "time [s]", f"RMS over coordinates [{unit}]", title)
 
 
 def nees(time, values, *, dof, n_runs, probability=0.95, ax=None, title=None,
@@ -262,9 +291,11 @@ def _ellipse_xy(ax, centre, cov, n_sigma, **kw):
 
 
 def positions_vs_nominal(positions, covs, nominal, *, labels=None, n_sigma=2.0, ax=None,
-                         title=None, scale=1e6, unit="µm", names=None, reference=0):
-    """Calibrated positions minus the nominal layout in the xy-plane, every
-    triad in its own colour, every run a marker with its ``n_sigma`` ellipse.
+                         title=None, scale=1e6, unit="µm", names=None, reference=0,
+                         plane="xy"):
+    """Calibrated positions minus the nominal layout in a coordinate plane,
+    every triad in its own colour, every run a marker with its ``n_sigma``
+    ellipse.
 
     Parameters
     ----------
@@ -272,11 +303,13 @@ def positions_vs_nominal(positions, covs, nominal, *, labels=None, n_sigma=2.0, 
     covs : array_like, shape (R, K, 3, 3) — position covariances, m²
     nominal : array_like, shape (K, 3) — m
     labels : list of str, optional — run names (markers)
+    plane : {"xy", "xz", "yz"} — the two board axes shown
     """
     ax = _axes(ax)
-    P = np.asarray(positions, float)
-    C = np.asarray(covs, float)
-    d = (P - np.asarray(nominal, float)[None]) * scale
+    i, j = ("xyz".index(plane[0]), "xyz".index(plane[1]))
+    P = np.asarray(positions, float)[..., [i, j]]
+    C = np.asarray(covs, float)[..., [i, j], :][..., [i, j]]
+    d = (P - np.asarray(nominal, float)[None][..., [i, j]]) * scale
     R, K = P.shape[:2]
     markers = "osD^vP*X"
     for k in range(K):
@@ -286,8 +319,7 @@ def positions_vs_nominal(positions, covs, nominal, *, labels=None, n_sigma=2.0, 
         for r in range(R):
             ax.plot(d[r, k, 0], d[r, k, 1], markers[r % len(markers)], color=c, ms=5,
                     mfc="none" if r else c)
-            _ellipse_xy(ax, d[r, k, :2], C[r, k, :2, :2] * scale ** 2, n_sigma, color=c, lw=0.8,
-                        alpha=0.7)
+            _ellipse_xy(ax, d[r, k], C[r, k] * scale ** 2, n_sigma, color=c, lw=0.8, alpha=0.7)
         ax.plot([], [], "s", color=c, label=(names[k] if names else f"IMU {k}"))
     for r in range(R):
         ax.plot([], [], markers[r % len(markers)], color="gray", mfc="none" if r else "gray",
@@ -296,8 +328,9 @@ def positions_vs_nominal(positions, covs, nominal, *, labels=None, n_sigma=2.0, 
     ax.axhline(0, color="k", lw=0.5)
     ax.axvline(0, color="k", lw=0.5)
     ax.set_aspect("equal", adjustable="datalim")
-    return _finish(ax, f"x − nominal x [{unit}]", f"y − nominal y [{unit}]", title,
-                   fontsize="x-small", loc="upper left")
+    a, b = plane[0], plane[1]
+    return _finish(ax, f"{a} − nominal {a} [{unit}]", f"{b} − nominal {b} [{unit}]", title,
+                   fontsize="x-small", loc="best")
 
 
 def scatter_vs_sigma(scatter, sigmas, *, ax=None, title=None, scale=1e6, unit="µm"):
@@ -371,7 +404,11 @@ def cross_validation(matrix, *, row_labels, col_labels, baseline=None,
         ax.bar(x + (nr - (groups - 1) / 2) * w, np.asarray(baseline, float), w, color="0.6",
                hatch="//", label=baseline_label)
     ax.set_xticks(x, col_labels)
-    return _finish(ax, "evaluation run [-]", ylabel, title, fontsize="x-small")
+    top = np.nanmax(M) if baseline is None else max(np.nanmax(M), np.nanmax(baseline))
+    ax.set_ylim(0, 1.45 * top)  # room for the legend above the bars
+    _finish(ax, "evaluation run [-]", ylabel, title, legend=False)
+    ax.legend(loc="upper center", ncol=3, fontsize="x-small")
+    return ax
 
 
 # -------------------------------------------------------------------- peers
@@ -414,3 +451,21 @@ def accuracy_bars(values, *, ylabel, ax=None, title=None, reference=None,
         ax.axhline(reference, color="k", ls="--", lw=1, label=f"{reference_label}: {reference:.4g}")
     ax.set_xticks(x, labels, rotation=15)
     return _finish(ax, "implementation [-]", ylabel, title, fontsize="x-small")
+
+
+def time_vs_size(sizes, times, *, ax=None, title=None, xlabel="moving samples [-]",
+                 unit="s"):
+    """Run time against problem size, log-log, one line per implementation.
+
+    Parameters
+    ----------
+    sizes : array_like, shape (m,)
+    times : dict of label -> array_like, shape (m,) — in ``unit`` (NaN: not run)
+    """
+    ax = _axes(ax)
+    x = np.asarray(sizes, float)
+    for i, (label, y) in enumerate(times.items()):
+        ax.plot(x, np.asarray(y, float), marker="o", color=_COLORS[i % 10], label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    return _finish(ax, xlabel, f"time [{unit}]", title)

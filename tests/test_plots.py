@@ -47,7 +47,10 @@ CASES = {
     "cost_history": lambda: plots.cost_history({"a": [10.0, 5.0, 4.0], "b": [10.0, 4.0]}),
     "position_error_over_time": lambda: plots.position_error_over_time(
         np.arange(10.0), RNG.normal(size=10) * 1e-5, np.full(10, 1e-5),
-        lines={"batch": 2e-6, "±CRB σ": 1e-5}),
+        batch=([1.0, 5.0], [1e-6, -2e-6], [3e-6, 1e-6]), crb=(np.arange(1.0, 10.0), np.full(9, 1e-5))),
+    "rms_over_time": lambda: plots.rms_over_time(
+        {"EKF": (np.arange(1.0, 5.0), np.ones(4) * 1e-5), "EKF σ": (np.arange(1.0, 5.0), np.ones(4) * 2e-5),
+         "batch": ([2.0], [1e-5]), "CRB": ([1.0, 4.0], [2e-5, 1e-5])}),
     "nees": lambda: plots.nees(np.arange(10.0), np.full(10, 3.0), dof=3, n_runs=20),
     "positions_vs_nominal": lambda: plots.positions_vs_nominal(
         RNG.normal(size=(R, K, 3)) * 1e-4, np.tile(np.eye(3) * 1e-10, (R, K, 1, 1)),
@@ -59,6 +62,7 @@ CASES = {
     "cross_validation": lambda: plots.cross_validation(
         np.ones((2, 3)), row_labels=["run 1", "run 2"], col_labels=["1", "2", "3"],
         baseline=np.full(3, 2.0)),
+    "time_vs_size": lambda: plots.time_vs_size([100, 1000], {"ours": [0.1, 0.5], "scipy": [1.0, np.nan]}),
     "timing_bars": lambda: plots.timing_bars({"ours": 0.1, "scipy": 1.0}),
     "accuracy_bars": lambda: plots.accuracy_bars({"ours": 1.0, "scipy": 1.1},
                                                  ylabel="RMS error [µm]", reference=0.9),
