@@ -29,7 +29,6 @@ the result files and the summary are written by the calling process only.
 from __future__ import annotations
 
 import csv
-from collections import Counter
 import dataclasses
 import inspect
 import io
@@ -40,20 +39,25 @@ import queue
 import re
 import threading
 import time
+from collections import Counter
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from imuarray.calibration.calibrate import calibrate
 from imuarray.calibration.result import Calibration, _atomic_write
 
+if TYPE_CHECKING:
+    from imuarray.datasets import Board
+
 log = logging.getLogger(__name__)
 
 __all__ = ["monte_carlo", "calibrate_many", "BoardResult", "SUMMARY_COLUMNS", "AccuracyTrial",
-           "TrialResult", "SerialExecutor"]
+           "TrialResult", "SerialExecutor", "judge", "board_names", "write_summary"]
 
 #: Columns of the fleet summary CSV, in order. Numbers in SI units (the
 #: suffix names the unit), ``pass`` is ``pass``/``fail`` or empty (no
@@ -317,7 +321,7 @@ class AccuracyTrial:
     (True, (8, 3), True)
     """
 
-    board: object
+    board: Board
     motion: float = 2.0
     model: str = "positions"
     method: str = "gauss-newton"
@@ -541,8 +545,8 @@ def _check_calibrate_args(calibrate_args):
     if "progress" in calibrate_args:
         raise TypeError("pass progress to calibrate_many itself (a bar over the boards); the "
                         "per-iteration bar of calibrate is off in a fleet run")
-    return {"model": "positions", "method": "gauss-newton", "reference": 0,
-            **calibrate_args}
+    defaults = {name: params[name].default for name in ("model", "method", "reference")}
+    return {**defaults, **calibrate_args}
 
 
 def _reusable(result, log_path, args):
