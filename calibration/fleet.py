@@ -220,8 +220,9 @@ def monte_carlo(trial, seeds, *, executor=None, progress=False):
     Raises
     ------
     Exception
-        The first exception a trial raised, with a note naming its seed; the
-        trials not yet started are cancelled. (Catch expected failures inside
+        The first exception a trial raised, with a note naming its seed
+        (logged instead before Python 3.11); the trials not yet started are
+        cancelled. (Catch expected failures inside
         the trial and return them, as :class:`AccuracyTrial` does.)
 
     Examples
@@ -245,8 +246,11 @@ def monte_carlo(trial, seeds, *, executor=None, progress=False):
         def handle(i, future):
             exc = future.exception()
             if exc is not None:
-                exc.add_note(f"monte_carlo: raised by the trial of seed {seeds[i]!r} "
-                             f"(index {i})")
+                note = f"monte_carlo: raised by the trial of seed {seeds[i]!r} (index {i})"
+                if hasattr(exc, "add_note"):  # Python >= 3.11
+                    exc.add_note(note)
+                else:  # pragma: no cover
+                    log.error(note)
                 raise exc
             results[i] = future.result()
             bar.update(1)

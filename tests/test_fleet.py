@@ -5,6 +5,7 @@ and interruptions; the fleet and montecarlo CLI."""
 import csv
 import doctest
 import os
+import sys
 from concurrent.futures import BrokenExecutor, Future
 
 import numpy as np
@@ -90,7 +91,8 @@ def test_every_task_has_one_blas_thread_and_the_caller_keeps_its_own():
 def test_monte_carlo_failures_name_the_seed():
     with pytest.raises(ValueError, match="bad seed") as info:
         monte_carlo(_fails_on_two, [0, 1, 2, 3], executor=SerialExecutor())
-    assert any("seed 2 (index 2)" in note for note in info.value.__notes__)
+    if sys.version_info >= (3, 11):
+        assert any("seed 2 (index 2)" in note for note in info.value.__notes__)
     with pytest.raises(TypeError, match="executor must be a concurrent.futures.Executor"):
         monte_carlo(_fails_on_two, [0], executor="dask")
     with pytest.raises(TypeError, match="trial must be callable"):
