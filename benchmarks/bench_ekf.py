@@ -124,7 +124,13 @@ def time_both(r, t, accel, gyro, steps, warmup=50):
         if i > warmup:
             t_ours[i - warmup - 1], t_fp[i - warmup - 1] = t1 - t0, t2 - t1
     gap = np.max(np.abs(ours.x - theirs.x) / np.sqrt(np.diagonal(ours.ekf.P)))
-    return t_ours, t_fp, gap
+    # of our step: the three calls of the shared model (Eq. 1, its Jacobians)
+    t_model = np.empty(200)
+    for i in range(t_model.size):
+        t0 = time.perf_counter()
+        ours.ekf._linearize_ordered()
+        t_model[i] = time.perf_counter() - t0
+    return t_ours, t_fp, gap, t_model
 
 
 def machine():
@@ -157,12 +163,14 @@ def main(argv=None):
     with threadpool_limits(limits=1, user_api="blas"):
         for name, r, G, rate in configs:
             t, accel, gyro = make_data(r, G, rate, args.steps + 100)
-            ours, theirs, gap = time_both(r, t, accel, gyro, args.steps)
+            ours, theirs, gap, model = time_both(r, t, accel, gyro, args.steps)
             n = ArrayEKF(r, accel_std=1, gyro_std=1).n_states
             m_o, m_f = np.median(ours) * 1e6, np.median(theirs) * 1e6
             p_o, p_f = np.percentile(ours, 10) * 1e6, np.percentile(theirs, 10) * 1e6
-            rows.append((name, n, m_o, p_o, m_f, p_f, 1e6 / rate / m_o, gap))
-            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f})  filterpy "
+            m_m = np.median(model) * 1e6
+            rows.append((name, n, m_o, p_o, m_m, m_f, p_f, 1e6 / rate / m_o, gap))
+            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f}, model calls "
+                  f"{m_m:5.1f})  filterpy "
                   f"{m_f:7.1f} µs (p10 {p_f:7.1f})  ×{m_f / m_o:4.1f}  real time "
                   f"×{1e6 / rate / m_o:6.1f}  max |x_ours − x_filterpy|/σ {gap:.1e}", flush=True)
     args.load = (load0, os.getloadavg()[0])
@@ -184,13 +192,20 @@ def _markdown(rows, args):
              "(other sessions share these 2 cores; the p10 column is the less loaded figure)",
              f"- Command: `python benchmarks/bench_ekf.py --steps {args.steps} --write {args.write}`",
              f"- Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", "",
-             "| configuration | states | ours median (µs) | ours p10 (µs) | filterpy median (µs) "
-             "| filterpy p10 (µs) | filterpy / ours (median) | real-time factor (ours, median) "
-             "| max state gap / σ |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for name, n, m_o, p_o, m_f, p_f, rt, gap in rows:
-        lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {m_f:.1f} | {p_f:.1f} | "
-                     f"{m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
+             "| configuration | states | ours median (µs) | ours p10 (µs) | of which the model "
+             "calls (µs) | filterpy median (µs) | filterpy p10 (µs) | filterpy / ours (median) "
+             "| real-time factor (ours, median) | max state gap / σ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for name, n, m_o, p_o, m_m, m_f, p_f, rt, gap in rows:
+        lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {m_m:.1f} | {m_f:.1f} | "
+                     f"{p_f:.1f} | {m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
+    lines += ["", "\"The model calls\" is the median of `accel_physical`, "
+              "`accel_jacobian_motion` and `accel_jacobian_position` at n = 1 (what every "
+              "step evaluates), measured separately after the run. \"max state gap / σ\": "
+              "after the same samples, the largest difference between the two filters' "
+              "states in units of our σ (the two compute the same update).",
+              "", "The BLAS threads above are the libraries' defaults; both timed loops "
+              "run under `threadpool_limits(1)`."]
     lines.append("")
     return "\n".join(lines)
 
