@@ -61,16 +61,36 @@ def test_monte_carlo_same_results_in_seed_order_serial_and_process_pool(trial, s
         assert np.array_equal(a, b)  # bit-identical, not merely close
 
 
-def test_monte_carlo_same_results_on_a_dask_local_cluster(trial, serial_results):
+@pytest.fixture(scope="module")
+def dask_cluster():
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+                                  dashboard_address=None) as cluster:
+        yield cluster
+
+
+def test_monte_carlo_same_results_on_a_dask_local_cluster(trial, serial_results, dask_cluster):
+    from dask.distributed import Client
+
+    with Client(dask_cluster) as client:
         results = monte_carlo(trial, SEEDS, executor=client.get_executor())
         assert len(client.scheduler_info()["workers"]) == 2
     assert [r.seed for r in results] == SEEDS
     for a, b in zip(_positions(serial_results), _positions(results)):
         assert np.array_equal(a, b)
+
+
+def test_cli_montecarlo_on_a_scheduler_matches_the_serial_run(dask_cluster, tmp_path, capsys):
+    tables = []
+    for how in (["--workers", "1"], ["--scheduler", dask_cluster.scheduler_address]):
+        out = tmp_path / f"{how[0][2:]}.csv"
+        assert main(["montecarlo", "--trials", "3", "--motion", "1", "-o", str(out),
+                     "--no-progress"] + how) == 0
+        with open(out, newline="") as f:
+            tables.append([{k: v for k, v in r.items() if k != "seconds"}
+                           for r in csv.DictReader(f)])
+    assert tables[0] == tables[1] and len(tables[0]) == 3
+    assert "ratio " in capsys.readouterr().out
 
 
 def test_accuracy_trial_is_near_the_bound(serial_results):
@@ -154,10 +174,10 @@ def test_calibrate_many_writes_results_and_summary_and_never_loses_a_board(board
     assert [r.reused for r in again] == [True, False, False, False]
     assert again[1].max_deviation == rows[1].max_deviation  # same file, same numbers
     assert [r.status for r in again] == [r.status for r in rows]
-    # another model is not a result to reuse
-    other = calibrate_many(boards[:1], output_dir=tmp_path, summary="fleet.csv",
-                           model="positions", method="alternating", executor=SerialExecutor())
-    assert not other[0].reused and Calibration.load(other[0].result).method == "alternating"
+    # a result in another gauge is not one to reuse
+    other = calibrate_many(boards[:2], output_dir=tmp_path, summary="fleet.csv",
+                           model="positions", reference=1, executor=SerialExecutor())
+    assert not other[0].reused and Calibration.load(other[0].result).reference == 1
     assert other[0].passed is None  # no threshold: not judged
 
 
