@@ -467,6 +467,7 @@ class _Reader:
         with open(self.path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 raise FormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
+            self._size = os.fstat(f.fileno()).st_size  # a length beyond it: truncated
             while True:
                 head = f.read(9)
                 if len(head) < 9:
@@ -480,15 +481,14 @@ class _Reader:
                     if self.truncated:
                         return
                     continue
-                content = f.read(length)
-                if len(content) < length:
-                    self.truncated = True
+                content = self._read_exactly(f, length)
+                if self.truncated:
                     return
                 self._note(opcode, content, 0, length)
                 yield opcode, content, 0, length
 
     def _read_exactly(self, f, n):
-        data = f.read(n)
+        data = f.read(min(n, self._size - f.tell()))
         if len(data) < n:
             self.truncated = True
         return data
@@ -505,9 +505,9 @@ class _Reader:
         (dlen,) = struct.unpack("<Q", size)
         lo, hi = window
         if (lo is not None and t1 < lo) or (hi is not None and t0 >= hi):
-            f.seek(dlen, os.SEEK_CUR)  # schema and channel come before any skip
+            f.seek(min(dlen, self._size - f.tell()), os.SEEK_CUR)  # schema, channel first
             return
-        data = f.read(dlen)
+        data = self._read_exactly(f, dlen)
         if len(data) < dlen:
             self.truncated = True
             data = self._partial(data, compression)
@@ -564,6 +564,15 @@ class _Reader:
         return b""
 
     def _note(self, opcode, buf, begin, end):
+        try:
+            self._parse_note(opcode, buf, begin, end)
+        except (struct.error, UnicodeDecodeError) as exc:
+            raise FormatError(f"{self.path}: a malformed record (opcode {opcode}: {exc}); "
+                              "the file is corrupt") from None
+
+    def _parse_note(self, opcode, buf, begin, end):
+        if opcode == _MESSAGE and end - begin < 22:
+            raise struct.error(f"{end - begin} bytes, shorter than a message header")
         if opcode == _SCHEMA:
             sid, = struct.unpack_from("<H", buf, begin)
             name, p = _string(buf, begin + 2)
@@ -603,6 +612,9 @@ class _FrameStream:
 
     def _setup(self, cid):
         r = self.reader
+        if cid not in r.channels:
+            raise FormatError(f"{self.source}: a message on channel {cid}, which no Channel "
+                              f"record declares (corrupt file)")
         sid, topic, encoding = r.channels[cid]
         name, s_enc, data = r.schemas.get(sid, ("", "", b""))
         if encoding != "protobuf" or not _check_schema(name, s_enc, data, self.source):
@@ -726,7 +738,8 @@ def read_mcap(path):
     Warns
     -----
     UserWarning
-        If the file is truncated, naming how many samples were recovered.
+        If the file is truncated, naming how many samples were recovered;
+        if frames repeat a time (the first of each kept), naming how many.
     """
     stream = _FrameStream(path)
     parts = list(stream.batches(1 << 16))
@@ -741,6 +754,11 @@ def read_mcap(path):
     order = np.argsort(cat["time_ns"], kind="stable")
     if np.any(order != np.arange(order.size)):  # a foreign writer may interleave
         cat = {k: v[order] for k, v in cat.items()}
+    dup = np.flatnonzero(np.diff(cat["time_ns"]) == 0) + 1
+    if dup.size:  # or repeat a frame: keep the first, as the data.bin reader does
+        warnings.warn(f"{stream.source}: skipped {dup.size} frame(s) that repeat the time of "
+                      f"the frame before; kept the first of each", stacklevel=2)
+        cat = {k: np.delete(v, dup, axis=0) for k, v in cat.items()}
     metadata = dict(getattr(stream, "user_metadata", {}) or {})
     metadata["mcap"] = dict(stream.meta or {})
     metadata["mcap"].pop("metadata", None)
