@@ -88,6 +88,8 @@ def run(args):
         raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
     if dst.exists() and not args.force:
         raise FileExistsError(errno.EEXIST, "output exists", str(dst))
+    if not dst.parent.is_dir():  # say so now, not after reading the whole input
+        raise FileNotFoundError(errno.ENOENT, "no such directory", str(dst.parent))
     if dst.exists() and src.resolve() == dst.resolve():
         raise ValueError(f"{dst} is also the input; write to another file")
     topics = args.topics.split(",") if args.topics else None
