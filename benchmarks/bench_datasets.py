@@ -79,6 +79,10 @@ def main(argv=None):
         raw = log.n_samples * (log.n_accel + log.n_gyro) * 3 * 8
         print(f"write_mcap                              {t:7.3f} s   (CPU {CPU['last']:.3f} s)   "
               f"{size / 1e6:.1f} MB ({size / raw:.2f} of the raw doubles)")
+        fast = Path(tmp) / "level1.mcap"
+        t1, _ = median_time(lambda: write_mcap(log, fast, level=1), args.repeat)
+        print(f"write_mcap level=1                      {t1:7.3f} s   (CPU {CPU['last']:.3f} s)   "
+              f"{fast.stat().st_size / 1e6:.1f} MB")
         t, back = median_time(lambda: read_mcap(path), args.repeat)
         assert np.array_equal(back.accel, log.accel)
         print(f"read_mcap                               {t:7.3f} s   (CPU {CPU['last']:.3f} s)")

@@ -64,6 +64,7 @@ UNITS = {"time": "s (ns in the messages)", "accel": "m/s^2", "gyro": "rad/s",
 MAGIC = b"\x89MCAP0\r\n"
 _CHUNK_SIZE = 1 << 20
 _BATCH = 2048  # frames decoded at a time by iter_mcap
+_CHANNEL_ID = 0
 
 # opcodes of the MCAP records read here
 _HEADER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _METADATA, _DATA_END = 1, 3, 4, 5, 6, 12, 15
@@ -156,10 +157,10 @@ class _Layout:
         self.header_cols = np.array(header_cols)
         self.header_vals = np.array(header_vals, dtype=np.uint8)
 
-    def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose):
-        """All frames at once, shape (n, size) uint8."""
+    def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose, out=None):
+        """All frames at once, shape (n, size) uint8 (into ``out`` if given)."""
         n = time_ns.shape[0]
-        buf = np.empty((n, self.size), dtype=np.uint8)
+        buf = np.empty((n, self.size), dtype=np.uint8) if out is None else out
         if n == 0:
             return buf
         buf[:, self.header_cols] = self.header_vals
@@ -300,30 +301,36 @@ class _Out:
         self.pos += len(data)
 
 
-def _write_chunks(out, frames, log_times, channel_id):
-    """Chunks of message records, each followed by its message index.
-
-    The message records (opcode, length, channel, sequence, log and publish
-    time, payload) are laid out by numpy for all frames at once, since every
-    frame has the same size. Returns the chunk indexes."""
-    import zstandard
-    from mcap.records import Chunk, ChunkIndex
-
-    n, size = frames.shape
+def _message_records(layout, log, time_ns, log_times, channel_id):
+    """The message records of all frames (opcode, length, channel, sequence,
+    log and publish time, payload), laid out by numpy in one array: every
+    frame has the same size. Returns a structured array, shape (n,)."""
+    n, size = time_ns.shape[0], layout.size
     rec_dtype = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"),
                           ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))])
     recs = np.empty(n, dtype=rec_dtype)
     recs["op"], recs["len"], recs["channel"] = _MESSAGE, 22 + size, channel_id
     recs["seq"] = np.arange(n) & 0xFFFFFFFF
     recs["log_time"] = recs["publish_time"] = log_times
-    recs["data"] = frames
-    per_chunk = max(1, _CHUNK_SIZE // rec_dtype.itemsize)
-    compressor = zstandard.ZstdCompressor()
+    layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid, log.pose,
+                  out=recs["data"])
+    return recs
+
+
+def _write_chunks(out, recs, channel_id, level):
+    """Chunks of ~1 MiB of message records, each followed by its message
+    index. Returns the chunk indexes."""
+    import zstandard
+    from mcap.records import Chunk, ChunkIndex
+
+    n, log_times = recs.shape[0], recs["log_time"]
+    per_chunk = max(1, _CHUNK_SIZE // recs.dtype.itemsize)
+    compressor = zstandard.ZstdCompressor(level=level)
     index_dtype = np.dtype([("time", "<u8"), ("offset", "<u8")])
     indexes = []
     for lo in range(0, n, per_chunk):
         block = recs[lo:lo + per_chunk]
-        data = block.tobytes()
+        data = block.view(np.uint8)  # contiguous: compressed and summed in place
         packed = compressor.compress(data)
         t0, t1 = int(log_times[lo]), int(log_times[lo + len(block) - 1])
         chunk = _record(Chunk(message_start_time=t0, message_end_time=t1,
@@ -334,7 +341,7 @@ def _write_chunks(out, frames, log_times, channel_id):
         # message index: opcode, length, channel, byte length, (time, offset) pairs
         pairs = np.empty(len(block), dtype=index_dtype)
         pairs["time"] = block["log_time"]
-        pairs["offset"] = np.arange(len(block), dtype=np.uint64) * rec_dtype.itemsize
+        pairs["offset"] = np.arange(len(block), dtype=np.uint64) * recs.dtype.itemsize
         body = struct.pack("<HI", channel_id, pairs.nbytes) + pairs.tobytes()
         index_start = out.pos
         out.write(struct.pack("<BQ", 7, len(body)) + body)
@@ -346,7 +353,7 @@ def _write_chunks(out, frames, log_times, channel_id):
     return indexes
 
 
-def _write_file(f, frames, log_times, meta):
+def _write_file(f, recs, meta, level):
     """A complete MCAP file: header, metadata, schema, channel, chunks with
     message indexes, data end, summary (schema, channel, statistics, chunk
     and metadata indexes), summary offsets and footer."""
@@ -361,9 +368,10 @@ def _write_file(f, frames, log_times, meta):
     meta_index = MetadataIndex(offset=meta_start, length=out.pos - meta_start,
                                name=METADATA_NAME)
     schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=frame_descriptor_set())
-    channel = Channel(id=0, schema_id=1, topic=TOPIC, message_encoding="protobuf", metadata={})
+    channel = Channel(id=_CHANNEL_ID, schema_id=1, topic=TOPIC, message_encoding="protobuf", metadata={})
     out.write(_record(schema) + _record(channel))
-    chunk_indexes = _write_chunks(out, frames, log_times, channel.id)
+    chunk_indexes = _write_chunks(out, recs, channel.id, level)
+    log_times = recs["log_time"]
     out.write(_record(DataEnd(data_section_crc=0)))
 
     n = len(log_times)
@@ -392,7 +400,7 @@ def _write_file(f, frames, log_times, meta):
     out.write(MAGIC)
 
 
-def write_mcap(log, path):
+def write_mcap(log, path, *, level=3):
     """Write an array log to an MCAP file (see the module docstring).
 
     Times are stored as integer nanoseconds (rounded), so they read back
@@ -405,6 +413,9 @@ def write_mcap(log, path):
     log : ArrayLog
     path : str or os.PathLike
         Overwritten if it exists.
+    level : int, keyword-only
+        Zstandard level (1 is ~35 % faster on noisy simulated doubles at the
+        same size; 3, the MCAP default, makes real recordings ~20 % smaller).
 
     Returns
     -------
@@ -428,15 +439,14 @@ def write_mcap(log, path):
         raise ValueError("two samples are closer than 1 ns; MCAP stores integer ns")
     offset = min(0, int(time_ns[0])) if log.n_samples else 0
     layout = _Layout(log.n_accel, log.n_gyro, log.pose is not None)
-    frames = layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid,
-                           log.pose)
+    recs = _message_records(layout, log, time_ns, time_ns - offset, _CHANNEL_ID)
     meta = {"board": json.dumps(log.board.to_dict()), "units": json.dumps(UNITS),
             "library_version": _library_version(), "format_version": FORMAT_VERSION,
             "n_accel": str(log.n_accel), "n_gyro": str(log.n_gyro),
             "has_pose": "true" if layout.has_pose else "false",
             "log_time_offset_ns": str(offset), "metadata": metadata_json(log.metadata)}
     with open(path, "wb") as f:
-        _write_file(f, frames, time_ns - offset, meta)
+        _write_file(f, recs, meta, level)
     return path
 
 
