@@ -54,7 +54,8 @@ def median_time(fn, repeat):
 
 def data_dir():
     env = os.environ.get("IMUARRAY_MIMU4444")
-    path = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mimu4444"
+    root = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mimu4444"
+    path = Path(env) if env else root
     return path if (path / "exp_1" / "data.bin").exists() else None
 
 
@@ -123,7 +124,8 @@ def main(argv=None):
         imu = np.linalg.norm(means, axis=-1) / 9.81 - 1
         print(f"{run.parent.name}: load {t_load * 1e3:6.1f} ms, segment {t_seg * 1e3:5.1f} ms; "
               f"{m['n_frames']} frames, {m['n_bad_frames']} bad, {m['n_lost_frames']} lost; "
-              f"{seg.n_poses} poses; static |mean accel| {100 * arr.min():+.2f}..{100 * arr.max():+.2f} %, "
+              f"{seg.n_poses} poses; static |mean accel| "
+              f"{100 * arr.min():+.2f}..{100 * arr.max():+.2f} %, "
               f"per IMU {100 * imu.min():+.2f}..{100 * imu.max():+.2f} %; "
               f"gyro saturated {100 * (~real.gyro_valid).mean():.2f} %")
     return 0

@@ -5,6 +5,7 @@ simulated data, the ground truth."""
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -106,7 +107,11 @@ def _fmt_index(idx):
 
 
 def _as_float_array(x, name, shape):
-    a = np.asarray(x)
+    try:
+        a = np.asarray(x)
+    except ValueError:  # nested sequences of unequal lengths
+        raise ValueError(f"{name} must be a rectangular array of shape {shape}; got nested "
+                         f"sequences of unequal lengths") from None
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) \
             or a.dtype == bool:
         raise ValueError(f"{name} must hold real numbers; got dtype {a.dtype}")
@@ -138,6 +143,32 @@ def _as_pose(pose, n):
         raise ValueError(f"pose must be -1 (moving) or a pose index >= 0; "
                          f"pose[{bad[0]}] = {p[bad]}")
     return p.astype(np.int64, copy=False)
+
+
+#: Median |accel| (m/s²) inside which the readings look like g: a board at
+#: rest or moved by hand reads about 9.81 m/s².
+G_UNITS_NORM = (0.7, 1.4)
+#: |gyro| (rad/s) beyond any MEMS gyroscope's range (≈ 2900 °/s); when a
+#: tenth of the readings exceed it they look like °/s.
+IMPLAUSIBLE_RATE = 50.0
+
+
+def _warn_units(accel, gyro, accel_valid, gyro_valid):
+    """Warn about the likely unit slips: accelerometers in g, gyroscopes in
+    °/s (judged on at most ~4000 evenly spread samples)."""
+    step = max(1, accel.shape[0] // 4000)
+    with np.errstate(over="ignore"):  # a huge reading's norm is inf: fine here
+        a = np.linalg.norm(accel[::step][accel_valid[::step]], axis=-1)
+        w = np.linalg.norm(gyro[::step][gyro_valid[::step]], axis=-1)
+    if a.size >= 10 and G_UNITS_NORM[0] < np.median(a) < G_UNITS_NORM[1]:
+        warnings.warn(f"accel looks like g, not m/s²: the median |reading| is "
+                      f"{np.median(a):.3g} where a board at rest or moved by hand reads about "
+                      f"9.81 m/s²; multiply the readings by 9.80665", UserWarning, stacklevel=3)
+    if w.size >= 10 and np.mean(w > IMPLAUSIBLE_RATE) > 0.1:
+        warnings.warn(f"gyro looks like °/s, not rad/s: {np.mean(w > IMPLAUSIBLE_RATE):.0%} of "
+                      f"the readings exceed {IMPLAUSIBLE_RATE:g} rad/s (beyond any MEMS "
+                      f"gyroscope's range); multiply the readings by π/180 (np.deg2rad)",
+                      UserWarning, stacklevel=3)
 
 
 def _check_truth(truth, n, K, G):
@@ -184,6 +215,13 @@ class ArrayLog:
     ValueError
         Naming the field that is wrong and the first bad index.
 
+    Warns
+    -----
+    UserWarning
+        On a likely unit slip, with the fix: accelerometer readings whose
+        median norm is near 1 (g passed as m/s²), or gyroscope readings of
+        which more than a tenth exceed 50 rad/s (°/s passed as rad/s).
+
     Examples
     --------
     >>> import numpy as np
@@ -224,13 +262,16 @@ class ArrayLog:
         self.gyro_valid = _as_mask(gyro_valid, "gyro_valid", (n, G))
         for name, y, valid in (("accel", self.accel, self.accel_valid),
                                ("gyro", self.gyro, self.gyro_valid)):
-            if np.isfinite(np.add.reduce(y, axis=None)):
+            with np.errstate(over="ignore", invalid="ignore"):  # huge finite values sum to inf
+                total = np.add.reduce(y, axis=None)
+            if np.isfinite(total):
                 continue  # NaN and inf propagate through a sum: all finite
             bad = _first_bad(~np.isfinite(y).all(axis=-1) & valid)
             if bad is not None:
                 raise ValueError(f"{name} holds a non-finite reading marked valid at "
                                  f"[sample, sensor] = [{_fmt_index(bad)}]; mark it "
                                  f"invalid in {name}_valid or pass finite values")
+        _warn_units(self.accel, self.gyro, self.accel_valid, self.gyro_valid)
         self.pose = _as_pose(pose, n)
         self.truth = _check_truth(truth, n, K, G)
         self.metadata = dict(metadata or {})

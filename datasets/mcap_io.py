@@ -26,7 +26,8 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
 Writing lays the frames, their message records and message indexes out
 with numpy in one pass (fixed-size ``sfixed64``/packed fields make every
 frame the same length) and takes every other record from the ``mcap``
-library's record classes; the files read back with ``mcap``'s own readers. Reading walks the records with a small sequential reader of
+library's record classes; the files read back with ``mcap``'s own readers.
+Reading walks the records with a small sequential reader of
 its own (no footer needed), so that a truncated file — a recorder that
 crashed — is recovered up to its last whole message, partial last chunk
 included, with a warning, and frames are decoded in vectorised batches;
@@ -368,7 +369,8 @@ def _write_file(f, recs, meta, level):
     meta_index = MetadataIndex(offset=meta_start, length=out.pos - meta_start,
                                name=METADATA_NAME)
     schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=frame_descriptor_set())
-    channel = Channel(id=_CHANNEL_ID, schema_id=1, topic=TOPIC, message_encoding="protobuf", metadata={})
+    channel = Channel(id=_CHANNEL_ID, schema_id=1, topic=TOPIC, message_encoding="protobuf",
+                      metadata={})
     out.write(_record(schema) + _record(channel))
     chunk_indexes = _write_chunks(out, recs, channel.id, level)
     log_times = recs["log_time"]

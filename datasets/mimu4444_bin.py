@@ -138,9 +138,10 @@ def decode_mimu4444(buf, *, source="<bytes>"):
     else:
         rec = b[starts[:, None] + np.arange(FRAME_SIZE)].reshape(-1).view(FRAME_DTYPE)
     trailing = len(buf) - int(starts[-1]) - FRAME_SIZE
-    # unwrap the 32-bit tick counter; a non-advancing timestamp is a duplicate
+    # unwrap the 32-bit tick counter; a non-advancing timestamp (the same, or
+    # behind: a step of more than half the 67 s wrap) is a duplicate
     dticks = np.diff(rec["timestamp"].astype(np.int64)) % (1 << 32)
-    dup = np.concatenate([[False], dticks == 0])
+    dup = np.concatenate([[False], (dticks == 0) | (dticks >= 1 << 31)])
     if dup.any():
         n_bad += int(dup.sum())
         rec = rec[~dup]
@@ -157,7 +158,8 @@ def decode_mimu4444(buf, *, source="<bytes>"):
     gyro = np.einsum("kij,nkj->nki", board.C_board_gyro, raw[:, :, 3:] * GYRO_SCALE)
     if n_bad:
         warnings.warn(f"{source}: skipped {n_bad} corrupted frame(s) that failed the "
-                      f"header or checksum test; kept {len(rec)}", stacklevel=3)
+                      f"header or checksum test or whose timestamp does not advance; "
+                      f"kept {len(rec)}", stacklevel=3)
     if n_lost:
         log.info("%s: the packet counter skips %d frame(s) never received", source, n_lost)
     metadata = {"source": str(source), "format": "MIMU4444 data.bin",

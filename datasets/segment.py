@@ -64,7 +64,7 @@ def moving_std(x, window):
     out = np.full(n, np.nan)
     if n < w:
         return out
-    xc = x - np.nanmean(x, axis=0)  # centre first: the E[x²] − E[x]² form then keeps its digits
+    xc = x - np.nanmean(x, axis=0)  # centred, E[x²] − E[x]² keeps its digits
     c1 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(xc, axis=0)])
     c2 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(xc * xc, axis=0)])
     m1 = (c1[w:] - c1[:-w]) / w

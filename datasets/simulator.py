@@ -497,9 +497,11 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     K, G = board.n_accel, board.n_gyro
     positions = board.positions + position_std * rngs["positions"].normal(size=(K, 3))
     rng = rngs["accel_intrinsics"]
-    accel_gain, accel_bias = _identity_plus(rng, K, accel_gain_std), accel_bias_std * rng.normal(size=(K, 3))
+    accel_gain = _identity_plus(rng, K, accel_gain_std)
+    accel_bias = accel_bias_std * rng.normal(size=(K, 3))
     rng = rngs["gyro_intrinsics"]
-    gyro_gain, gyro_bias = _identity_plus(rng, G, gyro_gain_std), gyro_bias_std * rng.normal(size=(G, 3))
+    gyro_gain = _identity_plus(rng, G, gyro_gain_std)
+    gyro_bias = gyro_bias_std * rng.normal(size=(G, 3))
     model = ArrayModel(positions, reference=0, accel_gain=accel_gain, accel_bias=accel_bias,
                        gyro_gain=gyro_gain, gyro_bias=gyro_bias)
     accel = model.accel(s, w, dw)

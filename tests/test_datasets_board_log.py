@@ -77,7 +77,8 @@ def test_nan_allowed_only_where_invalid():
     a[2, 1, 0] = np.nan
     valid = np.ones((4, 2), dtype=bool)
     board = Board.from_positions(np.zeros((2, 3)))
-    with pytest.raises(ValueError, match=r"non-finite reading marked valid at \[sample, sensor\] = \[2, 1\]"):
+    with pytest.raises(ValueError,
+                       match=r"non-finite reading marked valid at \[sample, sensor\] = \[2, 1\]"):
         ArrayLog(np.arange(4.0), a, np.zeros((4, 2, 3)), board=board)
     valid[2, 1] = False
     log = ArrayLog(np.arange(4.0), a, np.zeros((4, 2, 3)), board=board, accel_valid=valid)
