@@ -450,7 +450,9 @@ def accuracy_bars(values, *, ylabel, ax=None, title=None, reference=None,
     if reference is not None:
         ax.axhline(reference, color="k", ls="--", lw=1, label=f"{reference_label}: {reference:.4g}")
     ax.set_xticks(x, labels, rotation=15)
-    return _finish(ax, "implementation [-]", ylabel, title, fontsize="x-small")
+    top = np.nanmax(v) if reference is None else max(np.nanmax(v), reference)
+    ax.set_ylim(0, 1.4 * top)  # room for the legend above the bars
+    return _finish(ax, "implementation [-]", ylabel, title, fontsize="x-small", loc="upper center")
 
 
 def time_vs_size(sizes, times, *, ax=None, title=None, xlabel="moving samples [-]",
