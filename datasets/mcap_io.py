@@ -32,7 +32,9 @@ its own (no footer needed), so that a truncated file — a recorder that
 crashed — is recovered up to its last whole message, partial last chunk
 included, with a warning, and frames are decoded in vectorised batches;
 frames that are not in the writer's fixed layout fall back to the protobuf
-decoder. ``truth`` is not stored.
+decoder. ``truth`` is not stored. (Inside a cut-off zstd chunk only whole
+zstd blocks decode — 128 KiB of records, ≈ 80 frames of a 32-IMU board — so
+the frames of the block the cut falls in are lost with it.)
 """
 
 from __future__ import annotations
@@ -118,7 +120,7 @@ def _check_schema(name, encoding, data, source):
         raise FormatError(f"{source}: schema {SCHEMA_NAME} is unreadable ({exc!r})") from None
     if not fields >= {f for f in _FIELDS if f[0] != "pose"}:
         raise FormatError(f"{source}: schema {SCHEMA_NAME} has other fields than "
-                          f"this version of imuarray writes: {sorted(fields)}")
+                          f"this version of imuarray writes: {sorted(fields, key=repr)}")
     return True
 
 
@@ -564,7 +566,8 @@ class _Reader:
         raise FormatError(f"{self.path}: unsupported chunk compression {compression!r}")
 
     def _partial(self, data, compression):
-        """What a cut-off chunk still yields."""
+        """What a cut-off chunk still yields: the whole zstd blocks before
+        the cut (uncompressed chunks: every byte; lz4: nothing)."""
         if compression == "":
             return data
         if compression == "zstd":
@@ -752,6 +755,21 @@ def read_mcap(path):
     UserWarning
         If the file is truncated, naming how many samples were recovered;
         if frames repeat a time (the first of each kept), naming how many.
+
+    Examples
+    --------
+    >>> import os, tempfile, warnings
+    >>> from imuarray.datasets import mimu4444, simulate
+    >>> log = simulate(mimu4444(corners=True), duration=20.0, rate=100.0, seed=0, n_poses=0)
+    >>> path = write_mcap(log, os.path.join(tempfile.mkdtemp(), "log.mcap"))
+    >>> data = open(path, "rb").read()
+    >>> with open(path, "wb") as f:  # a recorder that died mid-file
+    ...     _ = f.write(data[:len(data) // 2])
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     part = read_mcap(path)
+    >>> 0 < part.n_samples < 2000, "recovered" in str(caught[0].message)
+    (True, True)
     """
     stream = _FrameStream(path)
     parts = list(stream.batches(1 << 16))

@@ -195,6 +195,19 @@ def load_mimu4444(path):
     ------
     FormatError
         If the file is not a MIMU4444 recording.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> path = os.path.join(tempfile.mkdtemp(), "data.bin")
+    >>> raw = np.zeros((5, 8, 6), dtype=np.int16)
+    >>> raw[:, :, 3] = 32767  # every gyroscope x axis saturated
+    >>> with open(path, "wb") as f:
+    ...     _ = f.write(encode_mimu4444(raw, ticks=1024000 * np.arange(5)))
+    >>> log = load_mimu4444(path)
+    >>> log.n_samples, bool(log.gyro_valid.any()), bool(log.accel_valid.all())
+    (5, False, True)
     """
     path = Path(os.fspath(path))
     return decode_mimu4444(path.read_bytes(), source=str(path))

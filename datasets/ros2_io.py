@@ -298,6 +298,19 @@ def read_ros2_mcap(path, topics, *, board=None, tolerance=None, frame=None):
     FormatError
         A mapped topic is absent or not ``sensor_msgs/msg/Imu``, or the
         file is not MCAP.
+
+    Examples
+    --------
+    IMU 1 of the recording left out: its samples come back masked.
+
+    >>> import os, tempfile
+    >>> from imuarray.datasets import mimu4444, simulate
+    >>> log = simulate(mimu4444(corners=True), duration=0.2, rate=50.0, seed=0, n_poses=0)
+    >>> path = write_ros2_mcap(log, os.path.join(tempfile.mkdtemp(), "bag.mcap"))
+    >>> topics = {t: k for k, t in enumerate(default_topics(8)) if k != 1}
+    >>> back = read_ros2_mcap(path, topics)
+    >>> bool(back.accel_valid[:, 1].any()), bool(back.accel_valid[:, 0].all())
+    (False, True)
     """
     path = Path(os.fspath(path))
     if isinstance(topics, dict):
