@@ -27,7 +27,9 @@ def register(subparsers):
     """Add the ``convert`` subcommand to the CLI's subparsers."""
     p = subparsers.add_parser(
         "convert", help="convert a recording (data.bin, MCAP, ROS 2 MCAP) to MCAP or ROS 2 MCAP",
-        description=__doc__)
+        description="Convert between MIMU4444 data.bin, imuarray MCAP and ROS 2 MCAP (one "
+                    "sensor_msgs/msg/Imu topic per IMU). The input kind is recognised from "
+                    "the file itself; the output kind is --to (default mcap).")
     p.add_argument("input", metavar="INPUT", help="data.bin, imuarray MCAP or ROS 2 MCAP")
     p.add_argument("output", metavar="OUTPUT", help="file to write")
     p.add_argument("--to", choices=("mcap", "ros2"), default="mcap",

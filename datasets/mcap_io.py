@@ -419,7 +419,7 @@ def write_mcap(log, path, *, level=3):
         Overwritten if it exists.
     level : int, keyword-only
         Zstandard level (1 is ~35 % faster on noisy simulated doubles at the
-        same size; 3, the MCAP default, makes real recordings ~20 % smaller).
+        same size; 3, the MCAP default, makes real recordings ~15 % smaller).
 
     Returns
     -------
