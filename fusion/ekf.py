@@ -291,8 +291,9 @@ def observability(positions, w, dw, *, reference=0, reference_free=False,
     C = np.vstack(Cs)
     sys = control.StateSpace(A, np.zeros((n_all, 1)), C, np.zeros((C.shape[0], 1)))
     O = control.obsv(sys.A, sys.C)
-    _, sv, Vt = np.linalg.svd(O, full_matrices=True)
-    sv = np.concatenate([sv, np.zeros(n_all - sv.size)])
+    if O.shape[0] < n_all:  # fewer rows than states: pad so that Vt is square
+        O = np.vstack([O, np.zeros((n_all - O.shape[0], n_all))])
+    _, sv, Vt = np.linalg.svd(O, full_matrices=False)
     loss = int(np.sum(sv <= rtol * sv[0]))
     n = _N_MOTION + n_const
     # the unobservable directions seen in the filter's layout: the motion

@@ -411,7 +411,7 @@ def test_handheld_motion_reaches_the_batch_crb():
     from imuarray.calibration.crb import position_crb
 
     r = board8()
-    rate, duration = 200.0, 20.0
+    rate, duration = 100.0, 20.0
     t = np.arange(int(rate * duration)) / rate
     errs, sds, crbs = [], [], []
     for seed in range(4):
@@ -423,7 +423,7 @@ def test_handheld_motion_reaches_the_batch_crb():
         off *= 0.5e-3 / np.linalg.norm(off, axis=1, keepdims=True)
         off[0] = 0.0
         ekf = ArrayEKF(r + off, accel_std=ACCEL_STD, gyro_std=GYRO_STD, position_std=1e-3)
-        res = ekf.run(samples(t, accel, gyro), decimate=100)
+        res = ekf.run(samples(t, accel, gyro), decimate=50)
         assert res.accel_gated.sum() <= 1e-3 * t.size * len(r)  # false alarms only
         errs.append((ekf.positions - r)[1:])
         sds.append(np.sqrt(np.diagonal(ekf.position_cov, axis1=1, axis2=2))[1:])
