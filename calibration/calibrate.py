@@ -282,7 +282,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 
     # 5. uncertainty and excitation
     seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
-    acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id, n_segments=n_seg)
+    exact = not full or solvers.exact_is_cheap(data, layout)
+    acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id, n_segments=n_seg,
+                             exact=exact)
     exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
     _refuse_unexcited(exc, excitation_threshold)
     cov_white = reduced_covariance(acc.S, layout)
@@ -320,6 +322,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         nominal_positions=nominal, board_name=getattr(board, "name", "custom"),
         n_dynamic=int(data.n), n_poses=int(data.n_poses),
         metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
+                  "curvature": "exact" if exact else
+                  "gains neglected in the information (T = I; errors of the order of |T − I|)",
                   "noise_from": "residuals" if from_residuals else
                   ("given/static poses")},
         **extra)

@@ -19,9 +19,12 @@ numbers in every executor (on machines of one CPU family; BLAS kernels differ
 between instruction sets).
 
 What a process or Dask worker runs must be picklable: a module-level
-function or a callable object such as :class:`AccuracyTrial` (a process pool
-needs it importable by name; Dask ships it with cloudpickle, so a function
-defined in a notebook works there too). On a cluster the recordings given to
+function or a callable object such as :class:`AccuracyTrial`. The local pool
+uses the platform's start method: with ``fork`` (Linux, Python < 3.14) a
+function defined in a notebook cell works; with ``forkserver`` or ``spawn``
+(Python >= 3.14, macOS, Windows) define it in a module the workers can
+import. Dask ships functions with cloudpickle, so notebook functions work
+there too. On a cluster the recordings given to
 :func:`calibrate_many` must be readable at the same paths from every worker;
 the result files and the summary are written by the calling process only.
 """

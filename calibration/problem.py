@@ -545,3 +545,172 @@ class StructuredPositions:
         Eg = np.where(gv[..., None], d.gyro[rows] - x[:, None, 3:6], 0.0)
         return float(((v * self.wk2)[..., None] * E * E).sum()
                      + ((gv * self.gw2)[..., None] * Eg * Eg).sum())
+
+
+# --------------------------------------------------------------------------
+# The full model, structured, with the gains' effect on the curvature
+# neglected (T = I in the Jacobians of the normal matrix only).
+#
+# Gains are within a few per mille of the identity, so the normal matrix
+# built with T = I differs from the exact one by that much; the gradient,
+# the residuals and the cost are exact. A Levenberg–Marquardt step on it is
+# an inexact Gauss–Newton step that converges to the exact optimum (the
+# fixed point is where the exact gradient vanishes), at a rate set by the
+# neglected per mille. With T = I both Jacobians are affine in ρ_k = [1, r_k]:
+# A_ik = w_k Σ_α ρ_kα J_α, B_ik = w_k Σ_β ρ_kβ B̃_β, so again W_i = Z_i Π:
+# Z_i stacks J_αᵀ B̃_β (168 columns where B̃_β is not zero, plus 12 for the
+# gyroscopes), and the Schur term costs a 180 × 180 accumulation per sample
+# instead of a P × P one (P = 15 K + 12 G: 864 on a 32-IMU board).
+# --------------------------------------------------------------------------
+
+
+class StructuredFull:
+    """Normal equations of the full model's dynamic samples with T = I in
+    the curvature; exact gradient and cost. Poses are added exactly by the
+    caller (:class:`Accumulator` on :func:`pose_blocks`)."""
+
+    NZ = 60 + 108 + 12
+
+    def __init__(self, data, layout):
+        from imuarray.fusion.motion import _mask_patterns
+
+        self.data, self.layout = data, layout
+        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
+        self.gpatterns, self.gpattern_of = _mask_patterns(data.gyro_valid)
+        combo = self.pattern_of * len(self.gpatterns) + self.gpattern_of
+        self.combos, self.combo_of = np.unique(combo, return_inverse=True)
+        self.wk2 = 1.0 / data.accel_std ** 2
+        self.gw2 = 1.0 / data.gyro_std ** 2
+
+    def _Pi(self, prm, combo):
+        """(NZ, P): Z columns → parameters, for one pattern of valid triads."""
+        L = self.layout
+        K, G = L.K, L.G
+        pa = self.patterns[combo // len(self.gpatterns)]
+        pg = self.gpatterns[combo % len(self.gpatterns)]
+        rho = np.concatenate([np.ones((K, 1)), prm.r], axis=1)
+        Pi = np.zeros((self.NZ, L.size))
+        wa = pa * self.wk2
+        for k in range(K):
+            base = 15 * k
+            for a in range(4):
+                # Z0 block (α, q15) ↔ all 15 parameters, weight ρ_kα ρ_k0
+                Pi[15 * a:15 * a + 15, base:base + 15] += wa[k] * rho[k, a] * np.eye(15)
+                for c in range(3):
+                    row = 60 + 27 * a + 9 * c
+                    Pi[row:row + 9, base + 3:base + 12] += wa[k] * rho[k, a] * rho[k, c + 1] * np.eye(9)
+        wg = pg * self.gw2
+        gbase = 15 * K
+        for j in range(G):
+            Pi[168:180, gbase + 12 * j:gbase + 12 * j + 12] = wg[j] * np.eye(12)
+        return Pi
+
+    def _chunk(self, prm, x, rows, *, scores=False):
+        from imuarray.fusion.motion import information_from_weights
+
+        d, L = self.data, self.layout
+        K, G = L.K, L.G
+        s, w, dw = x[:, 0:3], x[:, 3:6], x[:, 6:9]
+        c = x.shape[0]
+        v, gv = d.accel_valid[rows], d.gyro_valid[rows]
+        aw, gw = v * self.wk2[None], gv * self.gw2[None]
+        Abar = accel_jacobian_position(w, dw)
+        u = accel_physical(s, w, dw, prm.r)  # (c, K, 3)
+        pred = apply_intrinsics(u, prm.Ta, prm.ba)
+        E = np.where(v[..., None], d.accel[rows] - pred, 0.0)
+        predg = apply_intrinsics(np.broadcast_to(w[:, None], (c, G, 3)), prm.Tg, prm.bg)
+        Eg = np.where(gv[..., None], d.gyro[rows] - predg, 0.0)
+        cost = float((aw[..., None] * E * E).sum() + (gw[..., None] * Eg * Eg).sum())
+        eW = aw[..., None] * E  # (c, K, 3)
+        eWg = gw[..., None] * Eg  # (c, G, 3)
+        # exact gradients: motion, then parameters per sample
+        probes = np.concatenate([np.zeros((1, 3)), np.eye(3)])
+        Jall = accel_jacobian_motion(w, probes)  # (c, 4, 3, 9)
+        Jhat = Jall - np.concatenate([np.zeros_like(Jall[:, :1]),
+                                      np.repeat(Jall[:, :1], 3, axis=1)], axis=1)
+        rho = np.concatenate([np.ones((K, 1)), prm.r], axis=1)
+        eT = (eW[:, :, None, :] @ prm.Ta[None])[:, :, 0]  # (c, K, 3): rows (T_kᵀ e)ᵀ
+        Qe = rho.T[None] @ eT  # (c, 4, 3)
+        gx = (np.swapaxes(Jhat.reshape(c, 12, 9), 1, 2) @ Qe.reshape(c, 12, 1))[..., 0]
+        gx[:, 3:6] += (eWg[:, :, None, :] @ prm.Tg[None])[:, :, 0].sum(axis=1)
+        g_r = eT @ Abar  # (c, K, 3)
+        g_T = eW[..., :, None] * u[..., None, :]  # (c, K, 3, 3) outer(e, u)
+        ga = np.concatenate([g_r, g_T.reshape(c, K, 9), eW], axis=2)  # (c, K, 15)
+        g_Tg = eWg[..., :, None] * w[:, None, None, :]
+        gg = np.concatenate([g_Tg.reshape(c, G, 9), eWg], axis=2)  # (c, G, 12)
+        gth = np.concatenate([ga.reshape(c, -1), gg.reshape(c, -1)], axis=1)  # (c, P)
+        # curvature with T = I
+        U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
+                                     gw.sum(axis=1)[:, None, None] * np.eye(3))
+        JT = np.swapaxes(Jhat, 2, 3)  # (c, 4, 9, 3)
+        B0 = np.concatenate([Abar, _kron_rows(s), np.broadcast_to(np.eye(3), (c, 3, 3))], axis=2)
+        Z0 = JT @ B0[:, None]  # (c, 4, 9, 15)
+        BT = np.stack([_kron_rows(Abar[:, :, cc]) for cc in range(3)], axis=1)  # (c, 3, 3, 9)
+        Zc = JT[:, :, None] @ BT[:, None]  # (c, 4, 3, 9, 9)
+        Zg = np.zeros((c, 9, 12))
+        Zg[:, 3:6, :] = np.concatenate([_kron_rows(w), np.broadcast_to(np.eye(3), (c, 3, 3))], axis=2)
+        Z = np.concatenate([Z0.transpose(0, 2, 1, 3).reshape(c, 9, 60),
+                            Zc.transpose(0, 3, 1, 2, 4).reshape(c, 9, 108), Zg], axis=2)
+        # V (T = I) per triad
+        Bk = np.concatenate([np.broadcast_to(Abar[:, None], (c, K, 3, 3)), _kron_rows(u),
+                             np.broadcast_to(np.eye(3), (c, K, 3, 3))], axis=3)  # (c, K, 3, 15)
+        Va = np.einsum("ck,ckip,ckiq->kpq", aw, Bk, Bk, optimize=True)
+        Bg = np.concatenate([_kron_rows(w), np.broadcast_to(np.eye(3), (c, 3, 3))], axis=2)
+        BgB = (np.swapaxes(Bg, 1, 2) @ Bg).reshape(c, 144)
+        Vg = (gw.T @ BgB).reshape(G, 12, 12)
+        return U, gx, Z, gth, Va, Vg, cost
+
+    def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=2000):
+        L, d = self.layout, self.data
+        K, G, P = L.K, L.G, L.size
+        n_c = len(self.combos)
+        M = np.zeros((n_c, self.NZ, self.NZ))
+        h = np.zeros((n_c, self.NZ))
+        S = np.zeros((P, P))
+        g_theta = np.zeros(P)
+        cost = 0.0
+        scores = np.zeros((n_segments + d.n_poses, P)) if score_segment is not None else None
+        Pis = [self._Pi(prm, self.combos[p]) for p in range(n_c)]
+        for a in range(0, d.n, chunk):
+            rows = slice(a, min(a + chunk, d.n))
+            U, gx, Z, gth, Va, Vg, cst = self._chunk(prm, x[rows], rows)
+            cost += cst
+            Y = np.linalg.solve(U, np.concatenate([Z, gx[..., None]], axis=2))
+            YZ = np.ascontiguousarray(Y[..., :self.NZ])
+            ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., self.NZ:])[..., 0]  # (c, NZ)
+            cid = self.combo_of[rows]
+            for p in np.unique(cid):
+                sel = np.flatnonzero(cid == p)
+                c9 = sel.size * 9
+                M[p] += Z[sel].reshape(c9, self.NZ).T @ YZ[sel].reshape(c9, self.NZ)
+                h[p] += ZtYg[sel].sum(axis=0)
+                if scores is not None:
+                    red = gth[sel] - ZtYg[sel] @ Pis[p]
+                    np.add.at(scores, score_segment[rows][sel], red)
+            for k in range(K):
+                S[15 * k:15 * k + 15, 15 * k:15 * k + 15] += Va[k]
+            for j in range(G):
+                o = 15 * K + 12 * j
+                S[o:o + 12, o:o + 12] += Vg[j]
+            g_theta += gth.sum(axis=0)
+        rhs = g_theta
+        for p in range(n_c):
+            S -= Pis[p].T @ (0.5 * (M[p] + M[p].T)) @ Pis[p]
+            rhs = rhs - Pis[p].T @ h[p]
+        acc = Accumulator.__new__(Accumulator)
+        acc.layout, acc.S, acc.rhs, acc.cost, acc.scores = L, S, rhs, cost, scores
+        return acc
+
+    def step(self, prm, x, delta, prm_new, *, chunk=2000):
+        d = self.data
+        x_new = np.empty_like(x)
+        cost = 0.0
+        Pd = np.stack([self._Pi(prm, self.combos[p]) @ delta for p in range(len(self.combos))])
+        for a in range(0, d.n, chunk):
+            rows = slice(a, min(a + chunk, d.n))
+            U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
+            rhs = gx - (Z @ Pd[self.combo_of[rows]][..., None])[..., 0]
+            x_new[rows] = x[rows] + np.linalg.solve(U, rhs[..., None])[..., 0]
+            ea, eg, _ = dynamic_residuals(prm_new, x_new[rows], d, rows)
+            cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
+        return x_new, cost

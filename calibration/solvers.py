@@ -16,6 +16,7 @@ from imuarray.fusion.motion import estimate_motion
 from imuarray.calibration.problem import (
     Accumulator,
     Params,
+    StructuredFull,
     StructuredPositions,
     dynamic_blocks,
     dynamic_residuals,
@@ -69,58 +70,84 @@ def total_cost(data, st, *, chunk=20000):
 
 
 def _structured(data, layout):
-    """The positions model's structured accumulator, built once per data
-    (it holds the mask patterns)."""
+    """The structured accumulator of the model (positions: exact; full:
+    T = I in the curvature), built once per data (it holds the patterns)."""
     cached = getattr(data, "_structured", None)
     if cached is None or cached.layout is not layout:
-        cached = StructuredPositions(data, layout)
+        cached = (StructuredFull if layout.full else StructuredPositions)(data, layout)
         data._structured = cached
     return cached
 
 
-def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0):
+def exact_is_cheap(data, layout, flops=5e10):
+    """Whether the exact generic Schur accumulation (2·9n·P² flops for the
+    GEMM) is affordable: then the final covariance uses it."""
+    return 18.0 * data.n * layout.size ** 2 <= flops
+
+
+def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
 
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
-    segment each after the last.
+    segment each after the last. The positions model is always exact; the
+    full model uses the structured T = I curvature unless ``exact``.
     """
+    n_blocks = (n_segments + data.n_poses) if score_segment is not None else 0
     if not full:
         return _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
                                                     n_segments=n_segments)
-    acc = Accumulator(layout, n_score_blocks=(n_segments + data.n_poses) if score_segment is not None else 0)
+    if exact:
+        acc = Accumulator(layout, n_score_blocks=n_blocks)
+        c = chunk_size(layout)
+        for a in range(0, data.n, c):
+            rows = slice(a, min(a + c, data.n))
+            blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
+            acc.add(blk, None if score_segment is None else score_segment[rows])
+    else:
+        acc = _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
+                                                   n_segments=n_segments)
+    if data.n_poses and st.g is not None:
+        pacc = Accumulator(layout, n_score_blocks=n_blocks)
+        blk = pose_blocks(st.prm, st.g, data)
+        pacc.add(blk, None if score_segment is None else n_segments + np.arange(data.n_poses))
+        acc.S = acc.S + pacc.S
+        acc.rhs = acc.rhs + pacc.rhs
+        acc.cost += pacc.cost + data.pose_const
+        if acc.scores is not None:
+            acc.scores = acc.scores + pacc.scores
+    acc.S = 0.5 * (acc.S + acc.S.T)
+    return acc
+
+
+def _generic_step(data, st, layout, delta, prm_new):
+    """Back-substitution through the generic per-triad blocks (exact)."""
+    acc = Accumulator(layout)
+    x_new = np.empty_like(st.x)
+    cost = 0.0
     c = chunk_size(layout)
     for a in range(0, data.n, c):
         rows = slice(a, min(a + c, data.n))
-        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
-        acc.add(blk, None if score_segment is None else score_segment[rows])
-    if data.n_poses and st.g is not None:
-        blk = pose_blocks(st.prm, st.g, data)
-        acc.add(blk, None if score_segment is None else n_segments + np.arange(data.n_poses))
-        acc.cost += data.pose_const
-    return acc.finish()
+        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=True)
+        U, gx = acc._U(blk)
+        W, _ = acc._W(blk)
+        x_new[rows] = st.x[rows] + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
+        ea, eg, _ = dynamic_residuals(prm_new, x_new[rows], data, rows)
+        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
+    return x_new, cost
 
 
-def _trial(data, st, layout, delta, *, full):
+def _trial(data, st, layout, delta, *, full, exact=True):
     """Back-substitute the motion for a parameter step and return the new
     state with its cost (one pass, chunk by chunk)."""
     prm_new = layout.unpack(layout.pack(st.prm) + delta, st.prm)
-    if not full:
+    if not full or not exact:
         x_new, cost = _structured(data, layout).step(st.prm, st.x, delta, prm_new)
+    else:
+        x_new, cost = _generic_step(data, st, layout, delta, prm_new)
+    if not full:
         return State(prm_new, x_new, None, cost)
-    x_new = np.empty_like(st.x)
     acc = Accumulator(layout)
-    c = chunk_size(layout)
-    cost = 0.0
-    for a in range(0, data.n, c):
-        rows = slice(a, min(a + c, data.n))
-        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
-        U, gx = acc._U(blk)
-        W, _ = acc._W(blk)
-        dx = np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
-        x_new[rows] = st.x[rows] + dx
-        ea, eg, _ = dynamic_residuals(prm_new, x_new[rows], data, rows)
-        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
     g_new = st.g
     if data.n_poses and st.g is not None:
         blk = pose_blocks(st.prm, st.g, data)
@@ -144,16 +171,19 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
     rep = SolveReport()
     st = replace(st, cost=total_cost(data, st))
     rep.cost_history.append(st.cost)
+    # the full model's exact curvature when affordable; else the structured
+    # T = I one (cheaper per iteration, but converging linearly)
+    exact = not full or exact_is_cheap(data, layout)
     lam = 1e-6
     for it in range(1, max_iter + 1):
-        acc = accumulate(data, st, layout, full=full)
+        acc = accumulate(data, st, layout, full=full, exact=exact)
         accepted = False
         while lam < 1e10:
             delta = solve_reduced(acc.S, acc.rhs, layout, lam)
             if delta is None:
                 lam *= 10
                 continue
-            trial = _trial(data, st, layout, delta, full=full)
+            trial = _trial(data, st, layout, delta, full=full, exact=exact)
             if np.isfinite(trial.cost) and trial.cost <= st.cost:
                 accepted = True
                 lam = max(lam / 10, 1e-12)

@@ -254,3 +254,27 @@ def test_structured_positions_accumulation_equals_the_generic_schur():
     np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
     np.testing.assert_allclose(ours.scores, generic.scores, atol=1e-12 * np.abs(generic.scores).max())
     assert ours.cost == pytest.approx(generic.cost, rel=1e-12)
+
+
+def test_structured_full_curvature_is_exact_for_identity_gains():
+    # The full model's structured accumulation neglects only the gains in
+    # the curvature: with T = I it equals the generic Schur complement.
+    from imuarray.calibration.problem import Accumulator, Data, Layout, Params, StructuredFull
+    from imuarray.calibration.problem import dynamic_blocks
+    lg = simulate(mimu4444(corners=True), duration=2.0, rate=100.0, seed=32, n_poses=0)
+    t = lg.truth
+    av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
+    av[::5, 3] = False
+    gv[::3, 2] = False
+    data = Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std)
+    layout = Layout(8, 8, full=True, reference=0)
+    eye = np.tile(np.eye(3), (8, 1, 1))
+    prm = Params(true_rel(lg), eye, t.accel_bias, eye.copy(), t.gyro_bias)
+    x = np.concatenate([t.s, t.w, t.dw], axis=1)
+    x = x + 0.01 * np.random.default_rng(32).normal(size=x.shape)
+    generic = Accumulator(layout)
+    generic.add(dynamic_blocks(prm, x, data, slice(None), full=True))
+    generic.finish()
+    ours = StructuredFull(data, layout).accumulate(prm, x, chunk=53)
+    np.testing.assert_allclose(ours.S, generic.S, atol=1e-12 * np.abs(generic.S).max())
+    np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
