@@ -140,6 +140,8 @@ def excitation_report(S, layout, *, threshold=1e-3, names=None):
     -------
     Excitation
     """
+    if not threshold > 0:  # 0 divides by zero, a negative one acts as its magnitude
+        raise ValueError(f"threshold must be a positive distance in metres; got {threshold!r}")
     K = layout.K
     names = names or [f"index {k}" for k in range(K)]
     f = layout.free_index
