@@ -360,3 +360,9 @@ def test_schema_with_an_undecodable_field_name_is_a_format_error(tmp_path):
     with pytest.raises(FormatError, match=r"odd_schema.mcap: schema imuarray.ArrayFrame has "
                                           r"other fields than this version of imuarray writes"):
         read_mcap(path)
+
+
+@pytest.mark.parametrize("threshold", [0.0, -1e-3, float("nan")])
+def test_excitation_threshold_must_be_a_positive_distance(moving, threshold):
+    with pytest.raises(ValueError, match=r"threshold must be a positive distance in metres"):
+        calibrate(moving, excitation_threshold=threshold, **_std(moving))
