@@ -77,6 +77,43 @@ def run_one(path, *, quick):
     return out
 
 
+def gyro_misfit(path):
+    """Where the misfit comes from (one run): the intrinsics-corrected
+    gyroscopes of the moving samples against their array mean. A per-IMU
+    sampling-time offset τ would show as d_j ≈ τ_j · dω̄/dt; the deviation is
+    also binned by |ω̄|."""
+    from imuarray.calibration import calibrate
+    from imuarray.datasets import load_mimu4444, segment_static
+
+    log_ = load_mimu4444(path)
+    cal = calibrate(log_, model="full")
+    cor = cal.apply(log_)
+    moving = segment_static(log_).pose < 0
+    u, gv = np.asarray(cor.gyro), np.asarray(cor.gyro_valid)
+    sel = gv.all(axis=1) & moving
+    wbar = u.mean(axis=1)
+    dwbar = np.gradient(wbar, np.asarray(log_.time), axis=0)
+    d = u - wbar[:, None]
+    lines = [f"Gyroscope misfit, {Path(path).parent.name}: {int(sel.sum())} moving samples with every gyro valid; "
+             f"intrinsics-corrected gyro minus the array mean, RMS {np.rad2deg(np.sqrt((d[sel] ** 2).mean())):.2f} °/s "
+             f"(noise used: {np.rad2deg(np.median(cal.gyro_std)):.3f} °/s); |deviation| percentiles 50/90/99 % "
+             f"{np.round(np.rad2deg(np.percentile(np.abs(d[sel]), [50, 90, 99])), 2).tolist()} °/s",
+             "| gyro | fitted time offset τ ms | RMS before °/s | RMS after removing τ·dω̄/dt °/s |",
+             "|---|---|---|---|"]
+    for j in range(u.shape[1]):
+        A, y = dwbar[sel].ravel(), d[sel, j].ravel()
+        tau = float(A @ y / (A @ A))
+        lines.append(f"| {j} | {tau * 1e3:+.4f} | {np.rad2deg(np.sqrt((y ** 2).mean())):.3f} "
+                     f"| {np.rad2deg(np.sqrt(((y - tau * A) ** 2).mean())):.3f} |")
+    mag = np.rad2deg(np.linalg.norm(wbar, axis=1))
+    lines += ["", "| |ω̄| band °/s | samples | deviation RMS °/s |", "|---|---|---|"]
+    for lo, hi in [(0, 250), (250, 500), (500, 1000), (1000, 1500), (1500, 1e9)]:
+        b = sel & (mag >= lo) & (mag < hi)
+        rms = np.rad2deg(np.sqrt((d[b] ** 2).mean())) if b.any() else float("nan")
+        lines.append(f"| {lo:g}–{'∞' if hi > 1e8 else f'{hi:g}'} | {int(b.sum())} | {rms:.2f} |")
+    return "\n".join(lines)
+
+
 def summarise(runs):
     ok = [r for r in runs if "error" not in r]
     lines = []
@@ -148,6 +185,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="run 1 only, first 12 000 samples (< 1 min)")
     ap.add_argument("--json", default=None, help="write the raw results here")
     ap.add_argument("--data", default=str(DATA), help="folder holding exp_1 … exp_5")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="only the gyroscope-misfit diagnostic on the first run")
     args = ap.parse_args(argv)
     data = Path(args.data)
     paths = [data / f"exp_{i}" / "data.bin" for i in range(1, 6)]
@@ -158,6 +197,9 @@ def main(argv=None):
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         print(f"missing, skipped: {missing}")
+    if args.diagnose:
+        print(gyro_misfit(present[0]))
+        return 0
     if args.quick:
         present = present[:1]
     print(f"python {platform.python_version()}, numpy {np.__version__}; {len(present)} run(s)", flush=True)
