@@ -107,22 +107,25 @@ class _FilterPy:
         return self.fp.x
 
 
-def time_both(r, t, accel, gyro, steps, warmup=50):
-    """Interleaved: both filters take sample i, one after the other, so that
-    both see the same load on a shared machine. Returns the per-step times
-    (s) of ours and of filterpy, and the largest state difference at the
-    end relative to our σ."""
+def time_both(r, t, accel, gyro, steps, warmup=50, block=50):
+    """Alternating blocks of ``block`` samples: ours takes a block, then
+    filterpy takes the same block, so that both see the same load on a
+    shared machine without evicting each other's arrays from the cache at
+    every step. Returns the per-step times (s) of ours and of filterpy, the
+    largest state difference at the end relative to our σ and the time of
+    the model calls."""
     ours, theirs = _Ours(r, accel, gyro), _FilterPy(r, accel, gyro, t[1] - t[0])
-    t_ours, t_fp = np.empty(steps), np.empty(steps)
-    for i in range(warmup + steps + 1):
-        dt = t[i] - t[i - 1] if i else 0.0
-        t0 = time.perf_counter()
-        ours.step(dt, accel[i], gyro[i])
-        t1 = time.perf_counter()
-        theirs.step(dt, accel[i], gyro[i])
-        t2 = time.perf_counter()
-        if i > warmup:
-            t_ours[i - warmup - 1], t_fp[i - warmup - 1] = t1 - t0, t2 - t1
+    n = warmup + steps + 1
+    times = {id(ours): np.empty(n), id(theirs): np.empty(n)}
+    for start in range(0, n, block):
+        for f in (ours, theirs):
+            out = times[id(f)]
+            for i in range(start, min(start + block, n)):
+                dt = t[i] - t[i - 1] if i else 0.0
+                t0 = time.perf_counter()
+                f.step(dt, accel[i], gyro[i])
+                out[i] = time.perf_counter() - t0
+    t_ours, t_fp = times[id(ours)][warmup + 1:], times[id(theirs)][warmup + 1:]
     gap = np.max(np.abs(ours.x - theirs.x) / np.sqrt(np.diagonal(ours.ekf.P)))
     # of our step: the three calls of the shared model (Eq. 1, its Jacobians)
     t_model = np.empty(200)
@@ -183,7 +186,8 @@ def main(argv=None):
 def _markdown(rows, args):
     lines = ["# EKF benchmark results", "",
              "Time per predict + update step, BLAS limited to one thread for both filters, "
-             "same data, same process, interleaved step by step (both see the same load). "
+             "same data, same process, in alternating blocks of 50 samples (both see the same "
+             "load). "
              "filterpy's `ExtendedKalmanFilter` runs the same model with the dense Jacobian "
              "(`measurement_matrix`, each gyro triad its own 3 rows) and the same exact "
              "discretisation (F, Q set once). Median and 10th percentile over the timed steps.",
