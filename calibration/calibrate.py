@@ -164,15 +164,34 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}; got {covariance!r}")
     full = model == "full"
+    if not all(hasattr(log_, a) for a in ("accel", "gyro", "accel_valid", "gyro_valid", "time")):
+        raise ValueError(
+            f"calibrate needs an imuarray.datasets.ArrayLog; got {type(log_).__name__} "
+            "(build one with ArrayLog(time, accel, gyro, board=...) or read a file with "
+            "load_mimu4444 / read_mcap)")
     K, G, n = log_.n_accel, log_.n_gyro, log_.n_samples
-    if not 0 <= reference < K:
-        raise ValueError(f"reference={reference} is not an accelerometer index in 0..{K - 1}")
+    if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)) \
+            or not 0 <= reference < K:
+        raise ValueError(f"reference={reference!r} is not an accelerometer index in 0..{K - 1}")
+    reference = int(reference)
     if K < 3:
         raise CalibrationError(
             f"the log has {K} accelerometer triad(s); at least 3 non-collinear ones are "
             "needed to determine the motion")
     if max_iter is None:
         max_iter = 30 if method == "gauss-newton" else 2000
+    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be a positive integer; got {max_iter!r}")
+    for name, value in (("tol", tol), ("gravity", gravity), ("segment_seconds", segment_seconds)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive finite number; got {value!r}")
+    board = getattr(log_, "board", None)
+    nominal_r = getattr(board, "positions", None)
+    if nominal_r is not None and _collinear(np.asarray(nominal_r, float)):
+        raise CalibrationError(
+            "the board's accelerometers are collinear (all on one line): the rotation about "
+            "that line and the positions across it are not identifiable; an array needs at "
+            "least 3 accelerometers that are not on one line")
 
     # 1. static poses and motion
     pose = log_.pose
@@ -186,6 +205,20 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     moving = pose < 0
     av = np.asarray(log_.accel_valid, bool)
     gv = np.asarray(log_.gyro_valid, bool)
+    if n and not gv.any():
+        raise CalibrationError(
+            "no gyroscope reading is valid (all masked): the gyroscopes fix the sign of the "
+            "angular velocity; check the gyroscope data and its validity mask")
+    if n and not av[:, reference].any():
+        raise CalibrationError(
+            f"the reference accelerometer (index {reference}) has no valid reading; choose "
+            f"another reference= (one with valid readings)")
+    dead = [k for k in range(K) if moving.sum() >= 10 and not av[moving, k].any()]
+    if dead:
+        raise CalibrationError(
+            f"accelerometer(s) {', '.join(f'index {k}' for k in dead)} have no valid reading in "
+            "the motion (all masked): their positions cannot be estimated; leave them out with "
+            "log.select_imus([...]) or check their data")
     usable = moving & gv.any(axis=1) & (av.sum(axis=1) >= 3) & av[:, reference]
     log.info("calibrate: %d samples, %d static poses, %d moving samples usable", n, n_poses,
              int(usable.sum()))
@@ -225,6 +258,14 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         data.pose_accel, data.pose_accel_n, ca = _pose_means(log_.accel, av, pose, n_poses, a_std)
         data.pose_gyro, data.pose_gyro_n, cg = _pose_means(log_.gyro, gv, pose, n_poses, g_std)
         data.pose_const = ca + cg
+        norms = np.linalg.norm(data.pose_accel, axis=2)[data.pose_accel_n > 0]
+        ratio = float(np.median(norms)) / gravity
+        if not 0.8 < ratio < 1.25:
+            hint = (" — readings in g? multiply them by 9.80665" if abs(ratio * gravity - 1) < 0.2
+                    else "")
+            raise CalibrationError(
+                f"the static poses read |a| = {ratio * gravity:.4g} m/s² (median) but gravity "
+                f"is {gravity:g} m/s²: the accelerometer data are not in m/s²{hint}")
     layout = Layout(K, G, full=full, reference=reference)
 
     # excitation before solving: the information of the positions at the
@@ -232,8 +273,15 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # unexcited direction would let the solver wander (and bias the rest).
     names = [f"index {k}" for k in range(K)]
     w_g, dw_g, good = solvers.gyro_motion(data.gyro, t_dyn, data.gyro_valid)
-    board = getattr(log_, "board", None)
-    r_check = initial if initial is not None else getattr(board, "positions", None)
+    if initial is not None:
+        initial = np.asarray(initial, float)
+        if initial.shape != (K, 3) or not np.all(np.isfinite(initial)):
+            raise ValueError(f"initial must be finite positions of shape ({K}, 3) in metres")
+        if _collinear(initial):
+            raise ValueError("initial positions are collinear or coincide (e.g. all zero): give "
+                             "the nominal layout, or initial=None for the closed-form start")
+        r0 = initial
+    r_check = initial if initial is not None else nominal_r
     if r_check is not None and np.shape(r_check) == (K, 3) and good.sum() >= 3:
         S0 = position_information(w_g[good], dw_g[good], np.asarray(r_check, float),
                                   accel_std=a_std, gyro_std=g_std, n_gyro=G, reference=reference,
@@ -253,9 +301,6 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         r0 = solvers.closed_form_positions(ya, yg, t_dyn, data.accel_valid, data.gyro_valid,
                                            reference=reference)
     else:
-        r0 = np.asarray(initial, float)
-        if r0.shape != (K, 3) or not np.all(np.isfinite(r0)):
-            raise ValueError(f"initial must be finite positions of shape ({K}, 3) in metres")
         r0 = r0 - r0[reference]
     prm = Params(r0, prm.Ta, prm.ba, prm.Tg, prm.bg)
 
@@ -327,6 +372,14 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                   "noise_from": "residuals" if from_residuals else
                   ("given/static poses")},
         **extra)
+
+
+def _collinear(r, tol=1e-6):
+    """Whether positions (K, 3) lie on one line (or coincide), within
+    ``tol`` m of it."""
+    d = r - r.mean(axis=0)
+    sv = np.linalg.svd(d, compute_uv=False)
+    return sv.size < 2 or sv[1] <= tol * np.sqrt(r.shape[0])
 
 
 def _refuse_unexcited(exc, threshold):

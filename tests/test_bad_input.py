@@ -130,9 +130,9 @@ def test_one_accelerometer_masked_throughout_is_named(moving):
     accel, valid = moving.accel.copy(), moving.accel_valid.copy()
     accel[:, 3], valid[:, 3] = np.nan, False
     with pytest.raises(CalibrationError,
-                       match=r"does not determine index 3 x, index 3 y, index 3 z \(") as info:
+                       match=r"index 3 have no valid reading.*select_imus") as info:
         calibrate(moving._replace(accel=accel, accel_valid=valid), **_std(moving))
-    assert re.findall(r"index (\d)", str(info.value)) == ["3", "3", "3"]
+    assert re.findall(r"index (\d)", str(info.value)) == ["3"]
 
 
 def test_one_gyroscope_masked_throughout_leaves_a_correct_result(moving):
