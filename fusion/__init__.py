@@ -4,6 +4,8 @@ estimator and the streaming filter. Imports nothing of ``datasets`` or
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
+from imuarray.fusion.ekf import (ArrayEKF, FilterResult, ObservabilityReport, UpdateResult,
+                                 motion_state_space, observability)
 from imuarray.fusion.errors import FilterDivergence, FormatError, ImuArrayError
 from imuarray.fusion.model import ArrayModel, accel_physical, skew
 from imuarray.fusion.motion import Motion, estimate_motion, motion_information
@@ -15,5 +17,6 @@ except PackageNotFoundError:  # pragma: no cover - running from a bare tree
 
 __all__ = [
     "ArrayModel", "accel_physical", "skew", "Motion", "estimate_motion",
-    "motion_information", "ImuArrayError", "FilterDivergence", "FormatError",
+    "motion_information", "ImuArrayError", "FilterDivergence", "FormatError", "ArrayEKF",
+    "FilterResult", "ObservabilityReport", "UpdateResult", "motion_state_space", "observability",
 ]
