@@ -75,15 +75,15 @@ def main(argv=None):
     print(f"simulate 32 IMUs x {n} samples          {t:7.3f} s   (CPU {CPU['last']:.3f} s)")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "log.mcap"
-        t, _ = median_time(lambda: write_mcap(log, path), args.repeat)
+        t, _ = median_time(lambda: write_mcap(log, path), args.repeat)  # level 1
         size = path.stat().st_size
         raw = log.n_samples * (log.n_accel + log.n_gyro) * 3 * 8
         print(f"write_mcap                              {t:7.3f} s   (CPU {CPU['last']:.3f} s)   "
               f"{size / 1e6:.1f} MB ({size / raw:.2f} of the raw doubles)")
-        fast = Path(tmp) / "level1.mcap"
-        t1, _ = median_time(lambda: write_mcap(log, fast, level=1), args.repeat)
-        print(f"write_mcap level=1                      {t1:7.3f} s   (CPU {CPU['last']:.3f} s)   "
-              f"{fast.stat().st_size / 1e6:.1f} MB")
+        smaller = Path(tmp) / "level3.mcap"
+        t3, _ = median_time(lambda: write_mcap(log, smaller, level=3), args.repeat)
+        print(f"write_mcap level=3                      {t3:7.3f} s   (CPU {CPU['last']:.3f} s)   "
+              f"{smaller.stat().st_size / 1e6:.1f} MB")
         t, back = median_time(lambda: read_mcap(path), args.repeat)
         assert np.array_equal(back.accel, log.accel)
         print(f"read_mcap                               {t:7.3f} s   (CPU {CPU['last']:.3f} s)")

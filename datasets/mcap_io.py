@@ -404,7 +404,7 @@ def _write_file(f, recs, meta, level):
     out.write(MAGIC)
 
 
-def write_mcap(log, path, *, level=3):
+def write_mcap(log, path, *, level=1):
     """Write an array log to an MCAP file (see the module docstring).
 
     Times are stored as integer nanoseconds (rounded), so they read back
@@ -418,8 +418,10 @@ def write_mcap(log, path, *, level=3):
     path : str or os.PathLike
         Overwritten if it exists.
     level : int, keyword-only
-        Zstandard level (1 is ~35 % faster on noisy simulated doubles at the
-        same size; 3, the MCAP default, makes real recordings ~15 % smaller).
+        Zstandard level. 1 (default) compresses 32 IMUs × 100,000 samples in
+        ~0.6 s of CPU against ~0.9 s for 3 (the mcap library's default) at
+        the same size on simulated noise; 3 makes real MIMU4444 recordings
+        ~15 % smaller (5.4 instead of 6.4 MB per run).
 
     Returns
     -------
