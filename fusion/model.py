@@ -239,7 +239,7 @@ def apply_intrinsics(u, gain=None, bias=None):
     """
     y = np.asarray(u, dtype=float)
     if gain is not None:
-        y = np.einsum("kij,nkj->nki", np.asarray(gain, dtype=float), y)
+        y = (np.asarray(gain, dtype=float)[None] @ y[..., None])[..., 0]
     if bias is not None:
         y = y + np.asarray(bias, dtype=float)[None]
     return y
