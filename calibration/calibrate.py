@@ -157,6 +157,20 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     >>> cal.converged, cal.positions.shape
     (True, (8, 3))
     """
+    from threadpoolctl import threadpool_limits
+
+    # The work is many small products: threaded BLAS only adds contention
+    # on these 2-core machines (measured: a real run 36 s → 22 s).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _calibrate(log_, model=model, method=method, reference=reference, initial=initial,
+                          accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
+                          progress=progress, gravity=gravity, covariance=covariance,
+                          segment_seconds=segment_seconds,
+                          excitation_threshold=excitation_threshold)
+
+
+def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
+               progress, gravity, covariance, segment_seconds, excitation_threshold):
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}; got {model!r}")
     if method not in METHODS:
@@ -281,7 +295,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
             raise ValueError("initial positions are collinear or coincide (e.g. all zero): give "
                              "the nominal layout, or initial=None for the closed-form start")
         r0 = initial
-    r_check = initial if initial is not None else nominal_r
+    # at the nominal layout when the board has one: a far initial guess can
+    # look unexcited where the solver would still find the optimum
+    r_check = nominal_r if nominal_r is not None else initial
     if r_check is not None and np.shape(r_check) == (K, 3) and good.sum() >= 3:
         S0 = position_information(w_g[good], dw_g[good], np.asarray(r_check, float),
                                   accel_std=a_std, gyro_std=g_std, n_gyro=G, reference=reference,
