@@ -205,6 +205,10 @@ def information_from_weights(w, r, aw, Ta, Lam):
     return F
 
 
+#: Samples per piece of work in estimate_motion (cache-sized).
+_CHUNK = 8192
+
+
 def _solve3(A, b):
     """Batched solve of symmetric positive definite 3 × 3 systems by the
     adjugate (Cramer's rule): ~4 times faster than LAPACK for tiny matrices,
@@ -338,6 +342,24 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     K = r.shape[0]
     accel, gyro, av, gv = _check_readings(accel, gyro, K, accel_valid, gyro_valid)
     n, G = accel.shape[0], gyro.shape[1]
+    if n > _CHUNK:
+        # in pieces: every step is per sample, so this changes nothing but
+        # the size of the temporaries (bounded memory for long records)
+        if w_init is not None:
+            w_init = np.asarray(w_init, dtype=float)
+            if w_init.shape != (n, 3):
+                raise ValueError(f"w_init must have shape ({n}, 3); got {w_init.shape}")
+        parts = [estimate_motion(accel[a:a + _CHUNK], gyro[a:a + _CHUNK], r,
+                                 accel_std=accel_std, gyro_std=gyro_std,
+                                 accel_valid=av[a:a + _CHUNK], gyro_valid=gv[a:a + _CHUNK],
+                                 reference=reference, accel_gain=accel_gain,
+                                 accel_bias=accel_bias, gyro_gain=gyro_gain, gyro_bias=gyro_bias,
+                                 w_init=None if w_init is None else w_init[a:a + _CHUNK],
+                                 max_iter=max_iter, tol=tol)
+                 for a in range(0, n, _CHUNK)]
+        return Motion(*(np.concatenate([getattr(p, f) for p in parts])
+                        for f in ("s", "w", "dw", "cov", "converged", "determined")),
+                      iterations=max(p.iterations for p in parts))
     a_ws = 1.0 / _per_triad(accel_std, K, "accel_std")
     g_w = 1.0 / _per_triad(gyro_std, G, "gyro_std") ** 2
     Ta = _gains(accel_gain, K, "accel_gain")
@@ -351,7 +373,9 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     gw = gv * g_w  # (n, G)
     Lam = (gw @ np.einsum("gji,gjk->gik", Tg, Tg).reshape(G, 9)).reshape(n, 3, 3)
     gyro0 = np.where(gv[..., None], gyro, 0.0)
-    h = np.einsum("ng,gji,ngj->ni", gw, Tg, gyro0)
+    if gyro_gain is not None:  # T_jᵀ g_j per triad
+        gyro0 = (np.swapaxes(Tg, 1, 2)[None] @ gyro0[..., None])[..., 0]
+    h = (gw[:, None, :] @ gyro0)[:, 0]  # Σ_j w_j T_jᵀ g_j
     determined = gv.any(axis=1)
     Lam_d = np.where(determined[:, None, None], Lam, np.eye(3))
     gbar = np.linalg.solve(Lam_d, h[..., None])[..., 0]
