@@ -317,19 +317,21 @@ def _time_calibrate(log_, model, repeats, trace=True, **kw):
     return ts, peak, cal
 
 
-def run_speed(quick, repeats):
+def run_speed(quick, repeats, only_cases=None):
     from threadpoolctl import threadpool_limits
 
-    cases = ([("positions", False, 5000), ("full", False, 1000), ("full", True, 2000)] if quick else
+    cases = ([("positions", False, 5000), ("full", True, 2000)] if quick else
              [("positions", False, 20000), ("positions", False, 100_000), ("full", False, 5000),
               ("full", False, 20000), ("full", True, 100_000)])
+    if only_cases:  # "model:K:n", e.g. positions:32:100000
+        cases = [(m, int(k) == 8, int(n)) for m, k, n in (c.split(":") for c in only_cases)]
     rows, raw = [], []
     for model, corners, n in cases:
         log_ = _sim(model, corners, n / RATE, seed=7)
         n_moving = int((log_.pose < 0).sum())
-        reps = repeats if n <= 20000 and model == "positions" else 1
+        reps = repeats if model == "positions" and (n <= 20000 or only_cases) else 1
         for blas in (1, 2):
-            if blas == 2 and not quick and not (model == "positions" and n <= 20000):
+            if blas == 2 and not quick and not (model == "positions" and (n <= 20000 or only_cases)):
                 continue  # one BLAS setting where a run is long
             with threadpool_limits(blas):
                 ts, peak, cal = _time_calibrate(log_, model, reps, trace=quick or n <= 5000)
@@ -518,6 +520,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 3; quick 1)")
     ap.add_argument("--json-dir", default=None, help="write raw results as JSON here")
+    ap.add_argument("--speed-cases", nargs="*", default=None,
+                    help="speed: only these cases, each model:K:n (K 8 or 32), e.g. positions:32:100000")
     ap.add_argument("--deadline", type=float, default=None,
                     help="efficiency: Unix time after which no new Monte Carlo trial starts")
     args = ap.parse_args(argv)
@@ -531,7 +535,8 @@ def main(argv=None):
 
     def dump(name, obj):
         if args.json_dir:
-            p = Path(args.json_dir) / f"calibration_{name}{suffix}.json"
+            tag = "_rerun" if (name == "speed" and args.speed_cases) else ""
+            p = Path(args.json_dir) / f"calibration_{name}{suffix}{tag}.json"
             p.write_text(json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
 
     if "efficiency" in only:
@@ -551,12 +556,12 @@ def main(argv=None):
         dump("alternating", raw)
     if "scipy" in only:
         n = 200 if args.quick else 500
-        table, raw = run_scipy(n, repeats, 10.0 if args.quick else 90.0)
+        table, raw = run_scipy(n, repeats, 5.0 if args.quick else 90.0)
         print(f"\n## Gauss–Newton vs scipy.optimize.least_squares (positions model, BLAS 1 thread, "
               f"GN {repeats} repeat(s), each scipy variant once with a time budget)\n{table}", flush=True)
         dump("scipy", raw)
     if "speed" in only:
-        table, raw = run_speed(args.quick, repeats)
+        table, raw = run_speed(args.quick, repeats, args.speed_cases)
         print(f"\n## Speed and memory\n{table}", flush=True)
         dump("speed", raw)
     return 0
