@@ -79,7 +79,7 @@ def _structured(data, layout):
     return cached
 
 
-def exact_is_cheap(data, layout, flops=5e10):
+def exact_is_cheap(data, layout, flops=5e11):
     """Whether the exact generic Schur accumulation (2·9n·P² flops for the
     GEMM) is affordable: then the final covariance uses it."""
     return 18.0 * data.n * layout.size ** 2 <= flops
