@@ -205,6 +205,36 @@ def information_from_weights(w, r, aw, Ta, Lam):
     return F
 
 
+def _inv3(A):
+    """Batched inverse of 3 × 3 matrices by the adjugate."""
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    adj = np.stack([e * i - f * h, c * h - b * i, b * f - c * e,
+                    f * g - d * i, a * i - c * g, c * d - a * f,
+                    d * h - e * g, b * g - a * h, a * e - b * d], axis=-1).reshape(-1, 3, 3)
+    det = a * adj[:, 0, 0] + b * adj[:, 1, 0] + c * adj[:, 2, 0]
+    return adj / det[:, None, None]
+
+
+def _inv_by_s_block(F):
+    """Inverse of the (n, 9, 9) information by its s block: F = [[A, B],
+    [Bᵀ, D]] with A (3 × 3) inverted in closed form and the Schur
+    complement D − BᵀA⁻¹B (6 × 6) by LAPACK — about a third of the work of
+    inverting 9 × 9 directly."""
+    A, B, D = F[:, :3, :3], F[:, :3, 3:], F[:, 3:, 3:]
+    Ai = _inv3(A)
+    AiB = Ai @ B  # (n, 3, 6)
+    Si = np.linalg.inv(D - np.swapaxes(B, 1, 2) @ AiB)
+    out = np.empty_like(F)
+    X = AiB @ Si  # (n, 3, 6)
+    out[:, 3:, 3:] = Si
+    out[:, :3, 3:] = -X
+    out[:, 3:, :3] = -np.swapaxes(X, 1, 2)
+    out[:, :3, :3] = Ai + X @ np.swapaxes(AiB, 1, 2)
+    return out
+
+
 #: Samples per piece of work in estimate_motion (cache-sized).
 _CHUNK = 8192
 
@@ -473,7 +503,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         Fd = F[determined]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             try:  # the covariance itself is the output here, so invert
-                cd = np.linalg.inv(Fd)
+                cd = _inv_by_s_block(Fd)
             except np.linalg.LinAlgError:
                 cd = np.stack([np.full((9, 9), np.nan) if np.linalg.matrix_rank(f) < 9
                                else np.linalg.inv(f) for f in Fd])
