@@ -446,7 +446,7 @@ class StructuredPositions:
     def _chunk(self, prm, x, rows):
         """Per-sample pieces of a chunk: U (c,9,9), gx (c,9), Z (c,9,12),
         the position gradient per sample (c, K, 3), the cost."""
-        from imuarray.fusion.motion import information_from_weights
+        from imuarray.fusion.motion import information_from_weights, jacobian_basis
 
         d = self.data
         K = self.layout.K
@@ -462,12 +462,9 @@ class StructuredPositions:
         Eg = np.where(gv[..., None], d.gyro[rows] - w[:, None], 0.0)  # (c, G, 3)
         cost = float((aw[..., None] * E * E).sum() + (gw[..., None] * Eg * Eg).sum())
         lam = gw.sum(axis=1)
+        Jhat = jacobian_basis(w)  # (c, 4, 3, 9)
         U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
-                                     lam[:, None, None] * np.eye(3))
-        probes = np.concatenate([np.zeros((1, 3)), np.eye(3)])
-        Jall = accel_jacobian_motion(w, probes)  # (c, 4, 3, 9)
-        Jhat = Jall - np.concatenate([np.zeros_like(Jall[:, :1]),
-                                      np.repeat(Jall[:, :1], 3, axis=1)], axis=1)
+                                     lam[:, None, None] * np.eye(3), jhat=Jhat)
         rho = self._rho(prm)
         awE = aw[..., None] * E  # (c, K, 3)
         Qe = rho.T[None] @ awE  # (c, 4, 3): Σ_k aw ρ_kα E_k
@@ -489,11 +486,16 @@ class StructuredPositions:
         cost = 0.0
         scores = np.zeros((n_segments, P)) if score_segment is not None else None
         Pis = [self._Pi(prm, p) for p in range(n_p)]
+        # U⁻¹[Z | gx] per sample is kept for the back-substitution that
+        # follows at the same point (12 + 1 numbers × 9 per sample): the
+        # step then costs no second pass of Jacobians and solves
+        self._kept = (prm, x, chunk, [])
         for a in range(0, d.n, chunk):
             rows = slice(a, min(a + chunk, d.n))
             U, gx, Z, Abar, gth, aw, cst = self._chunk(prm, x[rows], rows)
             cost += cst
             Y = np.linalg.solve(U, np.concatenate([Z, gx[..., None]], axis=2))  # (c, 9, 13)
+            self._kept[3].append(Y)
             YZ = np.ascontiguousarray(Y[..., :12])
             ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., 12:])[..., 0]  # (c, 12)
             pat = self.pattern_of[rows]
@@ -526,13 +528,23 @@ class StructuredPositions:
         d = self.data
         x_new = np.empty_like(x)
         cost = 0.0
-        Pd = [self._Pi(prm, p) @ delta for p in range(len(self.patterns))]  # (12,) each
-        for a in range(0, d.n, chunk):
+        Pd = np.stack([self._Pi(prm, p) @ delta for p in range(len(self.patterns))])  # (n_p, 12)
+        kept = getattr(self, "_kept", None)
+        if kept is not None and kept[0] is prm and kept[1] is x:
+            chunk, Ys = kept[2], kept[3]
+        else:
+            Ys = None
+        for i, a in enumerate(range(0, d.n, chunk)):
             rows = slice(a, min(a + chunk, d.n))
-            U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
-            PdI = np.stack(Pd)[self.pattern_of[rows]]  # (c, 12)
-            rhs = gx - (Z @ PdI[..., None])[..., 0]
-            x_new[rows] = x[rows] + np.linalg.solve(U, rhs[..., None])[..., 0]
+            PdI = Pd[self.pattern_of[rows]]  # (c, 12)
+            if Ys is not None:  # δx = U⁻¹gx − U⁻¹Z (Π δθ)
+                Y = Ys[i]
+                dx = Y[..., 12] - (Y[..., :12] @ PdI[..., None])[..., 0]
+            else:
+                U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
+                rhs = gx - (Z @ PdI[..., None])[..., 0]
+                dx = np.linalg.solve(U, rhs[..., None])[..., 0]
+            x_new[rows] = x[rows] + dx
             cost += self._cost(prm_new, x_new[rows], rows)
         return x_new, cost
 
@@ -606,7 +618,7 @@ class StructuredFull:
         return Pi
 
     def _chunk(self, prm, x, rows, *, scores=False):
-        from imuarray.fusion.motion import information_from_weights
+        from imuarray.fusion.motion import information_from_weights, jacobian_basis
 
         d, L = self.data, self.layout
         K, G = L.K, L.G
@@ -624,10 +636,7 @@ class StructuredFull:
         eW = aw[..., None] * E  # (c, K, 3)
         eWg = gw[..., None] * Eg  # (c, G, 3)
         # exact gradients: motion, then parameters per sample
-        probes = np.concatenate([np.zeros((1, 3)), np.eye(3)])
-        Jall = accel_jacobian_motion(w, probes)  # (c, 4, 3, 9)
-        Jhat = Jall - np.concatenate([np.zeros_like(Jall[:, :1]),
-                                      np.repeat(Jall[:, :1], 3, axis=1)], axis=1)
+        Jhat = jacobian_basis(w)  # (c, 4, 3, 9)
         rho = np.concatenate([np.ones((K, 1)), prm.r], axis=1)
         eT = (eW[:, :, None, :] @ prm.Ta[None])[:, :, 0]  # (c, K, 3): rows (T_kᵀ e)ᵀ
         Qe = rho.T[None] @ eT  # (c, 4, 3)
@@ -641,7 +650,7 @@ class StructuredFull:
         gth = np.concatenate([ga.reshape(c, -1), gg.reshape(c, -1)], axis=1)  # (c, P)
         # curvature with T = I
         U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
-                                     gw.sum(axis=1)[:, None, None] * np.eye(3))
+                                     gw.sum(axis=1)[:, None, None] * np.eye(3), jhat=Jhat)
         JT = np.swapaxes(Jhat, 2, 3)  # (c, 4, 9, 3)
         B0 = np.concatenate([Abar, _kron_rows(s), np.broadcast_to(np.eye(3), (c, 3, 3))], axis=2)
         Z0 = JT @ B0[:, None]  # (c, 4, 9, 15)

@@ -176,7 +176,18 @@ def _gains(gain, count, name):
     return T
 
 
-def information_from_weights(w, r, aw, Ta, Lam):
+def jacobian_basis(w):
+    """Eq. 1's motion Jacobian is affine in the position: J_k = Σ_α ρ_kα J_α
+    with ρ_k = [1, r_k]. Returns the four J_α, shape (n, 4, 3, 9): J_0 (at
+    r = 0) and J_x, J_y, J_z (the change per metre along each axis), from
+    one call of :func:`imuarray.fusion.model.accel_jacobian_motion`."""
+    probes = np.concatenate([np.zeros((1, 3)), np.eye(3)])
+    J = accel_jacobian_motion(w, probes)  # (n, 4, 3, 9)
+    J[:, 1:] -= J[:, :1]
+    return J
+
+
+def information_from_weights(w, r, aw, Ta, Lam, *, jhat=None):
     """Fisher information of [s, w, dw], shape (n, 9, 9), from per-sample
     accel weights ``aw`` (n, K) (1/σ² of valid triads, 0 for masked), the
     positions ``r`` (K, 3) relative to the reference, accel gains ``Ta``
@@ -186,12 +197,13 @@ def information_from_weights(w, r, aw, Ta, Lam):
     ρ_k = [1, r_k] and J_α ∈ {J0, J1_x, J1_y, J1_z}, so
     Σ_k w_k J_kᵀ T_kᵀT_k J_k = Ĵᵀ Mom Ĵ, where Ĵ stacks the four J_α and
     Mom = Σ_k w_k (ρ_k ρ_kᵀ ⊗ T_kᵀT_k) needs one product over triads.
+    ``jhat``: the four J_α from :func:`jacobian_basis`, if already at hand.
     """
     n = w.shape[0]
     K = r.shape[0]
-    J0 = accel_jacobian_motion(w, np.zeros((1, 3)))[:, 0]  # (n, 3, 9)
-    J1 = accel_jacobian_motion(w, np.eye(3)) - J0[:, None]  # (n, 3c, 3a, 9)
-    Jhat = np.concatenate([J0[:, None], J1], axis=1).reshape(n, 12, 9)
+    if jhat is None:
+        jhat = jacobian_basis(w)
+    Jhat = jhat.reshape(n, 12, 9)
     rho = np.concatenate([np.ones((K, 1)), r], axis=1)  # (K, 4)
     TT = np.einsum("kji,kjl->kil", Ta, Ta)  # (K, 3, 3)
     per_triad = np.einsum("ka,kb,kij->kaibj", rho, rho, TT).reshape(K, 144)
