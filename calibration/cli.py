@@ -31,6 +31,32 @@ class UserError(Exception):
     """An error whose message is the whole story for the user (exit 2)."""
 
 
+def check_paths(src, output, *, force, suffixes):
+    """The checks every command makes before any work: the input exists,
+    the output (if any) does not exist unless ``force``, its directory does,
+    it has one of ``suffixes`` and is not the input. Returns (Path, Path or
+    None)."""
+    import errno
+    import os
+    from pathlib import Path
+
+    src = Path(src)
+    if not src.exists():
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
+    out = Path(output) if output else None
+    if out is not None:
+        if out.exists() and not force:
+            raise FileExistsError(errno.EEXIST, "output exists", str(out))
+        if not out.parent.exists():
+            raise FileNotFoundError(errno.ENOENT, "no such directory", str(out.parent))
+        if out.suffix.lower() not in suffixes:
+            raise UserError(f"{out}: the output must end in {', '.join(suffixes[:-1])}"
+                            f"{' or ' if len(suffixes) > 1 else ''}{suffixes[-1]}")
+        if out.exists() and out.resolve() == src.resolve():
+            raise UserError(f"{out} is also the input; write to another file")
+    return src, out
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="imuarray",

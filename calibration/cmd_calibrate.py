@@ -11,7 +11,6 @@ already done."""
 from __future__ import annotations
 
 import errno
-import os
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -100,17 +99,10 @@ def run(args):
     from imuarray.calibration.cmd_convert import read_any
 
     threshold = _threshold_m(args)
-    src = Path(args.log[0])
-    if not src.exists():
-        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
-    out = Path(args.output) if args.output else None
-    if out is not None:
-        if out.exists() and not args.force:
-            raise FileExistsError(errno.EEXIST, "output exists", str(out))
-        if not out.parent.exists():
-            raise FileNotFoundError(errno.ENOENT, "no such directory", str(out.parent))
-        if out.suffix.lower() not in (".yaml", ".yml", ".json"):
-            raise ValueError(f"{out}: the output must end in .yaml, .yml or .json")
+    from imuarray.calibration.cli import check_paths
+
+    src, out = check_paths(args.log[0], args.output, force=args.force,
+                           suffixes=(".yaml", ".yml", ".json"))
     log_ = read_any(src)
     if args.board:
         from imuarray.calibration.fleet import with_board

@@ -13,10 +13,8 @@ during spins of 1000 °/s are errors far above the noise.
 
 from __future__ import annotations
 
-import errno
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 
@@ -58,19 +56,9 @@ def run(args):
     from imuarray.calibration.cmd_convert import read_any
     from imuarray.fusion.ekf import ArrayEKF
 
-    src = Path(args.log)
-    if not src.exists():
-        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(src))
-    out = Path(args.output) if args.output else None
-    if out is not None:
-        if out.exists() and not args.force:
-            raise FileExistsError(errno.EEXIST, "output exists", str(out))
-        if not out.parent.exists():
-            raise FileNotFoundError(errno.ENOENT, "no such directory", str(out.parent))
-        if out.suffix.lower() not in (".csv", ".mcap"):
-            raise UserError(f"{out}: the output must end in .csv or .mcap")
-        if out.exists() and out.resolve() == src.resolve():
-            raise UserError(f"{out} is also the input; write to another file")
+    from imuarray.calibration.cli import check_paths
+
+    src, out = check_paths(args.log, args.output, force=args.force, suffixes=(".csv", ".mcap"))
     if args.decimate < 1:
         raise UserError(f"--decimate must be >= 1; got {args.decimate}")
     log_ = read_any(src)

@@ -246,17 +246,26 @@ def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callbac
     repeated until the relative cost change is below ``tol``. Each step
     minimises the cost over its block exactly (step (1) starts from the
     previous ω and never raises its cost), so the cost never rises."""
+    def sweep(cur):
+        prm = positions_given_motion(data, cur.prm, cur.x, reference)
+        _, x = motion_given_params(data, prm, cur.x[:, 3:6])
+        return State(prm, x, None)
+
+    return _alternate(data, State(st.prm, st.x, None), sweep, max_iter=max_iter, tol=tol,
+                      callback=callback)
+
+
+def _alternate(data, st, sweep, *, max_iter, tol, callback):
+    """Run ``sweep`` (one pass of block minimisations, state → state) from
+    the ML motion given ``st.prm`` until the relative cost change is below
+    ``tol``; returns (state, report)."""
     rep = SolveReport()
-    prm = st.prm
-    w_prev = st.x[:, 3:6] if st.x is not None else None
-    _, x = motion_given_params(data, prm, w_prev)
-    cur = State(prm, x, None)
+    _, x = motion_given_params(data, st.prm, st.x[:, 3:6] if st.x is not None else None)
+    cur = State(st.prm, x, st.g)
     cur.cost = total_cost(data, cur)
     rep.cost_history.append(cur.cost)
     for it in range(1, max_iter + 1):
-        prm = positions_given_motion(data, cur.prm, cur.x, reference)
-        _, x = motion_given_params(data, prm, cur.x[:, 3:6])
-        new = State(prm, x, None)
+        new = sweep(cur)
         new.cost = total_cost(data, new)
         rel = (cur.cost - new.cost) / max(cur.cost, 1e-300)
         cur = new
@@ -518,30 +527,13 @@ def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, ca
     (5) every gyroscope's gain and bias given ω (linear);
     then the scale gauge is restored by a transformation that leaves the
     cost unchanged."""
-    rep = SolveReport()
-    _, x = motion_given_params(data, st.prm, st.x[:, 3:6] if st.x is not None else None)
-    cur = State(st.prm, x, st.g)
-    cur.cost = total_cost(data, cur)
-    rep.cost_history.append(cur.cost)
-    for it in range(1, max_iter + 1):
+    def sweep(cur):
         g = _gravity_given_params(data, cur.prm, cur.g)
         prm = _gains_given_motion(data, cur.prm, cur.x, g, reference)
         prm = positions_given_motion(data, prm, cur.x, reference)
         prm = _gyros_given_motion(data, prm, cur.x)
         prm, xs = _scale_gauge(prm, cur.x)
         _, x = motion_given_params(data, prm, xs[:, 3:6])
-        new = State(prm, x, g)
-        new.cost = total_cost(data, new)
-        rel = (cur.cost - new.cost) / max(cur.cost, 1e-300)
-        cur = new
-        rep.cost_history.append(cur.cost)
-        rep.iterations = it
-        if callback is not None:
-            callback(it, cur.cost)
-        if abs(rel) < tol:
-            rep.converged = True
-            rep.reason = f"relative cost change {rel:.2g} < tol {tol:g}"
-            break
-    else:
-        rep.reason = f"max_iter={max_iter} reached"
-    return cur, rep
+        return State(prm, x, g)
+
+    return _alternate(data, st, sweep, max_iter=max_iter, tol=tol, callback=callback)
