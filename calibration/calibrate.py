@@ -97,7 +97,7 @@ def _segments(n, rate, seconds, minimum=30):
 def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, initial=None,
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
-              excitation_threshold=1e-3):
+              excitation_threshold=1e-3, workers=None):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -136,6 +136,13 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported
         as not excited, and the calibration refused.
+    workers : int, optional
+        Threads for the solver's passes over the samples (the ML motion, the
+        positions model's accumulations); default: the cores this process
+        may use, at most 4 (:func:`imuarray.calibration.problem.default_workers`).
+        The result does not depend on it: the samples are cut into the same
+        chunks whatever the count, and their sums added in the same order.
+        BLAS stays at one thread.
 
     Returns
     -------
@@ -166,11 +173,11 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                           accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
                           progress=progress, gravity=gravity, covariance=covariance,
                           segment_seconds=segment_seconds,
-                          excitation_threshold=excitation_threshold)
+                          excitation_threshold=excitation_threshold, workers=workers)
 
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
-               progress, gravity, covariance, segment_seconds, excitation_threshold):
+               progress, gravity, covariance, segment_seconds, excitation_threshold, workers):
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}; got {model!r}")
     if method not in METHODS:
@@ -196,6 +203,9 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         max_iter = 30 if method == "gauss-newton" else 2000
     if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise ValueError(f"workers must be a positive integer (threads) or None; got {workers!r}")
     for name, value in (("tol", tol), ("gravity", gravity), ("segment_seconds", segment_seconds)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number; got {value!r}")
@@ -320,32 +330,38 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         r0 = r0 - r0[reference]
     prm = Params(r0, prm.Ta, prm.ba, prm.Tg, prm.bg)
 
-    # 4. solve
+    # 4. solve (Gauss–Newton hands back its last accumulation, with the
+    # reduced scores per time segment that step 5 needs)
+    seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
+    segments = (seg_id, n_seg)
     bar = _progress(progress, max_iter, method)
     callback = None if bar is None else (lambda it, cost: (bar.update(1), bar.set_postfix(cost=f"{cost:.6g}")))
     try:
-        st, rep = _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback)
+        st, rep = _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback,
+                         segments=segments, workers=workers)
         if from_residuals:
             # re-estimate the noise levels from the residuals, solve again
-            a_std, g_std = _residual_std(data, st, layout)
+            a_std, g_std = _residual_std(data, st, layout, rep.accumulation)
             data.accel_std, data.gyro_std = a_std, g_std
             log.info("noise levels from the residuals: accel %.4g m/s², gyro %.4g rad/s (median)",
                      np.median(a_std), np.median(g_std))
             st, rep2 = _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
-                              callback, x=st.x)
+                              callback, x=st.x, segments=segments, workers=workers)
             rep.iterations += rep2.iterations
             rep.converged = rep2.converged
             rep.cost_history += rep2.cost_history
+            rep.accumulation = rep2.accumulation
     finally:
         if bar is not None:
             bar.close()
     log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
 
     # 5. uncertainty and excitation
-    seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
     exact = not full or solvers.exact_is_cheap(data, layout)
-    acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id, n_segments=n_seg,
-                             exact=exact)
+    acc = rep.accumulation
+    if acc is None or acc.scores is None:
+        acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id,
+                                 n_segments=n_seg, exact=exact, workers=workers)
     exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
     _refuse_unexcited(exc, excitation_threshold)
     cov_white = reduced_covariance(acc.S, layout)
@@ -360,7 +376,7 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         sigma = "white-noise inverse Fisher information (CRB at the estimate)"
     pc = layout.position_columns()
     position_cov = cov[pc[:, :, None], pc[:, None, :]]
-    ra, rg = _residual_rms(data, st)
+    ra, rg = _residual_rms(data, st, acc)
     nominal = None
     if board is not None and getattr(board, "positions", None) is not None:
         nominal = np.asarray(board.positions, float) - np.asarray(board.positions, float)[reference]
@@ -406,8 +422,10 @@ def _refuse_unexcited(exc, threshold):
             + advice(exc.weak))
 
 
-def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback, x=None):
-    _, x0 = solvers.motion_given_params(data, prm, None if x is None else x[:, 3:6])
+def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback, x=None,
+           segments=(None, 0), workers=None):
+    _, x0 = solvers.motion_given_params(data, prm, None if x is None else x[:, 3:6],
+                                        workers=workers)
     bad = ~np.all(np.isfinite(x0), axis=1)
     if bad.any():
         # a sample the motion estimator cannot determine is left out
@@ -419,26 +437,34 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
     st = solvers.State(prm, x0, g)
     if method == "gauss-newton":
         return solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
-                                    callback=callback)
+                                    callback=callback, score_segment=segments[0],
+                                    n_segments=segments[1], workers=workers)
     scheme = solvers.alternating_full if full else solvers.alternating
     return scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
-                  callback=callback)
+                  callback=callback, workers=workers)
 
 
-def _residual_rms(data, st):
+def _residual_rms(data, st, acc=None):
+    """RMS residual per accelerometer (K,) and gyroscope triad (G,), from
+    the whitened cost per triad of an accumulation at ``st`` if it has one."""
+    na = np.maximum(data.accel_valid.sum(axis=0), 1)
+    ng = np.maximum(data.gyro_valid.sum(axis=0), 1)
+    if getattr(acc, "triad_cost", None) is not None:
+        ca, cg = acc.triad_cost
+        return (np.sqrt(ca * data.accel_std ** 2 / (3 * na)),
+                np.sqrt(cg * data.gyro_std ** 2 / (3 * ng)))
     ea, eg, _ = solvers.dynamic_residuals(st.prm, st.x, data, slice(None))
     ea = ea * data.accel_std[None, :, None]
     eg = eg * data.gyro_std[None, :, None]
-    na = np.maximum(data.accel_valid.sum(axis=0), 1)
-    ng = np.maximum(data.gyro_valid.sum(axis=0), 1)
     return (np.sqrt((ea ** 2).sum(axis=(0, 2)) / (3 * na)),
             np.sqrt((eg ** 2).sum(axis=(0, 2)) / (3 * ng)))
 
 
-def _residual_std(data, st, layout):
+def _residual_std(data, st, layout, acc=None):
     """Noise levels from the residuals, corrected for the degrees of freedom
-    the fit used (9 per sample and the sensor parameters)."""
-    ra, rg = _residual_rms(data, st)
+    the fit used (9 per sample and the sensor parameters); ``acc``: an
+    accumulation at ``st``, if at hand."""
+    ra, rg = _residual_rms(data, st, acc)
     n_obs = 3 * (data.accel_valid.sum() + data.gyro_valid.sum())
     dof = n_obs - 9 * data.n - layout.free_index.size
     factor = np.sqrt(n_obs / max(dof, 1))

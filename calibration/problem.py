@@ -194,6 +194,13 @@ class Blocks:
         return float(np.sum(self.ea ** 2) + np.sum(self.eg ** 2))
 
 
+def intrinsics_or_none(T, b):
+    """``(T, b)`` with None for an identity gain or a zero bias (the
+    positions model's), which :func:`apply_intrinsics` then skips."""
+    return (None if np.array_equal(T, np.broadcast_to(np.eye(3), T.shape)) else T,
+            None if not np.any(b) else b)
+
+
 def dynamic_residuals(prm, x, data, rows):
     """Whitened residuals of dynamic samples ``rows`` at motion ``x`` (c, 9):
     accel (c, K, 3), gyro (c, G, 3)."""
@@ -201,9 +208,10 @@ def dynamic_residuals(prm, x, data, rows):
     wa = data.accel_valid[rows] / data.accel_std[None, :]
     wg = data.gyro_valid[rows] / data.gyro_std[None, :]
     u = accel_physical(x[:, 0:3], x[:, 3:6], x[:, 6:9], prm.r)
-    pred = apply_intrinsics(u, prm.Ta, prm.ba)
+    pred = apply_intrinsics(u, *intrinsics_or_none(prm.Ta, prm.ba))
     ea = np.where(wa[..., None] > 0, ya - pred, 0.0) * wa[..., None]
-    predg = apply_intrinsics(np.broadcast_to(x[:, None, 3:6], yg.shape), prm.Tg, prm.bg)
+    predg = apply_intrinsics(np.broadcast_to(x[:, None, 3:6], yg.shape),
+                             *intrinsics_or_none(prm.Tg, prm.bg))
     eg = np.where(wg[..., None] > 0, yg - predg, 0.0) * wg[..., None]
     return ea, eg, u
 
@@ -409,6 +417,86 @@ def reduced_covariance(S, layout):
 
 
 # --------------------------------------------------------------------------
+# Passes over the samples: chunks (bounded memory) on worker threads
+# --------------------------------------------------------------------------
+
+#: Samples per chunk of a pass of the positions model: cache-sized pieces
+#: and enough of them to keep two or more threads busy to the end.
+CHUNK = 4096
+
+
+def default_workers():
+    """Threads for the passes over the samples: the cores this process may
+    use, at most 4 (numpy releases the GIL inside the chunk's array
+    operations; BLAS stays at one thread per worker)."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 4))
+
+
+def map_chunks(fn, n, chunk, workers=None):
+    """``(rows, fn(rows))`` for the chunks ``rows`` of ``range(n)``, in
+    order, computed on ``workers`` threads (default
+    :func:`default_workers`; 1: in this thread). The caller adds the
+    partial results in the order given, so sums do not depend on the
+    number of threads."""
+    starts = range(0, n, chunk)
+    slices = [slice(a, min(a + chunk, n)) for a in starts]
+    workers = default_workers() if workers is None else int(workers)
+    if workers <= 1 or len(slices) <= 1:
+        for rows in slices:
+            yield rows, fn(rows)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(workers, len(slices))) as pool:
+        yield from zip(slices, pool.map(fn, slices))
+
+
+def sum_segments(segment, red):
+    """Rows of ``red`` summed per segment: (segments (m,), sums (m, P)),
+    the segments distinct, so ``scores[segments] += sums`` adds them."""
+    if segment.size > 1 and np.all(segment[1:] > segment[:-1]):
+        return segment, red
+    if segment.size > 1 and np.all(segment[1:] >= segment[:-1]):  # runs (time segments)
+        starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+        return segment[starts], np.add.reduceat(red, starts, axis=0)
+    ids, inverse = np.unique(segment, return_inverse=True)
+    sums = np.zeros((ids.size,) + red.shape[1:])
+    np.add.at(sums, inverse.reshape(-1), red)
+    return ids, sums
+
+
+#: Motion entries whose Jacobian columns do not depend on the motion
+#: (s: I; ω̇: −[r_k]x): their block of U is the same for every sample of a
+#: mask pattern.
+_SD = np.array([0, 1, 2, 6, 7, 8])
+
+
+def solve_motion_blocks(U, R, Ci):
+    """``U⁻¹ R`` for per-sample informations ``U`` (c, 9, 9) and
+    right-hand sides ``R`` (c, 9, q), given the inverse ``Ci`` (6, 6) or
+    (c, 6, 6) of U's s/ω̇ block: a 3 × 3 Schur complement on ω per sample,
+    inverted by the adjugate."""
+    from imuarray.fusion.motion import _inv3
+
+    E = U[:, _SD, 3:6]  # (c, 6, 3): s/ω̇ against ω
+    Et = np.swapaxes(E, 1, 2)
+    G = Ci @ E
+    Si = _inv3(U[:, 3:6, 3:6] - Et @ G)  # ω's Schur complement, inverted
+    CR = Ci @ R[:, _SD]
+    Yw = Si @ (R[:, 3:6] - Et @ CR)
+    Y = np.empty_like(R)
+    Y[:, 3:6] = Yw
+    Y[:, _SD] = CR - G @ Yw
+    return Y
+
+
+# --------------------------------------------------------------------------
 # The positions model, structured: W_i = Z_i Π_i
 #
 # With identity intrinsics, triad k's motion Jacobian is affine in its
@@ -425,16 +513,28 @@ def reduced_covariance(S, layout):
 class StructuredPositions:
     """Reduced normal equations of the positions model, accumulated with
     the W = Z Π structure; the same S, rhs, cost and reduced scores as
-    :class:`Accumulator` on :func:`dynamic_blocks` (tested)."""
+    :class:`Accumulator` on :func:`dynamic_blocks` (tested).
+
+    Each sample's 9 × 9 information U is solved through its s/ω̇ block,
+    which is the same for every sample of a mask pattern (the Jacobian
+    columns of s and ω̇, ``I`` and ``−[r_k]x``, do not depend on the
+    motion): one 6 × 6 inverse per pattern, then a 3 × 3 Schur complement
+    on ω per sample, inverted in closed form (its gyroscope term keeps it
+    well conditioned). That is 8 times cheaper than LAPACK's batched 9 × 9
+    solve, whose cost per matrix is mostly call overhead.
+    """
 
     def __init__(self, data, layout):
         from imuarray.fusion.motion import _mask_patterns
 
         self.data, self.layout = data, layout
         self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
-        K = layout.K
         self.wk2 = 1.0 / data.accel_std ** 2
         self.gw2 = 1.0 / data.gyro_std ** 2
+        # masked readings may hold anything (NaN): zero them per chunk,
+        # unless every reading is valid
+        self._accel_all_valid = bool(data.accel_valid.all())
+        self._gyro_all_valid = bool(data.gyro_valid.all())
 
     def _rho(self, prm):
         return np.concatenate([np.ones((self.layout.K, 1)), prm.r], axis=1)  # (K, 4)
@@ -443,9 +543,22 @@ class StructuredPositions:
         R = (self._rho(prm) * (self.patterns[p] * self.wk2)[:, None]).T  # (4, K)
         return np.kron(R, np.eye(3))  # (12, 3K)
 
+    def _sd_inverse(self, prm):
+        """Inverse of the s/ω̇ block of U for every mask pattern, (n_p, 6, 6):
+        ``Σ_k w_k J̄_kᵀ J̄_k`` with ``J̄_k = [I, −[r_k]x]``."""
+        from imuarray.fusion.motion import jacobian_basis
+
+        Jc = jacobian_basis(np.zeros((1, 3)))[0].reshape(12, 9)[:, _SD]  # (12, 6), constant
+        rho = self._rho(prm)
+        per_triad = np.einsum("ka,kb,ij->kaibj", rho, rho, np.eye(3)).reshape(len(rho), 144)
+        Mom = ((self.patterns * self.wk2) @ per_triad).reshape(-1, 12, 12)
+        return np.linalg.inv(Jc.T @ Mom @ Jc)
+
     def _chunk(self, prm, x, rows):
         """Per-sample pieces of a chunk: U (c,9,9), gx (c,9), Z (c,9,12),
-        the position gradient per sample (c, K, 3), the cost."""
+        Ā (c,3,3), the position gradient per sample (c, K, 3), the accel
+        weights (c, K) and the cost per accelerometer (K,) and gyroscope
+        triad (G,)."""
         from imuarray.fusion.motion import information_from_weights, jacobian_basis
 
         d = self.data
@@ -457,25 +570,65 @@ class StructuredPositions:
         gv = d.gyro_valid[rows]
         gw = gv * self.gw2[None]
         Abar = accel_jacobian_position(w, dw)  # (c, 3, 3)
-        u = accel_physical(x[:, 0:3], w, dw, prm.r)
-        E = np.where(v[..., None], d.accel[rows] - u, 0.0)  # (c, K, 3)
-        Eg = np.where(gv[..., None], d.gyro[rows] - w[:, None], 0.0)  # (c, G, 3)
-        cost = float((aw[..., None] * E * E).sum() + (gw[..., None] * Eg * Eg).sum())
+        ya, yg = d.accel[rows], d.gyro[rows]
+        if not self._accel_all_valid:
+            ya = np.where(v[..., None], ya, 0.0)
+        if not self._gyro_all_valid:
+            yg = np.where(gv[..., None], yg, 0.0)
+        # residuals; masked readings get zero weight (their difference stays finite)
+        E = ya - accel_physical(x[:, 0:3], w, dw, prm.r)  # (c, K, 3)
+        awE = aw[..., None] * E
+        Eg = yg - w[:, None]  # (c, G, 3)
+        gwE = gw[..., None] * Eg
+        cost = (np.einsum("cki,cki->k", awE, E), np.einsum("cgi,cgi->g", gwE, Eg))
         lam = gw.sum(axis=1)
         Jhat = jacobian_basis(w)  # (c, 4, 3, 9)
         U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
                                      lam[:, None, None] * np.eye(3), jhat=Jhat)
         rho = self._rho(prm)
-        awE = aw[..., None] * E  # (c, K, 3)
         Qe = rho.T[None] @ awE  # (c, 4, 3): Σ_k aw ρ_kα E_k
         gx = (np.swapaxes(Jhat.reshape(c, 12, 9), 1, 2) @ Qe.reshape(c, 12, 1))[..., 0]
-        gx[:, 3:6] += (gw[:, None, :] @ Eg)[:, 0]
+        gx[:, 3:6] += gwE.sum(axis=1)
         # Z[:, m, (α, b)] = Σ_a J_α[a, m] Ā[a, b]
         Z = (np.swapaxes(Jhat, 2, 3) @ Abar[:, None]).transpose(0, 2, 1, 3).reshape(c, 9, 12)
         gth = awE @ Abar  # (c, K, 3): Āᵀ (aw E) per triad, as rows
         return U, gx, Z, Abar, gth, aw, cost
 
-    def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=20000):
+    def _pass(self, prm, x, rows, Cinv, rho, keep, segment):
+        """One chunk of :meth:`accumulate`: its partial sums (the reduced
+        scores summed per ``segment`` of the chunk's samples, if given)."""
+        U, gx, Z, Abar, gth, aw, cost = self._chunk(prm, x[rows], rows)
+        pat = self.pattern_of[rows]
+        Ci = Cinv[0] if len(Cinv) == 1 else Cinv[pat]
+        Y = solve_motion_blocks(U, np.concatenate([Z, gx[..., None]], axis=2), Ci)  # U⁻¹[Z | gx]
+        YZ = np.ascontiguousarray(Y[..., :12])
+        ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., 12:])[..., 0]  # (c, 12)
+        M, h = {}, {}
+        for p in np.unique(pat):
+            sel = np.flatnonzero(pat == p) if len(Cinv) > 1 else slice(None)
+            Zs, Ys = Z[sel], YZ[sel]
+            M[p] = Zs.reshape(-1, 12).T @ Ys.reshape(-1, 12)
+            h[p] = ZtYg[sel].sum(axis=0)
+        AtA = (np.swapaxes(Abar, 1, 2) @ Abar).reshape(-1, 9)
+        red = None
+        if segment is not None:
+            red = (gth - aw[..., None] * (rho[None] @ ZtYg.reshape(-1, 4, 3))).reshape(len(aw), -1)
+            red = sum_segments(segment, red)
+        return dict(M=M, h=h, V=aw.T @ AtA, g=gth.sum(axis=0), cost=cost, red=red,
+                    Y=Y if keep else None)
+
+    def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=CHUNK,
+                   workers=None, keep=False):
+        """The reduced normal equations at ``(prm, x)``, an
+        :class:`Accumulator` with S, rhs, cost (and the reduced scores per
+        segment), and ``triad_cost``: the cost per accelerometer (K,) and
+        gyroscope triad (G,). ``workers`` threads take the chunks of
+        ``chunk`` samples (default :func:`default_workers`); the partial
+        sums are added in chunk order, so the result does not depend on the
+        thread count. With ``keep``, U⁻¹[Z | gx] per sample (12 + 1
+        numbers × 9 per sample) stays on the result (``kept``) for
+        :meth:`step` at the same point, which then costs no second pass of
+        Jacobians and solves."""
         L, d = self.layout, self.data
         K, P = L.K, L.size
         n_p = len(self.patterns)
@@ -483,57 +636,55 @@ class StructuredPositions:
         h = np.zeros((n_p, 12))
         V = np.zeros((K, 9))
         g_theta = np.zeros((K, 3))
-        cost = 0.0
+        cost_a, cost_g = np.zeros(K), np.zeros(L.G)
         scores = np.zeros((n_segments, P)) if score_segment is not None else None
-        Pis = [self._Pi(prm, p) for p in range(n_p)]
-        # U⁻¹[Z | gx] per sample is kept for the back-substitution that
-        # follows at the same point (12 + 1 numbers × 9 per sample): the
-        # step then costs no second pass of Jacobians and solves
-        self._kept = (prm, x, chunk, [])
-        for a in range(0, d.n, chunk):
-            rows = slice(a, min(a + chunk, d.n))
-            U, gx, Z, Abar, gth, aw, cst = self._chunk(prm, x[rows], rows)
-            cost += cst
-            Y = np.linalg.solve(U, np.concatenate([Z, gx[..., None]], axis=2))  # (c, 9, 13)
-            self._kept[3].append(Y)
-            YZ = np.ascontiguousarray(Y[..., :12])
-            ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., 12:])[..., 0]  # (c, 12)
-            pat = self.pattern_of[rows]
-            for p in np.unique(pat):
-                sel = np.flatnonzero(pat == p)
-                c9 = sel.size * 9
-                M[p] += Z[sel].reshape(c9, 12).T @ YZ[sel].reshape(c9, 12)
-                h[p] += ZtYg[sel].sum(axis=0)
-            AtA = (np.swapaxes(Abar, 1, 2) @ Abar).reshape(-1, 9)
-            V += aw.T @ AtA
-            g_theta += gth.sum(axis=0)
+        rho = self._rho(prm)
+        Cinv = self._sd_inverse(prm)
+        Ys = []
+
+        def one(rows):
+            seg = None if score_segment is None else score_segment[rows]
+            return self._pass(prm, x, rows, Cinv, rho, keep, seg)
+
+        for rows, part in map_chunks(one, d.n, chunk, workers):
+            for p, Mp in part["M"].items():
+                M[p] += Mp
+                h[p] += part["h"][p]
+            V += part["V"]
+            g_theta += part["g"]
+            cost_a += part["cost"][0]
+            cost_g += part["cost"][1]
             if scores is not None:
-                rho = self._rho(prm)
-                red = gth - aw[..., None] * (rho[None] @ ZtYg.reshape(-1, 4, 3))
-                np.add.at(scores, score_segment[rows], red.reshape(-1, P))
+                scores[part["red"][0]] += part["red"][1]
+            Ys.append(part["Y"])
         S = np.zeros((P, P))
         for k in range(K):
             S[3 * k:3 * k + 3, 3 * k:3 * k + 3] = V[k].reshape(3, 3)
         rhs = g_theta.reshape(-1).copy()
         for p in range(n_p):
-            S -= Pis[p].T @ (0.5 * (M[p] + M[p].T)) @ Pis[p]
-            rhs -= Pis[p].T @ h[p]
+            Pi = self._Pi(prm, p)
+            S -= Pi.T @ (0.5 * (M[p] + M[p].T)) @ Pi
+            rhs -= Pi.T @ h[p]
         acc = Accumulator.__new__(Accumulator)
+        cost = float(cost_a.sum() + cost_g.sum())
         acc.layout, acc.S, acc.rhs, acc.cost, acc.scores = L, 0.5 * (S + S.T), rhs, cost, scores
+        acc.triad_cost = (cost_a, cost_g)
+        acc.kept = (prm, x, chunk, Ys) if keep else None
         return acc
 
-    def step(self, prm, x, delta, prm_new, *, chunk=20000):
+    def step(self, prm, x, delta, prm_new, *, kept=None, chunk=CHUNK, with_cost=True):
         """Back-substitute the motion for the position step ``delta`` and
-        return (x_new, cost at (prm_new, x_new))."""
+        return (x_new, cost at (prm_new, x_new)); the cost is NaN without
+        ``with_cost``. ``kept``: an accumulation's ``kept`` at ``(prm, x)``
+        (its solves are reused)."""
         d = self.data
         x_new = np.empty_like(x)
-        cost = 0.0
+        cost = 0.0 if with_cost else np.nan
         Pd = np.stack([self._Pi(prm, p) @ delta for p in range(len(self.patterns))])  # (n_p, 12)
-        kept = getattr(self, "_kept", None)
-        if kept is not None and kept[0] is prm and kept[1] is x:
+        Ys = None
+        if kept is not None and kept[0] is prm and kept[1] is x and kept[3]:
             chunk, Ys = kept[2], kept[3]
-        else:
-            Ys = None
+        Cinv = self._sd_inverse(prm) if Ys is None else None
         for i, a in enumerate(range(0, d.n, chunk)):
             rows = slice(a, min(a + chunk, d.n))
             PdI = Pd[self.pattern_of[rows]]  # (c, 12)
@@ -543,9 +694,11 @@ class StructuredPositions:
             else:
                 U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
                 rhs = gx - (Z @ PdI[..., None])[..., 0]
-                dx = np.linalg.solve(U, rhs[..., None])[..., 0]
+                Ci = Cinv[0] if len(Cinv) == 1 else Cinv[self.pattern_of[rows]]
+                dx = solve_motion_blocks(U, rhs[..., None], Ci)[..., 0]
             x_new[rows] = x[rows] + dx
-            cost += self._cost(prm_new, x_new[rows], rows)
+            if with_cost:
+                cost += self._cost(prm_new, x_new[rows], rows)
         return x_new, cost
 
     def _cost(self, prm, x, rows):

@@ -18,8 +18,11 @@ from imuarray.calibration.problem import (
     Params,
     StructuredFull,
     StructuredPositions,
+    default_workers,
     dynamic_blocks,
     dynamic_residuals,
+    intrinsics_or_none,
+    map_chunks,
     move_gravity,
     pose_blocks,
     pose_residuals,
@@ -44,10 +47,14 @@ class State:
 
 @dataclass
 class SolveReport:
+    """How a solve went; ``accumulation``: the reduced normal equations at
+    the returned state (Gauss–Newton only), reusable for its covariance."""
+
     iterations: int = 0
     converged: bool = False
     cost_history: list = field(default_factory=list)
     reason: str = ""
+    accumulation: object = None
 
 
 def chunk_size(layout, m=9, budget=4_000_000):
@@ -85,18 +92,24 @@ def exact_is_cheap(data, layout, flops=5e11):
     return 18.0 * data.n * layout.size ** 2 <= flops
 
 
-def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=False):
+def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=False,
+               workers=None, keep=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
 
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
     segment each after the last. The positions model is always exact; the
     full model uses the structured T = I curvature unless ``exact``.
+    ``workers``: threads for the positions model's pass (default
+    :func:`.problem.default_workers`); the result does not depend on it.
+    ``keep``: the positions model keeps its per-sample solves on the result
+    for a back-substitution from ``st`` (:func:`_trial`).
     """
     n_blocks = (n_segments + data.n_poses) if score_segment is not None else 0
     if not full:
         return _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
-                                                    n_segments=n_segments)
+                                                    n_segments=n_segments, workers=workers,
+                                                    keep=keep)
     if exact:
         acc = Accumulator(layout, n_score_blocks=n_blocks)
         c = chunk_size(layout)
@@ -137,11 +150,17 @@ def _generic_step(data, st, layout, delta, prm_new):
     return x_new, cost
 
 
-def _trial(data, st, layout, delta, *, full, exact=True):
+def _trial(data, st, layout, delta, *, full, exact=True, acc=None, with_cost=True):
     """Back-substitute the motion for a parameter step and return the new
-    state with its cost (one pass, chunk by chunk)."""
+    state with its cost (one pass, chunk by chunk). ``acc``: the
+    accumulation at ``st`` (the positions model reuses its solves);
+    without ``with_cost`` the positions model leaves the cost NaN (the
+    caller gets it from the accumulation at the new state)."""
     prm_new = layout.unpack(layout.pack(st.prm) + delta, st.prm)
-    if not full or not exact:
+    if not full:
+        x_new, cost = _structured(data, layout).step(
+            st.prm, st.x, delta, prm_new, kept=getattr(acc, "kept", None), with_cost=with_cost)
+    elif not exact:
         x_new, cost = _structured(data, layout).step(st.prm, st.x, delta, prm_new)
     else:
         x_new, cost = _generic_step(data, st, layout, delta, prm_new)
@@ -160,30 +179,56 @@ def _trial(data, st, layout, delta, *, full, exact=True):
     return State(prm_new, x_new, g_new, cost)
 
 
-def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=None):
+def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=None,
+                 score_segment=None, n_segments=0, workers=None):
     """Joint Levenberg–Marquardt over the sensor parameters and every
     sample's motion, the motion eliminated by the Schur complement.
 
     The damping acts on the reduced system (a trust region on the sensor
     parameters); the motion is back-substituted exactly. Stops when the
-    relative cost decrease falls below ``tol``. Returns (state, report).
+    relative cost decrease falls below ``tol``. Returns (state, report);
+    ``report.accumulation`` holds the reduced normal equations at the
+    returned state, with the reduced scores per ``score_segment`` (see
+    :func:`accumulate`) when given.
+
+    Passes over the data: the cost of a point comes out of the accumulation
+    there, and the first trial step from a point is costed by accumulating
+    at the trial point (an accepted step needs that accumulation next);
+    only after a rejection are further trials from the same point costed
+    alone. ``workers``: threads for the positions model's passes.
     """
     rep = SolveReport()
-    st = replace(st, cost=total_cost(data, st))
-    rep.cost_history.append(st.cost)
     # the full model's exact curvature when affordable; else the structured
     # T = I one (cheaper per iteration, but converging linearly)
     exact = not full or exact_is_cheap(data, layout)
+
+    def accumulate_at(state):
+        return accumulate(data, state, layout, full=full, exact=exact, keep=True,
+                          score_segment=score_segment, n_segments=n_segments, workers=workers)
+
+    acc = accumulate_at(st)
+    st = replace(st, cost=acc.cost)
+    rep.cost_history.append(st.cost)
     lam = 1e-6
     for it in range(1, max_iter + 1):
-        acc = accumulate(data, st, layout, full=full, exact=exact)
-        accepted = False
+        accepted, first, trial_acc = False, True, None
         while lam < 1e10:
             delta = solve_reduced(acc.S, acc.rhs, layout, lam)
             if delta is None:
                 lam *= 10
                 continue
-            trial = _trial(data, st, layout, delta, full=full, exact=exact)
+            if first:
+                first = False
+                trial = _trial(data, st, layout, delta, full=full, exact=exact, acc=acc,
+                               with_cost=False)
+                try:
+                    trial_acc = accumulate_at(trial)
+                    trial.cost = trial_acc.cost
+                except np.linalg.LinAlgError:  # a wild step: a singular motion block
+                    trial_acc, trial.cost = None, np.inf
+            else:
+                trial = _trial(data, st, layout, delta, full=full, exact=exact, acc=acc)
+                trial_acc = None
             if np.isfinite(trial.cost) and trial.cost <= st.cost:
                 accepted = True
                 lam = max(lam / 10, 1e-12)
@@ -196,6 +241,7 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
             break
         rel = (st.cost - trial.cost) / max(st.cost, 1e-300)
         st = trial
+        acc = trial_acc if trial_acc is not None else accumulate_at(st)
         rep.cost_history.append(st.cost)
         if callback is not None:
             callback(it, st.cost)
@@ -206,16 +252,35 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
             break
     else:
         rep.reason = f"max_iter={max_iter} reached"
+    rep.accumulation = acc
     return st, rep
 
 
-def motion_given_params(data, prm, w_init=None):
+def motion_given_params(data, prm, w_init=None, *, workers=None):
     """Step (1) of the alternating scheme: the ML motion of every dynamic
-    sample given the parameters (intrinsics in the likelihood)."""
-    mot = estimate_motion(data.accel, data.gyro, prm.r, accel_std=data.accel_std,
-                          gyro_std=data.gyro_std, accel_valid=data.accel_valid,
-                          gyro_valid=data.gyro_valid, accel_gain=prm.Ta, accel_bias=prm.ba,
-                          gyro_gain=prm.Tg, gyro_bias=prm.bg, w_init=w_init)
+    sample given the parameters (intrinsics in the likelihood).
+
+    The samples are independent: ``workers`` threads (default
+    :func:`.problem.default_workers`) take pieces of whole multiples of
+    the estimator's own pieces, so the result is the same for any count."""
+    from imuarray.fusion.motion import _CHUNK, Motion
+
+    def piece(rows):
+        return estimate_motion(data.accel[rows], data.gyro[rows], prm.r, accel_std=data.accel_std,
+                               gyro_std=data.gyro_std, accel_valid=data.accel_valid[rows],
+                               gyro_valid=data.gyro_valid[rows], accel_gain=prm.Ta,
+                               accel_bias=prm.ba, gyro_gain=prm.Tg, gyro_bias=prm.bg,
+                               w_init=None if w_init is None else w_init[rows])
+
+    workers = default_workers() if workers is None else int(workers)
+    size = _CHUNK * max(1, -(-data.n // (_CHUNK * 2 * workers)))  # ~2 pieces a worker
+    parts = [m for _, m in map_chunks(piece, data.n, size, workers)]
+    if len(parts) == 1:
+        mot = parts[0]
+    else:
+        mot = Motion(*(np.concatenate([getattr(m, f) for m in parts])
+                       for f in ("s", "w", "dw", "cov", "converged", "determined")),
+                     iterations=max(m.iterations for m in parts))
     return mot, np.concatenate([mot.s, mot.w, mot.dw], axis=1)
 
 
@@ -240,27 +305,30 @@ def positions_given_motion(data, prm, x, reference):
     return replace(prm, r=r)
 
 
-def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None):
+def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
+                workers=None):
     """The seed's scheme for the positions model: (1) ML motion per sample
     given the positions, (2) least-squares positions given the motion,
     repeated until the relative cost change is below ``tol``. Each step
     minimises the cost over its block exactly (step (1) starts from the
-    previous ω and never raises its cost), so the cost never rises."""
+    previous ω and never raises its cost), so the cost never rises.
+    ``workers``: threads for the motion estimates."""
     def sweep(cur):
         prm = positions_given_motion(data, cur.prm, cur.x, reference)
-        _, x = motion_given_params(data, prm, cur.x[:, 3:6])
+        _, x = motion_given_params(data, prm, cur.x[:, 3:6], workers=workers)
         return State(prm, x, None)
 
     return _alternate(data, State(st.prm, st.x, None), sweep, max_iter=max_iter, tol=tol,
-                      callback=callback)
+                      callback=callback, workers=workers)
 
 
-def _alternate(data, st, sweep, *, max_iter, tol, callback):
+def _alternate(data, st, sweep, *, max_iter, tol, callback, workers=None):
     """Run ``sweep`` (one pass of block minimisations, state → state) from
     the ML motion given ``st.prm`` until the relative cost change is below
     ``tol``; returns (state, report)."""
     rep = SolveReport()
-    _, x = motion_given_params(data, st.prm, st.x[:, 3:6] if st.x is not None else None)
+    _, x = motion_given_params(data, st.prm, st.x[:, 3:6] if st.x is not None else None,
+                               workers=workers)
     cur = State(st.prm, x, st.g)
     cur.cost = total_cost(data, cur)
     rep.cost_history.append(cur.cost)
@@ -334,20 +402,26 @@ def closed_form_positions(accel, gyro, time, accel_valid, gyro_valid, *, referen
     w, dw, good = gyro_motion(gyro, time, gyro_valid)
     A = centripetal_matrix(w, dw)
     r = np.zeros((K, 3))
-    for k in range(K):
-        if k == reference:
-            continue
-        v = good & accel_valid[:, k] & accel_valid[:, reference]
+    use = good[:, None] & accel_valid & accel_valid[:, [reference]]  # (n, K)
+    use[:, reference] = False
+    # triads with the same samples share N = Σ ĀᵀĀ: one N and one product
+    # for all of their right-hand sides
+    _, first, group = np.unique(np.packbits(use, axis=0).T, axis=0, return_index=True,
+                                return_inverse=True)
+    for gi, k0 in enumerate(first):
+        v = use[:, k0]
+        ks = np.flatnonzero(group.reshape(-1) == gi)
         if v.sum() < 3:
             continue
-        d = accel[v, k] - accel[v, reference]
         Av = A[v]
+        d = accel[v][:, ks] if ks.size < K else accel[v]
+        d = d - accel[v, reference][:, None]  # (m, len(ks), 3)
         N = np.einsum("nji,njl->il", Av, Av)
-        rhs = np.einsum("nji,nj->i", Av, d)
+        rhs = np.tensordot(d, Av, axes=([0, 2], [0, 1]))  # (len(ks), 3): Σ Āᵀ d
         try:
-            r[k] = np.linalg.solve(N, rhs)
+            r[ks] = np.linalg.solve(N, rhs.T).T
         except np.linalg.LinAlgError:
-            r[k] = np.linalg.lstsq(N, rhs, rcond=None)[0]
+            r[ks] = np.linalg.lstsq(N, rhs.T, rcond=None)[0].T
     return r
 
 
@@ -408,8 +482,13 @@ def rotate_gauge(prm, g, x, reference):
 
 def corrected(data, prm):
     """Dynamic readings with the intrinsics removed (for the closed form)."""
-    return (remove_intrinsics(np.where(data.accel_valid[..., None], data.accel, 0.0), prm.Ta, prm.ba),
-            remove_intrinsics(np.where(data.gyro_valid[..., None], data.gyro, 0.0), prm.Tg, prm.bg))
+    def one(y, valid, T, b):
+        if not valid.all():
+            y = np.where(valid[..., None], y, 0.0)
+        return remove_intrinsics(y, *intrinsics_or_none(T, b))
+
+    return (one(data.accel, data.accel_valid, prm.Ta, prm.ba),
+            one(data.gyro, data.gyro_valid, prm.Tg, prm.bg))
 
 
 def truth_in_gauge(positions, accel_gain, accel_bias, gyro_gain, gyro_bias, *, reference=0):
@@ -517,7 +596,8 @@ def _scale_gauge(prm, x):
     return prm, x
 
 
-def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None):
+def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
+                     workers=None):
     """The seed's scheme for the full model. Each iteration minimises the
     cost exactly over one block at a time, so the cost never rises:
     (1) the ML motion of every sample given the sensor parameters;
@@ -526,14 +606,15 @@ def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, ca
     (4) its position given the motion and the gain (linear);
     (5) every gyroscope's gain and bias given ω (linear);
     then the scale gauge is restored by a transformation that leaves the
-    cost unchanged."""
+    cost unchanged. ``workers``: threads for the motion estimates."""
     def sweep(cur):
         g = _gravity_given_params(data, cur.prm, cur.g)
         prm = _gains_given_motion(data, cur.prm, cur.x, g, reference)
         prm = positions_given_motion(data, prm, cur.x, reference)
         prm = _gyros_given_motion(data, prm, cur.x)
         prm, xs = _scale_gauge(prm, cur.x)
-        _, x = motion_given_params(data, prm, xs[:, 3:6])
+        _, x = motion_given_params(data, prm, xs[:, 3:6], workers=workers)
         return State(prm, x, g)
 
-    return _alternate(data, st, sweep, max_iter=max_iter, tol=tol, callback=callback)
+    return _alternate(data, st, sweep, max_iter=max_iter, tol=tol, callback=callback,
+                      workers=workers)

@@ -208,6 +208,7 @@ def test_progress_bar_goes_to_stderr(capsys):
     (dict(initial=np.zeros((3, 3))), r"initial must be finite positions of shape \(8, 3\)"),
     (dict(accel_std=-1.0), "accel_std must be a positive scalar"),
     (dict(model="full"), "needs static poses"),
+    (dict(workers=0), "workers must be a positive integer"),
 ])
 def test_bad_arguments_are_named(kwargs, match):
     lg = sim_positions(0, duration=2.0)
@@ -254,6 +255,66 @@ def test_structured_positions_accumulation_equals_the_generic_schur():
     np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
     np.testing.assert_allclose(ours.scores, generic.scores, atol=1e-12 * np.abs(generic.scores).max())
     assert ours.cost == pytest.approx(generic.cost, rel=1e-12)
+
+
+def test_threaded_passes_equal_the_serial_ones():
+    # Threads take the chunks; the partial sums are added in chunk order,
+    # so the accumulation and the motion do not depend on the thread count.
+    from imuarray.calibration import solvers
+    from imuarray.calibration.problem import Data, Layout, Params, StructuredPositions
+    lg = sim_positions(33, duration=2.0)
+    t = lg.truth
+    av = lg.accel_valid.copy()
+    av[::5, 3] = av[::7, 1] = False
+    data = Data(lg.accel, lg.gyro, av, lg.gyro_valid, t.accel_std, t.gyro_std)
+    layout = Layout(8, 8, full=False, reference=0)
+    prm = Params.identity(true_rel(lg) + 1e-4 * np.random.default_rng(33).normal(size=(8, 3)), 8)
+    x = np.concatenate([t.s, t.w, t.dw], axis=1)
+    seg = np.arange(data.n) // 50
+    sp = StructuredPositions(data, layout)
+    one, three = (sp.accumulate(prm, x, score_segment=seg, n_segments=seg.max() + 1, chunk=29,
+                                workers=w) for w in (1, 3))
+    for a, b in ((one.S, three.S), (one.rhs, three.rhs), (one.scores, three.scores)):
+        np.testing.assert_array_equal(a, b)
+    assert one.cost == three.cost
+    import imuarray.fusion.motion as motion
+    old, motion._CHUNK = motion._CHUNK, 64  # several pieces on 2 and 3 threads
+    try:
+        m1, x1 = solvers.motion_given_params(data, prm, workers=1)
+        for w in (2, 3):
+            mw, xw = solvers.motion_given_params(data, prm, workers=w)
+            np.testing.assert_array_equal(xw, x1)
+            np.testing.assert_array_equal(mw.cov, m1.cov)
+    finally:
+        motion._CHUNK = old
+    cals = [calibrate(lg, accel_std=t.accel_std, gyro_std=t.gyro_std, workers=w) for w in (1, 2)]
+    np.testing.assert_array_equal(cals[0].positions, cals[1].positions)
+    np.testing.assert_array_equal(cals[0].position_cov, cals[1].position_cov)
+
+
+def test_gauss_newton_hands_back_the_accumulation_at_its_optimum():
+    # The solver's last accumulation (reused for σ and the residual RMS)
+    # is the one at the state it returns.
+    from imuarray.calibration import solvers
+    from imuarray.calibration.problem import Data, Layout, Params
+    lg = sim_positions(34, duration=2.0)
+    t = lg.truth
+    data = Data(lg.accel, lg.gyro, lg.accel_valid, lg.gyro_valid, t.accel_std, t.gyro_std)
+    layout = Layout(8, 8, full=False, reference=0)
+    prm = Params.identity(true_rel(lg) + 2e-4, 8)
+    _, x = solvers.motion_given_params(data, prm)
+    seg = np.arange(data.n) // 50
+    st, rep = solvers.gauss_newton(data, solvers.State(prm, x, None), layout, full=False,
+                                   score_segment=seg, n_segments=seg.max() + 1)
+    assert rep.converged and rep.iterations >= 2
+    fresh = solvers.accumulate(data, st, layout, full=False, score_segment=seg,
+                               n_segments=seg.max() + 1)
+    np.testing.assert_allclose(rep.accumulation.S, fresh.S, rtol=0, atol=1e-13 * np.abs(fresh.S).max())
+    np.testing.assert_allclose(rep.accumulation.scores, fresh.scores, rtol=0,
+                               atol=1e-13 * np.abs(fresh.scores).max())
+    assert rep.accumulation.cost == pytest.approx(fresh.cost, rel=1e-14)
+    assert st.cost == rep.accumulation.cost == rep.cost_history[-1]
+    assert st.cost == pytest.approx(solvers.total_cost(data, st), rel=1e-12)
 
 
 def test_structured_full_curvature_is_exact_for_identity_gains():
