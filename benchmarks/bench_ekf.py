@@ -127,11 +127,12 @@ def time_both(r, t, accel, gyro, steps, warmup=50, block=50):
                 out[i] = time.perf_counter() - t0
     t_ours, t_fp = times[id(ours)][warmup + 1:], times[id(theirs)][warmup + 1:]
     gap = np.max(np.abs(ours.x - theirs.x) / np.sqrt(np.diagonal(ours.ekf.P)))
-    # of our step: the three calls of the shared model (Eq. 1, its Jacobians)
+    # of our step: the call of the shared model (Eq. 1 and its Jacobians at
+    # one sample, accel_linearization)
     t_model = np.empty(200)
     for i in range(t_model.size):
         t0 = time.perf_counter()
-        ours.ekf._linearize_ordered()
+        ours.ekf.linearize()
         t_model[i] = time.perf_counter() - t0
     return t_ours, t_fp, gap, t_model
 
@@ -170,10 +171,11 @@ def main(argv=None):
             n = ArrayEKF(r, accel_std=1, gyro_std=1).n_states
             m_o, m_f = np.median(ours) * 1e6, np.median(theirs) * 1e6
             p_o, p_f = np.percentile(ours, 10) * 1e6, np.percentile(theirs, 10) * 1e6
+            mean_o = np.mean(ours) * 1e6
             m_m = np.median(model) * 1e6
-            rows.append((name, n, m_o, p_o, m_m, m_f, p_f, 1e6 / rate / m_o, gap))
-            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f}, model calls "
-                  f"{m_m:5.1f})  filterpy "
+            rows.append((name, n, m_o, p_o, mean_o, m_m, m_f, p_f, 1e6 / rate / m_o, gap))
+            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f}, mean {mean_o:6.1f}, "
+                  f"model {m_m:5.1f})  filterpy "
                   f"{m_f:7.1f} µs (p10 {p_f:7.1f})  ×{m_f / m_o:4.1f}  real time "
                   f"×{1e6 / rate / m_o:6.1f}  max |x_ours − x_filterpy|/σ {gap:.1e}", flush=True)
     args.load = (load0, os.getloadavg()[0])
@@ -196,16 +198,17 @@ def _markdown(rows, args):
              "(other sessions share these 2 cores; the p10 column is the less loaded figure)",
              f"- Command: `python benchmarks/bench_ekf.py --steps {args.steps} --write {args.write}`",
              f"- Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", "",
-             "| configuration | states | ours median (µs) | ours p10 (µs) | of which the model "
-             "calls (µs) | filterpy median (µs) | filterpy p10 (µs) | filterpy / ours (median) "
-             "| real-time factor (ours, median) | max state gap / σ |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for name, n, m_o, p_o, m_m, m_f, p_f, rt, gap in rows:
-        lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {m_m:.1f} | {m_f:.1f} | "
-                     f"{p_f:.1f} | {m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
-    lines += ["", "\"The model calls\" is the median of `accel_physical`, "
-              "`accel_jacobian_motion` and `accel_jacobian_position` at n = 1 (what every "
-              "step evaluates), measured separately after the run. \"max state gap / σ\": "
+             "| configuration | states | ours median (µs) | ours p10 (µs) | ours mean (µs) | "
+             "of which the model call (µs) | filterpy median (µs) | filterpy p10 (µs) | "
+             "filterpy / ours (median) | real-time factor (ours, median) | max state gap / σ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for name, n, m_o, p_o, mean_o, m_m, m_f, p_f, rt, gap in rows:
+        lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {mean_o:.1f} | {m_m:.1f} | "
+                     f"{m_f:.1f} | {p_f:.1f} | {m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
+    lines += ["", "\"The model call\" is the median of `accel_linearization` (Eq. 1 and both "
+              "Jacobians at one sample, what every step evaluates), measured separately "
+              "after the run. The mean includes the recovery of the own-position covariance "
+              "blocks every 16 updates (see `fusion/ekf.py`). \"max state gap / σ\": "
               "after the same samples, the largest difference between the two filters' "
               "states in units of our σ (the two compute the same update).",
               "", "The BLAS threads above are the libraries' defaults; both timed loops "

@@ -28,33 +28,52 @@ in ``dt``; :meth:`ArrayEKF.discretize` computes the same pair with
 hold the two equal.
 
 Measurements: every valid accelerometer triad through Eq. 1
-(:mod:`imuarray.fusion.model`) and every valid gyroscope triad. The gyroscope
-triads all measure ``w``; their readings are fused into one inverse-variance
-weighted triad before the update, which is exact (the information adds up).
-The update is one Cholesky factorisation of the innovation covariance with
-structured products: each accelerometer row touches only the nine motion
-states, its own position and its own bias, so ``H P`` costs
-``O(rows · 12 · n)``, never a dense ``O(rows · n²)`` product, and ``H P Hᵀ``
-is ``H`` applied to the columns of ``H P``. The covariance update is
-``P − W Wᵀ`` with ``W = (H P)ᵀ L⁻ᵀ`` (``S = L Lᵀ``); ``W Wᵀ`` is a
-symmetric rank-m product and the prediction symmetrises the one block it
-could make asymmetric, so ``P`` stays exactly symmetric. This stands in for
-the Joseph form: Joseph guards against a gain that is not the optimal one,
-whereas here the gain comes from the same Cholesky factor as the update, and
-``P − W Wᵀ`` is the Schur complement that the Cholesky factorisation of the
-joint covariance of (innovation, state) forms; Joseph's two extra dense
-products (≈ 4 n³ flops) would buy nothing, and the divergence guard checks
-the diagonal of ``P`` after every update.
+(:mod:`imuarray.fusion.model`, its one-sample form
+:func:`~imuarray.fusion.model.accel_linearization`) and every valid
+gyroscope triad. The gyroscope triads all measure ``w``; their readings are
+fused into one inverse-variance weighted triad before the update, which is
+exact (the information adds up).
+
+Numerics: the filter keeps the **information matrix** ``Λ = P⁻¹`` of the
+state, not ``P``. Each accelerometer row touches only the nine motion
+states, its own position and its own bias, so the update ``Λ⁺ = Λ + Hᵀ R⁻¹
+H`` is a sum of 12 × 12 (15 × 15) blocks, ``O(K)`` work; the state change
+``δx = Λ⁺⁻¹ Hᵀ R⁻¹ ν`` costs one Cholesky factorisation of ``Λ⁺`` and
+triangular solves — no explicit inverse, no ``n × m`` gain, no ``O(n² m)``
+covariance product (with m ≈ n rows per sample, that product is what makes a
+covariance-form EKF slow here). The factorisation is of ``Λ⁺`` with its rows
+and columns reversed, so that the motion states come last and the motion
+rows of ``P⁺`` cost one triangular solve. The prediction is exact in
+information form: ``Λ ← F⁻ᵀ Λ F⁻¹`` (row and column axpys, ``F = I + A
+dt``), then the process noise by the Woodbury identity, a rank-9 downdate
+``Λ − Bᵀ B`` computed so that ``Λ`` stays exactly symmetric. ``P`` itself is
+recovered only when asked for (:attr:`ArrayEKF.P`, ``position_cov``, the σ
+kept by :meth:`ArrayEKF.run`), with ``dpotri``. The information form is the
+same filter as the covariance form in exact arithmetic (the tests hold it
+to filterpy's ``ExtendedKalmanFilter.update`` to 1e-9 in units of σ); it
+replaces the Joseph form: ``Λ + Hᵀ R⁻¹ H`` is a sum of positive
+semi-definite terms, and positive definiteness is checked by the Cholesky
+factorisation of every update. The per-triad loops run compiled (numba,
+:mod:`imuarray.fusion._ekf_kernels`, compiled on first use and cached);
+BLAS is held at one thread around :meth:`ArrayEKF.run`.
 
 Gating, in two stages: each triad's innovation against its prior covariance
 (a χ²(3) bound); then, if the NIS of the whole update exceeds its χ²(dof)
 bound, the triad that fits worst with all the others (its leave-one-out
 statistic ``εᵀ (R − H P⁺ Hᵀ)⁻¹ ε`` above the χ²(3) bound) is left out and the
 update redone. The second stage finds a glitch on one accelerometer even
-when the prior of ``s`` is too vague for the first stage to see it.
+when the prior of ``s`` is too vague for the first stage to see it. The
+first stage's ``S_k = H_k P H_kᵀ + R_k`` uses the exact motion rows of ``P``
+(kept up to date at every step) and the covariance blocks of the triad's own
+position and bias as recovered at most 16 updates before (recovering them at
+every step would double its cost). With constant positions (and biases)
+those blocks only shrink with time, so ``S_k`` is then the exact one or
+slightly larger: the gate errs towards keeping a reading, never towards
+rejecting a good one. With a position or bias random walk the blocks are
+recovered at every step.
 
-This module imports numpy and scipy; python-control, threadpoolctl and tqdm
-are imported only by the functions that need them.
+This module imports numpy and scipy; numba, python-control, threadpoolctl and
+tqdm are imported only by the functions that need them.
 """
 
 from __future__ import annotations
@@ -64,14 +83,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.blas import dtrsm
-from scipy.linalg.lapack import dpotrf
+from scipy.linalg.lapack import dpotrf, dpotri, dtrtri, dtrtrs
 from scipy.special import gammaincinv
 
 from imuarray.fusion.errors import FilterDivergence
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion,
-                                   accel_jacobian_position, accel_physical,
-                                   remove_intrinsics)
+                                   accel_jacobian_position, accel_linearization,
+                                   accel_physical, remove_intrinsics)
 
 __all__ = ["ArrayEKF", "UpdateResult", "FilterResult", "ObservabilityReport",
            "motion_state_space", "observability"]
@@ -81,6 +99,50 @@ log = logging.getLogger(__name__)
 _N_MOTION = 9
 _I3_IDX = np.arange(3)
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
+# updates between two recoveries of the own-state covariance blocks that the
+# per-triad gate uses (see the module docstring)
+_OWN_REFRESH = 16
+
+
+_KERNELS = []
+
+
+def _kernels():
+    """The compiled per-step loops (numba, imported and compiled on first
+    use so that importing the library stays fast)."""
+    if not _KERNELS:
+        from imuarray.fusion import _ekf_kernels  # lazy
+
+        _KERNELS.append(_ekf_kernels)
+    return _KERNELS[0]
+
+
+def _spd_inverse_from_factor(L, reversed_order=False):
+    """``(L Lᵀ)⁻¹`` from the lower Cholesky factor ``L`` (LAPACK ``dpotri``),
+    both triangles filled, exactly symmetric; with ``reversed_order`` ``L``
+    is the factor of the matrix with its rows and columns reversed, and the
+    inverse is returned in the original order."""
+    X, info = dpotri(L, lower=1)
+    if info != 0:
+        raise FilterDivergence(f"covariance recovery failed (LAPACK info {info})")
+    low = np.tril(X)
+    out = low + np.tril(X, -1).T
+    return np.ascontiguousarray(out[::-1, ::-1]) if reversed_order else out
+
+
+class _Solution(tuple):
+    """One information update: ``(lam, L, dx, Pm, nis, dof)`` — the new
+    information matrix, the Cholesky factor of its reversal, the state
+    change, the motion rows of the new covariance, the NIS and its degrees of
+    freedom. A plain tuple underneath: built once per step."""
+
+    __slots__ = ()
+    lam = property(lambda self: self[0])
+    L = property(lambda self: self[1])
+    dx = property(lambda self: self[2])
+    Pm = property(lambda self: self[3])
+    nis = property(lambda self: self[4])
+    dof = property(lambda self: self[5])
 
 
 def _chi2_ppf(p, dof):
@@ -320,7 +382,8 @@ class UpdateResult:
     accel_innovation : ndarray, shape (K, 3) — reading minus prediction, m/s²
     gyro_innovation : ndarray, shape (G, 3) — rad/s
     accel_innovation_cov : ndarray, shape (K, 3, 3) — prior covariance of each
-        triad's innovation, (m/s²)²
+        triad's innovation, (m/s²)² (its own-position block may be up to 16
+        updates old, never smaller than the exact one: see the module)
     accel_nis : ndarray, shape (K,) — per-triad NIS against the prior
     gyro_nis : ndarray, shape (G,)
     accel_used, gyro_used : ndarray of bool, shape (K,), (G,) — valid and
@@ -490,9 +553,9 @@ class ArrayEKF:
         self._intrinsics = tuple(None if a is None else np.asarray(a, dtype=float)
                                  for a in (accel_gain, accel_bias, gyro_gain, gyro_bias))
 
-        # state layout: triads are handled internally in the order
-        # ``_order`` = non-reference triads ascending, then the reference, so
-        # that ordered triad j < K - 1 owns position slot j (and bias slot j)
+        # state layout: positions of the non-reference triads ascending,
+        # biases of ``_order`` = non-reference triads ascending, then the
+        # reference (see the module docstring)
         self._nonref = np.array([k for k in range(K) if k != self.reference], dtype=int)
         self._order = np.r_[self._nonref, self.reference]
         self._n_pos = 3 * (K - 1)
@@ -500,28 +563,24 @@ class ArrayEKF:
         self.n_states = n
         self._pos = slice(_N_MOTION, _N_MOTION + self._n_pos)
         self._bias = slice(_N_MOTION + self._n_pos, n) if self.estimate_accel_bias else None
-        self._accel_var_o = self._accel_var[self._order]
-        # flat indices of P's process-noise entries (see predict)
+        self._r_t = np.zeros((K, 3))  # positions in triad order (reference 0)
+        # the own states of every triad (triad order) for the compiled
+        # loops: columns [position (3), bias (3)], -1 where absent (the
+        # reference's position)
         i3 = np.arange(3)
-        rows = np.r_[i3, i3 + 3, i3 + 3, i3 + 6, i3 + 6]
-        cols = np.r_[i3, i3 + 3, i3 + 6, i3 + 3, i3 + 6]
-        self._q_flat = rows * n + cols
-        qj, qs = self.jerk_density, self.specific_force_density
-        self._q_c1 = np.repeat([qs, 0.0, 0.0, 0.0, qj], 3)
-        self._q_c2 = np.repeat([0.0, 0.0, qj / 2, qj / 2, 0.0], 3)
-        self._q_c3 = np.repeat([0.0, qj / 3, 0.0, 0.0, 0.0], 3)
-        self._r_o = np.zeros((K, 3))  # ordered positions, reference last
-        # per ordered triad: the state indices its rows touch, and H there
-        d = 12 + (3 if self.estimate_accel_bias else 0)
-        blk = np.zeros((K, d), dtype=int)
-        blk[:, :9] = np.arange(9)
-        blk[:K - 1, 9:12] = _N_MOTION + 3 * np.arange(K - 1)[:, None] + i3
+        n_grp = 2 if self.estimate_accel_bias else 1
+        own = -np.ones((K, 3 * n_grp), dtype=np.int64)
+        own[self._nonref, :3] = _N_MOTION + 3 * np.arange(K - 1)[:, None] + i3
         if self.estimate_accel_bias:
-            blk[:, 12:15] = self._bias.start + 3 * np.arange(K)[:, None] + i3
-        self._blk_idx = blk
-        self._blk_H = np.zeros((K, 3, d))
-        if self.estimate_accel_bias:
-            self._blk_H[:, :, 12:15] = np.eye(3)
+            own[self._order, 3:6] = self._bias.start + 3 * np.arange(K)[:, None] + i3
+        self._own = own
+        self._own_kind = np.arange(n_grp, dtype=np.int64)  # 0 position, 1 bias
+        # the same, compacted (present states first), for the covariance blocks
+        own_c = -np.ones_like(own)
+        for k in range(K):
+            present = own[k][own[k] >= 0]
+            own_c[k, :present.size] = present
+        self._own_c = own_c
 
         rel = r - r[self.reference]
         x = np.zeros(n)
@@ -537,8 +596,17 @@ class ArrayEKF:
         if self.estimate_accel_bias:
             b = self._bias.start
             P[b:, b:] = np.eye(3 * K) * float(accel_bias_std) ** 2
+        # right-hand sides of the update's back-substitution
+        # (reversed state order, see _solve: [L⁻¹ Hᵀ R⁻¹ ν | L⁻¹ e_motion])
+        self._rhs = np.zeros((n, 10), order="F")
+        self._noise_cache = None
         self._x = x
-        self._P = P
+        self._lam = None
+        self._P_cache = None
+        self._Pm = None
+        self._Pown = None
+        self._since_refresh = 0
+        self._set_pending(P)
         self._rejected_streak = 0
         self._total_gates = {}
         self._has_intrinsics = any(a is not None for a in self._intrinsics)
@@ -635,8 +703,10 @@ class ArrayEKF:
 
     @property
     def P(self):
-        """State covariance, shape (n_states, n_states) (a copy)."""
-        return self._P.copy()
+        """State covariance, shape (n_states, n_states) (a copy), recovered
+        from the information matrix the filter keeps (one ``dpotrf`` and
+        one ``dpotri``, cached until the state changes)."""
+        return self._covariance().copy()
 
     @P.setter
     def P(self, value):
@@ -644,7 +714,7 @@ class ArrayEKF:
         n = self.n_states
         if v.shape != (n, n) or not np.all(np.isfinite(v)):
             raise ValueError(f"P must be finite with shape ({n}, {n}); got {v.shape}")
-        self._P = np.ascontiguousarray(0.5 * (v + v.T))
+        self._set_pending(np.ascontiguousarray(0.5 * (v + v.T)))
 
     @property
     def specific_force(self):
@@ -673,7 +743,8 @@ class ArrayEKF:
         """Covariance of each position estimate, shape (K, 3, 3), m²; the
         reference block is zero."""
         out = np.zeros((self.n_accel, 3, 3))
-        Prr = self._P[self._pos, self._pos].reshape(self.n_accel - 1, 3, self.n_accel - 1, 3)
+        P = self._covariance()
+        Prr = P[self._pos, self._pos].reshape(self.n_accel - 1, 3, self.n_accel - 1, 3)
         out[self._nonref] = np.einsum("kikj->kij", Prr)
         return out
 
@@ -722,12 +793,39 @@ class ArrayEKF:
         return np.asarray(Phi), 0.5 * (Q + Q.T)
 
     # -------------------------------------------------------------- predict --
-    def predict(self, dt):
-        """Propagate the state and covariance over ``dt`` seconds.
+    def _noise_factors(self, dt):
+        """``Lq`` (lower triangular, ``Q = Lq Lqᵀ``) and ``Q`` of the motion
+        block over ``dt`` (closed form of the Van Loan integral), cached for
+        the last ``dt``."""
+        cached = self._noise_cache
+        if cached is not None and cached[0] == dt:
+            return cached[1], cached[2]
+        qj, qs = self.jerk_density, self.specific_force_density
+        Lq = np.zeros((9, 9))
+        Q = np.zeros((9, 9))
+        i3 = np.arange(3)
+        w, dw = 3 + i3, 6 + i3
+        Lq[i3, i3] = math.sqrt(qs * dt)
+        Lq[w, w] = math.sqrt(qj * dt ** 3 / 3.0)
+        Lq[dw, w] = 0.5 * math.sqrt(3.0 * qj * dt)
+        Lq[dw, dw] = 0.5 * math.sqrt(qj * dt)
+        Q[i3, i3] = qs * dt
+        Q[w, w] = qj * dt ** 3 / 3.0
+        Q[w, dw] = Q[dw, w] = qj * dt ** 2 / 2.0
+        Q[dw, dw] = qj * dt
+        self._noise_cache = (dt, Lq, Q)
+        return Lq, Q
 
-        ``Phi = I + A dt`` (the motion model is a chain of integrators), so
-        ``Phi P Phiᵀ`` is two row/column axpys; the noise is the exact Van
-        Loan integral (``q dt³/3``, ``q dt²/2``, ``q dt`` for ``w``/``dw``).
+    def predict(self, dt):
+        """Propagate the state and its information over ``dt`` seconds.
+
+        ``Phi = I + A dt`` (the motion model is a chain of integrators) and
+        the exact Van Loan noise ``Q`` of the motion block. In information
+        form: ``Λ ← F⁻ᵀ Λ F⁻¹`` (row and column axpys), then the noise by
+        the Woodbury identity, a rank-9 downdate ``Λ − Bᵀ B``. A random walk
+        of the positions or biases (``position_density``,
+        ``accel_bias_density`` > 0) goes through the covariance instead
+        (two factorisations more per step).
 
         Parameters
         ----------
@@ -737,24 +835,22 @@ class ArrayEKF:
         dt = float(dt)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive finite number of seconds; got {dt}")
-        x, P = self._x, self._P
-        x[_W] += dt * x[_DW]
-        P[_W, :] += dt * P[_DW, :]
-        P[:, _W] += dt * P[:, _DW]
-        # every entry but the w-w block was computed the same way on both
-        # sides of the diagonal; symmetrising that block keeps P exactly
-        # symmetric
-        Pww = P[_W, _W]
-        Pww += Pww.T.copy()
-        Pww *= 0.5
-        # noise entries s-s, w-w, w-dw, dw-w, dw-dw: qs dt, qj dt³/3, qj dt²/2, qj dt
-        P.ravel()[self._q_flat] += ((self._q_c3 * dt + self._q_c2) * dt + self._q_c1) * dt
-        if self.position_density > 0:
-            i = np.arange(self._pos.start, self._pos.stop)
-            P[i, i] += self.position_density * dt
-        if self._bias is not None and self.accel_bias_density > 0:
-            i = np.arange(self._bias.start, self._bias.stop)
-            P[i, i] += self.accel_bias_density * dt
+        self._ensure_information()
+        walk_r = self.position_density > 0
+        walk_b = self._bias is not None and self.accel_bias_density > 0
+        if walk_r or walk_b:
+            P = self._covariance().copy()
+            if walk_r:
+                i = np.arange(self._pos.start, self._pos.stop)
+                P[i, i] += self.position_density * dt
+            if walk_b:
+                i = np.arange(self._bias.start, self._bias.stop)
+                P[i, i] += self.accel_bias_density * dt
+            self._set_pending(P)
+            self._ensure_information()
+        Lq, Q = self._noise_factors(dt)
+        _kernels().predict_motion(self._lam, self._Pm, self._x, dt, Lq, Q)
+        self._P_cache = None
 
     # --------------------------------------------------------------- update --
     def _gyro_variances(self, G):
@@ -773,19 +869,6 @@ class ArrayEKF:
             gyro = remove_intrinsics(gyro[None], gg, gb)[0]
         return accel, gyro
 
-    def _linearize_ordered(self):
-        """Eq. 1 and its Jacobians at the state, triads in ``_order``."""
-        x = self._x
-        K = self.n_accel
-        self._r_o[:K - 1] = x[self._pos].reshape(K - 1, 3)
-        s, w, dw = x[None, _S], x[None, _W], x[None, _DW]
-        a_pred = accel_physical(s, w, dw, self._r_o)[0]
-        if self._bias is not None:
-            a_pred += x[self._bias].reshape(K, 3)
-        J = accel_jacobian_motion(w, self._r_o)[0]
-        Ar = accel_jacobian_position(w, dw)[0]
-        return a_pred, J, Ar
-
     def linearize(self):
         """Prediction and Jacobian blocks of Eq. 1 at the current state.
 
@@ -796,12 +879,12 @@ class ArrayEKF:
         J_motion : ndarray, shape (K, 3, 9) — d a_k / d[s, w, dw]
         J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
         """
-        a_o, J_o, Ar = self._linearize_ordered()
-        a_pred = np.empty_like(a_o)
-        J = np.empty_like(J_o)
-        a_pred[self._order] = a_o
-        J[self._order] = J_o
-        return a_pred, J, Ar
+        x = self._x
+        self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
+        a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
+        if self._bias is not None:
+            a_pred += x[self._own[:, 3:6]]
+        return a_pred, J, C
 
     def measurement_matrix(self, gyro_count=1):
         """The dense Jacobian ``H`` of all triads at the current state, for
@@ -814,53 +897,22 @@ class ArrayEKF:
         Returns
         -------
         ndarray, shape (3 K + 3 G, n_states) — accel rows in triad order,
-        then the gyro rows
+            then the gyro rows
         """
         _, J, Ar = self.linearize()
         K = self.n_accel
         H = np.zeros((3 * K + 3 * gyro_count, self.n_states))
-        for j, k in enumerate(self._order):
+        for k in range(K):
             H[3 * k:3 * k + 3, :9] = J[k]
-            if j < K - 1:
-                i = _N_MOTION + 3 * j
+            if k != self.reference:
+                i = self._own[k, 0]
                 H[3 * k:3 * k + 3, i:i + 3] = Ar
             if self._bias is not None:
-                i = self._bias.start + 3 * j
+                i = self._own[k, 3]
                 H[3 * k:3 * k + 3, i:i + 3] = np.eye(3)
         for g in range(gyro_count):
             H[3 * K + 3 * g:3 * K + 3 * g + 3, _W] = np.eye(3)
         return H
-
-    def _apply_H(self, M, J, Ar, sel):
-        """``H M`` for the rows of the ordered accel triads ``sel`` (None:
-        all) followed by the three rows of the (fused) gyroscope triad.
-
-        ``M`` has n_states rows (``P``, or ``(H P)ᵀ`` to get ``H P Hᵀ``).
-        Each accel row touches the motion rows of ``M``, the rows of its own
-        position (through ``Ar``) and of its own bias only.
-        """
-        K = self.n_accel
-        c = M.shape[1]
-        if sel is None:
-            T, n_nr = K, K - 1
-            Ja = J.reshape(3 * K, 9)
-            Mr = M[self._pos]
-            Mb = None if self._bias is None else M[self._bias]
-        else:
-            T = sel.size
-            n_nr = int(np.count_nonzero(sel < K - 1))
-            Ja = J[sel].reshape(3 * T, 9)
-            rows3 = 3 * sel[:, None] + np.arange(3)
-            Mr = M[(_N_MOTION + rows3[:n_nr]).ravel()]
-            Mb = None if self._bias is None else M[(self._bias.start + rows3).ravel()]
-        out = np.empty((3 * T + 3, c))
-        np.matmul(Ja, M[:9], out=out[:3 * T])
-        if n_nr:
-            out[:3 * n_nr] += np.matmul(Ar, Mr.reshape(n_nr, 3, c)).reshape(3 * n_nr, c)
-        if Mb is not None:
-            out[:3 * T] += Mb
-        out[3 * T:] = M[_W]
-        return out
 
     def update(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
         """Measurement update with one sample of the array.
@@ -887,7 +939,7 @@ class ArrayEKF:
         Raises
         ------
         FilterDivergence
-            If an innovation covariance or the state covariance lost positive
+            If the covariance (or information) matrix lost positive
             definiteness, the state became non-finite, or every valid
             accelerometer triad was gated for 100 updates in a row.
         """
@@ -904,48 +956,29 @@ class ArrayEKF:
         if self._has_intrinsics:
             accel, gyro = self._correct(accel, gyro)
         gvar = self._gyro_variances(G)
-        o = self._order
+        self._ensure_information()
+        kern = _kernels()
 
-        a_pred, J, Ar = self._linearize_ordered()
-        av_o = av[o]
-        if av_o.all():
-            sel, T = None, K
-            nu_o = accel[o] - a_pred
-            var_o = self._accel_var_o
-        else:
-            sel = np.flatnonzero(av_o)
-            T = sel.size
-            nu_o = accel[o[sel]] - a_pred[sel]
-            var_o = self._accel_var_o[sel]
+        a_pred, J, C = self.linearize()
+        nu = accel - a_pred
         nu_g = gyro - self._x[_W]
-        all_g = gv.all()
-        if not all_g:
+        if not av.all():
+            nu[~av] = 0.0
+        if not gv.all():
             nu_g[~gv] = 0.0
-
-        # H P and H P Hᵀ of every valid triad and the gyro rows, no noise
-        HP = self._apply_H(self._P, J, Ar, sel)
-        S = self._apply_H(np.ascontiguousarray(HP.T), J, Ar, sel)
-        m_a = 3 * T
-        # per-triad NIS against the prior, accel and gyro in one solve
-        blk = np.empty((T + G, 3, 3))
-        blk[:T] = np.einsum("kikj->kij", S[:m_a, :m_a].reshape(T, 3, T, 3))
-        blk[T:] = S[m_a:, m_a:]
-        blk[:, _I3_IDX, _I3_IDX] += np.concatenate([var_o, gvar])
-        nus = np.concatenate([nu_o, nu_g])
-        nis = _quadratic_3x3(blk, nus)
-        nis_o, nis_g = nis[:T], nis[T:]
-        if not all_g:
-            nis_g[~gv] = 0.0
+        # per-triad NIS against the prior, and the first stage of the gate
         gate = self._gate
-        if gate is not None:
-            keep = nis_o <= gate
-            gated_g = nis_g > gate
-            use_g = gv & ~gated_g if gated_g.any() else gv
-        else:
-            keep = np.ones(T, bool)
-            gated_g = np.zeros(G, bool)
-            use_g = gv
-        if T and not keep.any():
+        bound = math.inf if gate is None else gate
+        S = np.empty((K, 3, 3))
+        nis = np.empty(K)
+        keep = np.empty(K, bool)
+        kern.triad_stats(J, C, nu, self._accel_var, av, self._Pm, self._Pown,
+                         self._own, self._own_kind, bound, S, nis, keep)
+        nis_g = np.empty(G)
+        gated_g = np.empty(G, bool)
+        use_g = np.empty(G, bool)
+        kern.gyro_stats(nu_g, gvar, gv, self._Pm[_W, _W], bound, nis_g, gated_g, use_g)
+        if not keep.any() and av.any():
             self._rejected_streak += 1
             if self._rejected_streak >= 100:
                 raise FilterDivergence(
@@ -955,53 +988,35 @@ class ArrayEKF:
         else:
             self._rejected_streak = 0
 
-        # the gyro triads in the update are fused into one
-        if use_g.any():
-            if use_g.all():
-                wgt = 1.0 / gvar
-            else:
-                wgt = np.where(use_g[:, None], 1.0 / gvar, 0.0)
-            r_g = 1.0 / wgt.sum(axis=0)
-            z_g = r_g * np.einsum("gi,gi->i", wgt, nu_g)
-        else:
-            r_g = z_g = None
-        x_new, P_new, nis_total, dof, dx = self._solve(HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
-        if gate is not None and keep.any() and nis_total > self._total_gate(dof):
+        sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
+        if gate is not None and sol.dof and sol.nis > self._total_gate(sol.dof):
             # something does not fit: leave out the worst triad (if it is
             # bad by itself) and redo, at most K // 2 times
             for _ in range(K // 2):
-                loo = self._leave_one_out(P_new, dx, J, Ar, sel, keep, nu_o, var_o)
+                loo = self._leave_one_out(sol, J, C, keep, nu)
                 worst = int(np.argmax(loo))
                 if loo[worst] <= gate:
                     break
                 keep[worst] = False
-                S = self._apply_H(HP.T, J, Ar, sel)
-                x_new, P_new, nis_total, dof, dx = self._solve(
-                    HP, S, keep, m_a, nu_o, var_o, z_g, r_g)
-                if not keep.any() or nis_total <= self._total_gate(dof):
+                sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
+                if not keep.any() or sol.nis <= self._total_gate(sol.dof):
                     break
-        if not (math.isfinite(nis_total) and math.isfinite(float(dx.sum()))
-                and np.diagonal(P_new).min() > 0):
+        if not (math.isfinite(sol.nis) and math.isfinite(float(sol.dx.sum()))):
             raise FilterDivergence(
-                "the state became non-finite or the covariance lost positive "
-                "definiteness; check the readings' units and noise levels")
-        self._x, self._P = x_new, P_new
+                "the state became non-finite; check the readings' units and noise levels")
+        self._x = self._x + sol.dx
+        self._lam, self._Pm = sol.lam, sol.Pm
+        self._P_cache = None
+        if sol.dof:
+            self._since_refresh += 1
+            if self._since_refresh >= _OWN_REFRESH:
+                self._P_cache = _spd_inverse_from_factor(sol.L, reversed_order=True)
+                self._refresh_blocks(self._P_cache)
 
-        # results in triad order
-        idx = o if sel is None else o[sel]
-        accel_nu = np.zeros((K, 3))
-        accel_nu[idx] = nu_o
-        accel_S = np.zeros((K, 3, 3))
-        accel_S[idx] = blk[:T]
-        accel_nis = np.zeros(K)
-        accel_nis[idx] = nis_o
-        used = np.zeros(K, bool)
-        used[idx] = keep
         return UpdateResult(
-            accel_innovation=accel_nu, gyro_innovation=nu_g,
-            accel_innovation_cov=accel_S, accel_nis=accel_nis, gyro_nis=nis_g,
-            accel_used=used, gyro_used=use_g, accel_gated=av & ~used,
-            gyro_gated=gated_g, nis=nis_total, dof=dof)
+            accel_innovation=nu, gyro_innovation=nu_g, accel_innovation_cov=S,
+            accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
+            accel_gated=av & ~keep, gyro_gated=gated_g, nis=sol.nis, dof=sol.dof)
 
     def _total_gate(self, dof):
         """χ²(dof) bound of the whole update's NIS at the gate probability."""
@@ -1010,60 +1025,117 @@ class ArrayEKF:
             bound = self._total_gates[dof] = _chi2_ppf(self.gate_probability, dof)
         return bound
 
-    def _solve(self, HP, S, keep, m_a, nu_o, var_o, z_g, r_g):
-        """One Cholesky update with the kept accel triads and the fused gyro
-        triad (if ``z_g`` is not None). ``S`` (no noise yet) may be
-        overwritten; ``HP`` is not. Returns the new state, covariance, NIS,
-        its dof and the state change."""
-        all_kept = keep.all()
-        if all_kept and z_g is not None:
-            nu = np.concatenate([nu_o.ravel(), z_g])
-            rvar = np.concatenate([var_o.ravel(), r_g])
-        else:
-            rows = (3 * np.flatnonzero(keep)[:, None] + _I3_IDX).ravel()
-            if z_g is not None:
-                rows = np.r_[rows, m_a + _I3_IDX]
-            else:
-                z_g = r_g = np.zeros(0)
-            HP = HP[rows]
-            S = S[np.ix_(rows, rows)]
-            nu = np.concatenate([nu_o[keep].ravel(), z_g])
-            rvar = np.concatenate([var_o[keep].ravel(), r_g])
-        m = nu.size
-        if m == 0:
-            return self._x.copy(), self._P.copy(), 0.0, 0, np.zeros(self.n_states)
-        S.ravel()[::m + 1] += rvar
-        L, info = dpotrf(S.T, lower=1, clean=0, overwrite_a=1)
+    def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
+        """The information update with the kept accel triads and the used
+        gyro triads: ``Λ⁺ = Λ + Hᵀ R⁻¹ H``, one Cholesky factorisation
+        ``Λ⁺ = L Lᵀ``, and one solve with ten right-hand sides for the state
+        change ``δx = Λ⁺⁻¹ Hᵀ R⁻¹ ν`` and the motion rows of ``P⁺``. The NIS
+        of the update is ``νᵀ S⁻¹ ν = νᵀ R⁻¹ ν − (Hᵀ R⁻¹ ν)ᵀ δx``
+        (Woodbury), without forming ``S``."""
+        n = self.n_states
+        lam = self._lam.copy()
+        g = np.zeros(n)
+        chi, dof = _kernels().add_information(
+            lam, g, J, C, nu, self._accel_var, keep, self._own, self._own_kind,
+            nu_g, gvar, use_g, _W.start)
+        if dof == 0:
+            return _Solution((lam, None, np.zeros(n), self._Pm.copy(), 0.0, 0))
+        # factorise the matrix in reversed state order, so that the motion
+        # states come last: then L⁻¹ applied to their unit vectors is zero
+        # but for a 9×9 block, and the motion rows of P⁺ cost one triangular
+        # solve instead of two
+        L, info = dpotrf(lam[::-1, ::-1], lower=1, clean=1, overwrite_a=0)
         if info != 0:
             raise FilterDivergence(
-                f"innovation covariance is not positive definite (LAPACK info {info}); "
-                "the covariance has degenerated: re-initialise the filter")
-        W = dtrsm(1.0, L, HP.T, side=1, lower=1, trans_a=1)  # (HP)ᵀ L⁻ᵀ, (n, m)
-        e = dtrsm(1.0, L, nu[:, None], side=0, lower=1)[:, 0]  # L⁻¹ ν
-        dx = W @ e
-        # P − K S Kᵀ with K = W L⁻¹ (the optimal-gain form). W @ W.T is a
-        # symmetric rank-m product (numpy calls syrk), so P stays exactly
-        # symmetric without a separate symmetrisation pass
-        P = self._P - W @ W.T
-        return self._x + dx, P, float(e @ e), m, dx
+                f"the information matrix is not positive definite after the update "
+                f"(LAPACK info {info}): the covariance has degenerated; re-initialise "
+                "the filter")
+        rhs = self._rhs
+        rhs[:, 0] = dtrtrs(L, g[::-1], lower=1)[0]
+        rhs[n - 9:, 1:] = dtrtri(L[n - 9:, n - 9:], lower=1)[0]  # clean=1: upper is 0
+        X = dtrtrs(L, rhs, lower=1, trans=1)[0]
+        dx = X[::-1, 0].copy()
+        Pm = np.ascontiguousarray(X[::-1, :0:-1].T)
+        return _Solution((lam, L, dx, Pm, chi - float(g @ dx), dof))
 
-    def _leave_one_out(self, P_new, dx, J, Ar, sel, keep, nu_o, var_o):
+    def _leave_one_out(self, sol, J, C, keep, nu):
         """χ²(3) statistic of each kept accel triad against the estimate from
         all the other readings: the posterior residual ``ε = ν − H δx`` over
         its covariance ``R_k − H_k P⁺ H_kᵀ`` (zero for triads not kept)."""
-        I, Hb = self._blk_idx, self._blk_H
-        Hb[:, :, :9] = J
-        Hb[:self.n_accel - 1, :, 9:12] = Ar
-        if sel is not None:
-            I, Hb = I[sel], Hb[sel]
-        Pb = P_new[I[:, :, None], I[:, None, :]]
-        HPH = np.matmul(np.matmul(Hb, Pb), np.swapaxes(Hb, 1, 2))
-        eps = nu_o - np.einsum("kid,kd->ki", Hb, dx[I])
-        D = var_o[:, :, None] * np.eye(3) - HPH
-        out = np.zeros(nu_o.shape[0])
-        out[keep] = np.einsum("ki,ki->k", eps[keep],
-                              np.linalg.solve(D[keep], eps[keep][..., None])[..., 0])
+        K = self.n_accel
+        P_new = _spd_inverse_from_factor(sol.L, reversed_order=True)
+        dx = sol.dx
+        eps = nu - J @ dx[:9]
+        dr = np.zeros((K, 3))
+        dr[self._nonref] = dx[self._pos].reshape(-1, 3)
+        eps -= dr @ C.T
+        if self._bias is not None:
+            eps -= dx[self._own[:, 3:6]]
+        S_post = np.empty((K, 3, 3))
+        junk, junk_keep = np.empty(K), np.empty(K, bool)
+        var = self._accel_var
+        # H P⁺ Hᵀ + R from the same loop as the prior statistics, then
+        # R − H P⁺ Hᵀ = 2 R − (H P⁺ Hᵀ + R)
+        _kernels().triad_stats(J, C, np.zeros((K, 3)), var, keep,
+                               np.ascontiguousarray(P_new[:9]), self._own_blocks(P_new),
+                               self._own, self._own_kind, math.inf, S_post, junk, junk_keep)
+        D = -S_post[keep]
+        D[:, _I3_IDX, _I3_IDX] += 2.0 * var[keep]
+        out = np.zeros(K)
+        out[keep] = _quadratic_3x3(D, eps[keep])
         return out
+
+    # -------------------------------------------------- covariance recovery --
+    def _set_pending(self, P):
+        """Take ``P`` as the covariance; it becomes the information matrix
+        at the next predict or update (where a non-positive-definite ``P`` is
+        reported as a divergence)."""
+        self._P_pending = P
+        self._lam = None
+        self._P_cache = None
+
+    def _ensure_information(self):
+        P = self._P_pending
+        if P is None:
+            return
+        L, info = dpotrf(P, lower=1, clean=0, overwrite_a=0)
+        if info != 0:
+            raise FilterDivergence(
+                f"the state covariance is not positive definite (LAPACK info {info}); "
+                "re-initialise the filter")
+        self._lam = np.ascontiguousarray(_spd_inverse_from_factor(L))
+        self._P_pending = None
+        self._P_cache = P
+        self._Pm = np.ascontiguousarray(P[:9])
+        self._refresh_blocks(P)
+
+    def _covariance(self):
+        """The full state covariance (recovered from the information matrix
+        with one Cholesky factorisation and ``dpotri``, cached until the
+        state changes)."""
+        if self._P_pending is not None:
+            return self._P_pending
+        if self._P_cache is None:
+            L, info = dpotrf(self._lam.T, lower=1, clean=0, overwrite_a=0)
+            if info != 0:
+                raise FilterDivergence(
+                    f"the information matrix is not positive definite (LAPACK info "
+                    f"{info}); re-initialise the filter")
+            self._P_cache = _spd_inverse_from_factor(L)
+            self._refresh_blocks(self._P_cache)
+        return self._P_cache
+
+    def _own_blocks(self, P):
+        """The covariance block of each ordered triad's own states (position,
+        then bias), shape (K, m, m), zero where a triad has fewer."""
+        oc = self._own_c
+        valid = oc >= 0
+        i = np.where(valid, oc, 0)
+        return P[i[:, :, None], i[:, None, :]] * (valid[:, :, None] & valid[:, None, :])
+
+    def _refresh_blocks(self, P):
+        self._Pown = self._own_blocks(P)
+        self._since_refresh = 0
 
     # ------------------------------------------------------------------ run --
     def run(self, source, *, progress=False, decimate=1, initialize=True):
@@ -1121,12 +1193,13 @@ class ArrayEKF:
                         log.warning("sample at t=%.9f s is not after t=%.9f s; skipped",
                                     t, t_prev)
                         continue
-                    self.predict(t - t_prev)
                 elif initialize:
                     self.initialize(sample.accel, sample.gyro,
                                     accel_valid=sample.accel_valid,
                                     gyro_valid=sample.gyro_valid)
                 try:
+                    if t_prev is not None:
+                        self.predict(t - t_prev)
                     res = self.update(sample.accel, sample.gyro,
                                       accel_valid=sample.accel_valid,
                                       gyro_valid=sample.gyro_valid)
@@ -1143,7 +1216,7 @@ class ArrayEKF:
                     rec["dw"].append(x[_DW].copy())
                     rec["s"].append(x[_S].copy())
                     rec["r"].append(x[self._pos].copy())
-                    rec["sd"].append(np.sqrt(np.diagonal(self._P)[self._pos]))
+                    rec["sd"].append(np.sqrt(np.diagonal(self._covariance())[self._pos]))
                     rec["nis"].append(res.nis)
                     rec["dof"].append(res.dof)
                 n_done += 1

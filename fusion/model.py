@@ -31,6 +31,7 @@ __all__ = [
     "accel_physical",
     "accel_jacobian_motion",
     "accel_jacobian_position",
+    "accel_linearization",
     "centripetal_basis",
     "quadratic_monomials",
     "apply_intrinsics",
@@ -222,6 +223,84 @@ def accel_jacobian_position(w, dw):
     ndarray, shape (n, 3, 3)
     """
     return centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))
+
+
+def _linearization_basis():
+    """``T`` (16, 63) with ``[J_w | J_dw | Cᵀ]`` of one triad at position
+    ``r`` equal to ``r @ (f @ T).reshape(3, 21)``, where ``f = [w, 1, w⊗w,
+    dw]`` (3 + 1 + 9 + 3 features of the motion): ``J_w = (w·r) I + w rᵀ −
+    2 r wᵀ`` (d/dw of ``w x (w x r)``), ``J_dw = −[r]x`` and ``C = w wᵀ −
+    |w|² I + [dw]x`` (so that ``C r`` is the rotational term of Eq. 1).
+    Columns of the reshaped (3, 21) block: ``6 i + c`` holds entry
+    ``(i, c)`` of ``[J_w | J_dw]`` (3 × 6), ``18 + i`` column ``i`` of
+    ``Cᵀ``; rows are the components of ``r``."""
+    e = np.eye(3)
+    T = np.zeros((16, 3, 21))
+    for k in range(3):  # component of r
+        for i in range(3):  # row of the Jacobians
+            for j in range(3):  # column
+                # J_w[i, j] = w_k δ_ij (for r = e_k) + w_i δ_jk − 2 δ_ik w_j
+                T[k, k, 6 * i + j] += e[i, j]
+                T[i, k, 6 * i + j] += e[j, k]
+                T[j, k, 6 * i + j] -= 2.0 * e[i, k]
+                # J_dw = −[r]x: −[e_k]x[i, j], a constant (feature "1")
+                T[3, k, 6 * i + 3 + j] = -skew(e[k])[i, j]
+            # (Cᵀ)[k, i] = C[i, k] = w_i w_k − δ_ik |w|² + [dw]x[i, k]
+            T[4 + 3 * i + k, k, 18 + i] += 1.0
+            if i == k:
+                for m in range(3):
+                    T[4 + 3 * m + m, k, 18 + i] -= 1.0
+            for m in range(3):
+                T[13 + m, k, 18 + i] += skew(e[m])[i, k]
+    return T.reshape(16, 63)
+
+
+_LIN_BASIS = _linearization_basis()
+_ONE = np.ones(1)
+_E3 = np.eye(3)
+
+
+def accel_linearization(s, w, dw, positions):
+    """Eq. 1 and both of its Jacobians at one sample, for every triad.
+
+    The same quantities as :func:`accel_physical`,
+    :func:`accel_jacobian_motion` and :func:`accel_jacobian_position` at
+    ``n = 1`` (the tests hold them equal), in a handful of array operations:
+    the streaming filter evaluates this at every step.
+
+    Parameters
+    ----------
+    s, w, dw : array_like, shape (3,) — specific force (m/s²), angular
+        velocity (rad/s), angular acceleration (rad/s²), board frame
+    positions : array_like, shape (K, 3) — m, relative to the reference
+
+    Returns
+    -------
+    a : ndarray, shape (K, 3) — specific force at every triad, m/s²
+    J_motion : ndarray, shape (K, 3, 9) — ``d a_k / d[s, w, dw]``
+    J_position : ndarray, shape (3, 3) — ``d a_k / d r_k`` (all k), 1/s²
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a, J, C = accel_linearization([0, 0, 9.81], [0, 0, 10.0], [0, 0, 0],
+    ...                               [[0.0, 0, 0], [0.01, 0, 0]])
+    >>> np.round(a[1], 12), J.shape, np.round(C[0, 0], 12)
+    (array([-1.  ,  0.  ,  9.81]), (2, 3, 9), np.float64(-100.0))
+    """
+    w = np.asarray(w, dtype=float)
+    r = np.asarray(positions, dtype=float)
+    f = np.concatenate((w, _ONE, np.multiply.outer(w, w).ravel(), np.asarray(dw, float)))
+    M = (f @ _LIN_BASIS).reshape(3, 21)
+    R = r @ M  # (K, 21): [J_w | J_dw] of every triad, then C r_k
+    K = r.shape[0]
+    J = np.empty((K, 3, 9))
+    J[:, :, 0:3] = _E3
+    J[:, :, 3:9] = R[:, :18].reshape(K, 3, 6)
+    a = R[:, 18:]
+    a += s
+    C = np.ascontiguousarray(M[:, 18:].T)
+    return a, J, C
 
 
 def apply_intrinsics(u, gain=None, bias=None):

@@ -6,6 +6,7 @@ for the consistency tests, a motion drawn from the filter's own process model
 so that NEES and NIS have exact χ² distributions to be held against.
 """
 
+import copy
 import subprocess
 import sys
 from typing import NamedTuple
@@ -58,6 +59,17 @@ def readings(rng, s, w, dw, r, n_gyro):
     accel = accel_physical(s, w, dw, r) + ACCEL_STD * rng.standard_normal((len(s), len(r), 3))
     gyro = w[:, None, :] + GYRO_STD * rng.standard_normal((len(s), n_gyro, 3))
     return accel, gyro
+
+
+def handheld_case(seed, n, n_gyro=8, rate=100.0):
+    """The 8-IMU board, ``n`` samples of hand-held motion at ``rate`` Hz and
+    their noisy readings, from ``default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    r = board8()
+    t = np.arange(n) / rate
+    s, w, dw = handheld_motion(rng, t)
+    accel, gyro = readings(rng, s, w, dw, r, n_gyro)
+    return r, t, accel, gyro
 
 
 def samples(t, accel, gyro):
@@ -165,8 +177,15 @@ def test_predict_equals_control_and_van_loan():
         F[:9, :9] = Phi
         Qf = np.zeros_like(P0)
         Qf[:9, :9] = Q
-        np.testing.assert_allclose(ekf.P, F @ P0 @ F.T + Qf, rtol=1e-12,
-                                   atol=1e-12 * np.abs(P0).max())
+        # the closed form the filter applies is the same pair to rounding
+        Lq, Q_closed = ekf._noise_factors(dt)
+        np.testing.assert_allclose(Lq @ Lq.T, Q, rtol=1e-12, atol=1e-15 * np.abs(Q).max())
+        np.testing.assert_allclose(Q_closed, Q, rtol=1e-12, atol=1e-15 * np.abs(Q).max())
+        # P is recovered from the information matrix the filter keeps: equal
+        # in units of σ_i σ_j to what a Cholesky inversion can give
+        P_ref = F @ P0 @ F.T + Qf
+        scale = np.sqrt(np.outer(np.diagonal(P_ref), np.diagonal(P_ref)))
+        assert np.max(np.abs(ekf.P - P_ref) / scale) < 1e-9
         np.testing.assert_allclose(ekf.x, F @ x0, rtol=1e-13, atol=1e-13)
     with pytest.raises(ValueError, match="dt must be a positive"):
         ekf.predict(0.0)
@@ -194,11 +213,7 @@ def test_dropped_sample_equals_a_fully_masked_one():
 # ------------------------------------------------------------- robustness --
 
 def test_spike_on_one_accelerometer_is_gated():
-    rng = np.random.default_rng(6)
-    r = board8()
-    t = np.arange(300) / 100.0
-    s, w, dw = handheld_motion(rng, t)
-    accel, gyro = readings(rng, s, w, dw, r, 8)
+    r, t, accel, gyro = handheld_case(6, 300)
     spiked = accel.copy()
     spiked[150, 5] += [3.0, -2.0, 4.0]  # a glitch of ~250 σ
     kw = dict(accel_std=ACCEL_STD, gyro_std=GYRO_STD, position_std=1e-3)
@@ -218,6 +233,33 @@ def test_spike_on_one_accelerometer_is_gated():
     assert np.abs(c.positions - a.positions).max() > 1e-6
 
 
+def test_gate_covariance_is_the_prior_one_or_larger():
+    # The per-triad gate uses the exact motion rows of P and own-state blocks
+    # that may be a few updates old; with constant positions those only
+    # shrink, so the reported S may exceed the exact H P Hᵀ + R, never fall
+    # short of it
+    r, t, accel, gyro = handheld_case(12, 120)
+    ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD, position_std=1e-3)
+    ekf.initialize(accel[0], gyro[0])
+    lagged = exact = 0
+    for i in range(t.size):
+        if i:
+            ekf.predict(t[i] - t[i - 1])
+        ref = copy.deepcopy(ekf)  # recovering P on the copy leaves ekf alone
+        H = ref.measurement_matrix(8)[:24]
+        S_full = H @ ref.P @ H.T
+        S_exact = np.einsum("kikj->kij", S_full.reshape(8, 3, 8, 3)) + ACCEL_STD ** 2 * np.eye(3)
+        res = ekf.update(accel[i], gyro[i])
+        D = res.accel_innovation_cov - S_exact
+        scale = np.abs(S_exact).max()
+        assert np.linalg.eigvalsh(D).min() > -1e-9 * scale
+        if np.abs(D).max() > 1e-9 * scale:
+            lagged += 1
+        else:
+            exact += 1
+    assert lagged > 0 and exact > 0  # both cases were exercised
+
+
 def test_divergence_is_reported_not_returned_as_nan():
     rng = np.random.default_rng(7)
     ekf, accel, gyro = random_filter(rng)
@@ -231,16 +273,12 @@ def test_divergence_is_reported_not_returned_as_nan():
         ekf2.P = -np.eye(ekf2.n_states)
         yield Sample(0.01, accel, gyro, np.ones(5, bool), np.ones(3, bool))
 
-    with pytest.raises(FilterDivergence, match=r"at t=0\.010000 s: innovation covariance"):
+    with pytest.raises(FilterDivergence, match=r"at t=0\.010000 s: the state covariance is not"):
         ekf2.run(source())
 
 
 def test_run_skips_non_increasing_time_and_keeps_decimated_history(capfd):
-    rng = np.random.default_rng(8)
-    r = board8()
-    t = np.arange(100) / 100.0
-    s, w, dw = handheld_motion(rng, t)
-    accel, gyro = readings(rng, s, w, dw, r, 2)
+    r, t, accel, gyro = handheld_case(8, 100, n_gyro=2)
     src = samples(t, accel, gyro)
     src.insert(50, src[49])  # a repeated timestamp
     ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)
@@ -346,7 +384,7 @@ def test_position_random_walk_grows_only_the_position_variances():
 
 def test_import_stays_light():
     code = ("import imuarray.fusion, imuarray.fusion.ekf, sys; "
-            "bad = [m for m in ('control', 'matplotlib', 'tqdm', 'threadpoolctl') "
+            "bad = [m for m in ('control', 'matplotlib', 'tqdm', 'threadpoolctl', 'numba') "
             "if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
 

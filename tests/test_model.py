@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from imuarray.fusion.model import (
-    ArrayModel, accel_jacobian_motion, accel_jacobian_position, accel_physical,
+    ArrayModel, accel_jacobian_motion, accel_jacobian_position, accel_linearization,
+    accel_physical,
     apply_intrinsics, centripetal_basis, quadratic_monomials, remove_intrinsics,
     skew)
 
@@ -96,6 +97,23 @@ def test_centripetal_basis_reproduces_eq1(positions32):
                                accel_physical(zero, w, zero, positions32), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(dq[0], numeric_jacobian(lambda v: quadratic_monomials(v)[0], w[0]),
                                rtol=1e-7, atol=1e-6)
+
+
+@pytest.mark.parametrize("K", [1, 8, 32])
+def test_single_sample_linearization_equals_the_batched_model(K):
+    # the EKF's one-sample path must be Eq. 1 and its Jacobians exactly as
+    # the batched functions (themselves checked against finite differences)
+    rng = np.random.default_rng(40 + K)
+    for _ in range(5):
+        r = 0.02 * rng.standard_normal((K, 3))
+        s, w, dw = rng.normal(0, 5, 3), rng.normal(0, 3, 3), rng.normal(0, 40, 3)
+        a, J, C = accel_linearization(s, w, dw, r)
+        np.testing.assert_allclose(a, accel_physical(s[None], w[None], dw[None], r)[0],
+                                   rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(J, accel_jacobian_motion(w[None], r)[0], rtol=1e-14,
+                                   atol=1e-15)
+        np.testing.assert_allclose(C, accel_jacobian_position(w[None], dw[None])[0],
+                                   rtol=1e-14, atol=1e-14)
 
 
 def test_intrinsics_round_trip():
