@@ -535,6 +535,19 @@ class StructuredPositions:
         # unless every reading is valid
         self._accel_all_valid = bool(data.accel_valid.all())
         self._gyro_all_valid = bool(data.gyro_valid.all())
+        # The four Jacobian bases J_α of jacobian_basis are affine in ω:
+        # Ĵ(ω) = Σ_i ω̃_i L_i with ω̃ = [1, ω] (from the model at four probe
+        # rates). So U = Ĵᵀ Mom Ĵ is a quadratic form in ω̃ and
+        # Z = [J_αᵀ Ā]_α bilinear in ω̃ and Ā: per sample, one row of one
+        # GEMM each, with the constant maps below.
+        from imuarray.fusion.motion import jacobian_basis
+
+        J = jacobian_basis(np.concatenate([np.zeros((1, 3)), np.eye(3)])).reshape(4, 12, 9)
+        self._L = np.concatenate([J[:1], J[1:] - J[:1]])  # (4, 12, 9)
+        self._Lcat = self._L.transpose(1, 0, 2).reshape(12, 36)  # Qe → Σ ω̃_i L_iᵀ Qe
+        # Ĵ with its entries ordered (m, α, a): Z = Ĵ' Ā, one 36 × 3 by 3 × 3
+        # product per sample
+        self._Lz = self._L.reshape(4, 4, 3, 9).transpose(0, 3, 1, 2).reshape(4, 108)
 
     def _rho(self, prm):
         return np.concatenate([np.ones((self.layout.K, 1)), prm.r], axis=1)  # (K, 4)
@@ -543,61 +556,77 @@ class StructuredPositions:
         R = (self._rho(prm) * (self.patterns[p] * self.wk2)[:, None]).T  # (4, K)
         return np.kron(R, np.eye(3))  # (12, 3K)
 
-    def _sd_inverse(self, prm):
-        """Inverse of the s/ω̇ block of U for every mask pattern, (n_p, 6, 6):
-        ``Σ_k w_k J̄_kᵀ J̄_k`` with ``J̄_k = [I, −[r_k]x]``."""
-        from imuarray.fusion.motion import jacobian_basis
-
-        Jc = jacobian_basis(np.zeros((1, 3)))[0].reshape(12, 9)[:, _SD]  # (12, 6), constant
+    def _U_map(self, prm):
+        """U = Ĵᵀ Mom Ĵ as a map of ω̃ ⊗ ω̃ per mask pattern, (n_p, 16, 81)
+        (the gyroscopes' term added per sample)."""
         rho = self._rho(prm)
         per_triad = np.einsum("ka,kb,ij->kaibj", rho, rho, np.eye(3)).reshape(len(rho), 144)
         Mom = ((self.patterns * self.wk2) @ per_triad).reshape(-1, 12, 12)
-        return np.linalg.inv(Jc.T @ Mom @ Jc)
+        return np.einsum("ixm,pxy,jyn->pijmn", self._L, Mom, self._L).reshape(-1, 16, 81)
 
-    def _chunk(self, prm, x, rows):
+    @staticmethod
+    def _sd_inverse(Umap):
+        """Inverse of the s/ω̇ block of U for every mask pattern, (n_p, 6, 6):
+        the ω̃₀² term of :meth:`_U_map` (the only one in that block)."""
+        C = Umap[:, 0].reshape(-1, 9, 9)[:, _SD][:, :, _SD]
+        return np.linalg.inv(C)
+
+    def _chunk(self, prm, x, rows, Umap):
         """Per-sample pieces of a chunk: U (c,9,9), gx (c,9), Z (c,9,12),
         Ā (c,3,3), the position gradient per sample (c, K, 3), the accel
-        weights (c, K) and the cost per accelerometer (K,) and gyroscope
-        triad (G,)."""
-        from imuarray.fusion.motion import information_from_weights, jacobian_basis
-
+        weights per axis (c, K, 3) or (K, 3), and the cost per accelerometer
+        (K,) and gyroscope triad (G,). ``Umap``: :meth:`_U_map`."""
         d = self.data
         K = self.layout.K
         w, dw = x[:, 3:6], x[:, 6:9]
         c = x.shape[0]
-        v = d.accel_valid[rows]
-        aw = v * self.wk2[None]
-        gv = d.gyro_valid[rows]
-        gw = gv * self.gw2[None]
         Abar = accel_jacobian_position(w, dw)  # (c, 3, 3)
         ya, yg = d.accel[rows], d.gyro[rows]
-        if not self._accel_all_valid:
+        # weights per axis; masked readings (which may hold anything) zeroed
+        if self._accel_all_valid:
+            aw3 = np.repeat(self.wk2[:, None], 3, axis=1)  # (K, 3) for every sample
+        else:
+            v = d.accel_valid[rows]
             ya = np.where(v[..., None], ya, 0.0)
+            aw3 = np.repeat((v * self.wk2)[..., None], 3, axis=2)  # (c, K, 3)
+        gv = d.gyro_valid[rows]
+        gw = gv * self.gw2[None]
         if not self._gyro_all_valid:
             yg = np.where(gv[..., None], yg, 0.0)
-        # residuals; masked readings get zero weight (their difference stays finite)
-        E = ya - accel_physical(x[:, 0:3], w, dw, prm.r)  # (c, K, 3)
-        awE = aw[..., None] * E
-        Eg = yg - w[:, None]  # (c, G, 3)
-        gwE = gw[..., None] * Eg
-        cost = (np.einsum("cki,cki->k", awE, E), np.einsum("cgi,cgi->g", gwE, Eg))
-        lam = gw.sum(axis=1)
-        Jhat = jacobian_basis(w)  # (c, 4, 3, 9)
-        U = information_from_weights(w, prm.r, aw, np.broadcast_to(np.eye(3), (K, 3, 3)),
-                                     lam[:, None, None] * np.eye(3), jhat=Jhat)
         rho = self._rho(prm)
+        # Eq. 1, u_k = s + Ā r_k (accel_physical), as one product with ρ_k = [1, r_k]
+        u = rho[None] @ np.concatenate([x[:, None, 0:3], np.swapaxes(Abar, 1, 2)], axis=1)
+        E = ya - u  # (c, K, 3)
+        awE = E * aw3
+        Eg = yg - w[:, None]  # (c, G, 3)
+        gwE = Eg * np.repeat(gw[..., None], 3, axis=2)
+        ones = np.ones(c)
+        cost = ((ones @ (awE * E).reshape(c, -1)).reshape(K, 3).sum(axis=1),
+                (ones @ (gwE * Eg).reshape(c, -1)).reshape(-1, 3).sum(axis=1))
+        wt = np.concatenate([np.ones((c, 1)), w], axis=1)  # ω̃ = [1, ω]
+        pat = self.pattern_of[rows]
+        WW = (wt[:, :, None] * wt[:, None, :]).reshape(c, 16)
+        if len(Umap) == 1:
+            U = WW @ Umap[0]
+        else:
+            U = np.empty((c, 81))
+            for p in np.unique(pat):
+                sel = pat == p
+                U[sel] = WW[sel] @ Umap[p]
+        U[:, [30, 40, 50]] += gw.sum(axis=1)[:, None]  # gyroscopes: λ I on ω
+        U = U.reshape(c, 9, 9)
         Qe = rho.T[None] @ awE  # (c, 4, 3): Σ_k aw ρ_kα E_k
-        gx = (np.swapaxes(Jhat.reshape(c, 12, 9), 1, 2) @ Qe.reshape(c, 12, 1))[..., 0]
-        gx[:, 3:6] += gwE.sum(axis=1)
+        gx = (wt[:, None, :] @ (Qe.reshape(c, 12) @ self._Lcat).reshape(c, 4, 9))[:, 0]  # Ĵᵀ Qe
+        gx[:, 3:6] += np.ones(gwE.shape[1]) @ gwE
         # Z[:, m, (α, b)] = Σ_a J_α[a, m] Ā[a, b]
-        Z = (np.swapaxes(Jhat, 2, 3) @ Abar[:, None]).transpose(0, 2, 1, 3).reshape(c, 9, 12)
+        Z = ((wt @ self._Lz).reshape(c, 36, 3) @ Abar).reshape(c, 9, 12)
         gth = awE @ Abar  # (c, K, 3): Āᵀ (aw E) per triad, as rows
-        return U, gx, Z, Abar, gth, aw, cost
+        return U, gx, Z, Abar, gth, aw3, cost
 
-    def _pass(self, prm, x, rows, Cinv, rho, keep, segment):
+    def _pass(self, prm, x, rows, Cinv, Umap, rho, keep, segment):
         """One chunk of :meth:`accumulate`: its partial sums (the reduced
         scores summed per ``segment`` of the chunk's samples, if given)."""
-        U, gx, Z, Abar, gth, aw, cost = self._chunk(prm, x[rows], rows)
+        U, gx, Z, Abar, gth, aw3, cost = self._chunk(prm, x[rows], rows, Umap)
         pat = self.pattern_of[rows]
         Ci = Cinv[0] if len(Cinv) == 1 else Cinv[pat]
         Y = solve_motion_blocks(U, np.concatenate([Z, gx[..., None]], axis=2), Ci)  # U⁻¹[Z | gx]
@@ -610,11 +639,13 @@ class StructuredPositions:
             M[p] = Zs.reshape(-1, 12).T @ Ys.reshape(-1, 12)
             h[p] = ZtYg[sel].sum(axis=0)
         AtA = (np.swapaxes(Abar, 1, 2) @ Abar).reshape(-1, 9)
+        aw = aw3[..., 0]  # (c, K) or (K,)
+        V = aw.T @ AtA if aw.ndim == 2 else aw[:, None] * AtA.sum(axis=0)[None]
         red = None
         if segment is not None:
-            red = (gth - aw[..., None] * (rho[None] @ ZtYg.reshape(-1, 4, 3))).reshape(len(aw), -1)
+            red = (gth - aw3 * (rho[None] @ ZtYg.reshape(-1, 4, 3))).reshape(len(gth), -1)
             red = sum_segments(segment, red)
-        return dict(M=M, h=h, V=aw.T @ AtA, g=gth.sum(axis=0), cost=cost, red=red,
+        return dict(M=M, h=h, V=V, g=gth.sum(axis=0), cost=cost, red=red,
                     Y=Y if keep else None)
 
     def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=CHUNK,
@@ -639,12 +670,13 @@ class StructuredPositions:
         cost_a, cost_g = np.zeros(K), np.zeros(L.G)
         scores = np.zeros((n_segments, P)) if score_segment is not None else None
         rho = self._rho(prm)
-        Cinv = self._sd_inverse(prm)
+        Umap = self._U_map(prm)
+        Cinv = self._sd_inverse(Umap)
         Ys = []
 
         def one(rows):
             seg = None if score_segment is None else score_segment[rows]
-            return self._pass(prm, x, rows, Cinv, rho, keep, seg)
+            return self._pass(prm, x, rows, Cinv, Umap, rho, keep, seg)
 
         for rows, part in map_chunks(one, d.n, chunk, workers):
             for p, Mp in part["M"].items():
@@ -684,7 +716,8 @@ class StructuredPositions:
         Ys = None
         if kept is not None and kept[0] is prm and kept[1] is x and kept[3]:
             chunk, Ys = kept[2], kept[3]
-        Cinv = self._sd_inverse(prm) if Ys is None else None
+        Umap = self._U_map(prm) if Ys is None else None
+        Cinv = self._sd_inverse(Umap) if Ys is None else None
         for i, a in enumerate(range(0, d.n, chunk)):
             rows = slice(a, min(a + chunk, d.n))
             PdI = Pd[self.pattern_of[rows]]  # (c, 12)
@@ -692,7 +725,7 @@ class StructuredPositions:
                 Y = Ys[i]
                 dx = Y[..., 12] - (Y[..., :12] @ PdI[..., None])[..., 0]
             else:
-                U, gx, Z, *_ = self._chunk(prm, x[rows], rows)
+                U, gx, Z, *_ = self._chunk(prm, x[rows], rows, Umap)
                 rhs = gx - (Z @ PdI[..., None])[..., 0]
                 Ci = Cinv[0] if len(Cinv) == 1 else Cinv[self.pattern_of[rows]]
                 dx = solve_motion_blocks(U, rhs[..., None], Ci)[..., 0]
