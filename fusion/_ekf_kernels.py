@@ -21,8 +21,22 @@ position and ``I`` for the bias.
 
 from __future__ import annotations
 
+import llvmlite.binding as llvm
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import get_cython_function_address
+
+# LAPACK through scipy's Cython table (the same library scipy.linalg calls),
+# registered as named symbols so that compiled code calls it directly and
+# numba can still cache that code on disk (a ctypes pointer it cannot)
+for _name in ("dpotrf", "dtrtrs"):
+    llvm.add_symbol(f"imuarray_{_name}",
+                    get_cython_function_address("scipy.linalg.cython_lapack", _name))
+_vp = types.voidptr
+_dpotrf = types.ExternalFunction("imuarray_dpotrf", types.void(_vp, _vp, _vp, _vp, _vp))
+_dtrtrs = types.ExternalFunction("imuarray_dtrtrs",
+                                 types.void(_vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp))
+_ORD_L, _ORD_N, _ORD_T = ord("L"), ord("N"), ord("T")
 
 
 @njit(cache=True, nogil=True)
@@ -65,76 +79,118 @@ def _nis3(S, v0, v1, v2):
 
 
 @njit(cache=True, nogil=True)
-def triad_stats(J, C, nu, var, use, Pm, Pown, own, own_kind, gate, S_out, nis_out, keep_out):
-    """Prior innovation covariance, NIS and gate decision of every accel
-    triad in use.
+def _triad_cov(j, J, C, var, Pm, Pown, own, own_kind, Hj, idx, Pb, HP, S_out):
+    """``S_j = H_j P H_jᵀ + R_j`` into ``S_out[j]`` from the exact motion
+    rows ``Pm`` (9 × n) of ``P`` and the own-state block ``Pown[j]``."""
+    m = _row_block(j, J, C, own, own_kind, Hj, idx)
+    # the block of P this triad touches: motion rows exact, own block from
+    # Pown (its own states in the order of idx[9:m])
+    for p in range(9):
+        for q in range(m):
+            Pb[p, q] = Pm[p, idx[q]]
+    for p in range(9, m):
+        for q in range(9):
+            Pb[p, q] = Pb[q, p]
+        for q in range(9, m):
+            Pb[p, q] = Pown[j, p - 9, q - 9]
+    for a in range(3):
+        for c in range(m):
+            v = 0.0
+            for p in range(m):
+                v += Hj[a, p] * Pb[p, c]
+            HP[a, c] = v
+    for a in range(3):
+        for b in range(a + 1):
+            v = 0.0
+            for c in range(m):
+                v += HP[a, c] * Hj[b, c]
+            S_out[j, a, b] = v
+            S_out[j, b, a] = v
+        S_out[j, a, a] += var[j, a]
 
-    ``S_j = H_j P H_jᵀ + R_j`` with the exact motion rows ``Pm`` (9 × n) of
-    ``P`` and the own-state block ``Pown[j]`` of triad ``j``; ``nis_j =
-    ν_jᵀ S_j⁻¹ ν_j``; ``keep_j = use_j and nis_j <= gate``. Triads not in
-    use get zeros.
-    """
-    K = J.shape[0]
+
+@njit(cache=True, nogil=True)
+def triad_stats(J, C, nu, var, use, Pm, Pown, own, own_kind, S_out, nis_out):
+    """``S_j`` and ``ν_jᵀ S_j⁻¹ ν_j`` of every accel triad in ``use`` (zeros
+    for the others)."""
     d = 9 + own.shape[1]
     Hj = np.zeros((3, d))
     idx = np.zeros(d, np.int64)
     Pb = np.zeros((d, d))
     HP = np.zeros((3, d))
-    for j in range(K):
-        keep_out[j] = False
+    for j in range(J.shape[0]):
         if not use[j]:
             S_out[j, :, :] = 0.0
             nis_out[j] = 0.0
             continue
-        m = _row_block(j, J, C, own, own_kind, Hj, idx)
-        # the block of P this triad touches: motion rows exact, own block
-        # from Pown (its own states in the order of idx[9:m])
-        for p in range(9):
-            for q in range(m):
-                Pb[p, q] = Pm[p, idx[q]]
-        for p in range(9, m):
-            for q in range(9):
-                Pb[p, q] = Pb[q, p]
-            for q in range(9, m):
-                Pb[p, q] = Pown[j, p - 9, q - 9]
-        for a in range(3):
-            for c in range(m):
-                v = 0.0
-                for p in range(m):
-                    v += Hj[a, p] * Pb[p, c]
-                HP[a, c] = v
-        for a in range(3):
-            for b in range(a + 1):
-                v = 0.0
-                for c in range(m):
-                    v += HP[a, c] * Hj[b, c]
-                S_out[j, a, b] = v
-                S_out[j, b, a] = v
-            S_out[j, a, a] += var[j, a]
-        nis = _nis3(S_out[j], nu[j, 0], nu[j, 1], nu[j, 2])
-        nis_out[j] = nis
-        keep_out[j] = nis <= gate
+        _triad_cov(j, J, C, var, Pm, Pown, own, own_kind, Hj, idx, Pb, HP, S_out)
+        nis_out[j] = _nis3(S_out[j], nu[j, 0], nu[j, 1], nu[j, 2])
 
 
 @njit(cache=True, nogil=True)
-def gyro_stats(nu_g, gvar, use_g, Pww, gate, nis_out, gated_out, keep_out):
-    """NIS of every gyroscope triad against its prior ``P_ww + R_g`` and the
-    gate decision."""
-    S = np.empty((3, 3))
-    for g in range(nu_g.shape[0]):
-        gated_out[g] = False
-        keep_out[g] = False
-        if not use_g[g]:
-            nis_out[g] = 0.0
+def prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
+                gyro, w, gvalid, gvar, gate,
+                nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g):
+    """Innovations, prior innovation covariances, NIS and the first stage
+    of the gate for every accel and gyro triad, in one pass.
+
+    A triad is valid where ``valid`` says so and its reading is finite;
+    invalid triads get zero innovation, covariance and NIS and are neither
+    kept nor gated. Kept: valid and ``nis <= gate``. Returns the number of
+    valid and of kept accel triads.
+    """
+    d = 9 + own.shape[1]
+    Hj = np.zeros((3, d))
+    idx = np.zeros(d, np.int64)
+    Pb = np.zeros((d, d))
+    HP = np.zeros((3, d))
+    n_valid = 0
+    n_keep = 0
+    for j in range(accel.shape[0]):
+        ok = valid[j]
+        for a in range(3):
+            ok = ok and np.isfinite(accel[j, a])
+        keep[j] = False
+        gated[j] = False
+        if not ok:
+            nu[j, :] = 0.0
+            S[j, :, :] = 0.0
+            nis[j] = 0.0
+            continue
+        n_valid += 1
+        for a in range(3):
+            nu[j, a] = accel[j, a] - a_pred[j, a]
+        _triad_cov(j, J, C, var, Pm, Pown, own, own_kind, Hj, idx, Pb, HP, S)
+        v = _nis3(S[j], nu[j, 0], nu[j, 1], nu[j, 2])
+        nis[j] = v
+        if v <= gate:
+            keep[j] = True
+            n_keep += 1
+        else:
+            gated[j] = True
+    Sg = np.empty((3, 3))
+    for g in range(gyro.shape[0]):
+        ok = gvalid[g]
+        for a in range(3):
+            ok = ok and np.isfinite(gyro[g, a])
+        use_g[g] = False
+        gated_g[g] = False
+        if not ok:
+            nu_g[g, :] = 0.0
+            nis_g[g] = 0.0
             continue
         for a in range(3):
+            nu_g[g, a] = gyro[g, a] - w[a]
             for b in range(3):
-                S[a, b] = 0.5 * (Pww[a, b] + Pww[b, a])
-            S[a, a] += gvar[g, a]
-        nis = _nis3(S, nu_g[g, 0], nu_g[g, 1], nu_g[g, 2])
-        nis_out[g] = nis
-        gated_out[g] = nis > gate
-        keep_out[g] = nis <= gate
+                Sg[a, b] = 0.5 * (Pm[3 + a, 3 + b] + Pm[3 + b, 3 + a])
+            Sg[a, a] += gvar[g, a]
+        v = _nis3(Sg, nu_g[g, 0], nu_g[g, 1], nu_g[g, 2])
+        nis_g[g] = v
+        if v <= gate:
+            use_g[g] = True
+        else:
+            gated_g[g] = True
+    return n_valid, n_keep
 
 
 @njit(cache=True, nogil=True)
@@ -272,3 +328,71 @@ def predict_motion(Lam, Pm, x, dt, Lq, q_diag):
             bki = B[k, i]
             for j in range(n):
                 Lam[i, j] -= bki * B[k, j]
+
+
+@njit(cache=True, nogil=True)
+def solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar, use_g, w0,
+                 lam, Lr, R, dx, Pm):
+    """The whole information update of one sample, in place into the
+    caller's buffers.
+
+    ``lam = lam_prior + Hᵀ R⁻¹ H`` (:func:`add_information`); ``Lr`` the
+    Cholesky factor of ``lam`` with rows and columns reversed (motion
+    states last), stored column-major in the C-order buffer (so ``Lr.T`` is
+    the lower factor ``L``); ``dx = lam⁻¹ Hᵀ R⁻¹ ν``; ``Pm`` (9 × n) the
+    motion rows of ``lam⁻¹``, from one triangular solve: with the motion
+    last, ``L⁻¹`` applied to their unit vectors is ``[0; L_mm⁻¹]``.
+    ``R`` (10 × n) is workspace. Returns ``(nis, dof, info)``: the NIS
+    ``νᵀ R⁻¹ ν − (Hᵀ R⁻¹ ν)ᵀ dx``, the rows that entered, and LAPACK's
+    ``info`` of the factorisation (0: positive definite).
+    """
+    n = lam_prior.shape[0]
+    lam[:, :] = lam_prior
+    g = np.zeros(n)
+    chi, dof = add_information(lam, g, J, C, nu, var, keep, own, own_kind,
+                               nu_g, gvar, use_g, w0)
+    if dof == 0:
+        dx[:] = 0.0
+        return 0.0, 0, 0
+    for i in range(n):
+        for j in range(n):
+            Lr[i, j] = lam[n - 1 - i, n - 1 - j]
+    nn = np.array([n], np.int32)
+    info = np.zeros(1, np.int32)
+    ch_l = np.array([_ORD_L], np.uint8)
+    ch_n = np.array([_ORD_N], np.uint8)
+    ch_t = np.array([_ORD_T], np.uint8)
+    _dpotrf(ch_l.ctypes, nn.ctypes, Lr.ctypes, nn.ctypes, info.ctypes)
+    if info[0] != 0:
+        return 0.0, dof, info[0]
+    # column-major view: L[i, j] = Lr[j, i] for i >= j
+    m0 = n - 9
+    Minv = np.zeros((9, 9))  # L_mm⁻¹ by forward substitution
+    for k in range(9):
+        for i in range(k, 9):
+            v = 1.0 if i == k else 0.0
+            for t in range(k, i):
+                v -= Lr[m0 + t, m0 + i] * Minv[t, k]
+            Minv[i, k] = v / Lr[m0 + i, m0 + i]
+    R[:, :] = 0.0
+    for i in range(n):
+        R[0, i] = g[n - 1 - i]
+    one = np.array([1], np.int32)
+    _dtrtrs(ch_l.ctypes, ch_n.ctypes, ch_n.ctypes, nn.ctypes, one.ctypes, Lr.ctypes,
+            nn.ctypes, R.ctypes, nn.ctypes, info.ctypes)
+    for k in range(9):
+        for i in range(9):
+            R[1 + k, m0 + i] = Minv[i, k]
+    ten = np.array([10], np.int32)
+    _dtrtrs(ch_l.ctypes, ch_t.ctypes, ch_n.ctypes, nn.ctypes, ten.ctypes, Lr.ctypes,
+            nn.ctypes, R.ctypes, nn.ctypes, info.ctypes)
+    gdx = 0.0
+    for i in range(n):
+        dx[i] = R[0, n - 1 - i]
+        gdx += g[i] * dx[i]
+    # column 1 + k of the solution is P⁺ at reversed motion index m0 + k,
+    # i.e. public motion state 8 − k
+    for c in range(9):
+        for i in range(n):
+            Pm[c, i] = R[9 - c, n - 1 - i]
+    return chi - gdx, dof, 0

@@ -83,7 +83,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotri, dtrtri, dtrtrs
+from scipy.linalg.lapack import dpotrf, dpotri
 from scipy.special import gammaincinv
 
 from imuarray.fusion.errors import FilterDivergence
@@ -596,10 +596,10 @@ class ArrayEKF:
         if self.estimate_accel_bias:
             b = self._bias.start
             P[b:, b:] = np.eye(3 * K) * float(accel_bias_std) ** 2
-        # right-hand sides of the update's back-substitution
-        # (reversed state order, see _solve: [L⁻¹ Hᵀ R⁻¹ ν | L⁻¹ e_motion])
-        self._rhs = np.zeros((n, 10), order="F")
+        # workspace of the update's triangular solves (see _ekf_kernels)
+        self._rhs = np.zeros((10, n))
         self._noise_cache = None
+        self._all_true = {}
         self._x = x
         self._lam = None
         self._P_cache = None
@@ -853,6 +853,14 @@ class ArrayEKF:
         self._P_cache = None
 
     # --------------------------------------------------------------- update --
+    def _all_valid(self, count):
+        """A read-only all-True mask of shape (count,), made once."""
+        m = self._all_true.get(count)
+        if m is None:
+            m = self._all_true[count] = np.ones(count, bool)
+            m.flags.writeable = False
+        return m
+
     def _gyro_variances(self, G):
         if self._gyro_var is None or self._gyro_var.shape[0] != G:
             if self._gyro_std.ndim > 0:
@@ -951,8 +959,8 @@ class ArrayEKF:
         if gyro.ndim != 2 or gyro.shape[1] != 3:
             raise ValueError(f"gyro must have shape (G, 3); got {gyro.shape}")
         G = gyro.shape[0]
-        av = _valid_mask(accel_valid, accel, "accel_valid")
-        gv = _valid_mask(gyro_valid, gyro, "gyro_valid")
+        av = self._all_valid(K) if accel_valid is None else _mask(accel_valid, K, "accel_valid")
+        gv = self._all_valid(G) if gyro_valid is None else _mask(gyro_valid, G, "gyro_valid")
         if self._has_intrinsics:
             accel, gyro = self._correct(accel, gyro)
         gvar = self._gyro_variances(G)
@@ -960,25 +968,18 @@ class ArrayEKF:
         kern = _kernels()
 
         a_pred, J, C = self.linearize()
-        nu = accel - a_pred
-        nu_g = gyro - self._x[_W]
-        if not av.all():
-            nu[~av] = 0.0
-        if not gv.all():
-            nu_g[~gv] = 0.0
-        # per-triad NIS against the prior, and the first stage of the gate
+        # innovations, per-triad NIS against the prior, the first stage of
+        # the gate (invalid or non-finite readings: zeros, not used)
         gate = self._gate
-        bound = math.inf if gate is None else gate
-        S = np.empty((K, 3, 3))
-        nis = np.empty(K)
-        keep = np.empty(K, bool)
-        kern.triad_stats(J, C, nu, self._accel_var, av, self._Pm, self._Pown,
-                         self._own, self._own_kind, bound, S, nis, keep)
-        nis_g = np.empty(G)
-        gated_g = np.empty(G, bool)
-        use_g = np.empty(G, bool)
-        kern.gyro_stats(nu_g, gvar, gv, self._Pm[_W, _W], bound, nis_g, gated_g, use_g)
-        if not keep.any() and av.any():
+        nu, S, nis = np.empty((K, 3)), np.empty((K, 3, 3)), np.empty(K)
+        keep, gated = np.empty(K, bool), np.empty(K, bool)
+        nu_g, nis_g = np.empty((G, 3)), np.empty(G)
+        use_g, gated_g = np.empty(G, bool), np.empty(G, bool)
+        n_valid, n_keep = kern.prior_stats(
+            accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
+            self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
+            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g)
+        if n_valid and not n_keep:
             self._rejected_streak += 1
             if self._rejected_streak >= 100:
                 raise FilterDivergence(
@@ -998,6 +999,7 @@ class ArrayEKF:
                 if loo[worst] <= gate:
                     break
                 keep[worst] = False
+                gated[worst] = True
                 sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
                 if not keep.any() or sol.nis <= self._total_gate(sol.dof):
                     break
@@ -1016,7 +1018,7 @@ class ArrayEKF:
         return UpdateResult(
             accel_innovation=nu, gyro_innovation=nu_g, accel_innovation_cov=S,
             accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
-            accel_gated=av & ~keep, gyro_gated=gated_g, nis=sol.nis, dof=sol.dof)
+            accel_gated=gated, gyro_gated=gated_g, nis=sol.nis, dof=sol.dof)
 
     def _total_gate(self, dof):
         """χ²(dof) bound of the whole update's NIS at the gate probability."""
@@ -1028,35 +1030,26 @@ class ArrayEKF:
     def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
         """The information update with the kept accel triads and the used
         gyro triads: ``Λ⁺ = Λ + Hᵀ R⁻¹ H``, one Cholesky factorisation
-        ``Λ⁺ = L Lᵀ``, and one solve with ten right-hand sides for the state
-        change ``δx = Λ⁺⁻¹ Hᵀ R⁻¹ ν`` and the motion rows of ``P⁺``. The NIS
+        ``Λ⁺ = L Lᵀ`` (reversed order), and triangular solves for the state
+        change ``δx = Λ⁺⁻¹ Hᵀ R⁻¹ ν`` and the motion rows of ``P⁺``, all in
+        one compiled call (:func:`_ekf_kernels.solve_update`). The NIS
         of the update is ``νᵀ S⁻¹ ν = νᵀ R⁻¹ ν − (Hᵀ R⁻¹ ν)ᵀ δx``
         (Woodbury), without forming ``S``."""
         n = self.n_states
-        lam = self._lam.copy()
-        g = np.zeros(n)
-        chi, dof = _kernels().add_information(
-            lam, g, J, C, nu, self._accel_var, keep, self._own, self._own_kind,
-            nu_g, gvar, use_g, _W.start)
+        lam, Lr, dx, Pm = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n))
+        nis, dof, info = _kernels().solve_update(
+            self._lam, J, C, nu, self._accel_var, keep, self._own, self._own_kind, nu_g,
+            gvar, use_g, _W.start, lam, Lr, self._rhs, dx, Pm)
         if dof == 0:
-            return _Solution((lam, None, np.zeros(n), self._Pm.copy(), 0.0, 0))
-        # factorise the matrix in reversed state order, so that the motion
-        # states come last: then L⁻¹ applied to their unit vectors is zero
-        # but for a 9×9 block, and the motion rows of P⁺ cost one triangular
-        # solve instead of two
-        L, info = dpotrf(lam[::-1, ::-1], lower=1, clean=1, overwrite_a=0)
+            return _Solution((lam, None, dx, self._Pm.copy(), 0.0, 0))
         if info != 0:
             raise FilterDivergence(
                 f"the information matrix is not positive definite after the update "
                 f"(LAPACK info {info}): the covariance has degenerated; re-initialise "
                 "the filter")
-        rhs = self._rhs
-        rhs[:, 0] = dtrtrs(L, g[::-1], lower=1)[0]
-        rhs[n - 9:, 1:] = dtrtri(L[n - 9:, n - 9:], lower=1)[0]  # clean=1: upper is 0
-        X = dtrtrs(L, rhs, lower=1, trans=1)[0]
-        dx = X[::-1, 0].copy()
-        Pm = np.ascontiguousarray(X[::-1, :0:-1].T)
-        return _Solution((lam, L, dx, Pm, chi - float(g @ dx), dof))
+        # Lr holds the factor column-major: Lr.T is the lower factor L of the
+        # reversed information matrix
+        return _Solution((lam, Lr.T, dx, Pm, nis, dof))
 
     def _leave_one_out(self, sol, J, C, keep, nu):
         """χ²(3) statistic of each kept accel triad against the estimate from
@@ -1072,13 +1065,12 @@ class ArrayEKF:
         if self._bias is not None:
             eps -= dx[self._own[:, 3:6]]
         S_post = np.empty((K, 3, 3))
-        junk, junk_keep = np.empty(K), np.empty(K, bool)
         var = self._accel_var
         # H P⁺ Hᵀ + R from the same loop as the prior statistics, then
         # R − H P⁺ Hᵀ = 2 R − (H P⁺ Hᵀ + R)
         _kernels().triad_stats(J, C, np.zeros((K, 3)), var, keep,
                                np.ascontiguousarray(P_new[:9]), self._own_blocks(P_new),
-                               self._own, self._own_kind, math.inf, S_post, junk, junk_keep)
+                               self._own, self._own_kind, S_post, np.empty(K))
         D = -S_post[keep]
         D[:, _I3_IDX, _I3_IDX] += 2.0 * var[keep]
         out = np.zeros(K)
@@ -1308,17 +1300,12 @@ def _quadratic_3x3(B, v):
     return y0 * y0 / d0 + y1 * y1 / d1 + y2 * y2 / d2
 
 
-def _valid_mask(valid, readings, name):
-    """Validity mask of shape (count,), also False where a reading is not
-    finite."""
-    count = readings.shape[0]
-    finite = np.isfinite(readings).all(axis=1)
-    if valid is None:
-        return finite
+def _mask(valid, count, name):
+    """A caller's validity mask as a bool array of shape (count,)."""
     v = np.asarray(valid, dtype=bool)
     if v.shape != (count,):
         raise ValueError(f"{name} must have shape ({count},); got {v.shape}")
-    return v & finite
+    return v
 
 
 def _length(source):
