@@ -128,6 +128,12 @@ def triad_stats(J, C, nu, var, use, Pm, Pown, own, own_kind, S_out, nis_out):
 
 
 @njit(cache=True, nogil=True)
+def _usable(flag, row):
+    """Valid by the caller's mask and finite."""
+    return flag and np.isfinite(row[0]) and np.isfinite(row[1]) and np.isfinite(row[2])
+
+
+@njit(cache=True, nogil=True)
 def prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
                 gyro, w, gvalid, gvar, gate,
                 nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g):
@@ -147,12 +153,8 @@ def prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
     n_valid = 0
     n_keep = 0
     for j in range(accel.shape[0]):
-        ok = valid[j]
-        for a in range(3):
-            ok = ok and np.isfinite(accel[j, a])
-        keep[j] = False
-        gated[j] = False
-        if not ok:
+        keep[j] = gated[j] = False
+        if not _usable(valid[j], accel[j]):
             nu[j, :] = 0.0
             S[j, :, :] = 0.0
             nis[j] = 0.0
@@ -170,12 +172,8 @@ def prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
             gated[j] = True
     Sg = np.empty((3, 3))
     for g in range(gyro.shape[0]):
-        ok = gvalid[g]
-        for a in range(3):
-            ok = ok and np.isfinite(gyro[g, a])
-        use_g[g] = False
-        gated_g[g] = False
-        if not ok:
+        use_g[g] = gated_g[g] = False
+        if not _usable(gvalid[g], gyro[g]):
             nu_g[g, :] = 0.0
             nis_g[g] = 0.0
             continue
