@@ -633,7 +633,7 @@ class StructuredPositions:
         YZ = np.ascontiguousarray(Y[..., :12])
         ZtYg = (np.swapaxes(Z, 1, 2) @ Y[..., 12:])[..., 0]  # (c, 12)
         M, h = {}, {}
-        for p in np.unique(pat):
+        for p in (np.unique(pat) if len(Cinv) > 1 else (0,)):
             sel = np.flatnonzero(pat == p) if len(Cinv) > 1 else slice(None)
             Zs, Ys = Z[sel], YZ[sel]
             M[p] = Zs.reshape(-1, 12).T @ Ys.reshape(-1, 12)
