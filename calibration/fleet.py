@@ -13,7 +13,9 @@ back; there is no cluster code here. The executor is
   ``dask.distributed.Client(address).get_executor()``; the caller owns it.
 
 Every task runs with one BLAS thread (``threadpoolctl``, set inside the
-task, restored after it): workers do not fight over cores, and a result does
+task, restored after it) and one calibration thread (``calibrate(...,
+workers=1)`` unless ``calibrate_args`` says otherwise): workers do not fight
+over cores, and a result does
 not depend on how many threads BLAS had, so the same seed gives bit-identical
 numbers in every executor (on machines of one CPU family; BLAS kernels differ
 between instruction sets).
@@ -357,7 +359,7 @@ class AccuracyTrial:
         t0 = time.perf_counter()
         try:
             cal = calibrate(log_, model=self.model, method=self.method,
-                            accel_std=tr.accel_std, gyro_std=tr.gyro_std)
+                            accel_std=tr.accel_std, gyro_std=tr.gyro_std, workers=1)
         except CalibrationError as exc:
             nan = np.full(truth.shape, np.nan)
             return TrialResult(int(seed), False, 0, nan, nan, nan, crb_std,
@@ -512,7 +514,7 @@ def _calibrate_board(path, board, calibrate_args):
             log_ = read_any(path)
             if board is not None:
                 log_ = with_board(log_, board, f"board {board.name!r}")
-            return calibrate(log_, **calibrate_args)
+            return calibrate(log_, **{"workers": 1, **calibrate_args})
         except Exception as exc:  # recorded in the summary; the other boards go on
             return _Failure(_reason(exc))
 

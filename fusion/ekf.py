@@ -1003,7 +1003,8 @@ class ArrayEKF:
                 sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
                 if not keep.any() or sol.nis <= self._total_gate(sol.dof):
                     break
-        if not (math.isfinite(sol.nis) and math.isfinite(float(sol.dx.sum()))):
+        # a non-finite δx makes the NIS non-finite too (0 · NaN is NaN)
+        if not math.isfinite(sol.nis):
             raise FilterDivergence(
                 "the state became non-finite; check the readings' units and noise levels")
         self._x = self._x + sol.dx
