@@ -854,11 +854,12 @@ class ArrayEKF:
 
     # --------------------------------------------------------------- update --
     def _all_valid(self, count):
-        """A read-only all-True mask of shape (count,), made once."""
+        """An all-True mask of shape (count,), made once (nothing writes it;
+        not flagged read-only, which would make numba compile a second
+        version of the loops for it)."""
         m = self._all_true.get(count)
         if m is None:
             m = self._all_true[count] = np.ones(count, bool)
-            m.flags.writeable = False
         return m
 
     def _gyro_variances(self, G):
