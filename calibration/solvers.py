@@ -19,7 +19,6 @@ from imuarray.calibration.problem import (
     StructuredFull,
     StructuredPositions,
     default_workers,
-    dynamic_blocks,
     dynamic_residuals,
     intrinsics_or_none,
     map_chunks,
@@ -57,12 +56,6 @@ class SolveReport:
     accumulation: object = None
 
 
-def chunk_size(layout, m=9, budget=4_000_000):
-    """Blocks per chunk so that one chunk's W (c, m, P) stays near
-    ``budget`` numbers (32 MB): bounded memory whatever the record length."""
-    return int(max(64, budget // (m * layout.size)))
-
-
 def total_cost(data, st, *, chunk=20000):
     """Sum of squared whitened residuals (with the within-pose constant)."""
     cost = 0.0
@@ -77,8 +70,8 @@ def total_cost(data, st, *, chunk=20000):
 
 
 def _structured(data, layout):
-    """The structured accumulator of the model (positions: exact; full:
-    T = I in the curvature), built once per data (it holds the patterns)."""
+    """The structured accumulator of the model (exact for both), built once
+    per data (it holds the mask patterns)."""
     cached = getattr(data, "_structured", None)
     if cached is None or cached.layout is not layout:
         cached = (StructuredFull if layout.full else StructuredPositions)(data, layout)
@@ -87,40 +80,35 @@ def _structured(data, layout):
 
 
 def exact_is_cheap(data, layout, flops=5e11):
-    """Whether the exact generic Schur accumulation (2·9n·P² flops for the
-    GEMM) is affordable: then the final covariance uses it."""
-    return 18.0 * data.n * layout.size ** 2 <= flops
+    """Whether the exact curvature is used: always, now that the full
+    model's structured accumulation is exact too (it was the generic Schur
+    accumulation, 2·9n·P² flops, up to ``flops``). Kept for the callers
+    that label the curvature with it."""
+    return True
 
 
-def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=False,
+def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=True,
                workers=None, keep=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
 
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
-    segment each after the last. The positions model is always exact; the
-    full model uses the structured T = I curvature unless ``exact``.
-    ``workers``: threads for the positions model's pass (default
+    segment each after the last. Both models' structured accumulations are
+    exact (``exact`` is kept for callers and changes nothing; the generic
+    :class:`.problem.Accumulator` is the tests' reference).
+    ``workers``: threads for the pass (default
     :func:`.problem.default_workers`); the result does not depend on it.
-    ``keep``: the positions model keeps its per-sample solves on the result
-    for a back-substitution from ``st`` (:func:`_trial`).
+    ``keep``: the per-sample solves stay on the result for a
+    back-substitution from ``st`` (:func:`_trial`).
     """
-    n_blocks = (n_segments + data.n_poses) if score_segment is not None else 0
+    acc = _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
+                                               n_segments=n_segments, workers=workers, keep=keep)
     if not full:
-        return _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
-                                                    n_segments=n_segments, workers=workers,
-                                                    keep=keep)
-    if exact:
-        acc = Accumulator(layout, n_score_blocks=n_blocks)
-        c = chunk_size(layout)
-        for a in range(0, data.n, c):
-            rows = slice(a, min(a + c, data.n))
-            blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=full)
-            acc.add(blk, None if score_segment is None else score_segment[rows])
-    else:
-        acc = _structured(data, layout).accumulate(st.prm, st.x, score_segment=score_segment,
-                                                   n_segments=n_segments)
+        return acc
+    if score_segment is not None:  # poses get a segment each after the last
+        acc.scores = np.concatenate([acc.scores, np.zeros((data.n_poses, layout.size))])
     if data.n_poses and st.g is not None:
+        n_blocks = (n_segments + data.n_poses) if score_segment is not None else 0
         pacc = Accumulator(layout, n_score_blocks=n_blocks)
         blk = pose_blocks(st.prm, st.g, data)
         pacc.add(blk, None if score_segment is None else n_segments + np.arange(data.n_poses))
@@ -133,37 +121,15 @@ def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exac
     return acc
 
 
-def _generic_step(data, st, layout, delta, prm_new):
-    """Back-substitution through the generic per-triad blocks (exact)."""
-    acc = Accumulator(layout)
-    x_new = np.empty_like(st.x)
-    cost = 0.0
-    c = chunk_size(layout)
-    for a in range(0, data.n, c):
-        rows = slice(a, min(a + c, data.n))
-        blk = dynamic_blocks(st.prm, st.x[rows], data, rows, full=True)
-        U, gx = acc._U(blk)
-        W, _ = acc._W(blk)
-        x_new[rows] = st.x[rows] + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
-        ea, eg, _ = dynamic_residuals(prm_new, x_new[rows], data, rows)
-        cost += float(np.sum(ea ** 2) + np.sum(eg ** 2))
-    return x_new, cost
-
-
-def _trial(data, st, layout, delta, *, full, exact=True, acc=None, with_cost=True):
+def _trial(data, st, layout, delta, *, full, acc=None, with_cost=True):
     """Back-substitute the motion for a parameter step and return the new
     state with its cost (one pass, chunk by chunk). ``acc``: the
-    accumulation at ``st`` (the positions model reuses its solves);
-    without ``with_cost`` the positions model leaves the cost NaN (the
-    caller gets it from the accumulation at the new state)."""
+    accumulation at ``st`` (its per-sample solves are reused); without
+    ``with_cost`` the dynamic samples' cost is left NaN (the caller gets it
+    from the accumulation at the new state)."""
     prm_new = layout.unpack(layout.pack(st.prm) + delta, st.prm)
-    if not full:
-        x_new, cost = _structured(data, layout).step(
-            st.prm, st.x, delta, prm_new, kept=getattr(acc, "kept", None), with_cost=with_cost)
-    elif not exact:
-        x_new, cost = _structured(data, layout).step(st.prm, st.x, delta, prm_new)
-    else:
-        x_new, cost = _generic_step(data, st, layout, delta, prm_new)
+    x_new, cost = _structured(data, layout).step(
+        st.prm, st.x, delta, prm_new, kept=getattr(acc, "kept", None), with_cost=with_cost)
     if not full:
         return State(prm_new, x_new, None, cost)
     acc = Accumulator(layout)
@@ -195,15 +161,12 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
     there, and the first trial step from a point is costed by accumulating
     at the trial point (an accepted step needs that accumulation next);
     only after a rejection are further trials from the same point costed
-    alone. ``workers``: threads for the positions model's passes.
+    alone. ``workers``: threads for the passes.
     """
     rep = SolveReport()
-    # the full model's exact curvature when affordable; else the structured
-    # T = I one (cheaper per iteration, but converging linearly)
-    exact = not full or exact_is_cheap(data, layout)
 
     def accumulate_at(state):
-        return accumulate(data, state, layout, full=full, exact=exact, keep=True,
+        return accumulate(data, state, layout, full=full, keep=True,
                           score_segment=score_segment, n_segments=n_segments, workers=workers)
 
     acc = accumulate_at(st)
@@ -219,15 +182,14 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
                 continue
             if first:
                 first = False
-                trial = _trial(data, st, layout, delta, full=full, exact=exact, acc=acc,
-                               with_cost=False)
+                trial = _trial(data, st, layout, delta, full=full, acc=acc, with_cost=False)
                 try:
                     trial_acc = accumulate_at(trial)
                     trial.cost = trial_acc.cost
                 except np.linalg.LinAlgError:  # a wild step: a singular motion block
                     trial_acc, trial.cost = None, np.inf
             else:
-                trial = _trial(data, st, layout, delta, full=full, exact=exact, acc=acc)
+                trial = _trial(data, st, layout, delta, full=full, acc=acc)
                 trial_acc = None
             if np.isfinite(trial.cost) and trial.cost <= st.cost:
                 accepted = True

@@ -317,25 +317,47 @@ def test_gauss_newton_hands_back_the_accumulation_at_its_optimum():
     assert st.cost == pytest.approx(solvers.total_cost(data, st), rel=1e-12)
 
 
-def test_structured_full_curvature_is_exact_for_identity_gains():
-    # The full model's structured accumulation neglects only the gains in
-    # the curvature: with T = I it equals the generic Schur complement.
+def test_structured_full_accumulation_equals_the_generic_schur():
+    # The full model's W = Z Π accumulation against the generic per-triad
+    # Schur accumulation: gains away from identity (the curvature is exact,
+    # nothing neglected), masks on both sensor kinds, away from the optimum,
+    # reduced scores per time segment (runs) and per unsorted segment.
     from imuarray.calibration.problem import Accumulator, Data, Layout, Params, StructuredFull
-    from imuarray.calibration.problem import dynamic_blocks
+    from imuarray.calibration.problem import dynamic_blocks, dynamic_residuals
     lg = simulate(mimu4444(corners=True), duration=2.0, rate=100.0, seed=32, n_poses=0)
     t = lg.truth
     av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
-    av[::5, 3] = False
+    av[::5, 3] = av[::7, 1] = False
     gv[::3, 2] = False
     data = Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std)
     layout = Layout(8, 8, full=True, reference=0)
-    eye = np.tile(np.eye(3), (8, 1, 1))
-    prm = Params(true_rel(lg), eye, t.accel_bias, eye.copy(), t.gyro_bias)
+    rng = np.random.default_rng(32)
+    prm = Params(true_rel(lg) + 1e-3 * rng.normal(size=(8, 3)),
+                 t.accel_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.accel_bias,
+                 t.gyro_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.gyro_bias)
     x = np.concatenate([t.s, t.w, t.dw], axis=1)
-    x = x + 0.01 * np.random.default_rng(32).normal(size=x.shape)
-    generic = Accumulator(layout)
-    generic.add(dynamic_blocks(prm, x, data, slice(None), full=True))
-    generic.finish()
-    ours = StructuredFull(data, layout).accumulate(prm, x, chunk=53)
-    np.testing.assert_allclose(ours.S, generic.S, atol=1e-12 * np.abs(generic.S).max())
-    np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
+    x = x + 0.01 * rng.normal(size=x.shape)
+    sf = StructuredFull(data, layout)
+    blk = dynamic_blocks(prm, x, data, slice(None), full=True)
+    for seg in (np.arange(data.n) // 50, (np.arange(data.n) * 7) % 13):
+        generic = Accumulator(layout, n_score_blocks=seg.max() + 1)
+        generic.add(blk, seg)
+        generic.finish()
+        ours = sf.accumulate(prm, x, score_segment=seg, n_segments=seg.max() + 1, chunk=53,
+                             workers=2, keep=True)
+        np.testing.assert_allclose(ours.S, generic.S, atol=1e-12 * np.abs(generic.S).max())
+        np.testing.assert_allclose(ours.rhs, generic.rhs, atol=1e-12 * np.abs(generic.rhs).max())
+        np.testing.assert_allclose(ours.scores, generic.scores,
+                                   atol=1e-12 * np.abs(generic.scores).max())
+        assert ours.cost == pytest.approx(generic.cost, rel=1e-12)
+    # back-substitution of the motion: with the kept solves and without
+    U, gx = generic._U(blk)
+    W, _ = generic._W(blk)
+    delta = 1e-4 * rng.normal(size=layout.size)
+    prm_new = layout.unpack(layout.pack(prm) + delta, prm)
+    x_ref = x + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
+    ea, eg, _ = dynamic_residuals(prm_new, x_ref, data, slice(None))
+    for kept in (None, ours.kept):
+        x_new, cost = sf.step(prm, x, delta, prm_new, kept=kept, chunk=41)
+        np.testing.assert_allclose(x_new, x_ref, rtol=0, atol=1e-12 * np.abs(x).max())
+        assert cost == pytest.approx(float((ea ** 2).sum() + (eg ** 2).sum()), rel=1e-12)
