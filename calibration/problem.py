@@ -793,32 +793,33 @@ def _unpack_sym(flat, n):
     return out
 
 
-def _segment_sums(segment, v, ea, eg, yv, cid, n_combos):
+def _segment_sums(segment, v, ea, eg, y, cid, n_combos):
     """Per segment of a chunk: Σ vᵀ ea, Σ vᵀ eg (as (m, 16·3K), (m, 16·3G))
-    and Σ yv per mask combination (m, n_combos, 240); one small product per
-    run of equal segments (time segments are runs), else per sample."""
+    and Σ y ⊗ v per mask combination (m, n_combos, 15·16); small products
+    per run of equal segments (time segments are runs)."""
     starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
     ids = segment[starts]
     if np.unique(ids).size != ids.size:  # not runs: make them
         order = np.argsort(segment, kind="stable")
-        return _segment_sums(segment[order], v[order], ea[order], eg[order], yv[order],
+        return _segment_sums(segment[order], v[order], ea[order], eg[order], y[order],
                              cid[order], n_combos)
     ends = np.r_[starts[1:], len(segment)]
     m = len(starts)
     sa = np.empty((m, v.shape[1], ea.shape[1]))
     sg = np.empty((m, v.shape[1], eg.shape[1]))
-    sh = np.zeros((m, n_combos, yv.shape[1]))
+    sh = np.zeros((m, n_combos, y.shape[1], v.shape[1]))
     for i, (a, b) in enumerate(zip(starts, ends)):
         vt = v[a:b].T
         sa[i] = vt @ ea[a:b]
         sg[i] = vt @ eg[a:b]
-    if n_combos == 1:
-        sh[:, 0] = np.add.reduceat(yv, starts, axis=0)
-    else:
+        if n_combos == 1:
+            sh[i, 0] = y[a:b].T @ v[a:b]
+    if n_combos > 1:
+        yv = (y[:, :, None] * v[:, None, :]).reshape(len(y), -1)
         for p in np.unique(cid):
-            sh[:, p] = np.add.reduceat(np.where((cid == p)[:, None], yv, 0.0), starts, axis=0)
-    return ids, sa.reshape(m, -1), sg.reshape(m, -1), sh
-
+            sh[:, p] = np.add.reduceat(np.where((cid == p)[:, None], yv, 0.0), starts,
+                                       axis=0).reshape(m, *sh.shape[2:])
+    return ids, sa.reshape(m, -1), sg.reshape(m, -1), sh.reshape(m, n_combos, -1)
 
 class StructuredFull:
     """Reduced normal equations of the full model's dynamic samples, exact
@@ -960,11 +961,10 @@ class StructuredFull:
         cid = self.combo_of[rows]
         ids = np.unique(cid) if len(self.combos) > 1 else (0,)
         X, h, Q = {}, {}, {}
-        yv = (y[:, :, None] * v[:, None, :]).reshape(c, -1)  # (c, 240): Z_iᵀU⁻¹gx
         for p in ids:
-            sel = np.flatnonzero(cid == p) if len(ids) > 1 or len(self.combos) > 1 else slice(None)
+            sel = np.flatnonzero(cid == p) if len(self.combos) > 1 else slice(None)
             X[p] = Rf[sel].T @ vv[sel]
-            h[p] = yv[sel].sum(axis=0)
+            h[p] = (y[sel].T @ v[sel]).reshape(-1)  # Σ Z_iᵀU_i⁻¹gx_i = Σ y_i ⊗ v_i
             Q[p] = vv[sel].sum(axis=0)
         # gradient of the parameters: Σ_i v_i ⊗ (w e_i) per triad
         Ea = v.T @ awE.reshape(c, -1)  # (16, 3K)
@@ -973,7 +973,7 @@ class StructuredFull:
         if segment is not None:
             # per segment: Σ v ⊗ (w e) per triad, less Πᵀ Σ (U⁻¹-reduced y ⊗ v)
             segs, sa, sg, sh = _segment_sums(segment, v, awE.reshape(c, -1), gwE.reshape(c, -1),
-                                             yv, cid, len(self.combos))
+                                             y, cid, len(self.combos))
             ga = np.einsum("slki,klip->skp", sa.reshape(-1, _NV, K, 3), pre["Ga"])
             gg = np.einsum("slji,lip->sjp", sg.reshape(-1, _NV, G, 3), self._Gg)
             red = np.concatenate([ga.reshape(len(segs), -1), gg.reshape(len(segs), -1)], axis=1)

@@ -337,9 +337,12 @@ def test_structured_full_accumulation_equals_the_generic_schur():
                  t.gyro_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.gyro_bias)
     x = np.concatenate([t.s, t.w, t.dw], axis=1)
     x = x + 0.01 * rng.normal(size=x.shape)
-    sf = StructuredFull(data, layout)
-    blk = dynamic_blocks(prm, x, data, slice(None), full=True)
-    for seg in (np.arange(data.n) // 50, (np.arange(data.n) * 7) % 13):
+    unmasked = Data(lg.accel, lg.gyro, lg.accel_valid, lg.gyro_valid, t.accel_std, t.gyro_std)
+    cases = [(unmasked, np.arange(data.n) // 50)]  # one mask pattern
+    cases += [(data, seg) for seg in (np.arange(data.n) // 50, (np.arange(data.n) * 7) % 13)]
+    for dat, seg in cases:
+        sf = StructuredFull(dat, layout)
+        blk = dynamic_blocks(prm, x, dat, slice(None), full=True)
         generic = Accumulator(layout, n_score_blocks=seg.max() + 1)
         generic.add(blk, seg)
         generic.finish()
