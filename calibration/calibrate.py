@@ -18,13 +18,17 @@ How a run goes (each step logged at INFO):
 4. The ML motion of every sample given that estimate, then the solver
    (``"gauss-newton"``: joint LM with the motion eliminated by the Schur
    complement; ``"alternating"``: the seed's scheme).
-5. Uncertainty from the reduced information at the optimum, and the
+5. Optional robust second pass (``trim=c``): the moving accelerometer
+   readings whose residual exceeds c × their triad's residual RMS on any
+   axis are left out, and the problem solved again from the first solution.
+6. Uncertainty from the reduced information at the optimum, and the
    excitation report from the same matrix.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -97,7 +101,7 @@ def _segments(n, rate, seconds, minimum=30):
 def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, initial=None,
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
-              excitation_threshold=1e-3, workers=None):
+              excitation_threshold=1e-3, workers=None, trim=None):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -143,6 +147,26 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         The result does not depend on it: the samples are cut into the same
         chunks whatever the count, and their sums added in the same order.
         BLAS stays at one thread.
+    trim : float, optional
+        Off by default (None). A number ``c > 1`` adds a robust second
+        pass: after the first solve, every moving accelerometer reading
+        whose residual ``y − (T u + b)`` exceeds ``c`` times its triad's
+        residual RMS (per axis, over that triad's moving readings) on any
+        axis is marked invalid; a sample left without its reference
+        accelerometer or with fewer than 3 accelerometers is dropped (the
+        rule the first pass uses); the problem is solved again, started
+        from the first solution. Gyroscope readings and the static poses are
+        never trimmed. σ, the residual RMS, ``n_dynamic``, ``iterations``
+        (both passes) and ``cost_history`` (both passes; the second pass's
+        cost is over fewer readings) are those of the trimmed problem;
+        ``metadata["trim"]``, ``metadata["trimmed_accel_readings"]`` (readings
+        marked invalid) and ``metadata["trimmed_samples"]`` (samples dropped)
+        say what was left out. On the five real MIMU4444 recordings ``trim=2``
+        took the run-to-run position scatter from 53 to 32 µm (median per
+        coordinate) at about 3× the time (``benchmarks/RESULTS_calibration.md``);
+        on data that fit the model ``trim=3`` leaves out about 1 % of the
+        readings (the Gaussian tails) and moves the positions by about a
+        quarter of σ.
 
     Returns
     -------
@@ -173,11 +197,13 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                           accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
                           progress=progress, gravity=gravity, covariance=covariance,
                           segment_seconds=segment_seconds,
-                          excitation_threshold=excitation_threshold, workers=workers)
+                          excitation_threshold=excitation_threshold, workers=workers,
+                          trim=trim)
 
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
-               progress, gravity, covariance, segment_seconds, excitation_threshold, workers):
+               progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
+               trim=None):
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}; got {model!r}")
     if method not in METHODS:
@@ -206,6 +232,7 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
                                 or workers < 1):
         raise ValueError(f"workers must be a positive integer (threads) or None; got {workers!r}")
+    trim = _check_trim(trim)
     for name, value in (("tol", tol), ("gravity", gravity), ("segment_seconds", segment_seconds)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number; got {value!r}")
@@ -351,12 +378,26 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
             rep.converged = rep2.converged
             rep.cost_history += rep2.cost_history
             rep.accumulation = rep2.accumulation
+        seg_length_s = data.n / n_seg / log_.rate
+        trimmed = None
+        if trim is not None:
+            log.info("%s, first pass: %d iterations, converged=%s (%s)", method, rep.iterations,
+                     rep.converged, rep.reason)
+            data, st, seg_id, trimmed = _trim_accel(data, st, trim, reference, seg_id)
+            segments = (seg_id, n_seg)
+            st, rep2 = _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
+                              callback, x=st.x, segments=segments, workers=workers)
+            rep.iterations += rep2.iterations
+            rep.converged = rep2.converged
+            rep.reason = rep2.reason
+            rep.cost_history += rep2.cost_history
+            rep.accumulation = rep2.accumulation
     finally:
         if bar is not None:
             bar.close()
     log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
 
-    # 5. uncertainty and excitation
+    # 6. uncertainty and excitation
     exact = not full or solvers.exact_is_cheap(data, layout)
     acc = rep.accumulation
     if acc is None or acc.scores is None:
@@ -369,7 +410,7 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         meat = acc.scores.T @ acc.scores
         cov = cov_white @ meat @ cov_white
         sigma = (f"sandwich: white-noise inverse information corrected for the misfit over "
-                 f"{n_seg} time segments of {data.n / n_seg / log_.rate:.2g} s"
+                 f"{n_seg} time segments of {seg_length_s:.2g} s"
                  + (f" and {data.n_poses} poses" if data.n_poses else ""))
     else:
         cov = cov_white
@@ -402,8 +443,71 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
                   "curvature": "exact" if exact else
                   "gains neglected in the information (T = I; errors of the order of |T − I|)",
                   "noise_from": "residuals" if from_residuals else
-                  ("given/static poses")},
+                  ("given/static poses"), **(trimmed or {})},
         **extra)
+
+
+def _check_trim(trim):
+    """``trim`` as a float > 1, or None."""
+    if trim is None:
+        return None
+    ok = (isinstance(trim, (int, float, np.integer, np.floating))
+          and not isinstance(trim, (bool, np.bool_)) and np.isfinite(trim) and trim > 1)
+    if not ok:
+        raise ValueError(f"trim must be None (off) or a finite number > 1, the residual "
+                         f"threshold in units of each triad's residual RMS (e.g. 2 or 3); "
+                         f"got {trim!r}")
+    return float(trim)
+
+
+def _trim_accel(data, st, trim, reference, seg_id, *, chunk=20000):
+    """The robust second pass's data: every accelerometer reading whose
+    residual at ``st`` exceeds ``trim`` × its triad's residual RMS (per axis,
+    over the triad's valid readings) on any axis marked invalid, then the
+    samples that lose the reference triad or fall below 3 accelerometers
+    dropped (with their motion and time segment).
+
+    Returns
+    -------
+    data : Data
+        A new instance (no cached structured accumulation); the poses are
+        the same arrays.
+    st : solvers.State
+        ``st`` with the dropped samples' motion removed.
+    seg_id : ndarray, shape (n_kept,)
+    counts : dict
+        ``trim``, ``trimmed_accel_readings``, ``trimmed_samples``.
+    """
+    n, K = data.accel_valid.shape
+    dev = np.empty((n, K))  # largest-axis |residual|, m/s²
+    ss = np.zeros(K)
+    for a in range(0, n, chunk):
+        rows = slice(a, min(a + chunk, n))
+        ea, _, _ = solvers.dynamic_residuals(st.prm, st.x[rows], data, rows)
+        ea = ea * data.accel_std[None, :, None]  # whitened → m/s² (0 where invalid)
+        dev[rows] = np.abs(ea).max(axis=2)
+        ss += (ea ** 2).sum(axis=(0, 2))
+    rms = np.sqrt(ss / (3 * np.maximum(data.accel_valid.sum(axis=0), 1)))
+    bad = data.accel_valid & (dev > trim * rms[None])
+    av = data.accel_valid & ~bad
+    keep = av[:, reference] & (av.sum(axis=1) >= 3) & data.gyro_valid.any(axis=1)
+    counts = {"trim": trim, "trimmed_accel_readings": int(bad.sum()),
+              "trimmed_samples": int(n - keep.sum())}
+    log.info("trim=%g: %d of %d moving accelerometer readings above the threshold, %d of %d "
+             "samples dropped", trim, counts["trimmed_accel_readings"],
+             int(data.accel_valid.sum()), counts["trimmed_samples"], n)
+    if keep.sum() < 10:
+        raise CalibrationError(
+            f"trim={trim:g} leaves {int(keep.sum())} usable moving samples; give a larger trim "
+            "(2 or 3) or none")
+    dead = np.flatnonzero(~av[keep].any(axis=0))
+    if dead.size:
+        raise CalibrationError(
+            f"trim={trim:g} leaves accelerometer(s) {', '.join(f'index {k}' for k in dead)} "
+            "without a valid moving reading; give a larger trim (2 or 3) or none")
+    new = replace(data, accel=data.accel[keep], gyro=data.gyro[keep], accel_valid=av[keep],
+                  gyro_valid=data.gyro_valid[keep])
+    return new, solvers.State(st.prm, st.x[keep], st.g), seg_id[keep], counts
 
 
 def _collinear(r, tol=1e-6):

@@ -38,6 +38,11 @@ def register(subparsers):
     p.add_argument("--board", choices=BOARDS,
                    help="nominal layout to report deviations against (default: the log's own)")
     p.add_argument("--reference", type=int, default=0, help="IMU index fixed at the origin")
+    p.add_argument("--trim", type=float, metavar="C",
+                   help="robust second pass (off by default): leave out the moving "
+                        "accelerometer readings whose residual exceeds C times their triad's "
+                        "residual RMS on any axis and solve again (C > 1; 2 or 3 on the real "
+                        "recordings); one LOG only")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists; fleet "
                    "run: calibrate every board again, replacing its result")
     add_executor_arguments(p)
@@ -95,6 +100,9 @@ def run(args):
     if args.workers is not None or args.scheduler:
         raise ValueError("--workers and --scheduler are for a fleet run (several LOGs, or "
                          "--summary FLEET.csv)")
+    from imuarray.calibration.calibrate import _check_trim
+
+    _check_trim(args.trim)  # a bad --trim is refused before the log is read
     from imuarray.calibration import calibrate
     from imuarray.calibration.cmd_convert import read_any
 
@@ -111,8 +119,12 @@ def run(args):
         log_ = with_board(log_, mimu4444(corners=args.board == "mimu4444-corners"),
                           f"--board {args.board}")
     cal = calibrate(log_, model=args.model, method=args.method, reference=args.reference,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, trim=args.trim)
     print(cal)
+    if args.trim is not None:
+        m = cal.metadata
+        print(f"\ntrim {args.trim:g}: {m['trimmed_accel_readings']} moving accelerometer readings "
+              f"left out, {m['trimmed_samples']} samples dropped")
     passed = True
     if threshold is not None:
         passed = _print_judgement(cal, threshold)
@@ -152,6 +164,11 @@ def run_fleet(args):
     if not args.summary:
         raise ValueError("several LOGs need --summary FLEET.csv (every board's result is "
                          "written next to it)")
+    if args.trim is not None:
+        # calibrate_many reuses earlier results by model, method and
+        # reference only: it would hand back untrimmed ones
+        raise ValueError("--trim is for one LOG for now; calibrate the boards one at a time "
+                         "(imuarray calibrate LOG --trim C -o LOG.yaml)")
     summary = Path(args.summary)
     if summary.suffix.lower() != ".csv":
         raise ValueError(f"{summary}: the summary must end in .csv")
