@@ -14,12 +14,14 @@ Usage::
     python benchmarks/bench_calibration_real.py            # all five runs
     python benchmarks/bench_calibration_real.py --quick    # run 1, first 12 000 samples
     python benchmarks/bench_calibration_real.py --json out.json
+    python benchmarks/bench_calibration_real.py --trim 2    # calibrate(..., trim=2)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -42,7 +44,7 @@ def _truncate(log_, n):
                     metadata=log_.metadata)
 
 
-def run_one(path, *, quick):
+def run_one(path, *, quick, trim=None):
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444
 
@@ -55,7 +57,7 @@ def run_one(path, *, quick):
     out["n_samples"] = int(log_.n_samples)
     t0 = time.perf_counter()
     try:
-        cal = calibrate(log_, model="full")
+        cal = calibrate(log_, model="full", trim=trim)
     except Exception as exc:  # reported verbatim, the benchmark goes on
         out["error"] = f"{type(exc).__name__}: {exc}"
         out["traceback"] = traceback.format_exc()
@@ -73,7 +75,9 @@ def run_one(path, *, quick):
         residual_rms_gyro=np.asarray(cal.residual_rms_gyro).tolist(),
         accel_std=np.asarray(cal.accel_std).tolist(), gyro_std=np.asarray(cal.gyro_std).tolist(),
         sigma=cal.sigma, solver=cal.metadata.get("solver"),
-        cost_history=list(cal.cost_history))
+        cost_history=list(cal.cost_history),
+        trimmed_accel_readings=cal.metadata.get("trimmed_accel_readings"),
+        trimmed_samples=cal.metadata.get("trimmed_samples"))
     return out
 
 
@@ -114,24 +118,33 @@ def gyro_misfit(path):
     return "\n".join(lines)
 
 
+def _trimmed(r):
+    """'readings / samples' left out by the trim pass, or — without one."""
+    if r.get("trimmed_accel_readings") is None:
+        return "—"
+    return f"{r['trimmed_accel_readings']} / {r['trimmed_samples']}"
+
+
 def summarise(runs):
     ok = [r for r in runs if "error" not in r]
     lines = []
     lines.append("Per run")
     lines.append("| run | samples | load s | calibrate s | iterations | converged | poses | moving samples "
-                 "| accel resid RMS m/s² (mean over triads) | gyro resid RMS °/s (mean) | noise used accel m/s² / gyro °/s (median) |")
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+                 "| accel resid RMS m/s² (mean over triads) | gyro resid RMS °/s (mean) | noise used accel m/s² / gyro °/s (median) "
+                 "| trimmed accel readings / samples |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         name = Path(r["path"]).parent.name
         if "error" in r:
             lines.append(f"| {name} | {r['n_samples']} | {r['load_s']:.2f} | {r['time_s']:.1f} "
-                         f"| FAILED: `{r['error']}` | | | | | | |")
+                         f"| FAILED: `{r['error']}` | | | | | | | |")
             continue
         lines.append(
             f"| {name} | {r['n_samples']} | {r['load_s']:.2f} | {r['time_s']:.1f} | {r['iterations']} "
             f"| {r['converged']} | {r['n_poses']} | {r['n_dynamic']} "
             f"| {np.mean(r['residual_rms_accel']):.4f} | {np.rad2deg(np.mean(r['residual_rms_gyro'])):.3f} "
-            f"| {np.median(r['accel_std']):.4f} / {np.rad2deg(np.median(r['gyro_std'])):.3f} |")
+            f"| {np.median(r['accel_std']):.4f} / {np.rad2deg(np.median(r['gyro_std'])):.3f} "
+            f"| {_trimmed(r)} |")
     if len(ok) < 2:
         lines.append("")
         lines.append(f"{len(ok)} run(s) succeeded: no run-to-run statistics.")
@@ -160,7 +173,8 @@ def summarise(runs):
     sc = scatter[1:].ravel()
     ra = (mean_s[1:] / scatter[1:]).ravel()
     rw = (mean_w[1:] / scatter[1:]).ravel()
-    agg = dict(n_runs=len(ok), scatter_median_um=float(np.median(sc) * 1e6),
+    times = np.array([r["time_s"] for r in ok])
+    agg = dict(n_runs=len(ok), time_median_s=float(np.median(times)), time_max_s=float(times.max()), scatter_median_um=float(np.median(sc) * 1e6),
                scatter_max_um=float(sc.max() * 1e6),
                n_coords_scatter_below_20um=int((sc < 20e-6).sum()), n_coords=int(sc.size),
                sandwich_over_scatter_median=float(np.median(ra)),
@@ -176,7 +190,8 @@ def summarise(runs):
         f"(range {agg['sandwich_over_scatter_min']:.2f}–{agg['sandwich_over_scatter_max']:.2f}; "
         f"{agg['n_coords_sandwich_within_2x']}/{agg['n_coords']} within a factor 2); "
         f"white σ / scatter median {agg['white_over_scatter_median']:.3f}; "
-        f"|mean deviation from nominal| median {agg['abs_deviation_median_um']:.0f} µm.")
+        f"|mean deviation from nominal| median {agg['abs_deviation_median_um']:.0f} µm; "
+        f"calibrate {agg['time_median_s']:.1f} s median ({agg['time_max_s']:.1f} s max) a run.")
     return "\n".join(lines), agg
 
 
@@ -185,6 +200,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="run 1 only, first 12 000 samples (< 1 min)")
     ap.add_argument("--json", default=None, help="write the raw results here")
     ap.add_argument("--data", default=str(DATA), help="folder holding exp_1 … exp_5")
+    ap.add_argument("--trim", type=float, default=None, metavar="C",
+                    help="calibrate(..., trim=C): the robust second pass (default off)")
     ap.add_argument("--diagnose", action="store_true",
                     help="only the gyroscope-misfit diagnostic on the first run")
     args = ap.parse_args(argv)
@@ -202,19 +219,21 @@ def main(argv=None):
         return 0
     if args.quick:
         present = present[:1]
-    print(f"python {platform.python_version()}, numpy {np.__version__}; {len(present)} run(s)", flush=True)
+    print(f"python {platform.python_version()}, numpy {np.__version__}; {len(present)} run(s); "
+          f"trim={args.trim}; load average {os.getloadavg()}", flush=True)
     runs = []
     for p in present:
-        r = run_one(p, quick=args.quick)
+        r = run_one(p, quick=args.quick, trim=args.trim)
         runs.append(r)
         msg = (f"FAILED {r['error']}" if "error" in r else
                f"{r['time_s']:.1f} s, {r['iterations']} it, converged={r['converged']}, {r['n_poses']} poses")
         print(f"{p.parent.name}: {msg}", flush=True)
     table, agg = summarise(runs)
     print(table)
+    print(f"load average {os.getloadavg()}")
     if args.json:
         Path(args.json).write_text(json.dumps({"runs": runs, "summary": agg, "quick": args.quick,
-                                               "argv": sys.argv}, indent=1))
+                                               "trim": args.trim, "argv": sys.argv}, indent=1))
     return 0
 
 
