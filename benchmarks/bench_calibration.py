@@ -23,9 +23,9 @@ Sections (``--only`` picks some; default all):
     initial value.
 ``speed``
     Positions model 32 IMUs × 100 000 moving samples; full model 32 IMUs ×
-    5 000 and 20 000 moving samples (+ 20 poses), extrapolated linearly to
-    100 000, and 8 IMUs × 100 000; tracemalloc peak during ``calibrate``
-    and the process's ``ru_maxrss``.
+    5 000, 20 000 and 100 000 moving samples (+ 20 poses), and 8 IMUs ×
+    100 000; tracemalloc peak during ``calibrate`` and the process's
+    ``ru_maxrss``.
 ``scipy``
     Positions model 8 IMUs × 500 samples: our Gauss–Newton against
     ``scipy.optimize.least_squares(method="trf", jac_sparsity=...)`` (finite
@@ -322,19 +322,22 @@ def run_speed(quick, repeats, only_cases=None):
 
     cases = ([("positions", False, 5000), ("full", True, 2000)] if quick else
              [("positions", False, 20000), ("positions", False, 100_000), ("full", False, 5000),
-              ("full", False, 20000), ("full", True, 100_000)])
+              ("full", False, 20000), ("full", False, 100_000), ("full", True, 100_000)])
     if only_cases:  # "model:K:n", e.g. positions:32:100000
         cases = [(m, int(k) == 8, int(n)) for m, k, n in (c.split(":") for c in only_cases)]
     rows, raw = [], []
     for model, corners, n in cases:
         log_ = _sim(model, corners, n / RATE, seed=7)
         n_moving = int((log_.pose < 0).sum())
-        reps = repeats if model == "positions" and (n <= 20000 or only_cases) else 1
+        # both models' passes are structured now: repeats and both BLAS
+        # settings where asked for, or where a run is short
+        short = n <= 20000 or bool(only_cases)
+        reps = repeats if short else 1
         for blas in (1, 2):
-            if blas == 2 and not quick and not (model == "positions" and (n <= 20000 or only_cases)):
+            if blas == 2 and not quick and not short:
                 continue  # one BLAS setting where a run is long
             with threadpool_limits(blas):
-                ts, peak, cal = _time_calibrate(log_, model, reps, trace=quick or n <= 5000)
+                ts, peak, cal = _time_calibrate(log_, model, reps, trace=quick or n <= 5000 or short)
             d = dict(model=model, K=log_.n_accel, n_dynamic_phase=n, n_moving=n_moving,
                      n_poses=int(log_.pose.max()) + 1, blas_threads=blas, times_s=ts,
                      median_s=float(np.median(ts)), iterations=int(cal.iterations),
@@ -345,19 +348,9 @@ def run_speed(quick, repeats, only_cases=None):
                          " ".join(f"{t:.1f}" for t in ts), f"**{d['median_s']:.1f}**",
                          d["iterations"], f"{d['tracemalloc_peak_mb']:.0f}", f"{d['ru_maxrss_mb']:.0f}"])
             print("  speed:", rows[-1], flush=True)
-    extra = ""
-    full32 = [d for d in raw if d["model"] == "full" and d["K"] == 32 and "median_s" in d]
-    if len(full32) >= 2:
-        a, b = full32[0], full32[-1]
-        slope = (b["median_s"] - a["median_s"]) / (b["n_moving"] - a["n_moving"])
-        est = b["median_s"] + slope * (100_000 + (b["n_moving"] - b["n_dynamic_phase"]) - b["n_moving"])
-        extra = (f"\nExtrapolated (linear in moving samples through the two 32-IMU full-model sizes, "
-                 f"{slope * 1e3:.2f} ms per sample): full model 32 IMUs × 100 000 moving samples ≈ "
-                 f"**{est:.0f} s** (not run).")
-        raw.append(dict(extrapolated_full32_100k_s=est, slope_s_per_sample=slope))
     table = _md_table(["model", "IMUs", "dynamic-phase samples", "moving samples (incl. transitions)",
                        "BLAS threads", "repeats", "times s", "median s", "iterations",
-                       "tracemalloc peak MB", "process ru_maxrss MB"], rows) + extra
+                       "tracemalloc peak MB", "process ru_maxrss MB"], rows)
     return table, raw
 
 
