@@ -164,11 +164,6 @@ def run_fleet(args):
     if not args.summary:
         raise ValueError("several LOGs need --summary FLEET.csv (every board's result is "
                          "written next to it)")
-    if args.trim is not None:
-        # calibrate_many reuses earlier results by model, method and
-        # reference only: it would hand back untrimmed ones
-        raise ValueError("--trim is for one LOG for now; calibrate the boards one at a time "
-                         "(imuarray calibrate LOG --trim C -o LOG.yaml)")
     summary = Path(args.summary)
     if summary.suffix.lower() != ".csv":
         raise ValueError(f"{summary}: the summary must end in .csv")
@@ -185,7 +180,8 @@ def run_fleet(args):
         rows = calibrate_many(args.log, output_dir=out_dir, summary=summary.name,
                               executor=executor, threshold=threshold, board=board,
                               overwrite=args.force, progress=not args.no_progress,
-                              model=args.model, method=args.method, reference=args.reference)
+                              model=args.model, method=args.method, reference=args.reference,
+                              trim=args.trim)
     width = max(len(r.board) for r in rows)
     print(f"{'board':<{width}}  {'status':<13} {'pass':<4}  {'max dev mm':>10} {'IMU':>4}  "
           f"{'accel rms m/s²':>14}  reason")

@@ -560,7 +560,7 @@ def _check_calibrate_args(calibrate_args):
 
 def _reusable(result, log_path, args):
     """The earlier result, if it is this recording's with the same model,
-    method and reference; None to redo it. Raises if the file belongs to
+    method, reference and trim; None to redo it. Raises if the file belongs to
     another recording (it is not ours to overwrite)."""
     try:
         cal = Calibration.load(result)
@@ -576,6 +576,11 @@ def _reusable(result, log_path, args):
             log.warning("%s was made with %s=%r, not %r; calibrating again", result, key,
                         getattr(cal, key), args[key])
             return None
+    trim = cal.metadata.get("trim")  # recorded only when trimming was on
+    if trim != args.get("trim"):
+        log.warning("%s was made with trim=%r, not %r; calibrating again", result, trim,
+                    args.get("trim"))
+        return None
     return cal
 
 

@@ -163,7 +163,6 @@ def test_cli_trim(spiked_recording, tmp_path, capsys):
 @pytest.mark.parametrize("argv, match", [
     (["--trim", "1"], r"trim must be None \(off\) or a finite number > 1"),
     (["--trim", "nan"], r"trim must be None \(off\) or a finite number > 1"),
-    (["{tmp}/b.mcap", "--summary", "{tmp}/f.csv", "--trim", "3"], "--trim is for one LOG"),
 ])
 def test_cli_bad_trim_is_one_line(spiked_recording, tmp_path, capsys, argv, match):
     path, _ = spiked_recording
@@ -172,3 +171,20 @@ def test_cli_bad_trim_is_one_line(spiked_recording, tmp_path, capsys, argv, matc
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert re.search(match, err[0])
+
+
+def test_cli_fleet_run_trims_every_board(spiked_recording, tmp_path, capsys):
+    import shutil
+
+    path, _ = spiked_recording
+    other = tmp_path / "b.mcap"
+    shutil.copy(path, other)
+    summary = tmp_path / "fleet.csv"
+    assert main(["calibrate", str(path), str(other), "--summary", str(summary),
+                 "--model", "positions", "--trim", "3", "--no-progress"]) == 0
+    capsys.readouterr()
+    results = sorted(tmp_path.glob("*.yaml"))
+    assert len(results) == 2
+    for r in results:
+        meta = Calibration.load(r).metadata
+        assert meta["trim"] == 3.0 and meta["trimmed_accel_readings"] > 0

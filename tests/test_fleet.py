@@ -179,6 +179,15 @@ def test_calibrate_many_writes_results_and_summary_and_never_loses_a_board(board
                            model="positions", reference=1, executor=SerialExecutor())
     assert not other[0].reused and Calibration.load(other[0].result).reference == 1
     assert other[0].passed is None  # no threshold: not judged
+    # nor one made without the trim asked for now, and a trimmed one is
+    # reused by a trimmed rerun
+    trimmed = calibrate_many(boards[:1], output_dir=tmp_path, summary="fleet.csv",
+                             model="positions", reference=1, trim=3.0,
+                             executor=SerialExecutor())
+    assert not trimmed[0].reused and Calibration.load(trimmed[0].result).metadata["trim"] == 3.0
+    again = calibrate_many(boards[:1], output_dir=tmp_path, summary="fleet.csv",
+                           model="positions", reference=1, trim=3.0, executor=SerialExecutor())
+    assert again[0].reused
 
 
 class _Flaky(SerialExecutor):
