@@ -398,11 +398,10 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
 
     # 6. uncertainty and excitation
-    exact = not full or solvers.exact_is_cheap(data, layout)
     acc = rep.accumulation
     if acc is None or acc.scores is None:
         acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id,
-                                 n_segments=n_seg, exact=exact, workers=workers)
+                                 n_segments=n_seg, workers=workers)
     exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
     _refuse_unexcited(exc, excitation_threshold)
     cov_white = reduced_covariance(acc.S, layout)
@@ -440,8 +439,7 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         nominal_positions=nominal, board_name=getattr(board, "name", "custom"),
         n_dynamic=int(data.n), n_poses=int(data.n_poses),
         metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
-                  "curvature": "exact" if exact else
-                  "gains neglected in the information (T = I; errors of the order of |T − I|)",
+                  "curvature": "exact",
                   "noise_from": "residuals" if from_residuals else
                   ("given/static poses"), **(trimmed or {})},
         **extra)

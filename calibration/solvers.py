@@ -79,23 +79,15 @@ def _structured(data, layout):
     return cached
 
 
-def exact_is_cheap(data, layout, flops=5e11):
-    """Whether the exact curvature is used: always, now that the full
-    model's structured accumulation is exact too (it was the generic Schur
-    accumulation, 2·9n·P² flops, up to ``flops``). Kept for the callers
-    that label the curvature with it."""
-    return True
-
-
-def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0, exact=True,
+def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0,
                workers=None, keep=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
 
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
     segment each after the last. Both models' structured accumulations are
-    exact (``exact`` is kept for callers and changes nothing; the generic
-    :class:`.problem.Accumulator` is the tests' reference).
+    exact (the generic :class:`.problem.Accumulator` is the tests'
+    reference).
     ``workers``: threads for the pass (default
     :func:`.problem.default_workers`); the result does not depend on it.
     ``keep``: the per-sample solves stay on the result for a
