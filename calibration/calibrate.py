@@ -338,7 +338,8 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     if r_check is not None and np.shape(r_check) == (K, 3) and good.sum() >= 3:
         S0 = position_information(w_g[good], dw_g[good], np.asarray(r_check, float),
                                   accel_std=a_std, gyro_std=g_std, n_gyro=G, reference=reference,
-                                  accel_valid=data.accel_valid[good], gyro_valid=data.gyro_valid[good])
+                                  accel_valid=data.accel_valid[good], gyro_valid=data.gyro_valid[good],
+                                  workers=workers)
         _refuse_unexcited(excitation_report(S0, Layout(K, G, full=False, reference=reference),
                                             threshold=excitation_threshold, names=names),
                           excitation_threshold)

@@ -32,7 +32,7 @@ def _as_std(std, count, name):
 
 
 def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0,
-                         accel_valid=None, gyro_valid=None):
+                         accel_valid=None, gyro_valid=None, workers=None):
     """Fisher information of the positions with the motion as nuisance.
 
     Parameters
@@ -43,6 +43,8 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     n_gyro : int — G
     reference : int, keyword-only
     accel_valid, gyro_valid : optional masks (n, K), (n, G)
+    workers : int, optional — threads for the accumulation (the result does
+        not depend on it; default as :func:`imuarray.calibration.calibrate`)
 
     Returns
     -------
@@ -61,7 +63,8 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
                 _as_std(accel_std, K, "accel_std"), _as_std(gyro_std, G, "gyro_std"))
     layout = Layout(K, G, full=False, reference=reference)
     x = np.concatenate([np.zeros((n, 3)), w, dw], axis=1)
-    acc = accumulate(data, State(Params.identity(r, G), x, None), layout, full=False)
+    acc = accumulate(data, State(Params.identity(r, G), x, None), layout, full=False,
+                     workers=workers)
     S = acc.S.copy()
     fixed = ~layout.free
     S[fixed] = 0.0
