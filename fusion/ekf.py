@@ -89,7 +89,7 @@ from scipy.special import gammaincinv
 from imuarray.fusion.errors import FilterDivergence
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion,
                                    accel_jacobian_position, accel_linearization,
-                                   accel_physical, remove_intrinsics)
+                                   accel_physical, gain_inverse, remove_intrinsics)
 
 __all__ = ["ArrayEKF", "UpdateResult", "FilterResult", "ObservabilityReport",
            "motion_state_space", "observability"]
@@ -552,6 +552,9 @@ class ArrayEKF:
         self.gate_probability = gate_probability
         self._intrinsics = tuple(None if a is None else np.asarray(a, dtype=float)
                                  for a in (accel_gain, accel_bias, gyro_gain, gyro_bias))
+        # T⁻¹ once, not at every sample
+        self._gain_inv = tuple(None if g is None else gain_inverse(g)
+                               for g in (self._intrinsics[0], self._intrinsics[2]))
 
         # state layout: positions of the non-reference triads ascending,
         # biases of ``_order`` = non-reference triads ascending, then the
@@ -873,9 +876,9 @@ class ArrayEKF:
     def _correct(self, accel, gyro):
         ag, ab, gg, gb = self._intrinsics
         if ag is not None or ab is not None:
-            accel = remove_intrinsics(accel[None], ag, ab)[0]
+            accel = remove_intrinsics(accel[None], bias=ab, gain_inv=self._gain_inv[0])[0]
         if gg is not None or gb is not None:
-            gyro = remove_intrinsics(gyro[None], gg, gb)[0]
+            gyro = remove_intrinsics(gyro[None], bias=gb, gain_inv=self._gain_inv[1])[0]
         return accel, gyro
 
     def linearize(self):

@@ -9,7 +9,7 @@ import pytest
 
 from imuarray.fusion.model import (
     ArrayModel, accel_jacobian_motion, accel_jacobian_position, accel_linearization,
-    accel_physical,
+    accel_physical, gain_inverse,
     apply_intrinsics, centripetal_basis, quadratic_monomials, remove_intrinsics,
     skew)
 
@@ -124,6 +124,12 @@ def test_intrinsics_round_trip():
     y = apply_intrinsics(u, T, b)
     np.testing.assert_allclose(y[3, 2], T[2] @ u[3, 2] + b[2])
     np.testing.assert_allclose(remove_intrinsics(y, T, b), u, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(remove_intrinsics(y, bias=b, gain_inv=gain_inverse(T)), u,
+                               rtol=1e-12, atol=1e-12)
+    # a long record takes numpy's contraction path: the same numbers
+    u_long = rng.normal(size=(400, 4, 3))
+    y_long = apply_intrinsics(u_long, T, b)
+    np.testing.assert_allclose(remove_intrinsics(y_long, T, b), u_long, rtol=1e-12, atol=1e-12)
 
 
 def test_skew_is_the_cross_product():
