@@ -444,23 +444,20 @@ def run_scipy(n, repeats, budget_s):
             hit = np.flatnonzero(tc[:, 1] <= (tgt if target is None else target))
             return None if hit.size == 0 else hit[0]
 
-        gn_to10 = []
-        for total, rel in gn_t:
-            i = np.flatnonzero(c_gn <= tgt10)
-            gn_to10.append(None if i.size == 0 else (rel[i[0] - 1] if i[0] > 0 else 0.0))
-        sc_to10 = []
-        for total, _st, _m, _c, _x, h, _r in sc_runs:
-            i = first(h, tgt10)
-            sc_to10.append(None if i is None else h[i, 0] - h[0, 0])
+        def times_to(target):
+            """Time each GN run and each scipy run needed to reach ``target``."""
+            gn = []
+            for _total, rel in gn_t:
+                i = np.flatnonzero(c_gn <= target)
+                gn.append(None if i.size == 0 else (rel[i[0] - 1] if i[0] > 0 else 0.0))
+            sc = []
+            for _total, _st, _m, _c, _x, h, _r in sc_runs:
+                i = first(h, target)
+                sc.append(None if i is None else h[i, 0] - h[0, 0])
+            return gn, sc
 
-        gn_to = []
-        for total, rel in gn_t:
-            i = np.flatnonzero(c_gn <= tgt)
-            gn_to.append(None if i.size == 0 else (rel[i[0] - 1] if i[0] > 0 else 0.0))
-        sc_to = []
-        for total, _st, _m, _c, _x, h, _r in sc_runs:
-            i = first(h)
-            sc_to.append(None if i is None else h[i, 0] - (h[0, 0]))
+        gn_to10, sc_to10 = times_to(tgt10)
+        gn_to, sc_to = times_to(tgt)
         sd = np.sqrt(_crb_diag(log_))[1:]
         xr = sc_runs[0][4]
         dpos = None

@@ -294,6 +294,19 @@ class Accumulator:
         self.rhs = np.zeros(P)
         self.cost = 0.0
         self.scores = np.zeros((n_score_blocks, P)) if n_score_blocks else None
+        self.triad_cost = None  # (K,), (G,) cost per triad, where known
+        self.kept = None  # what a back-substitution at this point may reuse
+
+    @classmethod
+    def finished(cls, layout, S, rhs, cost_a, cost_g, scores, kept):
+        """A completed accumulation from a structured pass: ``S`` is made
+        exactly symmetric, the cost is the sum of the per-triad costs."""
+        acc = cls.__new__(cls)
+        acc.layout, acc.S, acc.rhs, acc.scores = layout, 0.5 * (S + S.T), rhs, scores
+        acc.cost = float(cost_a.sum() + cost_g.sum())
+        acc.triad_cost = (cost_a, cost_g)
+        acc.kept = kept
+        return acc
 
     def _W(self, blk):
         L = self.layout
@@ -714,12 +727,8 @@ class StructuredPositions:
             Pi = self._Pi(prm, p)
             S -= Pi.T @ (0.5 * (M[p] + M[p].T)) @ Pi
             rhs -= Pi.T @ h[p]
-        acc = Accumulator.__new__(Accumulator)
-        cost = float(cost_a.sum() + cost_g.sum())
-        acc.layout, acc.S, acc.rhs, acc.cost, acc.scores = L, 0.5 * (S + S.T), rhs, cost, scores
-        acc.triad_cost = (cost_a, cost_g)
-        acc.kept = (prm, x, chunk, Ys) if keep else None
-        return acc
+        return Accumulator.finished(L, S, rhs, cost_a, cost_g, scores,
+                                    (prm, x, chunk, Ys) if keep else None)
 
     def step(self, prm, x, delta, prm_new, *, kept=None, chunk=CHUNK, with_cost=True):
         """Back-substitute the motion for the position step ``delta`` and
@@ -1029,12 +1038,8 @@ class StructuredFull:
             Pi = pre["Pis"][c]
             S -= Pi.T @ M @ Pi
             rhs -= Pi.T @ h[c]
-        acc = Accumulator.__new__(Accumulator)
-        cost = float(cost_a.sum() + cost_g.sum())
-        acc.layout, acc.S, acc.rhs, acc.cost, acc.scores = L, 0.5 * (S + S.T), rhs, cost, scores
-        acc.triad_cost = (cost_a, cost_g)
-        acc.kept = (prm, x, chunk, Ys) if keep else None
-        return acc
+        return Accumulator.finished(L, S, rhs, cost_a, cost_g, scores,
+                                    (prm, x, chunk, Ys) if keep else None)
 
     def step(self, prm, x, delta, prm_new, *, kept=None, chunk=None, with_cost=True):
         """Back-substitute the motion for the parameter step ``delta``:

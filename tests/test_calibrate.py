@@ -229,17 +229,25 @@ def test_full_model_alternating_cost_never_rises():
     assert np.mean(np.diagonal(alt.gyro_gain, axis1=1, axis2=2)) == pytest.approx(1, abs=1e-12)
 
 
-def test_structured_positions_accumulation_equals_the_generic_schur():
-    # The W = ZΠ shortcut of the positions model against the generic
-    # per-triad Schur accumulation, with masks and away from the optimum.
-    from imuarray.calibration.problem import Accumulator, Data, Layout, Params, StructuredPositions
-    from imuarray.calibration.problem import dynamic_blocks
-    lg = sim_positions(31, duration=2.0)
-    t = lg.truth
+def masked_data(lg):
+    """The solver's Data of a simulated log with a few accelerometer and
+    gyroscope readings masked out."""
+    from imuarray.calibration.problem import Data
+
     av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
     av[::5, 3] = av[::7, 1] = False
     gv[::3, 2] = False
-    data = Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std)
+    return Data(lg.accel, lg.gyro, av, gv, lg.truth.accel_std, lg.truth.gyro_std)
+
+
+def test_structured_positions_accumulation_equals_the_generic_schur():
+    # The W = ZΠ shortcut of the positions model against the generic
+    # per-triad Schur accumulation, with masks and away from the optimum.
+    from imuarray.calibration.problem import Accumulator, Layout, Params, StructuredPositions
+    from imuarray.calibration.problem import dynamic_blocks
+    lg = sim_positions(31, duration=2.0)
+    t = lg.truth
+    data = masked_data(lg)
     layout = Layout(8, 8, full=False, reference=0)
     rng = np.random.default_rng(31)
     prm = Params.identity(true_rel(lg) + 1e-4 * rng.normal(size=(8, 3)), 8)
@@ -326,10 +334,7 @@ def test_structured_full_accumulation_equals_the_generic_schur():
     from imuarray.calibration.problem import dynamic_blocks, dynamic_residuals
     lg = simulate(mimu4444(corners=True), duration=2.0, rate=100.0, seed=32, n_poses=0)
     t = lg.truth
-    av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
-    av[::5, 3] = av[::7, 1] = False
-    gv[::3, 2] = False
-    data = Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std)
+    data = masked_data(lg)
     layout = Layout(8, 8, full=True, reference=0)
     rng = np.random.default_rng(32)
     prm = Params(true_rel(lg) + 1e-3 * rng.normal(size=(8, 3)),
