@@ -507,11 +507,11 @@ def with_board(log_, board, what):
 
 def _calibrate_board(path, board, calibrate_args):
     """The worker's part: read, calibrate; a Calibration or a _Failure."""
-    from imuarray.calibration.cmd_convert import read_any
+    from imuarray.datasets import open_recording
 
     with _ONE_BLAS_THREAD:
         try:
-            log_ = read_any(path)
+            log_ = open_recording(path)
             if board is not None:
                 log_ = with_board(log_, board, f"board {board.name!r}")
             return calibrate(log_, **{"workers": 1, **calibrate_args})

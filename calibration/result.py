@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from imuarray.fusion.errors import ImuArrayError
+from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion.model import remove_intrinsics
 
 __all__ = ["SCHEMA_VERSION", "SchemaError", "CalibrationError", "Excitation",
@@ -72,18 +72,6 @@ UNITS = {
               "gain_std": "1", "bias": "rad/s", "bias_std": "rad/s"},
     "excitation": {"threshold": "m"},
 }
-
-
-class SchemaError(ImuArrayError, ValueError):
-    """A calibration file that this imuarray cannot read: written by a newer
-    schema version, not YAML/JSON, or with missing or ill-typed fields. The
-    message names the field (or version) and what to do."""
-
-
-class CalibrationError(ImuArrayError, ValueError):
-    """A calibration that cannot be trusted, raised by ``calibrate`` instead
-    of returning numbers (e.g. motion that leaves positions unidentifiable);
-    the message names the problem and what to do."""
 
 
 def _library_version():

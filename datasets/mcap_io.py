@@ -53,7 +53,7 @@ from google.protobuf.message import DecodeError
 
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Sample
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 __all__ = ["write_mcap", "read_mcap", "iter_mcap", "SCHEMA_NAME", "TOPIC",
            "frame_descriptor_set", "FrameClass"]

@@ -20,7 +20,7 @@ import numpy as np
 
 from imuarray.datasets.board import mimu4444
 from imuarray.datasets.log import ArrayLog
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 __all__ = ["load_mimu4444", "decode_mimu4444", "encode_mimu4444", "FRAME_DTYPE",
            "ACK", "TICK_RATE", "ACCEL_SCALE", "GYRO_SCALE"]

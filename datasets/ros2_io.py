@@ -23,7 +23,7 @@ import numpy as np
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog
 from imuarray.datasets.mcap_io import metadata_json
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 __all__ = ["read_ros2_mcap", "write_ros2_mcap", "IMU_MSGDEF", "default_topics",
            "imu_topics"]

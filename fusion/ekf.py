@@ -86,7 +86,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotri
 from scipy.special import gammaincinv
 
-from imuarray.fusion.errors import FilterDivergence
+from imuarray.errors import FilterDivergence
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion,
                                    accel_jacobian_position, accel_linearization,
                                    accel_physical, gain_inverse, remove_intrinsics)

@@ -14,12 +14,12 @@ import pytest
 import yaml
 
 from imuarray.calibration import Calibration, CalibrationError, calibrate
-from imuarray.calibration.cli import main
+from imuarray.cli import main
 from imuarray.datasets import ArrayLog, Board, mimu4444, read_mcap, simulate, write_mcap
 from imuarray.datasets.mcap_io import SCHEMA_NAME, TOPIC, FrameClass, frame_descriptor_set
 from imuarray.datasets.mimu4444_bin import FRAME_SIZE, encode_mimu4444
 from imuarray.fusion.ekf import ArrayEKF
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 PERFECT = dict(accel_gain_std=0.0, accel_bias_std=0.0, gyro_gain_std=0.0, gyro_bias_std=0.0)
 

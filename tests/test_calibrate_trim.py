@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from imuarray.calibration import Calibration, calibrate, position_crb
-from imuarray.calibration.cli import main
+from imuarray.cli import main
 from imuarray.calibration.solvers import truth_in_gauge
 from imuarray.datasets import ArrayLog, mimu4444, simulate, write_mcap
 

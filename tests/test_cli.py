@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from imuarray.calibration import Calibration
-from imuarray.calibration.cli import main
+from imuarray.cli import main
 from imuarray.datasets import mimu4444, simulate, write_mcap
 
 

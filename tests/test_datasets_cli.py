@@ -5,8 +5,8 @@ import argparse
 import numpy as np
 import pytest
 
-from imuarray.calibration import cmd_convert
-from imuarray.calibration.cli import main
+from imuarray.cli import cmd_convert
+from imuarray.cli import main
 from imuarray.datasets import read_mcap, read_ros2_mcap
 from imuarray.datasets.mimu4444_bin import encode_mimu4444
 from imuarray.datasets.ros2_io import default_topics

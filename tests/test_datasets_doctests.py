@@ -8,12 +8,12 @@ import pytest
 MODULES = ["imuarray.datasets.board", "imuarray.datasets.log", "imuarray.datasets.simulator",
            "imuarray.datasets.segment", "imuarray.datasets.mimu4444_bin",
            "imuarray.datasets.mcap_io", "imuarray.datasets.ros2_io",
-           "imuarray.calibration.cmd_convert"]
+           "imuarray.cli.cmd_convert"]
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_doctests(name):
     result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
     assert result.failed == 0
-    if name != "imuarray.calibration.cmd_convert":
+    if name != "imuarray.cli.cmd_convert":
         assert result.attempted > 0

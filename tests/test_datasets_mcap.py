@@ -12,7 +12,7 @@ from imuarray.datasets import (ArrayLog, Board, iter_mcap, mimu4444, read_mcap,
                                read_ros2_mcap, simulate, write_mcap, write_ros2_mcap)
 from imuarray.datasets.mcap_io import SCHEMA_NAME, TOPIC, FrameClass, frame_descriptor_set
 from imuarray.datasets.ros2_io import default_topics, imu_topics
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from imuarray.datasets import load_mimu4444, mimu4444, segment_static, simulate
 from imuarray.datasets.mimu4444_bin import (ACCEL_SCALE, FRAME_SIZE, GYRO_SCALE, TICK_RATE,
                                             decode_mimu4444, encode_mimu4444)
 from imuarray.datasets.segment import moving_std
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 TICKS = 1_024_000  # one 16 ms sample of the 64 MHz clock
 

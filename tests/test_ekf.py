@@ -17,7 +17,7 @@ import pytest
 from scipy.stats import chi2
 
 from imuarray.fusion.ekf import ArrayEKF, FilterResult, UpdateResult, observability
-from imuarray.fusion.errors import FilterDivergence
+from imuarray.errors import FilterDivergence
 from imuarray.fusion.model import MOTION_SLICES, accel_physical, apply_intrinsics
 
 from conftest import mimu4444_positions

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from imuarray.calibration.cli import main
+from imuarray.cli import main
 from imuarray.datasets import Board, simulate, write_mcap
 
 from conftest import mimu4444_positions

@@ -13,7 +13,7 @@ import pytest
 
 from imuarray.calibration import Calibration
 from imuarray.calibration import fleet
-from imuarray.calibration.cli import main
+from imuarray.cli import main
 from imuarray.calibration.fleet import (SUMMARY_COLUMNS, AccuracyTrial, SerialExecutor,
                                         board_names, calibrate_many, monte_carlo)
 from imuarray.datasets import mimu4444, simulate, write_mcap

@@ -1,4 +1,4 @@
-"""Smoke tests of imuarray.calibration.plots: every figure function draws,
+"""Smoke tests of imuarray.plots: every figure function draws,
 labels both axes with a unit, and has a legend; matplotlib stays out of
 ``import imuarray.calibration``."""
 
@@ -13,7 +13,7 @@ matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from imuarray.calibration import plots  # noqa: E402
+from imuarray import plots  # noqa: E402
 
 UNIT = re.compile(r"\[[^\]]+\]")
 
@@ -95,6 +95,6 @@ def test_draws_on_given_axes():
 
 
 def test_calibration_import_does_not_import_matplotlib():
-    code = ("import sys, imuarray.calibration, imuarray.calibration.plots; "
+    code = ("import sys, imuarray.calibration, imuarray.plots; "
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -20,7 +20,7 @@ from hypothesis.extra import numpy as hnp
 from imuarray.datasets import ArrayLog, Board, iter_mcap, read_mcap, read_ros2_mcap, write_mcap
 from imuarray.datasets.mcap_io import MAGIC
 from imuarray.datasets.mimu4444_bin import ACK, FRAME_SIZE, decode_mimu4444, encode_mimu4444
-from imuarray.fusion.errors import FormatError
+from imuarray.errors import FormatError
 
 SETTINGS = dict(deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,

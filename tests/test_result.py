@@ -15,7 +15,7 @@ import imuarray.calibration.result as result_module
 from imuarray.calibration.result import (
     SCHEMA_VERSION, Calibration, CalibrationError, Excitation, SchemaError)
 from imuarray.datasets import ArrayLog, Board
-from imuarray.fusion.errors import ImuArrayError
+from imuarray.errors import ImuArrayError
 from imuarray.fusion.model import apply_intrinsics
 
 ARRAY_FIELDS = ("positions", "position_cov", "accel_std", "gyro_std", "residual_rms_accel",

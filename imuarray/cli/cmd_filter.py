@@ -52,16 +52,16 @@ def register(subparsers):
 
 def run(args):
     """Execute ``filter``; returns the exit code."""
-    from imuarray.calibration.cli import UserError
-    from imuarray.calibration.cmd_convert import read_any
+    from imuarray.cli import UserError
+    from imuarray.datasets import open_recording
     from imuarray.fusion.ekf import ArrayEKF
 
-    from imuarray.calibration.cli import check_paths
+    from imuarray.cli import check_paths
 
     src, out = check_paths(args.log, args.output, force=args.force, suffixes=(".csv", ".mcap"))
     if args.decimate < 1:
         raise UserError(f"--decimate must be >= 1; got {args.decimate}")
-    log_ = read_any(src)
+    log_ = open_recording(src)
     if args.init:
         from imuarray.calibration import Calibration
 

@@ -104,14 +104,14 @@ def run(args):
 
     _check_trim(args.trim)  # a bad --trim is refused before the log is read
     from imuarray.calibration import calibrate
-    from imuarray.calibration.cmd_convert import read_any
+    from imuarray.datasets import open_recording
 
     threshold = _threshold_m(args)
-    from imuarray.calibration.cli import check_paths
+    from imuarray.cli import check_paths
 
     src, out = check_paths(args.log[0], args.output, force=args.force,
                            suffixes=(".yaml", ".yml", ".json"))
-    log_ = read_any(src)
+    log_ = open_recording(src)
     if args.board:
         from imuarray.calibration.fleet import with_board
         from imuarray.datasets import mimu4444

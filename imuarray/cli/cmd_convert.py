@@ -12,15 +12,11 @@ import logging
 import os
 from pathlib import Path
 
-from imuarray.datasets import load_mimu4444, read_mcap, read_ros2_mcap, write_mcap, write_ros2_mcap
-from imuarray.datasets.mcap_io import MAGIC, SCHEMA_NAME, _Reader
-from imuarray.datasets.mimu4444_bin import ACK
-from imuarray.datasets.ros2_io import imu_topics
-from imuarray.fusion.errors import FormatError
+from imuarray.datasets import open_recording, write_mcap, write_ros2_mcap
 
 log = logging.getLogger(__name__)
 
-__all__ = ["register", "run", "read_any"]
+__all__ = ["register", "run"]
 
 
 def register(subparsers):
@@ -41,48 +37,6 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def _kind(path):
-    with open(path, "rb") as f:
-        head = f.read(8)
-    if head[:len(ACK)] == ACK:
-        return "mimu4444"
-    if head != MAGIC:
-        raise FormatError(f"{path}: neither a MIMU4444 data.bin nor an MCAP file")
-    reader = _Reader(path)
-    for opcode, *_ in reader.records():
-        if any(name == SCHEMA_NAME for name, _, _ in reader.schemas.values()):
-            return "mcap"
-        if opcode == 5:  # first message: its schema has been seen
-            break
-    return "ros2"
-
-
-def read_any(path, *, topics=None):
-    """Read a recording of any supported kind into an ArrayLog.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-    topics : list of str, optional
-        For ROS 2 input, the topic of each IMU in order.
-
-    Returns
-    -------
-    ArrayLog
-    """
-    kind = _kind(path)
-    if kind == "mimu4444":
-        return load_mimu4444(path)
-    if kind == "mcap":
-        return read_mcap(path)
-    topics = topics or imu_topics(path)
-    if not topics:
-        raise FormatError(f"{path}: MCAP file with neither {SCHEMA_NAME} nor "
-                          f"sensor_msgs/msg/Imu messages")
-    log.info("ROS 2 input: IMU k is topic k of %s", topics)
-    return read_ros2_mcap(path, topics)
-
-
 def run(args):
     """Execute ``convert``; returns the exit code."""
     src, dst = Path(args.input), Path(args.output)
@@ -95,7 +49,7 @@ def run(args):
     if dst.exists() and src.resolve() == dst.resolve():
         raise ValueError(f"{dst} is also the input; write to another file")
     topics = args.topics.split(",") if args.topics else None
-    array_log = read_any(src, topics=topics)
+    array_log = open_recording(src, topics=topics)
     tmp = dst.with_name(dst.name + ".part")
     if args.to == "ros2":
         write_ros2_mcap(array_log, tmp)

@@ -1,6 +1,6 @@
 """The ``imuarray`` command line.
 
-Each subcommand lives in its own module ``imuarray.calibration.cmd_<name>``
+Each subcommand lives in its own module ``imuarray.cli.cmd_<name>``
 that defines ``register(subparsers)``; the parser it adds sets ``func`` to a
 function taking the parsed arguments and returning the exit code. Errors the
 user can fix (bad input, an unidentifiable problem, a file that exists) end
@@ -15,15 +15,15 @@ import importlib
 import logging
 import sys
 
-from imuarray.fusion.errors import ImuArrayError
+from imuarray.errors import ImuArrayError
 
 #: Subcommand modules, in the order ``imuarray --help`` lists them.
 COMMAND_MODULES = [
-    "imuarray.calibration.cmd_demo",
-    "imuarray.calibration.cmd_calibrate",
-    "imuarray.calibration.cmd_convert",
-    "imuarray.calibration.cmd_filter",
-    "imuarray.calibration.cmd_montecarlo",
+    "imuarray.cli.cmd_demo",
+    "imuarray.cli.cmd_calibrate",
+    "imuarray.cli.cmd_convert",
+    "imuarray.cli.cmd_filter",
+    "imuarray.cli.cmd_montecarlo",
 ]
 
 

@@ -1,7 +1,7 @@
 """Figures of the notebooks (``notebooks/*.ipynb``): one function per kind of
 figure, each drawing on a matplotlib ``Axes`` and returning it.
 
-Needs the ``notebooks`` extra (matplotlib). matplotlib is imported inside the
+Needs the ``plots`` extra (matplotlib). matplotlib is imported inside the
 functions, never at the import of :mod:`imuarray.calibration`, so the library
 runs without it. Every function labels both axes with their units (``name
 [unit]``) and draws a legend; the arrays it takes are in SI units (m, rad/s,
@@ -13,7 +13,7 @@ Examples
 >>> import numpy as np
 >>> import matplotlib
 >>> matplotlib.use("Agg")
->>> from imuarray.calibration import plots
+>>> from imuarray import plots
 >>> ax = plots.rmse_vs_rate(np.array([10.0, 100.0]), {"perfect positions": np.array([0.2, 0.1])})
 >>> ax.get_xlabel()
 'angular rate |ω| [°/s]'

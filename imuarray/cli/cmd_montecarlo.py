@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imuarray.calibration.cmd_calibrate import BOARDS, add_executor_arguments, executor_from_args
+from imuarray.cli.cmd_calibrate import BOARDS, add_executor_arguments, executor_from_args
 
 __all__ = ["register", "run", "TRIAL_COLUMNS"]
 
