@@ -23,23 +23,31 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
   log's own metadata (JSON);
 - zstd-compressed chunks of about 1 MiB, with the usual indexes and summary.
 
-Writing lays the frames, their message records and message indexes out
-with numpy in one pass (fixed-size ``sfixed64``/packed fields make every
-frame the same length) and takes every other record from the ``mcap``
-library's record classes; the files read back with ``mcap``'s own readers.
-Reading walks the records with a small sequential reader of
-its own (no footer needed), so that a truncated file — a recorder that
-crashed — is recovered up to its last whole message, partial last chunk
-included, with a warning, and frames are decoded in vectorised batches;
-frames that are not in the writer's fixed layout fall back to the protobuf
-decoder. ``truth`` is not stored. (Inside a cut-off zstd chunk only whole
-zstd blocks decode — 128 KiB of records, ≈ 80 frames of a 32-IMU board — so
-the frames of the block the cut falls in are lost with it.)
+Every record other than the frames' is encoded by the ``mcap`` package's
+record classes (:mod:`mcap.records`), and every record read is parsed by
+them; the files read back with ``mcap``'s own readers. Two things stay here,
+because the ``mcap`` package does not do them:
+
+- Writing lays the frames, their message records and message indexes out
+  with numpy in one pass (:class:`~imuarray.datasets._mcap_frames.FrameLayout`:
+  fixed-size fields make every frame the same length) and compresses the
+  chunks at a chosen zstd level; ``mcap.writer.Writer`` takes one message
+  per Python call and compresses at zstd's default level only.
+- Reading walks the records in order with
+  :class:`~imuarray.datasets._mcap_records.RecordReader` (no footer
+  needed), so that a truncated file — a recorder that crashed — is recovered
+  up to its last whole message, partial last chunk included, with a
+  warning; frames are decoded in vectorised batches, and frames that are not
+  in the writer's fixed layout fall back to the protobuf decoder. (Inside a
+  cut-off zstd chunk only whole zstd blocks decode — 128 KiB of records,
+  ≈ 80 frames of a 32-IMU board — so the frames of the block the cut falls
+  in are lost with it.)
+
+``truth`` is not stored.
 """
 
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import os
 import struct
@@ -48,9 +56,14 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from google.protobuf.message import DecodeError
+from mcap.opcode import Opcode
+from mcap.records import Message
 
+from imuarray import __version__
+from imuarray.datasets._mcap_frames import (SCHEMA_NAME, FrameClass, FrameLayout, check_schema,
+                                            frame_descriptor_set)
+from imuarray.datasets._mcap_records import (MAGIC, MESSAGE_HEADER_SIZE, MessageBlock,
+                                             RecordReader)
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Sample
 from imuarray.errors import FormatError
@@ -58,203 +71,16 @@ from imuarray.errors import FormatError
 __all__ = ["write_mcap", "read_mcap", "iter_mcap", "SCHEMA_NAME", "TOPIC",
            "frame_descriptor_set", "FrameClass"]
 
-SCHEMA_NAME = "imuarray.ArrayFrame"
 TOPIC = "/imuarray/frames"
 METADATA_NAME = "imuarray"
 FORMAT_VERSION = "1"
 UNITS = {"time": "s (ns in the messages)", "accel": "m/s^2", "gyro": "rad/s",
          "positions": "m", "frame": "board"}
-MAGIC = b"\x89MCAP0\r\n"
 _CHUNK_SIZE = 1 << 20
 _BATCH = 2048  # frames decoded at a time by iter_mcap
 _CHANNEL_ID = 0
 
-# opcodes of the MCAP records read here
-_HEADER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _METADATA, _DATA_END = 1, 3, 4, 5, 6, 12, 15
-_BULK = -1  # not an MCAP opcode: a chunk's worth of equal-size message records
-
-
-# ------------------------------------------------------------------ schema
-def _field(m, name, number, ftype, repeated=False):
-    F = descriptor_pb2.FieldDescriptorProto
-    m.field.add(name=name, number=number, type=ftype,
-                label=F.LABEL_REPEATED if repeated else F.LABEL_OPTIONAL)
-
-
-def _file_descriptor():
-    F = descriptor_pb2.FieldDescriptorProto
-    fd = descriptor_pb2.FileDescriptorProto(
-        name="imuarray/array_frame.proto", package="imuarray", syntax="proto3")
-    m = fd.message_type.add(name="ArrayFrame")
-    _field(m, "time_ns", 1, F.TYPE_SFIXED64)
-    _field(m, "accel", 2, F.TYPE_DOUBLE, repeated=True)
-    _field(m, "gyro", 3, F.TYPE_DOUBLE, repeated=True)
-    _field(m, "accel_valid", 4, F.TYPE_BOOL, repeated=True)
-    _field(m, "gyro_valid", 5, F.TYPE_BOOL, repeated=True)
-    _field(m, "pose", 6, F.TYPE_SFIXED32)
-    return fd
-
-
-_FILE_DESCRIPTOR = _file_descriptor()
-_POOL = descriptor_pool.DescriptorPool()
-_POOL.Add(_FILE_DESCRIPTOR)
-#: The generated protobuf message class of one frame.
-FrameClass = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(SCHEMA_NAME))
-_FIELDS = {(f.name, f.number, f.type) for f in _FILE_DESCRIPTOR.message_type[0].field}
-
-
-def frame_descriptor_set():
-    """The serialised ``FileDescriptorSet`` embedded as the schema (bytes)."""
-    return descriptor_pb2.FileDescriptorSet(file=[_FILE_DESCRIPTOR]).SerializeToString()
-
-
-def _check_schema(name, encoding, data, source):
-    """FormatError unless the schema is (compatible with) ours."""
-    if name != SCHEMA_NAME or encoding != "protobuf":
-        return False
-    try:
-        fds = descriptor_pb2.FileDescriptorSet.FromString(bytes(data))
-        msgs = {f"{fd.package}.{m.name}": m for fd in fds.file for m in fd.message_type}
-        fields = {(f.name, f.number, f.type) for f in msgs[SCHEMA_NAME].field}
-    except (DecodeError, KeyError) as exc:
-        raise FormatError(f"{source}: schema {SCHEMA_NAME} is unreadable ({exc!r})") from None
-    if not fields >= {f for f in _FIELDS if f[0] != "pose"}:
-        raise FormatError(f"{source}: schema {SCHEMA_NAME} has other fields than "
-                          f"this version of imuarray writes: {sorted(fields, key=repr)}")
-    return True
-
-
-# ----------------------------------------------------- fixed frame layout
-def _varint(v):
-    out = bytearray()
-    while True:
-        byte, v = v & 0x7F, v >> 7
-        out.append(byte | (0x80 if v else 0))
-        if not v:
-            return bytes(out)
-
-
-class _Layout:
-    """Byte layout of a frame as :func:`write_mcap` encodes it: every field
-    present, so every frame of a file has the same length ``size``."""
-
-    def __init__(self, n_accel, n_gyro, has_pose):
-        parts = []  # (name, header bytes, payload length)
-        parts.append(("time_ns", b"\x09", 8))
-        parts.append(("accel", b"\x12" + _varint(24 * n_accel), 24 * n_accel))
-        parts.append(("gyro", b"\x1a" + _varint(24 * n_gyro), 24 * n_gyro))
-        parts.append(("accel_valid", b"\x22" + _varint(n_accel), n_accel))
-        parts.append(("gyro_valid", b"\x2a" + _varint(n_gyro), n_gyro))
-        if has_pose:
-            parts.append(("pose", b"\x35", 4))
-        self.n_accel, self.n_gyro, self.has_pose = n_accel, n_gyro, has_pose
-        self.slices, header_cols, header_vals = {}, [], []
-        off = 0
-        for name, head, length in parts:
-            header_cols.extend(range(off, off + len(head)))
-            header_vals.extend(head)
-            off += len(head)
-            self.slices[name] = slice(off, off + length)
-            off += length
-        self.size = off
-        self.header_cols = np.array(header_cols)
-        self.header_vals = np.array(header_vals, dtype=np.uint8)
-
-    def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose, out=None):
-        """All frames at once, shape (n, size) uint8 (into ``out`` if given)."""
-        n = time_ns.shape[0]
-        buf = np.empty((n, self.size), dtype=np.uint8) if out is None else out
-        if n == 0:
-            return buf
-        buf[:, self.header_cols] = self.header_vals
-        cols = {"time_ns": time_ns.astype("<i8"), "accel": accel.astype("<f8"),
-                "gyro": gyro.astype("<f8"), "accel_valid": accel_valid.astype(np.uint8),
-                "gyro_valid": gyro_valid.astype(np.uint8)}
-        if self.has_pose:
-            cols["pose"] = pose.astype("<i4")
-        for name, values in cols.items():
-            buf[:, self.slices[name]] = np.ascontiguousarray(values).reshape(n, -1).view(np.uint8)
-        return buf
-
-    def decode(self, datas, source):
-        """Decode frame payloads into arrays: a list of bytes, or an (n, m)
-        uint8 array of n payloads of m bytes each."""
-        if isinstance(datas, np.ndarray):
-            if datas.shape[1] == self.size:
-                return self._decode_fixed(datas, source)
-            datas = [row.tobytes() for row in datas]
-        n = len(datas)
-        fixed = np.fromiter((len(d) == self.size for d in datas), dtype=bool, count=n)
-        idx = np.flatnonzero(fixed)
-        if idx.size == n:
-            return self._decode_fixed(
-                np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, self.size), source,
-                datas)
-        out = self._empty(n)
-        if idx.size:
-            part = self._decode_fixed(np.frombuffer(b"".join(datas[i] for i in idx),
-                                                    dtype=np.uint8).reshape(-1, self.size),
-                                      source, [datas[i] for i in idx])
-            for k, v in part.items():
-                out[k][idx] = v
-        for i in np.flatnonzero(~fixed):  # frames from another encoder
-            self._decode_one(datas[i], i, out, source)
-        return out
-
-    def _empty(self, n):
-        K, G = self.n_accel, self.n_gyro
-        return {"time_ns": np.zeros(n, dtype=np.int64), "accel": np.empty((n, K, 3)),
-                "gyro": np.empty((n, G, 3)), "accel_valid": np.empty((n, K), dtype=bool),
-                "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64)}
-
-    def _decode_fixed(self, buf, source, datas=None):
-        """Decode payloads of the writer's length; those whose field headers
-        differ (another encoder, same length by chance) go to protobuf."""
-        n, K, G = buf.shape[0], self.n_accel, self.n_gyro
-        ok = (buf[:, self.header_cols] == self.header_vals).all(axis=1)
-        s = self.slices
-        out = {"time_ns": buf[:, s["time_ns"]].copy().view("<i8")[:, 0].astype(np.int64),
-               "accel": buf[:, s["accel"]].copy().view("<f8").reshape(n, K, 3),
-               "gyro": buf[:, s["gyro"]].copy().view("<f8").reshape(n, G, 3),
-               "accel_valid": buf[:, s["accel_valid"]] != 0,
-               "gyro_valid": buf[:, s["gyro_valid"]] != 0,
-               "pose": (buf[:, s["pose"]].copy().view("<i4")[:, 0].astype(np.int64)
-                        if self.has_pose else np.zeros(n, dtype=np.int64))}
-        for i in np.flatnonzero(~ok):
-            self._decode_one(datas[i] if datas is not None else buf[i].tobytes(), i, out,
-                             source)
-        return out
-
-    def _decode_one(self, data, i, out, source):
-        try:
-            m = FrameClass.FromString(bytes(data))
-        except DecodeError as exc:
-            raise FormatError(f"{source}: frame {i} is not an {SCHEMA_NAME} ({exc})") from None
-        K, G = self.n_accel, self.n_gyro
-        for name, count in (("accel", 3 * K), ("gyro", 3 * G)):
-            values = np.asarray(getattr(m, name), dtype=float)
-            if values.size != count:
-                raise FormatError(f"{source}: frame {i} has {values.size} {name} values; "
-                                  f"the board needs {count}")
-            out[name][i] = values.reshape(-1, 3)
-        for name, count in (("accel_valid", K), ("gyro_valid", G)):
-            values = np.asarray(getattr(m, name), dtype=bool)
-            if values.size not in (0, count):
-                raise FormatError(f"{source}: frame {i} has {values.size} {name} flags; "
-                                  f"the board needs {count}")
-            out[name][i] = values if values.size else True  # absent: all valid
-        out["time_ns"][i] = m.time_ns
-        out["pose"][i] = m.pose
-
-
 # ---------------------------------------------------------------- writing
-def _library_version():
-    try:
-        return importlib.metadata.version("imuarray")
-    except importlib.metadata.PackageNotFoundError:  # pragma: no cover
-        return "unknown"
-
-
 def _plain(value):
     """JSON fallback for numpy scalars and arrays in user metadata."""
     if isinstance(value, np.generic):
@@ -312,7 +138,8 @@ def _message_records(layout, log, time_ns, log_times, channel_id):
     rec_dtype = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"),
                           ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))])
     recs = np.empty(n, dtype=rec_dtype)
-    recs["op"], recs["len"], recs["channel"] = _MESSAGE, 22 + size, channel_id
+    recs["op"], recs["channel"] = Opcode.MESSAGE, channel_id
+    recs["len"] = MESSAGE_HEADER_SIZE - 9 + size
     recs["seq"] = np.arange(n) & 0xFFFFFFFF
     recs["log_time"] = recs["publish_time"] = log_times
     layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid, log.pose,
@@ -347,7 +174,7 @@ def _write_chunks(out, recs, channel_id, level):
         pairs["offset"] = np.arange(len(block), dtype=np.uint64) * recs.dtype.itemsize
         body = struct.pack("<HI", channel_id, pairs.nbytes) + pairs.tobytes()
         index_start = out.pos
-        out.write(struct.pack("<BQ", 7, len(body)) + body)
+        out.write(struct.pack("<BQ", Opcode.MESSAGE_INDEX, len(body)) + body)
         indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=start,
             chunk_length=len(chunk), message_index_offsets={channel_id: index_start},
@@ -386,8 +213,9 @@ def _write_file(f, recs, meta, level):
         message_end_time=int(log_times[-1]) if n else 0,
         channel_message_counts={channel.id: n})
     summary_start = out.pos
-    groups = [(_SCHEMA, [schema]), (_CHANNEL, [channel]), (0x0B, [stats]),
-              (0x08, chunk_indexes), (0x0D, [meta_index])]
+    groups = [(Opcode.SCHEMA, [schema]), (Opcode.CHANNEL, [channel]),
+              (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, chunk_indexes),
+              (Opcode.METADATA_INDEX, [meta_index])]
     summary, offsets = bytearray(), []
     for opcode, records in groups:
         start = len(summary)
@@ -396,7 +224,7 @@ def _write_file(f, recs, meta, level):
                                      group_length=len(summary) - start))
     summary_offset_start = summary_start + len(summary)
     summary += b"".join(_record(o) for o in offsets)
-    crc = zlib.crc32(struct.pack("<BQQQ", 0x02, 20, summary_start, summary_offset_start),
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start),
                      zlib.crc32(bytes(summary)))
     out.write(bytes(summary))
     out.write(_record(Footer(summary_start=summary_start,
@@ -444,10 +272,10 @@ def write_mcap(log, path, *, level=1):
     if log.n_samples > 1 and np.any(np.diff(time_ns) <= 0):
         raise ValueError("two samples are closer than 1 ns; MCAP stores integer ns")
     offset = min(0, int(time_ns[0])) if log.n_samples else 0
-    layout = _Layout(log.n_accel, log.n_gyro, log.pose is not None)
+    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None)
     recs = _message_records(layout, log, time_ns, time_ns - offset, _CHANNEL_ID)
     meta = {"board": json.dumps(log.board.to_dict()), "units": json.dumps(UNITS),
-            "library_version": _library_version(), "format_version": FORMAT_VERSION,
+            "library_version": __version__, "format_version": FORMAT_VERSION,
             "n_accel": str(log.n_accel), "n_gyro": str(log.n_gyro),
             "has_pose": "true" if layout.has_pose else "false",
             "log_time_offset_ns": str(offset), "metadata": metadata_json(log.metadata)}
@@ -456,172 +284,11 @@ def write_mcap(log, path, *, level=1):
     return path
 
 
-# ---------------------------------------------------------------- reading
-class _Reader:
-    """Sequential reader of the data section of an MCAP file.
-
-    Needs no footer or index: walks the records from the start, expands
-    chunks (zstd, lz4 or none, CRC-checked), and on a truncated file
-    recovers the whole records of the last, partial chunk. After iterating,
-    ``truncated`` tells whether the data section ended early.
-    """
-
-    def __init__(self, path):
-        self.path = Path(os.fspath(path))
-        self.truncated = False
-        self.schemas = {}  # id -> (name, encoding, data)
-        self.channels = {}  # id -> (schema_id, topic, encoding)
-        self.metadata = {}  # name -> dict
-
-    def records(self, bounds=None, *, bulk=False):
-        """Yield ``(opcode, buf, begin, end)`` per record; the content is
-        ``buf[begin:end]``. ``bounds()``, called at every chunk, gives the
-        log-time window ``(lo, hi)`` in ns (None: open); chunks entirely
-        outside it are skipped undecompressed. With ``bulk``, a chunk that
-        holds only message records of one size comes as a single
-        ``(_BULK, records, 0, 0)`` with ``records`` an (m, size) uint8 array."""
-        with open(self.path, "rb") as f:
-            if f.read(len(MAGIC)) != MAGIC:
-                raise FormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
-            self._size = os.fstat(f.fileno()).st_size  # a length beyond it: truncated
-            while True:
-                head = f.read(9)
-                if len(head) < 9:
-                    self.truncated = True
-                    return
-                opcode, length = struct.unpack("<BQ", head)
-                if opcode == _DATA_END:
-                    return
-                if opcode == _CHUNK:
-                    yield from self._chunk(f, bounds() if bounds else (None, None), bulk)
-                    if self.truncated:
-                        return
-                    continue
-                content = self._read_exactly(f, length)
-                if self.truncated:
-                    return
-                self._note(opcode, content, 0, length)
-                yield opcode, content, 0, length
-
-    def _read_exactly(self, f, n):
-        data = f.read(min(n, self._size - f.tell()))
-        if len(data) < n:
-            self.truncated = True
-        return data
-
-    def _chunk(self, f, window, bulk):
-        head = self._read_exactly(f, 32)
-        if self.truncated:
-            return
-        t0, t1, usize, crc, clen = struct.unpack("<QQQII", head)
-        compression = self._read_exactly(f, clen).decode("utf-8", "replace")
-        size = self._read_exactly(f, 8)
-        if self.truncated:
-            return
-        (dlen,) = struct.unpack("<Q", size)
-        lo, hi = window
-        if (lo is not None and t1 < lo) or (hi is not None and t0 >= hi):
-            f.seek(min(dlen, self._size - f.tell()), os.SEEK_CUR)  # schema, channel first
-            return
-        data = self._read_exactly(f, dlen)
-        if len(data) < dlen:
-            self.truncated = True
-            data = self._partial(data, compression)
-        else:
-            data = self._decompress(data, compression, usize)
-            if crc and zlib.crc32(data) != crc:
-                raise FormatError(f"{self.path}: a chunk fails its CRC check (corrupt file)")
-        if bulk and len(data) >= 9 and data[0] == _MESSAGE and not self.truncated:
-            # a chunk of equal-size messages only (what write_mcap makes):
-            # one (m, record size) array instead of m records
-            size = 9 + struct.unpack_from("<Q", data, 1)[0]
-            if size >= 31 and len(data) % size == 0:
-                recs = np.frombuffer(data, dtype=np.uint8).reshape(-1, size)
-                if (recs[:, 0] == _MESSAGE).all() and \
-                        (recs[:, 1:9].copy().view("<u8")[:, 0] == size - 9).all():
-                    yield _BULK, recs, 0, 0
-                    return
-        pos, end = 0, len(data)
-        unpack = struct.unpack_from
-        while pos + 9 <= end:
-            opcode, rlen = unpack("<BQ", data, pos)
-            begin = pos + 9
-            pos = begin + rlen
-            if pos > end:
-                break  # the cut-off record of a truncated chunk
-            self._note(opcode, data, begin, pos)
-            yield opcode, data, begin, pos
-
-    def _decompress(self, data, compression, usize):
-        try:
-            if compression == "zstd":
-                import zstandard
-                return zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-            if compression == "lz4":
-                import lz4.frame
-                return lz4.frame.decompress(data)
-            if compression == "":
-                return data
-        except Exception as exc:  # noqa: BLE001 - any decoder failure is a bad file
-            raise FormatError(f"{self.path}: a {compression} chunk does not decompress "
-                              f"({exc})") from None
-        raise FormatError(f"{self.path}: unsupported chunk compression {compression!r}")
-
-    def _partial(self, data, compression):
-        """What a cut-off chunk still yields: the whole zstd blocks before
-        the cut (uncompressed chunks: every byte; lz4: nothing)."""
-        if compression == "":
-            return data
-        if compression == "zstd":
-            import zstandard
-            try:
-                return zstandard.ZstdDecompressor().decompressobj().decompress(data)
-            except zstandard.ZstdError:
-                return b""
-        return b""
-
-    def _note(self, opcode, buf, begin, end):
-        try:
-            self._parse_note(opcode, buf, begin, end)
-        except (struct.error, UnicodeDecodeError) as exc:
-            raise FormatError(f"{self.path}: a malformed record (opcode {opcode}: {exc}); "
-                              "the file is corrupt") from None
-
-    def _parse_note(self, opcode, buf, begin, end):
-        if opcode == _MESSAGE and end - begin < 22:
-            raise struct.error(f"{end - begin} bytes, shorter than a message header")
-        if opcode == _SCHEMA:
-            sid, = struct.unpack_from("<H", buf, begin)
-            name, p = _string(buf, begin + 2)
-            encoding, p = _string(buf, p)
-            (dlen,) = struct.unpack_from("<I", buf, p)
-            self.schemas[sid] = (name, encoding, buf[p + 4:p + 4 + dlen])
-        elif opcode == _CHANNEL:
-            cid, sid = struct.unpack_from("<HH", buf, begin)
-            topic, p = _string(buf, begin + 4)
-            encoding, p = _string(buf, p)
-            self.channels[cid] = (sid, topic, encoding)
-        elif opcode == _METADATA:
-            name, p = _string(buf, begin)
-            (mlen,) = struct.unpack_from("<I", buf, p)
-            p += 4
-            stop, entries = p + mlen, {}
-            while p < stop:
-                key, p = _string(buf, p)
-                entries[key], p = _string(buf, p)
-            self.metadata[name] = entries
-
-
-def _string(buf, pos):
-    (n,) = struct.unpack_from("<I", buf, pos)
-    return bytes(buf[pos + 4:pos + 4 + n]).decode("utf-8"), pos + 4 + n
-
-
 class _FrameStream:
     """Frames of our channel, in batches of decoded arrays."""
 
     def __init__(self, path, start=None, end=None):
-        self.reader = _Reader(path)
+        self.reader = RecordReader(path)
         self.source = str(self.reader.path)
         self.start, self.end = start, end
         self.layout = self.board = self.meta = None
@@ -632,9 +299,10 @@ class _FrameStream:
         if cid not in r.channels:
             raise FormatError(f"{self.source}: a message on channel {cid}, which no Channel "
                               f"record declares (corrupt file)")
-        sid, topic, encoding = r.channels[cid]
-        name, s_enc, data = r.schemas.get(sid, ("", "", b""))
-        if encoding != "protobuf" or not _check_schema(name, s_enc, data, self.source):
+        channel = r.channels[cid]
+        schema = r.schemas.get(channel.schema_id)
+        if channel.message_encoding != "protobuf" or schema is None or \
+                not check_schema(schema.name, schema.encoding, schema.data, self.source):
             return False
         meta = r.metadata.get(METADATA_NAME)
         if meta is None:
@@ -649,7 +317,7 @@ class _FrameStream:
             raise FormatError(f"{self.source}: unreadable '{METADATA_NAME}' metadata ({exc})") \
                 from None
         self.meta = meta
-        self.layout = _Layout(self.board.n_accel, self.board.n_gyro, has_pose)
+        self.layout = FrameLayout(self.board.n_accel, self.board.n_gyro, has_pose)
         return True
 
     def batches(self, batch):
@@ -675,20 +343,20 @@ class _FrameStream:
                 others.add(cid)
             return False
 
-        for opcode, buf, b, e in self.reader.records(bounds, bulk=True):
-            if opcode == _BULK:
-                cids = buf[:, 9:11].copy().view("<u2")[:, 0]
+        for record in self.reader.records(bounds, blocks=True):
+            if isinstance(record, MessageBlock):
+                cids, payloads = record.channel_ids, record.payloads
                 if (cids == cids[0]).all():
                     if accept(int(cids[0])):
                         if datas:
                             yield self._decode(datas, start_ns, end_ns)
                             datas = []
-                        for lo in range(0, buf.shape[0], batch):
-                            yield self._decode(buf[lo:lo + batch, 31:], start_ns, end_ns)
+                        for lo in range(0, payloads.shape[0], batch):
+                            yield self._decode(payloads[lo:lo + batch], start_ns, end_ns)
                     continue
-                datas.extend(row[31:].tobytes() for row, c in zip(buf, cids) if accept(int(c)))
-            elif opcode == _MESSAGE and accept(struct.unpack_from("<H", buf, b)[0]):
-                datas.append(buf[b + 22:e])
+                datas.extend(row.tobytes() for row, c in zip(payloads, cids) if accept(int(c)))
+            elif isinstance(record, Message) and accept(record.channel_id):
+                datas.append(record.data)
             if len(datas) >= batch:
                 yield self._decode(datas, start_ns, end_ns)
                 datas = []
@@ -715,8 +383,8 @@ class _FrameStream:
             raise FormatError(f"{self.source}: truncated before the first frame")
         if any(self._setup(cid) for cid in r.channels):
             return  # our channel, but an empty log
-        found = sorted({f"{topic} ({r.schemas.get(sid, ('no schema',))[0]})"
-                        for sid, topic, _ in r.channels.values()})
+        found = sorted({f"{c.topic} ({getattr(r.schemas.get(c.schema_id), 'name', 'no schema')})"
+                        for c in r.channels.values()})
         if found:
             raise FormatError(f"{self.source}: no {SCHEMA_NAME} channel; the file holds "
                               f"{', '.join(found)} — for ROS 2 sensor_msgs/msg/Imu "

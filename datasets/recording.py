@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import logging
 
-from imuarray.datasets.mcap_io import MAGIC, SCHEMA_NAME, _Reader, read_mcap
+from mcap.records import Message
+
+from imuarray.datasets._mcap_records import MAGIC, RecordReader
+from imuarray.datasets.mcap_io import SCHEMA_NAME, read_mcap
 from imuarray.datasets.mimu4444_bin import ACK, load_mimu4444
 from imuarray.datasets.ros2_io import imu_topics, read_ros2_mcap
 from imuarray.errors import FormatError
@@ -46,11 +49,11 @@ def recording_kind(path):
         return "mimu4444"
     if head != MAGIC:
         raise FormatError(f"{path}: neither a MIMU4444 data.bin nor an MCAP file")
-    reader = _Reader(path)
-    for opcode, *_ in reader.records():
-        if any(name == SCHEMA_NAME for name, _, _ in reader.schemas.values()):
+    reader = RecordReader(path)
+    for record in reader.records():
+        if any(s.name == SCHEMA_NAME for s in reader.schemas.values()):
             return "mcap"
-        if opcode == 5:  # first message: its schema has been seen
+        if isinstance(record, Message):  # first message: its schema has been seen
             break
     return "ros2"
 

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from imuarray.datasets._mcap_records import RecordReader
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog
 from imuarray.datasets.mcap_io import metadata_json
@@ -79,16 +79,14 @@ def imu_topics(path):
     -------
     list of str
     """
-    from imuarray.datasets.mcap_io import _Reader
-
-    reader = _Reader(path)
+    reader = RecordReader(path)
     for _ in reader.records():  # one pass: schemas, channels and metadata
         pass
     stored = reader.metadata.get(_METADATA_NAME, {}).get("topics")
     if stored:
         return json.loads(stored)
-    return sorted(topic for sid, topic, _ in reader.channels.values()
-                  if reader.schemas.get(sid, ("",))[0] == IMU_TYPE)
+    return sorted(c.topic for c in reader.channels.values()
+                  if getattr(reader.schemas.get(c.schema_id), "name", "") == IMU_TYPE)
 
 
 def _gyro_of_imu(board):
@@ -216,38 +214,37 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
 def _read_topics(path, wanted):
     """Per wanted topic, rows (stamp ns, accel xyz, gyro xyz, accel cov[0],
     gyro cov[0]); the file's imuarray metadata (or {}); whether the file
-    was truncated. Records are walked by the sequential reader of
-    :mod:`imuarray.datasets.mcap_io` (no footer needed), messages decoded
-    by ``mcap-ros2-support``."""
-    from mcap.records import Schema
+    was truncated. Records are walked by
+    :class:`~imuarray.datasets._mcap_records.RecordReader` (no footer
+    needed), messages decoded by ``mcap-ros2-support``."""
+    from mcap.records import Message
     from mcap_ros2.decoder import DecoderFactory
 
-    from imuarray.datasets.mcap_io import _MESSAGE, _Reader
-
-    reader = _Reader(path)
+    reader = RecordReader(path)
     factory = DecoderFactory()
     rows = {t: [] for t in wanted}
     decoders = {}  # channel id -> (topic, decode function) or None (not wanted)
-    for opcode, buf, b, e in reader.records():
-        if opcode != _MESSAGE:
+    for record in reader.records():
+        if not isinstance(record, Message):
             continue
-        cid, = struct.unpack_from("<H", buf, b)
+        cid = record.channel_id
         if cid not in decoders:
-            sid, topic, encoding = reader.channels.get(cid, (0, None, ""))
+            channel = reader.channels.get(cid)
             decoders[cid] = None
-            if topic in rows:
-                name, s_enc, data = reader.schemas.get(sid, ("no schema", "", b""))
+            if channel is not None and channel.topic in rows:
+                topic, encoding = channel.topic, channel.message_encoding
+                schema = reader.schemas.get(channel.schema_id)
+                name = "no schema" if schema is None else schema.name
                 if name != IMU_TYPE or encoding != "cdr":
                     raise FormatError(
                         f"{path}: topic {topic} carries {name} ({encoding}), not {IMU_TYPE} "
                         f"(cdr); for imuarray's own recordings use read_mcap")
-                decoders[cid] = (topic, factory.decoder_for(
-                    encoding, Schema(id=sid, name=name, encoding=s_enc, data=bytes(data))))
+                decoders[cid] = (topic, factory.decoder_for(encoding, schema))
         if decoders[cid] is None:
             continue
         topic, decode = decoders[cid]
         try:
-            msg = decode(bytes(buf[b + 22:e]))
+            msg = decode(record.data)
         except Exception as exc:  # noqa: BLE001 - whatever the CDR decoder raises
             raise FormatError(f"{path}: a message on {topic} does not decode as "
                               f"{IMU_TYPE} ({exc})") from None
