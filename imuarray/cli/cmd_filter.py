@@ -13,15 +13,11 @@ during spins of 1000 °/s are errors far above the noise.
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
 
-__all__ = ["register", "run", "write_csv", "write_mcap_estimates"]
-
-SCHEMA_NAME = "imuarray.FilterEstimate"
-TOPIC = "/imuarray/filter"
+__all__ = ["register", "run"]
 
 
 def register(subparsers):
@@ -52,11 +48,9 @@ def register(subparsers):
 
 def run(args):
     """Execute ``filter``; returns the exit code."""
-    from imuarray.cli import UserError
-    from imuarray.datasets import open_recording
-    from imuarray.fusion.ekf import ArrayEKF
-
-    from imuarray.cli import check_paths
+    from imuarray.cli import UserError, check_paths
+    from imuarray.datasets import open_recording, write_estimates_csv, write_estimates_mcap
+    from imuarray.fusion import ArrayEKF
 
     src, out = check_paths(args.log, args.output, force=args.force, suffixes=(".csv", ".mcap"))
     if args.decimate < 1:
@@ -85,9 +79,9 @@ def run(args):
     if out is not None:
         tmp = out.with_name(out.name + ".part")
         if out.suffix.lower() == ".csv":
-            write_csv(res, tmp)
+            write_estimates_csv(res, tmp)
         else:
-            write_mcap_estimates(res, tmp, source=src.name)
+            write_estimates_mcap(res, tmp, source=src.name)
         os.replace(tmp, out)  # never leave a half-written OUTPUT behind
         print(f"wrote {res.time.size} estimates to {out}")
     return 0
@@ -111,62 +105,3 @@ def _print_summary(res, start, reference):
         x, y, z = res.final_positions[k] * 1e3
         print(f"{k:4d} {x:10.3f} {y:10.3f} {z:10.3f} {moved[k]:12.3f} {sd[k]:8.4f} "
               f"{int(res.accel_gated[k]):7d}")
-
-
-def _columns(K):
-    cols = ["time_s"]
-    cols += [f"{q}_{c}_{u}" for q, u in (("s", "mps2"), ("w", "radps"), ("dw", "radps2"))
-             for c in "xyz"]
-    cols += [f"r{k}_{c}_m" for k in range(K) for c in "xyz"]
-    cols += [f"r{k}_{c}_std_m" for k in range(K) for c in "xyz"]
-    return cols + ["nis", "dof"]
-
-
-def _table(res):
-    n, K = res.positions.shape[:2]
-    return np.column_stack([res.time, res.specific_force, res.omega, res.domega,
-                            res.positions.reshape(n, 3 * K), res.position_std.reshape(n, 3 * K),
-                            res.nis, res.dof])
-
-
-def write_csv(res, path):
-    """Write a :class:`~imuarray.fusion.ekf.FilterResult` as CSV: one row
-    per kept estimate; ``s`` in m/s², ``w`` in rad/s, ``dw`` in rad/s²,
-    positions and their σ in m."""
-    K = res.positions.shape[1]
-    np.savetxt(path, _table(res), delimiter=",", header=",".join(_columns(K)), comments="",
-               fmt="%.10g")
-
-
-def write_mcap_estimates(res, path, *, source=""):
-    """Write a :class:`~imuarray.fusion.ekf.FilterResult` as MCAP: one JSON
-    message per kept estimate on ``/imuarray/filter`` (SI units, log time
-    in ns from the recording's clock)."""
-    from mcap.writer import Writer
-
-    schema = {"type": "object", "title": SCHEMA_NAME, "properties": {
-        "time": {"type": "number", "description": "s"},
-        "specific_force": {"type": "array", "description": "m/s², board frame"},
-        "omega": {"type": "array", "description": "rad/s"},
-        "domega": {"type": "array", "description": "rad/s²"},
-        "positions": {"type": "array", "description": "(K, 3) m, relative to the reference"},
-        "position_std": {"type": "array", "description": "(K, 3) m"},
-        "nis": {"type": "number"}, "dof": {"type": "integer"}}}
-    t0 = min(0.0, float(res.time[0])) if res.time.size else 0.0
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start(profile="", library="imuarray")
-        sid = w.register_schema(name=SCHEMA_NAME, encoding="jsonschema",
-                                data=json.dumps(schema).encode())
-        ch = w.register_channel(topic=TOPIC, message_encoding="json", schema_id=sid,
-                                metadata={"source": str(source)})
-        for i in range(res.time.size):
-            msg = {"time": float(res.time[i]), "specific_force": res.specific_force[i].tolist(),
-                   "omega": res.omega[i].tolist(), "domega": res.domega[i].tolist(),
-                   "positions": res.positions[i].tolist(),
-                   "position_std": res.position_std[i].tolist(),
-                   "nis": float(res.nis[i]), "dof": int(res.dof[i])}
-            ns = int(round((res.time[i] - t0) * 1e9))
-            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, sequence=i,
-                          data=json.dumps(msg).encode())
-        w.finish()
