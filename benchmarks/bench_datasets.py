@@ -1,8 +1,11 @@
-"""Throughput of imuarray.datasets (issue 3).
+"""Throughput of imuarray.datasets.
 
 - ``simulate``: 32 IMUs × 100,000 samples (default options: 20 static poses,
   noise, saturation); target ≤ 2 s.
 - ``write_mcap`` / ``read_mcap`` of that log; targets ≤ 2 s each; file size.
+- ``write_mcap`` side by side with the same frames written through the
+  ``mcap`` package's ``Writer`` (one ``add_message`` per frame, zstd at its
+  default level): the ratio is why the frames' records are laid out by numpy.
 - ``iter_mcap`` over the same file (lazy, per sample).
 - ``load_mimu4444`` and ``segment_static`` on the real runs, if present
   (``../shared/data/mimu4444`` from the repository root, or
@@ -14,7 +17,7 @@ Every figure is the median of ``--repeat`` runs (default 5).
 
 Usage::
 
-    /work/venv/bin/python benchmarks/bench_datasets.py [--repeat N] [--quick]
+    python benchmarks/bench_datasets.py [--repeat N] [--quick]
 """
 
 from __future__ import annotations
@@ -52,6 +55,30 @@ def median_time(fn, repeat):
     return statistics.median(times), out
 
 
+def _write_with_mcap_writer(log, path):
+    """The frames of ``write_mcap`` through ``mcap.writer.Writer``."""
+    import json
+
+    from mcap.writer import Writer
+
+    from imuarray.datasets._mcap_frames import SCHEMA_NAME, FrameLayout, frame_descriptor_set
+    from imuarray.datasets.mcap_io import TOPIC
+
+    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None)
+    t = np.round(log.time * 1e9).astype(np.int64)
+    frames = layout.encode(t, log.accel, log.gyro, log.accel_valid, log.gyro_valid, log.pose)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("imuarray", {"board": json.dumps(log.board.to_dict())})
+        cid = w.register_channel(TOPIC, "protobuf",
+                                 w.register_schema(SCHEMA_NAME, "protobuf",
+                                                   frame_descriptor_set()))
+        for i in range(frames.shape[0]):
+            w.add_message(cid, int(t[i]), frames[i].tobytes(), int(t[i]), i)
+        w.finish()
+
+
 def data_dir():
     env = os.environ.get("IMUARRAY_MIMU4444")
     root = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mimu4444"
@@ -84,6 +111,15 @@ def main(argv=None):
         t3, _ = median_time(lambda: write_mcap(log, smaller, level=3), args.repeat)
         print(f"write_mcap level=3                      {t3:7.3f} s   (CPU {CPU['last']:.3f} s)   "
               f"{smaller.stat().st_size / 1e6:.1f} MB")
+        ours, theirs = [], []
+        for _ in range(args.repeat):  # alternately, so both see the same load
+            median_time(lambda: write_mcap(log, path), 1)
+            ours.append(CPU["last"])
+            median_time(lambda: _write_with_mcap_writer(log, smaller), 1)
+            theirs.append(CPU["last"])
+        a, b = statistics.median(ours), statistics.median(theirs)
+        print(f"write_mcap vs mcap.writer.Writer (CPU)  {a:7.3f} s vs {b:.3f} s: "
+              f"Writer / write_mcap = {b / a:.2f}")
         t, back = median_time(lambda: read_mcap(path), args.repeat)
         assert np.array_equal(back.accel, log.accel)
         print(f"read_mcap                               {t:7.3f} s   (CPU {CPU['last']:.3f} s)")

@@ -1,4 +1,4 @@
-"""Bad input (issue 8): every case gets a clear answer through the public API
+"""Bad input: every case gets a clear answer through the public API
 and the CLI — an error naming the problem and what to do, a warning where
 recovering is right, or a correct result with the bad part masked. Cases
 that other test files already cover are listed in the README's table "What

@@ -1,4 +1,4 @@
-"""Property-based tests (issue 8) of the file readers on arbitrary bytes:
+"""Property-based tests of the file readers on arbitrary bytes:
 whatever a file holds, ``read_mcap``, ``iter_mcap``, ``read_ros2_mcap`` and
 ``decode_mimu4444`` either return a log or raise :class:`FormatError` (the
 documented exception), warning only with our own ``UserWarning``; and any
