@@ -32,7 +32,9 @@ because the ``mcap`` package does not do them:
   with numpy in one pass (:class:`~imuarray.datasets._mcap_frames.FrameLayout`:
   fixed-size fields make every frame the same length) and compresses the
   chunks at a chosen zstd level; ``mcap.writer.Writer`` takes one message
-  per Python call and compresses at zstd's default level only.
+  per Python call (2.3 times the CPU time for the same frames,
+  ``benchmarks/bench_datasets.py``) and compresses at zstd's default level
+  only.
 - Reading walks the records in order with
   :class:`~imuarray.datasets._mcap_records.RecordReader` (no footer
   needed), so that a truncated file — a recorder that crashed — is recovered
