@@ -143,7 +143,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     workers : int, optional
         Threads for the solver's passes over the samples (the ML motion, the
         positions model's accumulations); default: the cores this process
-        may use, at most 4 (:func:`imuarray.calibration.problem.default_workers`).
+        may use, at most 4 (:func:`imuarray.calibration._chunks.default_workers`).
         The result does not depend on it: the samples are cut into the same
         chunks whatever the count, and their sums added in the same order.
         BLAS stays at one thread.

@@ -4,7 +4,7 @@ report that reads the same information matrix.
 The joint problem has the per-sample motion ``[s, ω, ω̇]`` as nuisance
 parameters. Its Fisher information, with the motion eliminated by the Schur
 complement, is exactly the reduced normal matrix that the Gauss–Newton
-calibrator accumulates (:class:`imuarray.calibration.problem.Accumulator`)
+calibrator accumulates (:class:`imuarray.calibration._schur.Accumulator`)
 evaluated at the true motion: the bound is its inverse. It does not depend
 on ``s`` (Eq. 1 is linear in ``s`` with a constant Jacobian) nor on the
 readings, only on ω, ω̇, the positions and the noise levels.

@@ -13,15 +13,14 @@ import numpy as np
 
 from imuarray.fusion.model import centripetal_matrix, remove_intrinsics
 from imuarray.fusion.motion import estimate_motion
+from imuarray.calibration._chunks import default_workers, map_chunks
+from imuarray.calibration._schur import Accumulator
+from imuarray.calibration._structured_full import StructuredFull
+from imuarray.calibration._structured_positions import StructuredPositions
 from imuarray.calibration.problem import (
-    Accumulator,
     Params,
-    StructuredFull,
-    StructuredPositions,
-    default_workers,
     dynamic_residuals,
     intrinsics_or_none,
-    map_chunks,
     move_gravity,
     pose_blocks,
     pose_residuals,
@@ -86,10 +85,10 @@ def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0,
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
     segment each after the last. Both models' structured accumulations are
-    exact (the generic :class:`.problem.Accumulator` is the tests'
+    exact (the generic :class:`._schur.Accumulator` is the tests'
     reference).
     ``workers``: threads for the pass (default
-    :func:`.problem.default_workers`); the result does not depend on it.
+    :func:`._chunks.default_workers`); the result does not depend on it.
     ``keep``: the per-sample solves stay on the result for a
     back-substitution from ``st`` (:func:`_trial`).
     """
@@ -215,7 +214,7 @@ def motion_given_params(data, prm, w_init=None, *, workers=None):
     sample given the parameters (intrinsics in the likelihood).
 
     The samples are independent: ``workers`` threads (default
-    :func:`.problem.default_workers`) take pieces of whole multiples of
+    :func:`._chunks.default_workers`) take pieces of whole multiples of
     the estimator's own pieces, so the result is the same for any count."""
     from imuarray.fusion.motion import _CHUNK, Motion
 

@@ -243,8 +243,9 @@ def masked_data(lg):
 def test_structured_positions_accumulation_equals_the_generic_schur():
     # The W = ZΠ shortcut of the positions model against the generic
     # per-triad Schur accumulation, with masks and away from the optimum.
-    from imuarray.calibration.problem import Accumulator, Layout, Params, StructuredPositions
-    from imuarray.calibration.problem import dynamic_blocks
+    from imuarray.calibration._schur import Accumulator
+    from imuarray.calibration._structured_positions import StructuredPositions
+    from imuarray.calibration.problem import Layout, Params, dynamic_blocks
     lg = sim_positions(31, duration=2.0)
     t = lg.truth
     data = masked_data(lg)
@@ -269,7 +270,8 @@ def test_threaded_passes_equal_the_serial_ones():
     # Threads take the chunks; the partial sums are added in chunk order,
     # so the accumulation and the motion do not depend on the thread count.
     from imuarray.calibration import solvers
-    from imuarray.calibration.problem import Data, Layout, Params, StructuredPositions
+    from imuarray.calibration._structured_positions import StructuredPositions
+    from imuarray.calibration.problem import Data, Layout, Params
     lg = sim_positions(33, duration=2.0)
     t = lg.truth
     av = lg.accel_valid.copy()
@@ -330,8 +332,9 @@ def test_structured_full_accumulation_equals_the_generic_schur():
     # Schur accumulation: gains away from identity (the curvature is exact,
     # nothing neglected), masks on both sensor kinds, away from the optimum,
     # reduced scores per time segment (runs) and per unsorted segment.
-    from imuarray.calibration.problem import Accumulator, Data, Layout, Params, StructuredFull
-    from imuarray.calibration.problem import dynamic_blocks, dynamic_residuals
+    from imuarray.calibration._schur import Accumulator
+    from imuarray.calibration._structured_full import StructuredFull
+    from imuarray.calibration.problem import Data, Layout, Params, dynamic_blocks, dynamic_residuals
     lg = simulate(mimu4444(corners=True), duration=2.0, rate=100.0, seed=32, n_poses=0)
     t = lg.truth
     data = masked_data(lg)
