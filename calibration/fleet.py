@@ -54,7 +54,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from imuarray.calibration.calibrate import calibrate
-from imuarray.calibration.result import Calibration, _atomic_write
+from imuarray._atomic import atomic_write
+from imuarray.calibration.result import Calibration
 
 if TYPE_CHECKING:
     from imuarray.datasets import Board
@@ -597,7 +598,7 @@ def write_summary(rows, path):
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(SUMMARY_COLUMNS)
     writer.writerows(r.csv_row() for r in rows)
-    _atomic_write(Path(path), buf.getvalue(), overwrite=True)
+    atomic_write(Path(path), buf.getvalue(), overwrite=True)
 
 
 def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary="summary.csv",

@@ -3,50 +3,24 @@ report, the file format and the errors of the calibration layer.
 
 A :class:`Calibration` holds numbers only (SI units, board frame, positions
 relative to the reference triad); it computes nothing but its summary, its
-file and the corrected log of :meth:`Calibration.apply`.
-
-File format (schema version :data:`SCHEMA_VERSION`)
----------------------------------------------------
-YAML (``.yaml``/``.yml``) or JSON (``.json``), chosen by the extension, with
-the same content::
-
-    schema_version: 1            # refuse to read a newer one
-    library_version: 0.1.0       # the imuarray that wrote it
-    frame: board                 # every vector is in the board frame
-    reference: 0                 # the IMU at the origin of the positions
-    board_name, model, method, sigma, iterations, converged, cost_history,
-    n_dynamic, n_poses
-    units: {imus: {field: unit}, gyros: {field: unit}, excitation: {...}}
-    excitation: {threshold, ok, weak}
-    imus:                        # one entry per IMU (accelerometer triad k)
-      - {imu: k, position, position_std, position_cov, nominal_position,
-         predicted_std, noise_std, residual_rms, gain, gain_std, bias, bias_std}
-    gyros:                       # one entry per gyroscope triad g
-      - {gyro: g, noise_std, residual_rms, gain, gain_std, bias, bias_std}
-    metadata: {...}
-
-Floats are written with ``repr`` precision, so :meth:`Calibration.load`
-returns every array bit for bit. ``position_std`` is written for the reader
-and recomputed from ``position_cov`` on loading. The loader checks the units
-block against the units above and does not convert: a file in other units is
-refused with a :class:`SchemaError`.
+file and the corrected log of :meth:`Calibration.apply`. The file format is
+described in :mod:`imuarray.calibration.schema`.
 """
 
 from __future__ import annotations
 
-import errno
-import json
 import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field, fields
-from importlib import metadata as _importlib_metadata
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from imuarray import __version__
+from imuarray._atomic import atomic_write
+from imuarray._plain import plain
+from imuarray.calibration import schema
+from imuarray.calibration.schema import SCHEMA_VERSION
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion.model import remove_intrinsics
 
@@ -55,31 +29,8 @@ __all__ = ["SCHEMA_VERSION", "SchemaError", "CalibrationError", "Excitation",
 
 log = logging.getLogger(__name__)
 
-#: Version of the calibration file schema this imuarray writes and reads.
-SCHEMA_VERSION = 1
-
+#: The models a calibration can be of: positions only, or with intrinsics.
 MODELS = ("positions", "full")
-_YAML_SUFFIXES = (".yaml", ".yml")
-_JSON_SUFFIXES = (".json",)
-
-#: Units of every entry field of the file (checked on loading, never converted).
-UNITS = {
-    "imus": {"position": "m", "position_std": "m", "position_cov": "m^2",
-             "nominal_position": "m", "predicted_std": "m", "noise_std": "m/s^2",
-             "residual_rms": "m/s^2", "gain": "1", "gain_std": "1",
-             "bias": "m/s^2", "bias_std": "m/s^2"},
-    "gyros": {"noise_std": "rad/s", "residual_rms": "rad/s", "gain": "1",
-              "gain_std": "1", "bias": "rad/s", "bias_std": "rad/s"},
-    "excitation": {"threshold": "m"},
-}
-
-
-def _library_version():
-    try:
-        return _importlib_metadata.version("imuarray")
-    except _importlib_metadata.PackageNotFoundError:
-        return "unknown"
-
 
 def _frozen_array(value, name, shape, *, optional=False):
     """A read-only float64 copy of ``value`` with the given shape."""
@@ -192,35 +143,6 @@ class Excitation:
 # ---------------------------------------------------------------------------
 # Calibration
 # ---------------------------------------------------------------------------
-
-#: (name of the Calibration field, name of the entry field, shape per entry)
-_IMU_ARRAYS = (
-    ("positions", "position", (3,)),
-    ("position_cov", "position_cov", (3, 3)),
-    ("accel_std", "noise_std", ()),
-    ("residual_rms_accel", "residual_rms", ()),
-)
-_IMU_OPTIONAL = (
-    ("nominal_positions", "nominal_position", (3,)),
-    ("accel_gain", "gain", (3, 3)),
-    ("accel_gain_std", "gain_std", (3, 3)),
-    ("accel_bias", "bias", (3,)),
-    ("accel_bias_std", "bias_std", (3,)),
-)
-_GYRO_ARRAYS = (
-    ("gyro_std", "noise_std", ()),
-    ("residual_rms_gyro", "residual_rms", ()),
-)
-_GYRO_OPTIONAL = (
-    ("gyro_gain", "gain", (3, 3)),
-    ("gyro_gain_std", "gain_std", (3, 3)),
-    ("gyro_bias", "bias", (3,)),
-    ("gyro_bias_std", "bias_std", (3,)),
-)
-_TOP_FIELDS = ("schema_version", "frame", "reference", "board_name", "model", "method",
-               "sigma", "iterations", "converged", "cost_history", "n_dynamic", "n_poses",
-               "units", "excitation", "imus", "gyros", "metadata")
-
 
 @dataclass(frozen=True, eq=False)
 class Calibration:
@@ -404,7 +326,7 @@ class Calibration:
                              f"got {self.excitation.predicted_std.shape}")
         if not isinstance(self.metadata, dict):
             raise ValueError(f"metadata must be a dict; got {type(self.metadata).__name__}")
-        set_(self, "metadata", _plain(self.metadata, "metadata"))
+        set_(self, "metadata", plain(self.metadata, "metadata"))
 
     # ------------------------------------------------------------ properties
     @property
@@ -515,49 +437,7 @@ class Calibration:
         dict
             JSON- and YAML-serialisable; floats are Python floats.
         """
-        def entries(count, index_key, required, optional, extra):
-            out = []
-            for i in range(count):
-                e = {index_key: i}
-                for attr, key, _ in required:
-                    e[key] = getattr(self, attr)[i].tolist()
-                e.update(extra(i))
-                for attr, key, _ in optional:
-                    a = getattr(self, attr)
-                    e[key] = None if a is None else a[i].tolist()
-                out.append(e)
-            return out
-
-        std = self.position_std
-        pred = self.excitation.predicted_std
-        imus = entries(self.n_accel, "imu", _IMU_ARRAYS, _IMU_OPTIONAL,
-                       lambda k: {"position_std": std[k].tolist(),
-                                  "predicted_std": pred[k].tolist()})
-        order = ("imu", "position", "position_std", "position_cov", "nominal_position",
-                 "predicted_std", "noise_std", "residual_rms")
-        imus = [{**{key: e[key] for key in order}, **e} for e in imus]  # readable order
-        gyros = entries(self.n_gyro, "gyro", _GYRO_ARRAYS, _GYRO_OPTIONAL, lambda g: {})
-        ex = self.excitation
-        return {
-            "schema_version": SCHEMA_VERSION,
-            "library_version": _library_version(),
-            "frame": "board",
-            "reference": self.reference,
-            "board_name": self.board_name,
-            "model": self.model,
-            "method": self.method,
-            "sigma": self.sigma,
-            "iterations": self.iterations,
-            "converged": self.converged,
-            "cost_history": list(self.cost_history),
-            "n_dynamic": self.n_dynamic,
-            "n_poses": self.n_poses,
-            "units": {k: dict(v) for k, v in UNITS.items()},
-            "excitation": {"threshold": ex.threshold, "ok": ex.ok, "weak": list(ex.weak)},
-            "imus": imus,
-            "gyros": gyros,
-            "metadata": _plain(self.metadata, "metadata"),  # a copy
-        }
+        return schema.to_dict(self)
 
     def save(self, path, *, overwrite=False):
         """Write the calibration to a YAML or JSON file, atomically.
@@ -585,9 +465,9 @@ class Calibration:
             The directory of ``path`` does not exist.
         """
         path = Path(path)
-        fmt = _format_of(path)
-        text = _dump(self.to_dict(), fmt, self.reference)
-        _atomic_write(path, text, overwrite=overwrite)
+        fmt = schema.format_of(path)
+        text = schema.dump(self.to_dict(), fmt, self.reference)
+        atomic_write(path, text, overwrite=overwrite)
         log.info("wrote calibration to %s", path)
 
     @classmethod
@@ -630,22 +510,7 @@ class Calibration:
             ill-typed fields (the message names them).
         """
         path = Path(path)
-        raw = path.read_bytes()
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError:
-            raise SchemaError(f"{path} is not a calibration file (not UTF-8 text); pass a "
-                              f"YAML or JSON file written by Calibration.save") from None
-        try:
-            if path.suffix.lower() in _JSON_SUFFIXES:
-                d = json.loads(text)
-            else:
-                d = yaml.safe_load(text)
-        except (ValueError, yaml.YAMLError) as exc:
-            kind = "JSON" if path.suffix.lower() in _JSON_SUFFIXES else "YAML"
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise SchemaError(f"{path} is not valid {kind} ({first}); pass a file written by "
-                              f"Calibration.save") from None
+        d = schema.parse(path, path.read_bytes())
         return _from_dict(cls, d, str(path))
 
     # --------------------------------------------------------------- apply
@@ -709,7 +574,7 @@ class Calibration:
         meta = dict(log_.metadata)
         meta["calibration"] = {
             "schema_version": SCHEMA_VERSION,
-            "library_version": _library_version(),
+            "library_version": __version__,
             "board_name": self.board_name,
             "model": self.model,
             "method": self.method,
@@ -731,7 +596,7 @@ class Calibration:
 
 
 # ---------------------------------------------------------------------------
-# helpers: correction, serialisation, parsing
+# helpers: correction, reading
 # ---------------------------------------------------------------------------
 
 def _correct(y, valid, gain, bias):
@@ -743,231 +608,10 @@ def _correct(y, valid, gain, bias):
     return np.where(valid[..., None], u, y)
 
 
-def _plain(value, where):
-    """``value`` as plain JSON types (numpy arrays → lists, scalars → numbers)."""
-    if isinstance(value, dict):
-        out = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise ValueError(f"{where} keys must be str; got {k!r}")
-            out[k] = _plain(v, f"{where}[{k!r}]")
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist(), where)
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    raise ValueError(f"{where} is a {type(value).__name__}, which a calibration file cannot "
-                     f"hold; store str, numbers, bools, lists or dicts in metadata")
-
-
-def _format_of(path):
-    suffix = path.suffix.lower()
-    if suffix in _YAML_SUFFIXES:
-        return "yaml"
-    if suffix in _JSON_SUFFIXES:
-        return "json"
-    raise ValueError(f"cannot tell the format of {str(path)!r} from its extension "
-                     f"{suffix or '(none)'!r}; use .yaml, .yml or .json")
-
-
-class _Dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):
-    """Safe YAML with inline lists of numbers and no line wrapping."""
-
-
-def _dump(d, fmt, reference):
-    if fmt == "json":
-        return json.dumps(d, indent=1, ensure_ascii=False) + "\n"
-    header = (f"# imuarray calibration, schema {SCHEMA_VERSION}. Positions in metres, board "
-              f"frame, relative to the\n# reference triad (0-based index {reference}). Units "
-              f"of every field in 'units'.\n# Read with "
-              f"imuarray.calibration.Calibration.load.\n")
-    body = yaml.dump(d, Dumper=_Dumper, sort_keys=False, default_flow_style=None,
-                     allow_unicode=True, width=1 << 30)
-    return header + body
-
-
-def _exists_error(path):
-    return FileExistsError(errno.EEXIST, f"{str(path)!r} exists; pass overwrite=True "
-                           f"(CLI: --force) to replace it", str(path))
-
-
-def _atomic_write(path, text, *, overwrite):
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise FileNotFoundError(errno.ENOENT, f"directory {str(directory)!r} does not exist; "
-                                f"create it first", str(directory))
-    if not overwrite and os.path.lexists(path):
-        raise _exists_error(path)
-    try:
-        mode = os.stat(path).st_mode & 0o777
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        mode = 0o666 & ~umask
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, mode)
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            _rename_no_clobber(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_dir(directory)
-
-
-def _rename_no_clobber(tmp, path):
-    """Move ``tmp`` onto ``path`` unless ``path`` appeared meanwhile."""
-    try:
-        os.link(tmp, path)  # atomic, fails if path exists
-    except FileExistsError:
-        raise _exists_error(path) from None
-    except OSError:  # no hard links on this file system: check, then rename
-        if os.path.lexists(path):
-            raise _exists_error(path) from None
-        os.replace(tmp, path)
-        return
-    os.unlink(tmp)
-
-
-def _fsync_dir(directory):
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # not possible everywhere (Windows); the rename is still atomic
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _from_dict(cls, d, source):
-    def fail(msg):
-        raise SchemaError(f"{source}: {msg}")
-
-    if not isinstance(d, dict):
-        fail(f"not a calibration file (top level is {type(d).__name__}, not a mapping); pass "
-             f"a file written by Calibration.save")
-    if "schema_version" not in d:
-        fail("missing field 'schema_version'; not a file written by Calibration.save")
-    version = d["schema_version"]
-    if isinstance(version, bool) or not isinstance(version, int):
-        fail(f"field 'schema_version' must be an integer; got {version!r}")
-    if version > SCHEMA_VERSION:
-        fail(f"written by a newer imuarray (schema {version} > {SCHEMA_VERSION}, library "
-             f"{d.get('library_version', 'unknown')}); upgrade imuarray to read it")
-    if version < 1:
-        fail(f"field 'schema_version' = {version} is not a schema this imuarray knows "
-             f"(1..{SCHEMA_VERSION})")
-    missing = [f for f in _TOP_FIELDS if f not in d]
-    if missing:
-        fail(f"missing field(s) {', '.join(map(repr, missing))}; re-create the file with "
-             f"Calibration.save")
-    if d["frame"] != "board":
-        fail(f"field 'frame' = {d['frame']!r}; this imuarray reads board-frame files only")
-    units = d["units"]
-    for group, expected in UNITS.items():
-        got = units.get(group) if isinstance(units, dict) else None
-        for key, unit in expected.items():
-            have = got.get(key) if isinstance(got, dict) else None
-            if have != unit:
-                fail(f"field 'units.{group}.{key}' is {have!r}, expected {unit!r}; "
-                     f"convert the file to SI units")
-
-    def typed(name, kinds, what):
-        v = d[name]
-        if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds):
-            fail(f"field {name!r} must be {what}; got {v!r}")
-        return v
-
-    kw = {}
-    for name in ("board_name", "model", "method", "sigma"):
-        kw[name] = typed(name, (str,), "a string")
-    for name in ("reference", "iterations", "n_dynamic", "n_poses"):
-        kw[name] = typed(name, (int,), "an integer")
-    kw["converged"] = typed("converged", (bool,), "true or false")
-    kw["metadata"] = typed("metadata", (dict,), "a mapping")
-    costs = typed("cost_history", (list,), "a list of numbers")
-    if not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in costs):
-        fail("field 'cost_history' must be a list of numbers")
-    kw["cost_history"] = tuple(float(c) for c in costs)
-
-    def array(value, name, shape):
-        try:
-            a = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
-        if a.shape != shape or isinstance(value, bool):
-            fail(f"field {name!r} must be numbers of shape {shape}; got {value!r}")
-        return a
-
-    def stack(group, index_key, required, optional):
-        items = d[group]
-        if not isinstance(items, list) or not items and group == "imus":
-            fail(f"field {group!r} must be a non-empty list of entries")
-        for i, e in enumerate(items):
-            if not isinstance(e, dict):
-                fail(f"field '{group}[{i}]' must be a mapping; got {e!r}")
-            keys = [index_key] + [key for _, key, _ in required + optional]
-            gone = [k for k in keys if k not in e]
-            if gone:
-                fail(f"missing field(s) {', '.join(f'{group}[{i}].{k}' for k in gone)}; "
-                     f"re-create the file with Calibration.save")
-            if e[index_key] != i or isinstance(e[index_key], bool):
-                fail(f"field '{group}[{i}].{index_key}' = {e[index_key]!r}; entries must be "
-                     f"numbered 0, 1, 2, ... in order")
-        out = {}
-        for attr, key, shape in required:
-            out[attr] = np.array([array(e[key], f"{group}[{i}].{key}", shape)
-                                  for i, e in enumerate(items)]).reshape((len(items),) + shape)
-        for attr, key, shape in optional:
-            present = [e[key] is not None for e in items]
-            if not any(present):
-                out[attr] = None
-            elif not all(present):
-                fail(f"field '{group}[{present.index(False)}].{key}' is null but "
-                     f"'{group}[{present.index(True)}].{key}' is not; give it for every "
-                     f"entry or for none")
-            else:
-                out[attr] = np.array([array(e[key], f"{group}[{i}].{key}", shape)
-                                      for i, e in enumerate(items)])
-        return out
-
-    imus = stack("imus", "imu", list(_IMU_ARRAYS), list(_IMU_OPTIONAL))
-    for i, e in enumerate(d["imus"]):
-        if "predicted_std" not in e:
-            fail(f"missing field(s) imus[{i}].predicted_std; re-create the file with "
-                 f"Calibration.save")
-    predicted = np.array([array(e["predicted_std"], f"imus[{i}].predicted_std", (3,))
-                          for i, e in enumerate(d["imus"])])
-    gyros = stack("gyros", "gyro", list(_GYRO_ARRAYS), list(_GYRO_OPTIONAL))
-    ex = d["excitation"]
-    if not isinstance(ex, dict) or any(k not in ex for k in ("threshold", "ok", "weak")):
-        gone = [k for k in ("threshold", "ok", "weak")
-                if not isinstance(ex, dict) or k not in ex]
-        fail(f"missing field(s) {', '.join('excitation.' + k for k in gone)}")
-    if isinstance(ex["threshold"], bool) or not isinstance(ex["threshold"], (int, float)):
-        fail(f"field 'excitation.threshold' must be a number; got {ex['threshold']!r}")
-    if not isinstance(ex["ok"], bool):
-        fail(f"field 'excitation.ok' must be true or false; got {ex['ok']!r}")
-    if not isinstance(ex["weak"], list) or not all(isinstance(w, str) for w in ex["weak"]):
-        fail(f"field 'excitation.weak' must be a list of strings; got {ex['weak']!r}")
-    kw["excitation"] = Excitation(predicted, ex["weak"], float(ex["threshold"]), ex["ok"])
+    kw = schema.fields_from_dict(d, source)
+    kw["excitation"] = Excitation(*kw["excitation"])
     try:
-        return cls(**kw, **imus, **gyros)
+        return cls(**kw)
     except ValueError as exc:
         raise SchemaError(f"{source}: inconsistent content: {exc}") from None

@@ -103,7 +103,7 @@ def _write_trials(results, path, *, overwrite):
     import csv
     import io
 
-    from imuarray.calibration.result import _atomic_write
+    from imuarray._atomic import atomic_write
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -112,4 +112,4 @@ def _write_trials(results, path, *, overwrite):
         w.writerow([r.seed, str(r.converged).lower(), r.iterations,
                     repr(_rms(r.error[1:]) * 1e6), repr(_rms(r.reported_std[1:]) * 1e6),
                     repr(_rms(r.crb_std[1:]) * 1e6), repr(r.seconds), r.reason])
-    _atomic_write(path, buf.getvalue(), overwrite=overwrite)
+    atomic_write(path, buf.getvalue(), overwrite=overwrite)
