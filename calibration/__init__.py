@@ -1,11 +1,12 @@
 """imuarray.calibration — batch calibrators, the Cramér–Rao bound,
-calibration results and the command-line interface."""
+calibration results, Monte Carlo studies and fleet runs."""
 
 from imuarray.calibration.calibrate import calibrate
 from imuarray.calibration.crb import excitation_report, position_crb, position_information
 from imuarray.calibration.result import Calibration, CalibrationError, Excitation, SchemaError
-from imuarray.calibration.fleet import (AccuracyTrial, BoardResult, SerialExecutor, TrialResult,
-                                        calibrate_many, monte_carlo)
+from imuarray.calibration.executors import SerialExecutor
+from imuarray.calibration.fleet import BoardResult, calibrate_many
+from imuarray.calibration.montecarlo import AccuracyTrial, TrialResult, monte_carlo
 
 __all__ = ["calibrate", "Calibration", "CalibrationError", "Excitation", "SchemaError",
            "position_crb", "position_information", "excitation_report", "monte_carlo",

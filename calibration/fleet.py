@@ -1,60 +1,39 @@
-"""Scale out: seeded Monte Carlo studies and the calibration of a fleet of
-boards, on any :class:`concurrent.futures.Executor`.
+"""The calibration of a fleet of boards, one recording each, on any
+:class:`concurrent.futures.Executor` (see :mod:`.executors`): one result
+file per board and a summary table, rewritten as boards finish.
 
-Both functions hand independent tasks to an executor and gather what comes
-back; there is no cluster code here. The executor is
-
-- ``None``: a local :class:`~concurrent.futures.ProcessPoolExecutor` with
-  ``os.cpu_count()`` workers (fewer when there are fewer tasks), started and
-  shut down by the call;
-- :class:`SerialExecutor`: every task in the calling process, in order
-  (debuggers and profilers work; nothing is pickled);
-- any other executor, e.g. a Dask cluster's
-  ``dask.distributed.Client(address).get_executor()``; the caller owns it.
-
-Every task runs with one BLAS thread (``threadpoolctl``, set inside the
-task, restored after it) and one calibration thread (``calibrate(...,
-workers=1)`` unless ``calibrate_args`` says otherwise): workers do not fight
-over cores, and a result does
-not depend on how many threads BLAS had, so the same seed gives bit-identical
-numbers in every executor (on machines of one CPU family; BLAS kernels differ
-between instruction sets).
-
-What a process or Dask worker runs must be picklable: a module-level
-function or a callable object such as :class:`AccuracyTrial`. The local pool
-uses the platform's start method: with ``fork`` (Linux, Python < 3.14) a
-function defined in a notebook cell works; with ``forkserver`` or ``spawn``
-(Python >= 3.14, macOS, Windows) define it in a module the workers can
-import. Dask ships functions with cloudpickle, so notebook functions work
-there too. On a cluster the recordings given to
-:func:`calibrate_many` must be readable at the same paths from every worker;
-the result files and the summary are written by the calling process only.
+On a cluster the recordings given to :func:`calibrate_many` must be
+readable at the same paths from every worker; the result files and the
+summary are written by the calling process only. :func:`monte_carlo`,
+:class:`AccuracyTrial`, :class:`TrialResult` (:mod:`.montecarlo`) and
+:class:`SerialExecutor` (:mod:`.executors`) are importable from here too.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import inspect
 import io
 import logging
 import math
 import os
-import queue
 import re
-import threading
 import time
 from collections import Counter
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
-from contextlib import contextmanager
+from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from imuarray.calibration.calibrate import calibrate
 from imuarray._atomic import atomic_write
+from imuarray.calibration.calibrate import calibrate
+from imuarray.calibration.executors import (ONE_BLAS_THREAD, SerialExecutor, drive,
+                                            executor_for, progress_bar, failure_reason)
+from imuarray.calibration.montecarlo import AccuracyTrial, TrialResult, monte_carlo
+from imuarray.calibration.problem import GRAVITY
 from imuarray.calibration.result import Calibration
 
 if TYPE_CHECKING:
@@ -73,304 +52,6 @@ SUMMARY_COLUMNS = ("board", "status", "pass", "max_deviation_m", "worst_imu",
                    "iterations", "reused", "reason", "result", "log")
 
 
-# ---------------------------------------------------------------- executors
-class SerialExecutor(Executor):
-    """Run every submitted call at once in the calling thread.
-
-    For debugging and for small jobs: no process is started and nothing is
-    pickled. ``submit`` returns a finished future (holding the result or the
-    exception).
-
-    Examples
-    --------
-    >>> SerialExecutor().submit(pow, 2, 10).result()
-    1024
-    """
-
-    def submit(self, fn, /, *args, **kwargs):
-        future = Future()
-        future.set_running_or_notify_cancel()
-        try:
-            result = fn(*args, **kwargs)
-        except Exception as exc:  # handed to the caller through the future
-            future.set_exception(exc)
-        else:
-            future.set_result(result)
-        return future
-
-
-class _OneBlasThread:
-    """BLAS limited to one thread while any task of this process runs.
-
-    Reference-counted, so that tasks running in threads of one worker (a
-    Dask worker with several threads) do not restore each other's limit.
-    The libraries are scanned once per process, after numpy's and scipy's
-    BLAS are loaded (a full ``threadpool_limits`` scan costs ~1 ms a task).
-    """
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._depth = 0
-        self._controller = None
-        self._limit = None
-
-    def __enter__(self):
-        with self._lock:
-            if self._depth == 0:
-                if self._controller is None:
-                    import scipy.linalg  # noqa: F401 - load scipy's own BLAS before the scan
-                    from threadpoolctl import ThreadpoolController
-
-                    self._controller = ThreadpoolController()
-                self._limit = self._controller.limit(limits=1)
-            self._depth += 1
-        return self
-
-    def __exit__(self, *exc):
-        with self._lock:
-            self._depth -= 1
-            if self._depth == 0:
-                self._limit.restore_original_limits()
-                self._limit = None
-        return False
-
-
-_ONE_BLAS_THREAD = _OneBlasThread()
-
-
-@contextmanager
-def _executor_for(executor, n_tasks):
-    """The caller's executor, or a process pool owned (and shut down) here."""
-    if executor is not None:
-        if not isinstance(executor, Executor):
-            raise TypeError(f"executor must be a concurrent.futures.Executor (or None for a "
-                            f"local process pool); got {type(executor).__name__}")
-        yield executor
-        return
-    workers = max(1, min(os.cpu_count() or 1, n_tasks))
-    pool = ProcessPoolExecutor(max_workers=workers)
-    log.info("local process pool with %d workers", workers)
-    try:
-        yield pool
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _drive(executor, fn, tasks, handle):
-    """Submit ``fn(*task)`` for every task and call ``handle(i, future)`` in
-    this thread as each finishes (also between submissions, so a serial
-    executor reports as it goes). Whatever is still pending when ``handle``
-    raises (or on KeyboardInterrupt) is cancelled."""
-    done = queue.SimpleQueue()
-    futures = []
-    handled = 0
-    try:
-        for i, task in enumerate(tasks):
-            future = executor.submit(fn, *task)
-            futures.append(future)
-            future.add_done_callback(lambda _, i=i: done.put(i))
-            while True:  # handle what has finished meanwhile
-                try:
-                    j = done.get_nowait()
-                except queue.Empty:
-                    break
-                handle(j, futures[j])
-                handled += 1
-        while handled < len(futures):
-            try:
-                j = done.get(timeout=0.2)  # a timeout keeps Ctrl-C responsive
-            except queue.Empty:
-                continue
-            handle(j, futures[j])
-            handled += 1
-    finally:
-        for future in futures:
-            future.cancel()
-
-
-def _bar(progress, total, desc, unit):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, disable=not progress, leave=False)
-
-
-# -------------------------------------------------------------- monte carlo
-def _run_trial(trial, seed):
-    with _ONE_BLAS_THREAD:
-        return trial(seed)
-
-
-def monte_carlo(trial, seeds, *, executor=None, progress=False):
-    """Run ``trial(seed)`` for every seed and return the results in seed order.
-
-    Parameters
-    ----------
-    trial : callable
-        ``trial(seed) -> result``; everything random in it must come from
-        ``np.random.default_rng(seed)`` (or ``simulate(..., seed=seed)``), so
-        that a result depends on its seed only. Picklable for a process or
-        Dask executor (see the module docstring).
-    seeds : iterable of int
-        One trial per seed, in this order; a seed may repeat.
-    executor : concurrent.futures.Executor, keyword-only, optional
-        Default: a local process pool with one worker per core.
-    progress : bool, keyword-only
-        A progress bar over the trials on stderr.
-
-    Returns
-    -------
-    list
-        ``results[i] = trial(seeds[i])``, whichever executor ran it and in
-        whatever order the trials finished.
-
-    Raises
-    ------
-    Exception
-        The first exception a trial raised, with a note naming its seed
-        (logged instead before Python 3.11); the trials not yet started are
-        cancelled. (Catch expected failures inside
-        the trial and return them, as :class:`AccuracyTrial` does.)
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> def trial(seed):
-    ...     return float(np.random.default_rng(seed).normal())
-    >>> a = monte_carlo(trial, [3, 1, 2], executor=SerialExecutor())
-    >>> a == [trial(3), trial(1), trial(2)]
-    True
-    """
-    seeds = list(seeds)
-    if not callable(trial):
-        raise TypeError(f"trial must be callable as trial(seed); got {type(trial).__name__}")
-    results = [None] * len(seeds)
-    if not seeds:
-        return results
-
-    with _executor_for(executor, len(seeds)) as ex, \
-            _bar(progress, len(seeds), "montecarlo", "trial") as bar:
-        def handle(i, future):
-            exc = future.exception()
-            if exc is not None:
-                note = f"monte_carlo: raised by the trial of seed {seeds[i]!r} (index {i})"
-                if hasattr(exc, "add_note"):  # Python >= 3.11
-                    exc.add_note(note)
-                else:  # pragma: no cover
-                    log.error(note)
-                raise exc
-            results[i] = future.result()
-            bar.update(1)
-
-        _drive(ex, _run_trial, [(trial, s) for s in seeds], handle)
-    return results
-
-
-# ------------------------------------------------------- accuracy study trial
-@dataclass(frozen=True)
-class TrialResult:
-    """What one :class:`AccuracyTrial` found.
-
-    Attributes
-    ----------
-    seed : int
-    converged : bool
-        False also when the calibration raised (then ``reason`` says why and
-        the arrays are NaN).
-    iterations : int
-    positions : ndarray, shape (K, 3)
-        Estimated positions, m, relative to the reference (index 0).
-    error : ndarray, shape (K, 3)
-        ``positions`` − truth in the calibration's gauge, m.
-    reported_std : ndarray, shape (K, 3)
-        σ the calibration reports, m.
-    crb_std : ndarray, shape (K, 3)
-        √diag of the positions-model Cramér–Rao bound at the true motion and
-        positions, m (for the full model a floor: it knows the intrinsics).
-    seconds : float
-        Wall time of the calibration (not of the simulation), s.
-    reason : str
-        Empty, or why the calibration failed.
-    """
-
-    seed: int
-    converged: bool
-    iterations: int
-    positions: np.ndarray
-    error: np.ndarray
-    reported_std: np.ndarray
-    crb_std: np.ndarray
-    seconds: float
-    reason: str = ""
-
-
-@dataclass(frozen=True)
-class AccuracyTrial:
-    """One seeded simulate-and-calibrate run of the accuracy study
-    (``imuarray montecarlo``); pass it to :func:`monte_carlo`.
-
-    Parameters
-    ----------
-    board : imuarray.datasets.Board
-        Nominal layout; the true positions are drawn around it.
-    motion : float
-        Seconds of motion, s.
-    model : {"positions", "full"}
-        ``"positions"``: no static phase and perfect intrinsics.
-        ``"full"``: 20 static poses of 1 s (0.5 s transitions) before the
-        motion and the simulator's default intrinsic errors.
-    method : {"gauss-newton", "alternating"}
-    rate : float
-        Sample rate, Hz.
-
-    Examples
-    --------
-    >>> from imuarray.datasets import mimu4444
-    >>> trial = AccuracyTrial(mimu4444(corners=True), motion=2.0)
-    >>> r = trial(1)
-    >>> r.converged, r.error.shape, bool(abs(r.error).max() < 1e-3)
-    (True, (8, 3), True)
-    """
-
-    board: Board
-    motion: float = 2.0
-    model: str = "positions"
-    method: str = "gauss-newton"
-    rate: float = 100.0
-
-    def __call__(self, seed):
-        from imuarray.calibration import position_crb
-        from imuarray.calibration.result import CalibrationError
-        from imuarray.calibration.solvers import truth_in_gauge
-        from imuarray.datasets import simulate
-
-        if self.model == "positions":
-            log_ = simulate(self.board, duration=self.motion, rate=self.rate, seed=seed,
-                            n_poses=0, accel_gain_std=0.0, accel_bias_std=0.0,
-                            gyro_gain_std=0.0, gyro_bias_std=0.0)
-        else:
-            log_ = simulate(self.board, duration=self.motion + 30.0, rate=self.rate, seed=seed,
-                            n_poses=20, pose_duration=1.0, transition_duration=0.5)
-        tr = log_.truth
-        moving = log_.pose < 0
-        crb = position_crb(tr.w[moving], tr.dw[moving], tr.positions, accel_std=tr.accel_std,
-                           gyro_std=tr.gyro_std, n_gyro=log_.n_gyro)
-        crb_std = np.sqrt(np.diagonal(crb, axis1=1, axis2=2))
-        truth = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain,
-                               tr.gyro_bias).r
-        t0 = time.perf_counter()
-        try:
-            cal = calibrate(log_, model=self.model, method=self.method,
-                            accel_std=tr.accel_std, gyro_std=tr.gyro_std, workers=1)
-        except CalibrationError as exc:
-            nan = np.full(truth.shape, np.nan)
-            return TrialResult(int(seed), False, 0, nan, nan, nan, crb_std,
-                               time.perf_counter() - t0, _reason(exc))
-        seconds = time.perf_counter() - t0
-        return TrialResult(int(seed), cal.converged, cal.iterations, np.array(cal.positions),
-                           cal.positions - truth, cal.position_std, crb_std, seconds)
-
-
-# ------------------------------------------------------------------- fleet
 @dataclass(frozen=True)
 class BoardResult:
     """One row of the fleet summary (see :data:`SUMMARY_COLUMNS`).
@@ -481,11 +162,6 @@ def _row(name, path, result, cal, threshold, *, reused):
                        cal.converged, cal.iterations, reused, reason)
 
 
-def _reason(exc):
-    text = " ".join(str(exc).split()) or "(no message)"
-    return f"{type(exc).__name__}: {text}"
-
-
 class _Failure:
     """What a worker returns instead of raising (the exception itself may
     not pickle)."""
@@ -510,14 +186,14 @@ def _calibrate_board(path, board, calibrate_args):
     """The worker's part: read, calibrate; a Calibration or a _Failure."""
     from imuarray.datasets import open_recording
 
-    with _ONE_BLAS_THREAD:
+    with ONE_BLAS_THREAD:
         try:
             log_ = open_recording(path)
             if board is not None:
                 log_ = with_board(log_, board, f"board {board.name!r}")
-            return calibrate(log_, **{"workers": 1, **calibrate_args})
+            return calibrate(log_, **calibrate_args)
         except Exception as exc:  # recorded in the summary; the other boards go on
-            return _Failure(_reason(exc))
+            return _Failure(failure_reason(exc))
 
 
 def board_names(paths):
@@ -546,19 +222,6 @@ def board_names(paths):
     return names
 
 
-def _check_calibrate_args(calibrate_args):
-    params = inspect.signature(calibrate).parameters
-    for name in calibrate_args:
-        if name not in params or name == "log_":
-            raise TypeError(f"calibrate_many got {name!r}, which is not an argument of "
-                            f"calibrate ({', '.join(p for p in params if p != 'log_')})")
-    if "progress" in calibrate_args:
-        raise TypeError("pass progress to calibrate_many itself (a bar over the boards); the "
-                        "per-iteration bar of calibrate is off in a fleet run")
-    defaults = {name: params[name].default for name in ("model", "method", "reference")}
-    return {**defaults, **calibrate_args}
-
-
 def _reusable(result, log_path, args):
     """The earlier result, if it is this recording's with the same model,
     method, reference and trim; None to redo it. Raises if the file belongs to
@@ -566,7 +229,7 @@ def _reusable(result, log_path, args):
     try:
         cal = Calibration.load(result)
     except (OSError, ValueError) as exc:
-        log.warning("%s does not load (%s); calibrating again", result, _reason(exc))
+        log.warning("%s does not load (%s); calibrating again", result, failure_reason(exc))
         return None
     source = cal.metadata.get("log")
     if source is not None and source != log_path:
@@ -578,9 +241,9 @@ def _reusable(result, log_path, args):
                         getattr(cal, key), args[key])
             return None
     trim = cal.metadata.get("trim")  # recorded only when trimming was on
-    if trim != args.get("trim"):
+    if trim != args["trim"]:
         log.warning("%s was made with trim=%r, not %r; calibrating again", result, trim,
-                    args.get("trim"))
+                    args["trim"])
         return None
     return cal
 
@@ -601,8 +264,17 @@ def write_summary(rows, path):
     atomic_write(Path(path), buf.getvalue(), overwrite=True)
 
 
-def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary="summary.csv",
-                   board=None, overwrite=False, progress=False, **calibrate_args):
+def calibrate_many(paths: Sequence[str | os.PathLike], *, output_dir: str | os.PathLike,
+                   executor: Executor | None = None, threshold: float | None = None,
+                   summary: str = "summary.csv", board: Board | None = None,
+                   overwrite: bool = False, progress: bool = False,
+                   model: str = "positions", method: str = "gauss-newton", reference: int = 0,
+                   initial: np.ndarray | None = None,
+                   accel_std: float | np.ndarray | None = None,
+                   gyro_std: float | np.ndarray | None = None, max_iter: int | None = None,
+                   tol: float = 1e-10, gravity: float = GRAVITY, covariance: str = "sandwich",
+                   segment_seconds: float = 0.5, excitation_threshold: float = 1e-3,
+                   workers: int = 1, trim: float | None = None) -> list[BoardResult]:
     """Calibrate one recording per board; one result file per board and a
     summary table.
 
@@ -641,9 +313,12 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
         Redo every board, replacing its result file.
     progress : bool, keyword-only
         A progress bar over the boards on stderr.
-    **calibrate_args
-        Passed to :func:`calibrate` for every board (``model``, ``method``,
-        ``reference``, ``accel_std``, ...); checked before anything runs.
+    model, method, reference, initial, accel_std, gyro_std, max_iter, tol, gravity, covariance, segment_seconds, excitation_threshold, trim
+        Passed to :func:`.calibrate.calibrate` for every board; see there.
+        The per-iteration progress bar of ``calibrate`` is off in a fleet run.
+    workers : int, keyword-only
+        Threads of each board's calibration; default 1 (the boards already
+        run in parallel).
 
     Returns
     -------
@@ -652,8 +327,6 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
 
     Raises
     ------
-    TypeError
-        A keyword that :func:`calibrate` does not take.
     ValueError
         A recording given twice, or a bad threshold.
     FileNotFoundError
@@ -675,7 +348,10 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
     >>> sorted(f for f in os.listdir(d) if not f.endswith(".mcap"))
     ['SN1.yaml', 'SN2.yaml', 'summary.csv']
     """
-    args = _check_calibrate_args(calibrate_args)
+    args = dict(model=model, method=method, reference=reference, initial=initial,
+                accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
+                gravity=gravity, covariance=covariance, segment_seconds=segment_seconds,
+                excitation_threshold=excitation_threshold, workers=workers, trim=trim)
     if threshold is not None and not (math.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive distance in metres; got {threshold!r}")
     out = Path(output_dir)
@@ -699,7 +375,7 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
                 cal = _reusable(row.result, row.log, args)
             except FileExistsError as exc:
                 rows[i] = dataclasses.replace(row, result="", status="failed", passed=False,
-                                              reason=_reason(exc))
+                                              reason=failure_reason(exc))
                 continue
             if cal is not None:
                 rows[i] = _row(row.board, row.log, row.result, cal, threshold, reused=True)
@@ -722,13 +398,13 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
         try:
             got = future.result()
         except Exception as exc:  # the worker itself died, or the task could not be sent
-            got = _Failure(_reason(exc))
+            got = _Failure(failure_reason(exc))
         if isinstance(got, Calibration):
             cal = dataclasses.replace(got, metadata={**got.metadata, "log": row.log})
             try:
                 cal.save(row.result, overwrite=True)
             except (OSError, ValueError) as exc:
-                got = _Failure(f"could not write the result: {_reason(exc)}")
+                got = _Failure(f"could not write the result: {failure_reason(exc)}")
             else:
                 rows[i] = _row(row.board, row.log, row.result, cal, threshold, reused=False)
         if isinstance(got, _Failure):
@@ -738,13 +414,13 @@ def calibrate_many(paths, *, output_dir, executor=None, threshold=None, summary=
         bar.update(1)
         flush()
 
-    with _bar(progress, len(rows), "calibrate", "board") as bar:
+    with progress_bar(progress, len(rows), "calibrate", "board") as bar:
         bar.update(len(rows) - len(todo))
         try:
             flush(force=True)
             if todo:
-                with _executor_for(executor, len(todo)) as ex:
-                    _drive(ex, _calibrate_board, [(rows[i].log, board, args) for i in todo],
+                with executor_for(executor, len(todo)) as ex:
+                    drive(ex, _calibrate_board, [(rows[i].log, board, args) for i in todo],
                            handle)
         finally:
             flush(force=True)

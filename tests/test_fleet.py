@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from imuarray.calibration import Calibration
-from imuarray.calibration import fleet
+from imuarray.calibration import executors, fleet, montecarlo
 from imuarray.cli import main
 from imuarray.calibration.fleet import (SUMMARY_COLUMNS, AccuracyTrial, SerialExecutor,
                                         board_names, calibrate_many, monte_carlo)
@@ -238,7 +238,7 @@ def test_a_result_file_of_another_recording_is_not_overwritten(boards, tmp_path)
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(output_dir="/nonexistent-dir"), FileNotFoundError, "does not exist; create it"),
     (dict(paths=["x.mcap", "./x.mcap"]), ValueError, "is given twice"),
-    (dict(max_iters=3), TypeError, "'max_iters', which is not an argument of calibrate"),
+    (dict(max_iters=3), TypeError, "unexpected keyword argument 'max_iters'"),
     (dict(threshold=-1.0), ValueError, "threshold must be a positive distance in metres"),
 ])
 def test_calibrate_many_refuses_bad_arguments(tmp_path, kwargs, error, match):
@@ -255,9 +255,10 @@ def test_board_names_are_unique_and_file_name_safe():
     assert names[:2] == ["x_a_b", "y_a_b"] and len(set(names)) == 3
 
 
-def test_doctests():
-    result = doctest.testmod(fleet, optionflags=doctest.ELLIPSIS)
-    assert result.failed == 0 and result.attempted >= 8
+@pytest.mark.parametrize("module, examples", [(fleet, 8), (montecarlo, 9), (executors, 1)])
+def test_doctests(module, examples):
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert result.failed == 0 and result.attempted >= examples
 
 
 # ---------------------------------------------------------------------- CLI
