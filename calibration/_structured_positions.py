@@ -165,7 +165,6 @@ class StructuredPositions:
         Jacobians and solves."""
         L, d = self.layout, self.data
         K, P = L.K, L.size
-        n_p = len(self.patterns)
         scores = np.zeros((n_segments, P)) if score_segment is not None else None
         rho = self._rho(prm)
         Umap = self._U_map(prm)

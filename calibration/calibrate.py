@@ -17,7 +17,8 @@ How a run goes (each step logged at INFO):
    accelerometer against the reference removes ``s``).
 4. The ML motion of every sample given that estimate, then the solver
    (``"gauss-newton"``: joint LM with the motion eliminated by the Schur
-   complement; ``"alternating"``: the seed's scheme).
+   complement; ``"alternating"``: ML motion given the parameters and least
+   squares parameters given the motion, in turn).
 5. Optional robust second pass (``trim=c``): the moving accelerometer
    readings whose residual exceeds c × their triad's residual RMS on any
    axis are left out, and the problem solved again from the first solution.
@@ -28,20 +29,20 @@ How a run goes (each step logged at INFO):
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
+from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import GRAVITY, Data, Layout, Params, reduced_covariance
-from imuarray.calibration.result import Calibration, CalibrationError
+from imuarray.calibration.result import MODELS, Calibration, CalibrationError
 from imuarray.calibration import solvers
 
 log = logging.getLogger(__name__)
 
 __all__ = ["calibrate"]
 
-MODELS = ("positions", "full")
 METHODS = ("gauss-newton", "alternating")
 COVARIANCES = ("sandwich", "white")
 
@@ -115,7 +116,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         accelerometer and gyroscope triad, from the static poses and the
         motion. Gauge: see :mod:`imuarray.calibration.problem`.
     method : {"gauss-newton", "alternating"}
-        The joint solver, or the seed's alternating scheme (ML motion given
+        The joint solver, or the alternating scheme (ML motion given
         the parameters, least squares parameters given the motion).
     reference : int, keyword-only
         The accelerometer triad fixed at the origin.
@@ -204,19 +205,57 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
                trim=None):
+    reference, max_iter, trim = _check_arguments(
+        log_, model=model, method=method, covariance=covariance, reference=reference,
+        max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
+        segment_seconds=segment_seconds)
+    full = model == "full"
+    K, G = log_.n_accel, log_.n_gyro
+    nominal_r = getattr(getattr(log_, "board", None), "positions", None)
+    # 1. static poses and motion
+    split = _split_poses(log_, reference, full=full)
+    # 2. noise levels
+    a_std, g_std, from_residuals = _noise_levels(log_, split, accel_std, gyro_std)
+    data, t_dyn = _problem_data(log_, split, a_std, g_std, gravity=gravity, full=full)
+    layout = Layout(K, G, full=full, reference=reference)
+    if initial is not None:
+        initial = _check_initial(initial, K)
+    names = [f"index {k}" for k in range(K)]
+    _refuse_unexcited_start(data, t_dyn, nominal_r, initial, reference=reference,
+                            threshold=excitation_threshold, names=names, workers=workers)
+    # 3. initial estimate
+    prm, g = _initial_estimate(data, t_dyn, initial, reference=reference, full=full)
+    # 4. and 5. solve, then the optional robust second pass
+    seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
+    seg_length_s = data.n / n_seg / log_.rate
+    data, st, rep, seg_id, trimmed = _solve_passes(
+        data, prm, g, layout, method=method, full=full, reference=reference, max_iter=max_iter,
+        tol=tol, progress=progress, seg_id=seg_id, n_seg=n_seg, from_residuals=from_residuals,
+        trim=trim, workers=workers)
+    # 6. uncertainty and excitation
+    return _result(log_, data, st, rep, layout, model=model, method=method, reference=reference,
+                   covariance=covariance, seg_id=seg_id, n_seg=n_seg, seg_length_s=seg_length_s,
+                   threshold=excitation_threshold, names=names, workers=workers,
+                   from_residuals=from_residuals, trimmed=trimmed)
+
+
+def _check_arguments(log_, *, model, method, covariance, reference, max_iter, workers, trim,
+                     tol, gravity, segment_seconds):
+    """Refuse bad arguments (ValueError) and a log no calibration can use
+    (CalibrationError) before any work; returns ``reference`` as an int,
+    ``max_iter`` with its default and ``trim`` as a float or None."""
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}; got {model!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}; got {covariance!r}")
-    full = model == "full"
     if not all(hasattr(log_, a) for a in ("accel", "gyro", "accel_valid", "gyro_valid", "time")):
         raise ValueError(
             f"calibrate needs an imuarray.datasets.ArrayLog; got {type(log_).__name__} "
             "(build one with ArrayLog(time, accel, gyro, board=...) or read a file with "
             "load_mimu4444 / read_mcap)")
-    K, G, n = log_.n_accel, log_.n_gyro, log_.n_samples
+    K = log_.n_accel
     if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)) \
             or not 0 <= reference < K:
         raise ValueError(f"reference={reference!r} is not an accelerometer index in 0..{K - 1}")
@@ -232,19 +271,37 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
                                 or workers < 1):
         raise ValueError(f"workers must be a positive integer (threads) or None; got {workers!r}")
-    trim = _check_trim(trim)
+    trim = check_trim(trim)
     for name, value in (("tol", tol), ("gravity", gravity), ("segment_seconds", segment_seconds)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number; got {value!r}")
-    board = getattr(log_, "board", None)
-    nominal_r = getattr(board, "positions", None)
+    nominal_r = getattr(getattr(log_, "board", None), "positions", None)
     if nominal_r is not None and _collinear(np.asarray(nominal_r, float)):
         raise CalibrationError(
             "the board's accelerometers are collinear (all on one line): the rotation about "
             "that line and the positions across it are not identifiable; an array needs at "
             "least 3 accelerometers that are not on one line")
+    return reference, max_iter, trim
 
-    # 1. static poses and motion
+
+@dataclass(frozen=True)
+class _Split:
+    """A log cut into static poses and motion: ``pose`` (n,) the pose of every
+    sample (−1: moving), ``n_poses``, the validity masks ``av`` (n, K) and
+    ``gv`` (n, G) as bool, and ``usable`` (n,) the moving samples the
+    problem fits."""
+
+    pose: np.ndarray
+    n_poses: int
+    av: np.ndarray
+    gv: np.ndarray
+    usable: np.ndarray
+
+
+def _split_poses(log_, reference, *, full):
+    """Step 1: static poses (``log.pose``, else :func:`imuarray.datasets.segment_static`)
+    and the usable moving samples; refuses a log without enough of either."""
+    K, n = log_.n_accel, log_.n_samples
     pose = log_.pose
     if pose is None:
         from imuarray.datasets import segment_static
@@ -281,12 +338,17 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         raise CalibrationError(
             f"the full model needs static poses (at least 4 orientations; 20 as in the "
             f"published protocol) before the motion; found {n_poses}")
+    return _Split(pose, n_poses, av, gv, usable)
 
-    # 2. noise levels
+
+def _noise_levels(log_, split, accel_std, gyro_std):
+    """Step 2: σ per accelerometer (K,) and gyroscope triad (G,) as given, else
+    from the scatter within the static poses, else provisional values to be
+    re-estimated from the residuals (the third value then True)."""
     a_est = g_est = None
-    if n_poses:
-        a_est = _noise_from_poses(log_.accel, av, pose, n_poses)
-        g_est = _noise_from_poses(log_.gyro, gv, pose, n_poses)
+    if split.n_poses:
+        a_est = _noise_from_poses(log_.accel, split.av, split.pose, split.n_poses)
+        g_est = _noise_from_poses(log_.gyro, split.gv, split.pose, split.n_poses)
     from_residuals = False
     if accel_std is None:
         if a_est is not None and np.all(np.isfinite(a_est) & (a_est > 0)):
@@ -298,10 +360,17 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
             gyro_std = g_est
         else:
             gyro_std, from_residuals = np.deg2rad(0.2), True
-    a_std = _check_std(accel_std, K, "accel_std")
-    g_std = _check_std(gyro_std, G, "gyro_std")
+    a_std = _check_std(accel_std, log_.n_accel, "accel_std")
+    g_std = _check_std(gyro_std, log_.n_gyro, "gyro_std")
+    return a_std, g_std, from_residuals
 
-    idx = np.flatnonzero(usable)
+
+def _problem_data(log_, split, a_std, g_std, *, gravity, full):
+    """The :class:`.problem.Data` of the usable moving samples (and, for the
+    full model, the mean reading of every static pose) and their times (s);
+    refuses static poses whose |a| is not gravity (readings not in m/s²)."""
+    av, gv, pose, n_poses = split.av, split.gv, split.pose, split.n_poses
+    idx = np.flatnonzero(split.usable)
     data = Data(np.asarray(log_.accel)[idx], np.asarray(log_.gyro)[idx], av[idx], gv[idx],
                 a_std, g_std, gravity=float(gravity))
     t_dyn = np.asarray(log_.time)[idx]
@@ -317,34 +386,46 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
             raise CalibrationError(
                 f"the static poses read |a| = {ratio * gravity:.4g} m/s² (median) but gravity "
                 f"is {gravity:g} m/s²: the accelerometer data are not in m/s²{hint}")
-    layout = Layout(K, G, full=full, reference=reference)
+    return data, t_dyn
 
-    # excitation before solving: the information of the positions at the
-    # nominal layout (or the initial guess) and the gyroscopes' motion. An
-    # unexcited direction would let the solver wander (and bias the rest).
-    names = [f"index {k}" for k in range(K)]
+
+def _refuse_unexcited_start(data, t_dyn, nominal_r, initial, *, reference, threshold, names,
+                            workers):
+    """Excitation before solving: the information of the positions at the
+    nominal layout (or the initial guess) and the gyroscopes' motion. An
+    unexcited direction would let the solver wander (and bias the rest).
+    ``initial``: checked (:func:`_check_initial`) or None."""
+    K, G = data.accel.shape[1], data.gyro.shape[1]
     w_g, dw_g, good = solvers.gyro_motion(data.gyro, t_dyn, data.gyro_valid)
-    if initial is not None:
-        initial = np.asarray(initial, float)
-        if initial.shape != (K, 3) or not np.all(np.isfinite(initial)):
-            raise ValueError(f"initial must be finite positions of shape ({K}, 3) in metres")
-        if _collinear(initial):
-            raise ValueError("initial positions are collinear or coincide (e.g. all zero): give "
-                             "the nominal layout, or initial=None for the closed-form start")
-        r0 = initial
     # at the nominal layout when the board has one: a far initial guess can
     # look unexcited where the solver would still find the optimum
     r_check = nominal_r if nominal_r is not None else initial
     if r_check is not None and np.shape(r_check) == (K, 3) and good.sum() >= 3:
         S0 = position_information(w_g[good], dw_g[good], np.asarray(r_check, float),
-                                  accel_std=a_std, gyro_std=g_std, n_gyro=G, reference=reference,
-                                  accel_valid=data.accel_valid[good], gyro_valid=data.gyro_valid[good],
-                                  workers=workers)
+                                  accel_std=data.accel_std, gyro_std=data.gyro_std, n_gyro=G,
+                                  reference=reference, accel_valid=data.accel_valid[good],
+                                  gyro_valid=data.gyro_valid[good], workers=workers)
         _refuse_unexcited(excitation_report(S0, Layout(K, G, full=False, reference=reference),
-                                            threshold=excitation_threshold, names=names),
-                          excitation_threshold)
+                                            threshold=threshold, names=names), threshold)
 
-    # 3. initial estimate
+
+def _check_initial(initial, K):
+    """``initial`` as finite, non-collinear positions (K, 3), m."""
+    initial = np.asarray(initial, float)
+    if initial.shape != (K, 3) or not np.all(np.isfinite(initial)):
+        raise ValueError(f"initial must be finite positions of shape ({K}, 3) in metres")
+    if _collinear(initial):
+        raise ValueError("initial positions are collinear or coincide (e.g. all zero): give "
+                         "the nominal layout, or initial=None for the closed-form start")
+    return initial
+
+
+def _initial_estimate(data, t_dyn, initial, *, reference, full):
+    """Step 3: the start of the solver, ``(Params, g)``: the intrinsics and
+    gravity per pose from the poses (full model; ``g`` None otherwise), the
+    positions from ``initial`` (checked; made relative to the reference)
+    or in closed form."""
+    K, G = data.accel.shape[1], data.gyro.shape[1]
     g = None
     if full:
         prm, g = solvers.intrinsics_from_poses(data, reference=reference)
@@ -355,56 +436,75 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         r0 = solvers.closed_form_positions(ya, yg, t_dyn, data.accel_valid, data.gyro_valid,
                                            reference=reference)
     else:
-        r0 = r0 - r0[reference]
-    prm = Params(r0, prm.Ta, prm.ba, prm.Tg, prm.bg)
+        r0 = initial - initial[reference]
+    return Params(r0, prm.Ta, prm.ba, prm.Tg, prm.bg), g
 
-    # 4. solve (Gauss–Newton hands back its last accumulation, with the
-    # reduced scores per time segment that step 5 needs)
-    seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
-    segments = (seg_id, n_seg)
+
+def _solve_passes(data, prm, g, layout, *, method, full, reference, max_iter, tol, progress,
+                  seg_id, n_seg, from_residuals, trim, workers):
+    """Steps 4 and 5: the solve; again with noise levels from its residuals
+    when none were known; again on the trimmed readings with ``trim``.
+    Gauss–Newton hands back its last accumulation, with the reduced scores
+    per time segment that step 6 needs. Returns ``(data, st, rep, seg_id,
+    trimmed)``: the data and time segments of the last pass, its state, the
+    report over all passes, and what trimming left out (a dict) or None."""
     bar = _progress(progress, max_iter, method)
     callback = None if bar is None else (lambda it, cost: (bar.update(1), bar.set_postfix(cost=f"{cost:.6g}")))
+
+    def again(data, st, seg_id):
+        return _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
+                      callback, x=st.x, segments=(seg_id, n_seg), workers=workers)
+
+    trimmed = None
     try:
         st, rep = _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback,
-                         segments=segments, workers=workers)
+                         segments=(seg_id, n_seg), workers=workers)
         if from_residuals:
             # re-estimate the noise levels from the residuals, solve again
             a_std, g_std = _residual_std(data, st, layout, rep.accumulation)
             data.accel_std, data.gyro_std = a_std, g_std
             log.info("noise levels from the residuals: accel %.4g m/s², gyro %.4g rad/s (median)",
                      np.median(a_std), np.median(g_std))
-            st, rep2 = _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
-                              callback, x=st.x, segments=segments, workers=workers)
-            rep.iterations += rep2.iterations
-            rep.converged = rep2.converged
-            rep.cost_history += rep2.cost_history
-            rep.accumulation = rep2.accumulation
-        seg_length_s = data.n / n_seg / log_.rate
-        trimmed = None
+            st, rep2 = again(data, st, seg_id)
+            _continue_report(rep, rep2)
         if trim is not None:
             log.info("%s, first pass: %d iterations, converged=%s (%s)", method, rep.iterations,
                      rep.converged, rep.reason)
-            data, st, seg_id, trimmed = _trim_accel(data, st, trim, reference, seg_id)
-            segments = (seg_id, n_seg)
-            st, rep2 = _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
-                              callback, x=st.x, segments=segments, workers=workers)
-            rep.iterations += rep2.iterations
-            rep.converged = rep2.converged
-            rep.reason = rep2.reason
-            rep.cost_history += rep2.cost_history
-            rep.accumulation = rep2.accumulation
+            data, st, seg_id, trimmed = trim_accel(data, st, trim, reference, seg_id)
+            st, rep2 = again(data, st, seg_id)
+            _continue_report(rep, rep2)
     finally:
         if bar is not None:
             bar.close()
     log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
+    return data, st, rep, seg_id, trimmed
 
-    # 6. uncertainty and excitation
+
+def _continue_report(rep, rep2):
+    """``rep`` extended by the report ``rep2`` of a solve that continued it:
+    iterations and cost history added up; convergence, its reason and the
+    last accumulation those of ``rep2``."""
+    rep.iterations += rep2.iterations
+    rep.converged = rep2.converged
+    rep.reason = rep2.reason
+    rep.cost_history += rep2.cost_history
+    rep.accumulation = rep2.accumulation
+
+
+def _result(log_, data, st, rep, layout, *, model, method, reference, covariance, seg_id, n_seg,
+            seg_length_s, threshold, names, workers, from_residuals, trimmed):
+    """Step 6: the :class:`.result.Calibration` at the optimum: the covariance
+    (white or sandwich) from the reduced information, the excitation report
+    from the same matrix (refusing the calibration if a position is not
+    excited), residuals, intrinsics (full model) and what the run did."""
+    full = layout.full
+    K, G = layout.K, layout.G
     acc = rep.accumulation
     if acc is None or acc.scores is None:
         acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id,
                                  n_segments=n_seg, workers=workers)
-    exc = excitation_report(acc.S, layout, threshold=excitation_threshold, names=names)
-    _refuse_unexcited(exc, excitation_threshold)
+    exc = excitation_report(acc.S, layout, threshold=threshold, names=names)
+    _refuse_unexcited(exc, threshold)
     cov_white = reduced_covariance(acc.S, layout)
     if covariance == "sandwich":
         meat = acc.scores.T @ acc.scores
@@ -418,6 +518,7 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     pc = layout.position_columns()
     position_cov = cov[pc[:, :, None], pc[:, None, :]]
     ra, rg = _residual_rms(data, st, acc)
+    board = getattr(log_, "board", None)
     nominal = None
     if board is not None and getattr(board, "positions", None) is not None:
         nominal = np.asarray(board.positions, float) - np.asarray(board.positions, float)[reference]
@@ -433,80 +534,16 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     white_std = np.sqrt(np.maximum(np.diagonal(cov_white)[pc], 0.0))
     return Calibration(
         model=model, method=method, reference=reference, positions=st.prm.r,
-        position_cov=position_cov, accel_std=a_std, gyro_std=g_std, sigma=sigma,
+        position_cov=position_cov, accel_std=data.accel_std, gyro_std=data.gyro_std, sigma=sigma,
         iterations=rep.iterations, converged=rep.converged,
         cost_history=tuple(float(c) for c in rep.cost_history),
         residual_rms_accel=ra, residual_rms_gyro=rg, excitation=exc,
         nominal_positions=nominal, board_name=getattr(board, "name", "custom"),
         n_dynamic=int(data.n), n_poses=int(data.n_poses),
         metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
-                  "curvature": "exact",
                   "noise_from": "residuals" if from_residuals else
                   ("given/static poses"), **(trimmed or {})},
         **extra)
-
-
-def _check_trim(trim):
-    """``trim`` as a float > 1, or None."""
-    if trim is None:
-        return None
-    ok = (isinstance(trim, (int, float, np.integer, np.floating))
-          and not isinstance(trim, (bool, np.bool_)) and np.isfinite(trim) and trim > 1)
-    if not ok:
-        raise ValueError(f"trim must be None (off) or a finite number > 1, the residual "
-                         f"threshold in units of each triad's residual RMS (e.g. 2 or 3); "
-                         f"got {trim!r}")
-    return float(trim)
-
-
-def _trim_accel(data, st, trim, reference, seg_id, *, chunk=20000):
-    """The robust second pass's data: every accelerometer reading whose
-    residual at ``st`` exceeds ``trim`` × its triad's residual RMS (per axis,
-    over the triad's valid readings) on any axis marked invalid, then the
-    samples that lose the reference triad or fall below 3 accelerometers
-    dropped (with their motion and time segment).
-
-    Returns
-    -------
-    data : Data
-        A new instance (no cached structured accumulation); the poses are
-        the same arrays.
-    st : solvers.State
-        ``st`` with the dropped samples' motion removed.
-    seg_id : ndarray, shape (n_kept,)
-    counts : dict
-        ``trim``, ``trimmed_accel_readings``, ``trimmed_samples``.
-    """
-    n, K = data.accel_valid.shape
-    dev = np.empty((n, K))  # largest-axis |residual|, m/s²
-    ss = np.zeros(K)
-    for a in range(0, n, chunk):
-        rows = slice(a, min(a + chunk, n))
-        ea, _, _ = solvers.dynamic_residuals(st.prm, st.x[rows], data, rows)
-        ea = ea * data.accel_std[None, :, None]  # whitened → m/s² (0 where invalid)
-        dev[rows] = np.abs(ea).max(axis=2)
-        ss += (ea ** 2).sum(axis=(0, 2))
-    rms = np.sqrt(ss / (3 * np.maximum(data.accel_valid.sum(axis=0), 1)))
-    bad = data.accel_valid & (dev > trim * rms[None])
-    av = data.accel_valid & ~bad
-    keep = av[:, reference] & (av.sum(axis=1) >= 3) & data.gyro_valid.any(axis=1)
-    counts = {"trim": trim, "trimmed_accel_readings": int(bad.sum()),
-              "trimmed_samples": int(n - keep.sum())}
-    log.info("trim=%g: %d of %d moving accelerometer readings above the threshold, %d of %d "
-             "samples dropped", trim, counts["trimmed_accel_readings"],
-             int(data.accel_valid.sum()), counts["trimmed_samples"], n)
-    if keep.sum() < 10:
-        raise CalibrationError(
-            f"trim={trim:g} leaves {int(keep.sum())} usable moving samples; give a larger trim "
-            "(2 or 3) or none")
-    dead = np.flatnonzero(~av[keep].any(axis=0))
-    if dead.size:
-        raise CalibrationError(
-            f"trim={trim:g} leaves accelerometer(s) {', '.join(f'index {k}' for k in dead)} "
-            "without a valid moving reading; give a larger trim (2 or 3) or none")
-    new = replace(data, accel=data.accel[keep], gyro=data.gyro[keep], accel_valid=av[keep],
-                  gyro_valid=data.gyro_valid[keep])
-    return new, solvers.State(st.prm, st.x[keep], st.g), seg_id[keep], counts
 
 
 def _collinear(r, tol=1e-6):

@@ -100,9 +100,9 @@ def run(args):
     if args.workers is not None or args.scheduler:
         raise ValueError("--workers and --scheduler are for a fleet run (several LOGs, or "
                          "--summary FLEET.csv)")
-    from imuarray.calibration.calibrate import _check_trim
+    from imuarray.calibration._trim import check_trim
 
-    _check_trim(args.trim)  # a bad --trim is refused before the log is read
+    check_trim(args.trim)  # a bad --trim is refused before the log is read
     from imuarray.calibration import calibrate
     from imuarray.datasets import open_recording
 
