@@ -1,4 +1,4 @@
-"""Benchmarks of the batch calibrator on simulated data (issue 4).
+"""Benchmarks of the batch calibrator on simulated data.
 
 Sections (``--only`` picks some; default all):
 

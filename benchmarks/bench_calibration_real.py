@@ -1,4 +1,4 @@
-"""Real-data repeatability of the full-model calibration (issue 4).
+"""Real-data repeatability of the full-model calibration.
 
 The five MIMU4444 runs in ``../shared/data/mimu4444/exp_{1..5}/data.bin``
 (relative to the repository root), each calibrated on its own with

@@ -1,4 +1,4 @@
-"""Benchmark of scale-out (issue 7): one Monte Carlo study on 1 worker,
+"""Benchmark of scale-out: one Monte Carlo study on 1 worker,
 2 workers and a 2-worker Dask LocalCluster.
 
 The study: ``--trials`` (default 200) :class:`AccuracyTrial` runs, the 8

@@ -1,8 +1,8 @@
 """Solvers of the joint calibration problem (:mod:`.problem`): the closed-
 form initial estimate, the joint Gauss–Newton / Levenberg–Marquardt solver
 with the motion eliminated by the Schur complement, and the alternating
-scheme of the seed (ML motion given the parameters, least squares
-parameters given the motion)."""
+scheme (ML motion given the parameters, least squares parameters given
+the motion, in turn)."""
 
 from __future__ import annotations
 
@@ -260,7 +260,7 @@ def positions_given_motion(data, prm, x, reference):
 
 def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
                 workers=None):
-    """The seed's scheme for the positions model: (1) ML motion per sample
+    """The alternating scheme for the positions model: (1) ML motion per sample
     given the positions, (2) least-squares positions given the motion,
     repeated until the relative cost change is below ``tol``. Each step
     minimises the cost over its block exactly (step (1) starts from the
@@ -551,7 +551,7 @@ def _scale_gauge(prm, x):
 
 def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
                      workers=None):
-    """The seed's scheme for the full model. Each iteration minimises the
+    """The alternating scheme for the full model. Each iteration minimises the
     cost exactly over one block at a time, so the cost never rises:
     (1) the ML motion of every sample given the sensor parameters;
     (2) every pose's gravity direction given the intrinsics;

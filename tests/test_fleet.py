@@ -1,4 +1,4 @@
-"""Scale out (issue 7): monte_carlo and calibrate_many on a serial executor,
+"""Scale out: monte_carlo and calibrate_many on a serial executor,
 the local process pool and a Dask LocalCluster; the fleet summary, reruns
 and interruptions; the fleet and montecarlo CLI."""
 
