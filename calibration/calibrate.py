@@ -573,7 +573,7 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
         data.accel_valid[bad] = False
         data.gyro_valid[bad] = False
         x0[bad] = 0.0
-    data._structured = None  # masks or noise levels may have changed: rebuild
+    solvers.forget_structured(data)  # masks or noise levels may have changed
     st = solvers.State(prm, x0, g)
     if method == "gauss-newton":
         return solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,

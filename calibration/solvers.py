@@ -78,6 +78,12 @@ def _structured(data, layout):
     return cached
 
 
+def forget_structured(data):
+    """Drop the structured accumulator cached on ``data``: the next pass
+    builds it again (needed after its masks or noise levels change)."""
+    data._structured = None
+
+
 def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0,
                workers=None, keep=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
