@@ -235,6 +235,26 @@ def test_a_result_file_of_another_recording_is_not_overwritten(boards, tmp_path)
     assert Calibration.load(tmp_path / "b_board.yaml").metadata["log"] == str(boards[0])
 
 
+def test_calibrate_many_passes_every_option_to_calibrate(boards, tmp_path):
+    from imuarray.calibration import calibrate
+    from imuarray.datasets import open_recording
+
+    log_ = open_recording(boards[0])
+    options = dict(model="positions", method="gauss-newton", reference=1,
+                   initial=log_.board.positions + 1e-4, accel_std=0.03, gyro_std=0.004,
+                   max_iter=2, tol=1e-9, gravity=9.81, covariance="sandwich",
+                   segment_seconds=0.05, excitation_threshold=2e-3, workers=2, trim=3.0)
+    rows = calibrate_many(boards[:1], output_dir=tmp_path, executor=SerialExecutor(), **options)
+    direct = calibrate(log_, **options)
+    assert rows[0].status == ("ok" if direct.converged else "not converged")
+    assert direct.iterations == 4 and not direct.converged  # max_iter in each of two passes
+    assert direct.reference == 1 and direct.excitation.threshold == 2e-3
+    assert "of 0.05 s" in direct.sigma and direct.metadata["trim"] == 3.0
+    assert Calibration.load(rows[0].result) == Calibration(**{
+        **{f: getattr(direct, f) for f in direct.__dataclass_fields__},
+        "metadata": {**direct.metadata, "log": str(boards[0])}})
+
+
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(output_dir="/nonexistent-dir"), FileNotFoundError, "does not exist; create it"),
     (dict(paths=["x.mcap", "./x.mcap"]), ValueError, "is given twice"),
