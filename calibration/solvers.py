@@ -1,8 +1,8 @@
 """Solvers of the joint calibration problem (:mod:`.problem`): the closed-
 form initial estimate, the joint Gauss–Newton / Levenberg–Marquardt solver
 with the motion eliminated by the Schur complement, and the alternating
-scheme of the seed (ML motion given the parameters, least squares
-parameters given the motion)."""
+scheme (ML motion given the parameters, least squares parameters given
+the motion, in turn)."""
 
 from __future__ import annotations
 
@@ -13,15 +13,14 @@ import numpy as np
 
 from imuarray.fusion.model import centripetal_matrix, remove_intrinsics
 from imuarray.fusion.motion import estimate_motion
+from imuarray.calibration._chunks import default_workers, map_chunks
+from imuarray.calibration._schur import Accumulator
+from imuarray.calibration._structured_full import StructuredFull
+from imuarray.calibration._structured_positions import StructuredPositions
 from imuarray.calibration.problem import (
-    Accumulator,
     Params,
-    StructuredFull,
-    StructuredPositions,
-    default_workers,
     dynamic_residuals,
     intrinsics_or_none,
-    map_chunks,
     move_gravity,
     pose_blocks,
     pose_residuals,
@@ -79,6 +78,12 @@ def _structured(data, layout):
     return cached
 
 
+def forget_structured(data):
+    """Drop the structured accumulator cached on ``data``: the next pass
+    builds it again (needed after its masks or noise levels change)."""
+    data._structured = None
+
+
 def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0,
                workers=None, keep=False):
     """Pass over all blocks: the reduced normal equations at ``st``.
@@ -86,10 +91,10 @@ def accumulate(data, st, layout, *, full, score_segment=None, n_segments=0,
     ``score_segment`` (n,) int assigns each dynamic sample to a time segment
     whose reduced scores are summed (sandwich covariance); poses get a
     segment each after the last. Both models' structured accumulations are
-    exact (the generic :class:`.problem.Accumulator` is the tests'
+    exact (the generic :class:`._schur.Accumulator` is the tests'
     reference).
     ``workers``: threads for the pass (default
-    :func:`.problem.default_workers`); the result does not depend on it.
+    :func:`._chunks.default_workers`); the result does not depend on it.
     ``keep``: the per-sample solves stay on the result for a
     back-substitution from ``st`` (:func:`_trial`).
     """
@@ -215,7 +220,7 @@ def motion_given_params(data, prm, w_init=None, *, workers=None):
     sample given the parameters (intrinsics in the likelihood).
 
     The samples are independent: ``workers`` threads (default
-    :func:`.problem.default_workers`) take pieces of whole multiples of
+    :func:`._chunks.default_workers`) take pieces of whole multiples of
     the estimator's own pieces, so the result is the same for any count."""
     from imuarray.fusion.motion import _CHUNK, Motion
 
@@ -261,7 +266,7 @@ def positions_given_motion(data, prm, x, reference):
 
 def alternating(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
                 workers=None):
-    """The seed's scheme for the positions model: (1) ML motion per sample
+    """The alternating scheme for the positions model: (1) ML motion per sample
     given the positions, (2) least-squares positions given the motion,
     repeated until the relative cost change is below ``tol``. Each step
     minimises the cost over its block exactly (step (1) starts from the
@@ -552,7 +557,7 @@ def _scale_gauge(prm, x):
 
 def alternating_full(data, st, layout, *, reference, max_iter=500, tol=1e-10, callback=None,
                      workers=None):
-    """The seed's scheme for the full model. Each iteration minimises the
+    """The alternating scheme for the full model. Each iteration minimises the
     cost exactly over one block at a time, so the cost never rises:
     (1) the ML motion of every sample given the sensor parameters;
     (2) every pose's gravity direction given the intrinsics;
