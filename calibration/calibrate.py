@@ -33,9 +33,12 @@ from dataclasses import replace
 import numpy as np
 
 from imuarray.calibration.crb import advice, excitation_report, position_information
-from imuarray.calibration.problem import GRAVITY, Data, Layout, Params, reduced_covariance
+from imuarray.calibration.problem import Data, Layout, Params, reduced_covariance
 from imuarray.calibration.result import Calibration, CalibrationError
 from imuarray.calibration import solvers
+from imuarray.fusion._checks import noise_std
+from imuarray.fusion._threads import one_blas_thread
+from imuarray.fusion.model import GRAVITY
 
 log = logging.getLogger(__name__)
 
@@ -80,15 +83,6 @@ def _pose_means(y, valid, pose, n_poses, std):
         dev = np.where(v[..., None], y[sel] - means[p][None], 0.0) / std[None, :, None]
         const += float((dev ** 2).sum())
     return means, counts, const
-
-
-def _check_std(std, count, name):
-    std = np.asarray(std, float)
-    if std.ndim == 0:
-        std = np.full(count, float(std))
-    if std.shape != (count,) or not np.all(np.isfinite(std) & (std > 0)):
-        raise ValueError(f"{name} must be a positive scalar or have shape ({count},); got {std!r}")
-    return std
 
 
 def _segments(n, rate, seconds, minimum=30):
@@ -188,11 +182,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     >>> cal.converged, cal.positions.shape
     (True, (8, 3))
     """
-    from threadpoolctl import threadpool_limits
-
     # The work is many small products: threaded BLAS only adds contention
     # on these 2-core machines (measured: a real run 36 s → 22 s).
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_blas_thread():
         return _calibrate(log_, model=model, method=method, reference=reference, initial=initial,
                           accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
                           progress=progress, gravity=gravity, covariance=covariance,
@@ -298,8 +290,8 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
             gyro_std = g_est
         else:
             gyro_std, from_residuals = np.deg2rad(0.2), True
-    a_std = _check_std(accel_std, K, "accel_std")
-    g_std = _check_std(gyro_std, G, "gyro_std")
+    a_std = noise_std(accel_std, K, "accel_std")
+    g_std = noise_std(gyro_std, G, "gyro_std")
 
     idx = np.flatnonzero(usable)
     data = Data(np.asarray(log_.accel)[idx], np.asarray(log_.gyro)[idx], av[idx], gv[idx],

@@ -16,19 +16,11 @@ import numpy as np
 
 from imuarray.calibration.problem import Data, Layout, Params, reduced_covariance
 from imuarray.calibration.result import Excitation
+from imuarray.fusion._checks import noise_std
 
 __all__ = ["position_crb", "position_information", "excitation_report"]
 
 _AXES = "xyz"
-
-
-def _as_std(std, count, name):
-    std = np.asarray(std, float)
-    if std.ndim == 0:
-        std = np.full(count, float(std))
-    if std.shape != (count,) or not np.all(std > 0):
-        raise ValueError(f"{name} must be a positive scalar or have shape ({count},); got {std!r}")
-    return std
 
 
 def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0,
@@ -60,7 +52,7 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     data = Data(np.zeros((n, K, 3)), np.zeros((n, G, 3)),
                 np.ones((n, K), bool) if accel_valid is None else np.asarray(accel_valid, bool),
                 np.ones((n, G), bool) if gyro_valid is None else np.asarray(gyro_valid, bool),
-                _as_std(accel_std, K, "accel_std"), _as_std(gyro_std, G, "gyro_std"))
+                noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, G, "gyro_std"))
     layout = Layout(K, G, full=False, reference=reference)
     x = np.concatenate([np.zeros((n, 3)), w, dw], axis=1)
     acc = accumulate(data, State(Params.identity(r, G), x, None), layout, full=False,

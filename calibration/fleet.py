@@ -42,7 +42,6 @@ import math
 import os
 import queue
 import re
-import threading
 import time
 from collections import Counter
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
@@ -55,6 +54,7 @@ import numpy as np
 
 from imuarray.calibration.calibrate import calibrate
 from imuarray.calibration.result import Calibration, _atomic_write
+from imuarray.fusion._threads import one_blas_thread
 
 if TYPE_CHECKING:
     from imuarray.datasets import Board
@@ -96,45 +96,6 @@ class SerialExecutor(Executor):
         else:
             future.set_result(result)
         return future
-
-
-class _OneBlasThread:
-    """BLAS limited to one thread while any task of this process runs.
-
-    Reference-counted, so that tasks running in threads of one worker (a
-    Dask worker with several threads) do not restore each other's limit.
-    The libraries are scanned once per process, after numpy's and scipy's
-    BLAS are loaded (a full ``threadpool_limits`` scan costs ~1 ms a task).
-    """
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._depth = 0
-        self._controller = None
-        self._limit = None
-
-    def __enter__(self):
-        with self._lock:
-            if self._depth == 0:
-                if self._controller is None:
-                    import scipy.linalg  # noqa: F401 - load scipy's own BLAS before the scan
-                    from threadpoolctl import ThreadpoolController
-
-                    self._controller = ThreadpoolController()
-                self._limit = self._controller.limit(limits=1)
-            self._depth += 1
-        return self
-
-    def __exit__(self, *exc):
-        with self._lock:
-            self._depth -= 1
-            if self._depth == 0:
-                self._limit.restore_original_limits()
-                self._limit = None
-        return False
-
-
-_ONE_BLAS_THREAD = _OneBlasThread()
 
 
 @contextmanager
@@ -195,7 +156,7 @@ def _bar(progress, total, desc, unit):
 
 # -------------------------------------------------------------- monte carlo
 def _run_trial(trial, seed):
-    with _ONE_BLAS_THREAD:
+    with one_blas_thread():
         return trial(seed)
 
 
@@ -509,7 +470,7 @@ def _calibrate_board(path, board, calibrate_args):
     """The worker's part: read, calibrate; a Calibration or a _Failure."""
     from imuarray.datasets import open_recording
 
-    with _ONE_BLAS_THREAD:
+    with one_blas_thread():
         try:
             log_ = open_recording(path)
             if board is not None:

@@ -42,13 +42,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from imuarray.fusion.model import (
+    GRAVITY,
     accel_jacobian_motion,
     accel_jacobian_position,
     accel_physical,
     apply_intrinsics,
 )
-
-GRAVITY = 9.80665  #: standard gravity, m/s² (the default known magnitude)
 
 
 @dataclass(frozen=True)
@@ -534,12 +533,12 @@ def solve_motion_blocks(U, R, Ci):
     right-hand sides ``R`` (c, 9, q), given the inverse ``Ci`` (6, 6) or
     (c, 6, 6) of U's s/ω̇ block: a 3 × 3 Schur complement on ω per sample,
     inverted by the adjugate."""
-    from imuarray.fusion.motion import _inv3
+    from imuarray.fusion._batched import inv3
 
     E = U[:, _SD, 3:6]  # (c, 6, 3): s/ω̇ against ω
     Et = np.swapaxes(E, 1, 2)
     G = Ci @ E
-    Si = _inv3(U[:, 3:6, 3:6] - Et @ G)  # ω's Schur complement, inverted
+    Si = inv3(U[:, 3:6, 3:6] - Et @ G)  # ω's Schur complement, inverted
     CR = Ci @ R[:, _SD]
     Yw = Si @ (R[:, 3:6] - Et @ CR)
     Y = np.empty_like(R)
@@ -577,10 +576,10 @@ class StructuredPositions:
     """
 
     def __init__(self, data, layout):
-        from imuarray.fusion.motion import _mask_patterns
+        from imuarray.fusion._batched import mask_patterns
 
         self.data, self.layout = data, layout
-        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
+        self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
         self.wk2 = 1.0 / data.accel_std ** 2
         self.gw2 = 1.0 / data.gyro_std ** 2
         # masked readings may hold anything (NaN): zero them per chunk,
@@ -838,11 +837,12 @@ class StructuredFull:
     :func:`pose_blocks`). Interface as :class:`StructuredPositions`."""
 
     def __init__(self, data, layout):
-        from imuarray.fusion.motion import _mask_patterns, jacobian_basis
+        from imuarray.fusion._batched import mask_patterns
+        from imuarray.fusion.motion import jacobian_basis
 
         self.data, self.layout = data, layout
-        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
-        self.gpatterns, self.gpattern_of = _mask_patterns(data.gyro_valid)
+        self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
+        self.gpatterns, self.gpattern_of = mask_patterns(data.gyro_valid)
         combo = self.pattern_of * len(self.gpatterns) + self.gpattern_of
         self.combos, self.combo_of = np.unique(combo, return_inverse=True)
         self.combo_of = self.combo_of.reshape(-1)

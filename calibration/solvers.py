@@ -217,7 +217,8 @@ def motion_given_params(data, prm, w_init=None, *, workers=None):
     The samples are independent: ``workers`` threads (default
     :func:`.problem.default_workers`) take pieces of whole multiples of
     the estimator's own pieces, so the result is the same for any count."""
-    from imuarray.fusion.motion import _CHUNK, Motion
+    from imuarray.fusion._batched import CHUNK
+    from imuarray.fusion.motion import Motion
 
     def piece(rows):
         return estimate_motion(data.accel[rows], data.gyro[rows], prm.r, accel_std=data.accel_std,
@@ -227,7 +228,7 @@ def motion_given_params(data, prm, w_init=None, *, workers=None):
                                w_init=None if w_init is None else w_init[rows])
 
     workers = default_workers() if workers is None else int(workers)
-    size = _CHUNK * max(1, -(-data.n // (_CHUNK * 2 * workers)))  # ~2 pieces a worker
+    size = CHUNK * max(1, -(-data.n // (CHUNK * 2 * workers)))  # ~2 pieces a worker
     parts = [m for _, m in map_chunks(piece, data.n, size, workers)]
     if len(parts) == 1:
         mot = parts[0]

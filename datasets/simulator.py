@@ -59,13 +59,12 @@ import numpy as np
 
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Truth
-from imuarray.fusion.model import ArrayModel
+from imuarray.fusion.model import GRAVITY, ArrayModel
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
            "fibonacci_sphere"]
 
-#: Standard gravity, m/s².
-GRAVITY = 9.80665
+#: Gravity in the world frame (z up), m/s².
 _G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 
 #: Defaults (SI). See the module docstring.

@@ -18,14 +18,18 @@ The intrinsic sensor model ``y = T u + b`` (gain/misalignment ``T``, bias
 :func:`apply_intrinsics` and :func:`remove_intrinsics`, which
 :class:`ArrayModel` uses when it is given gains and biases.
 
-This module imports numpy only.
+This module imports numpy and the argument checks of
+:mod:`imuarray.fusion._checks` (numpy only) and nothing else of the library.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from imuarray.fusion._checks import positions_array
+
 __all__ = [
+    "GRAVITY",
     "skew",
     "centripetal_matrix",
     "accel_physical",
@@ -40,6 +44,10 @@ __all__ = [
     "ArrayModel",
     "MOTION_SLICES",
 ]
+
+#: Standard gravity, m/s² (ISO 80000-3): the simulator's field and the
+#: calibrators' default known magnitude of the specific force at rest.
+GRAVITY = 9.80665
 
 #: Order of the 9 motion parameters of one sample: [s, w, dw].
 MOTION_SLICES = {"s": slice(0, 3), "w": slice(3, 6), "dw": slice(6, 9)}
@@ -374,19 +382,6 @@ def remove_intrinsics(y, gain=None, bias=None, *, gain_inv=None):
     return u
 
 
-def _as_positions(positions, reference):
-    r = np.asarray(positions, dtype=float)
-    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
-        raise ValueError(
-            f"positions must have shape (K, 3) in metres; got shape {r.shape}")
-    if not np.all(np.isfinite(r)):
-        raise ValueError("positions contain NaN or inf; pass finite metres")
-    if not (0 <= reference < r.shape[0]):
-        raise ValueError(
-            f"reference={reference} is not a triad index in 0..{r.shape[0] - 1}")
-    return r
-
-
 class ArrayModel:
     """Eq. 1 for one array: positions, the reference triad and (optionally)
     the intrinsics of every triad.
@@ -415,7 +410,7 @@ class ArrayModel:
 
     def __init__(self, positions, *, reference=0, accel_gain=None,
                  accel_bias=None, gyro_gain=None, gyro_bias=None):
-        r = _as_positions(positions, reference)
+        r = positions_array(positions, reference)
         self.reference = int(reference)
         self.positions = r - r[self.reference]
         self.accel_gain = None if accel_gain is None else np.asarray(accel_gain, float)
@@ -472,11 +467,3 @@ class ArrayModel:
         if self.accel_gain is None:
             return np.broadcast_to(A[:, None], (A.shape[0], self.n_accel, 3, 3))
         return np.einsum("kij,njm->nkim", self.accel_gain, A)
-
-    def corrected_accel(self, y):
-        """Physical specific force from raw accelerometer readings."""
-        return remove_intrinsics(y, self.accel_gain, self.accel_bias)
-
-    def corrected_gyro(self, y):
-        """Physical angular velocity from raw gyroscope readings."""
-        return remove_intrinsics(y, self.gyro_gain, self.gyro_bias)

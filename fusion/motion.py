@@ -29,8 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.fusion._batched import inv3, mask_patterns, solve3
+from imuarray.fusion._checks import noise_std, positions_array
 from imuarray.fusion.model import (
-    _as_positions,
     accel_jacobian_motion,
     centripetal_basis,
     quadratic_monomials,
@@ -69,19 +70,6 @@ class Motion:
     def std(self):
         """Standard deviations of ``[s, w, dw]``, shape (n, 9)."""
         return np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
-
-
-def _per_triad(std, count, name):
-    std = np.asarray(std, dtype=float)
-    if std.ndim == 0:
-        std = np.full(count, float(std))
-    if std.shape != (count,):
-        raise ValueError(
-            f"{name} must be a scalar or have shape ({count},) (one σ per "
-            f"triad); got shape {std.shape}")
-    if not np.all(np.isfinite(std) & (std > 0)):
-        raise ValueError(f"{name} must be positive and finite; got {std}")
-    return std
 
 
 def _check_readings(accel, gyro, n_accel, accel_valid, gyro_valid):
@@ -144,7 +132,7 @@ def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
     >>> F.shape
     (1, 9, 9)
     """
-    r = _as_positions(positions, reference)
+    r = positions_array(positions, reference)
     r = r - r[reference]
     w = np.atleast_2d(np.asarray(w, dtype=float))
     n, K = w.shape[0], r.shape[0]
@@ -157,8 +145,8 @@ def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
         G = np.shape(gyro_gain)[0]
     else:
         G = K
-    a_w = 1.0 / _per_triad(accel_std, K, "accel_std") ** 2
-    g_w = 1.0 / _per_triad(gyro_std, G, "gyro_std") ** 2
+    a_w = 1.0 / noise_std(accel_std, K, "accel_std") ** 2
+    g_w = 1.0 / noise_std(gyro_std, G, "gyro_std") ** 2
     av = np.ones((n, K)) if accel_valid is None else np.asarray(accel_valid, float)
     gv = np.ones((n, G)) if gyro_valid is None else np.asarray(gyro_valid, float)
     Ta = _gains(accel_gain, K, "accel_gain")
@@ -217,25 +205,13 @@ def information_from_weights(w, r, aw, Ta, Lam, *, jhat=None):
     return F
 
 
-def _inv3(A):
-    """Batched inverse of 3 × 3 matrices by the adjugate."""
-    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
-    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
-    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
-    adj = np.stack([e * i - f * h, c * h - b * i, b * f - c * e,
-                    f * g - d * i, a * i - c * g, c * d - a * f,
-                    d * h - e * g, b * g - a * h, a * e - b * d], axis=-1).reshape(-1, 3, 3)
-    det = a * adj[:, 0, 0] + b * adj[:, 1, 0] + c * adj[:, 2, 0]
-    return adj / det[:, None, None]
-
-
 def _inv_by_s_block(F):
     """Inverse of the (n, 9, 9) information by its s block: F = [[A, B],
     [Bᵀ, D]] with A (3 × 3) inverted in closed form and the Schur
     complement D − BᵀA⁻¹B (6 × 6) by LAPACK — about a third of the work of
     inverting 9 × 9 directly."""
     A, B, D = F[:, :3, :3], F[:, :3, 3:], F[:, 3:, 3:]
-    Ai = _inv3(A)
+    Ai = inv3(A)
     AiB = Ai @ B  # (n, 3, 6)
     Si = np.linalg.inv(D - np.swapaxes(B, 1, 2) @ AiB)
     out = np.empty_like(F)
@@ -245,51 +221,6 @@ def _inv_by_s_block(F):
     out[:, 3:, :3] = -np.swapaxes(X, 1, 2)
     out[:, :3, :3] = Ai + X @ np.swapaxes(AiB, 1, 2)
     return out
-
-
-#: Samples per piece of work in estimate_motion (cache-sized).
-_CHUNK = 8192
-
-
-def _solve3(A, b):
-    """Batched solve of symmetric positive definite 3 × 3 systems by the
-    adjugate (Cramer's rule): ~4 times faster than LAPACK for tiny matrices,
-    and exact enough for a Gauss–Newton step (A is well conditioned: it
-    contains the gyroscopes' information)."""
-    a00, a01, a02 = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
-    a11, a12, a22 = A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    out = np.empty_like(b)
-    out[:, 0] = (c00 * b0 + c01 * b1 + c02 * b2) / det
-    out[:, 1] = (c01 * b0 + c11 * b1 + c12 * b2) / det
-    out[:, 2] = (c02 * b0 + c12 * b1 + c22 * b2) / det
-    return out
-
-
-def _mask_patterns(mask):
-    """Unique rows of a boolean mask (n, K) and each row's pattern index.
-
-    Rows are packed into 64-bit words first: sorting a few integers per row
-    is ~100 times faster than ``np.unique(mask, axis=0)``.
-    """
-    n, K = mask.shape
-    if mask.all():
-        return np.ones((1, K), bool), np.zeros(n, np.intp)
-    packed = np.packbits(mask, axis=1)
-    pad = (-packed.shape[1]) % 8
-    words = np.pad(packed, ((0, 0), (0, pad))).view(np.uint64)
-    if words.shape[1] == 1:
-        keys, first, inverse = np.unique(words[:, 0], return_index=True, return_inverse=True)
-    else:
-        keys, first, inverse = np.unique(words, axis=0, return_index=True, return_inverse=True)
-    return mask[first], inverse.reshape(-1)
 
 
 def _pattern_operators(r, a_ws, Ta, mask):
@@ -379,31 +310,33 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     >>> bool(np.allclose(m.w, w) and np.allclose(m.dw, dw) and np.allclose(m.s, s))
     True
     """
-    r = _as_positions(positions, reference)
+    r = positions_array(positions, reference)
     r = r - r[reference]
     K = r.shape[0]
     accel, gyro, av, gv = _check_readings(accel, gyro, K, accel_valid, gyro_valid)
     n, G = accel.shape[0], gyro.shape[1]
-    if n > _CHUNK:
+    from imuarray.fusion._batched import CHUNK  # read at each call, not frozen at import
+
+    if n > CHUNK:
         # in pieces: every step is per sample, so this changes nothing but
         # the size of the temporaries (bounded memory for long records)
         if w_init is not None:
             w_init = np.asarray(w_init, dtype=float)
             if w_init.shape != (n, 3):
                 raise ValueError(f"w_init must have shape ({n}, 3); got {w_init.shape}")
-        parts = [estimate_motion(accel[a:a + _CHUNK], gyro[a:a + _CHUNK], r,
+        parts = [estimate_motion(accel[a:a + CHUNK], gyro[a:a + CHUNK], r,
                                  accel_std=accel_std, gyro_std=gyro_std,
-                                 accel_valid=av[a:a + _CHUNK], gyro_valid=gv[a:a + _CHUNK],
+                                 accel_valid=av[a:a + CHUNK], gyro_valid=gv[a:a + CHUNK],
                                  reference=reference, accel_gain=accel_gain,
                                  accel_bias=accel_bias, gyro_gain=gyro_gain, gyro_bias=gyro_bias,
-                                 w_init=None if w_init is None else w_init[a:a + _CHUNK],
+                                 w_init=None if w_init is None else w_init[a:a + CHUNK],
                                  max_iter=max_iter, tol=tol)
-                 for a in range(0, n, _CHUNK)]
+                 for a in range(0, n, CHUNK)]
         return Motion(*(np.concatenate([getattr(p, f) for p in parts])
                         for f in ("s", "w", "dw", "cov", "converged", "determined")),
                       iterations=max(p.iterations for p in parts))
-    a_ws = 1.0 / _per_triad(accel_std, K, "accel_std")
-    g_w = 1.0 / _per_triad(gyro_std, G, "gyro_std") ** 2
+    a_ws = 1.0 / noise_std(accel_std, K, "accel_std")
+    g_w = 1.0 / noise_std(gyro_std, G, "gyro_std") ** 2
     Ta = _gains(accel_gain, K, "accel_gain")
     Tg = _gains(gyro_gain, G, "gyro_gain")
     if accel_bias is not None:
@@ -427,7 +360,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     C = np.zeros((n, 6, 6))
     sd_lin = np.zeros((n, 6))
     GM = np.zeros((n, 6, 6))
-    patterns, inverse = _mask_patterns(av)
+    patterns, inverse = mask_patterns(av)
     if len(patterns) > 1 or not patterns[0].all():
         accel = np.where(av[..., None], accel, 0.0)  # masked NaNs must not leak
     flat = accel.reshape(n, 3 * K)
@@ -487,7 +420,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         dqT = np.swapaxes(dq, -1, -2)
         grad = (dqT @ resid[..., None])[..., 0] - (La @ (wa - ga)[..., None])[..., 0]
         Hm = dqT @ CQ + La
-        step = _solve3(Hm, grad)
+        step = solve3(Hm, grad)
         # Step halving keeps the cost from rising (Gauss–Newton can overshoot
         # far from the optimum, where the quadratic terms dominate).
         t = np.ones(act.size)

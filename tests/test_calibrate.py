@@ -285,8 +285,8 @@ def test_threaded_passes_equal_the_serial_ones():
     for a, b in ((one.S, three.S), (one.rhs, three.rhs), (one.scores, three.scores)):
         np.testing.assert_array_equal(a, b)
     assert one.cost == three.cost
-    import imuarray.fusion.motion as motion
-    old, motion._CHUNK = motion._CHUNK, 64  # several pieces on 2 and 3 threads
+    import imuarray.fusion._batched as batched
+    old, batched.CHUNK = batched.CHUNK, 64  # several pieces on 2 and 3 threads
     try:
         m1, x1 = solvers.motion_given_params(data, prm, workers=1)
         for w in (2, 3):
@@ -294,7 +294,7 @@ def test_threaded_passes_equal_the_serial_ones():
             np.testing.assert_array_equal(xw, x1)
             np.testing.assert_array_equal(mw.cov, m1.cov)
     finally:
-        motion._CHUNK = old
+        batched.CHUNK = old
     cals = [calibrate(lg, accel_std=t.accel_std, gyro_std=t.gyro_std, workers=w) for w in (1, 2)]
     np.testing.assert_array_equal(cals[0].positions, cals[1].positions)
     np.testing.assert_array_equal(cals[0].position_cov, cals[1].position_cov)

@@ -1,0 +1,102 @@
+"""Validation of the arguments every estimator shares: noise levels and
+sensor positions. One behaviour everywhere: a σ must be positive and finite
+(``inf`` and ``nan`` are refused, as is 0), positions finite metres of shape
+(K, 3). Internal API of :mod:`imuarray.fusion` and
+:mod:`imuarray.calibration`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["noise_std", "positions_array"]
+
+
+def noise_std(std, count, name, *, per_axis=False):
+    """Noise standard deviations as one σ per triad (or per triad and axis).
+
+    Parameters
+    ----------
+    std : float or array_like, shape (count,) — or (count, 3) with
+        ``per_axis`` — in the unit of the readings (m/s², rad/s)
+    count : int — number of triads
+    name : str — the argument's name, for the error message
+    per_axis : bool, keyword-only
+        Accept (count, 3) and return shape (count, 3); otherwise return
+        shape (count,).
+
+    Returns
+    -------
+    ndarray of float, shape (count,) or (count, 3)
+
+    Raises
+    ------
+    ValueError
+        If the shape does not fit or any σ is not positive and finite.
+
+    Examples
+    --------
+    >>> noise_std(0.01, 2, "accel_std")
+    array([0.01, 0.01])
+    >>> noise_std([0.01, 0.02], 2, "accel_std", per_axis=True).shape
+    (2, 3)
+    >>> noise_std([0.01, float("inf")], 2, "accel_std")
+    Traceback (most recent call last):
+    ...
+    ValueError: accel_std must be positive and finite (one σ per triad); got [0.01  inf]
+    """
+    a = np.asarray(std, dtype=float)
+    if a.ndim == 0:
+        a = np.full(count, float(a))
+    shapes = f"({count},) or ({count}, 3)" if per_axis else f"({count},)"
+    if per_axis:
+        if a.shape == (count,):
+            a = np.repeat(a[:, None], 3, axis=1)
+        ok_shape = a.shape == (count, 3)
+    else:
+        ok_shape = a.shape == (count,)
+    if not ok_shape:
+        raise ValueError(f"{name} must be a scalar or have shape {shapes} (one σ per "
+                         f"triad); got shape {a.shape}")
+    if not np.all(np.isfinite(a) & (a > 0)):
+        raise ValueError(f"{name} must be positive and finite (one σ per triad); got {a}")
+    return a
+
+
+def positions_array(positions, reference):
+    """Sensor positions as a float array of shape (K, 3), checked.
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3) — m, board frame
+    reference : int — index of the triad that fixes the origin
+
+    Returns
+    -------
+    ndarray, shape (K, 3) — the positions as given (not made relative)
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, a non-finite coordinate or a reference that is not
+        a triad index.
+
+    Examples
+    --------
+    >>> positions_array([[0, 0, 0], [0.01, 0, 0]], 0).shape
+    (2, 3)
+    >>> positions_array([[0, 0, 0]], 1)
+    Traceback (most recent call last):
+    ...
+    ValueError: reference=1 is not a triad index in 0..0
+    """
+    r = np.asarray(positions, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+        raise ValueError(
+            f"positions must have shape (K, 3) in metres; got shape {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("positions contain NaN or inf; pass finite metres")
+    if not (0 <= int(reference) < r.shape[0]):
+        raise ValueError(
+            f"reference={reference} is not a triad index in 0..{r.shape[0] - 1}")
+    return r
