@@ -3,14 +3,16 @@ estimator and the streaming filter. Imports nothing of ``datasets`` or
 ``calibration``, and neither matplotlib nor control at import time."""
 
 from imuarray import __version__
-from imuarray.fusion.ekf import (ArrayEKF, FilterResult, ObservabilityReport, UpdateResult,
-                                 motion_state_space, observability)
+from imuarray.fusion.ekf import ArrayEKF
+from imuarray.fusion.observability import ObservabilityReport, observability
+from imuarray.fusion.process import motion_state_space
+from imuarray.fusion.results import FilterResult, UpdateResult
 from imuarray.errors import FilterDivergence, FormatError, ImuArrayError
-from imuarray.fusion.model import ArrayModel, accel_physical, skew
+from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, skew
 from imuarray.fusion.motion import Motion, estimate_motion, motion_information
 
 __all__ = [
-    "ArrayModel", "accel_physical", "skew", "Motion", "estimate_motion",
+    "GRAVITY", "ArrayModel", "accel_physical", "skew", "Motion", "estimate_motion",
     "motion_information", "ImuArrayError", "FilterDivergence", "FormatError", "ArrayEKF",
     "FilterResult", "ObservabilityReport", "UpdateResult", "motion_state_space", "observability",
 ]

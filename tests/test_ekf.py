@@ -353,8 +353,10 @@ def test_observability_rank():
     assert one.n_states - one.rank == 7  # K - 1 positions lose their axial part
     # the unobservable directions are the positions' components along the axis
     Pr = one.unobservable[9:].reshape(7, 3, -1)
-    np.testing.assert_allclose(np.abs(np.einsum("i,kij->kj", axis, Pr)).sum(0) ** 0,
-                               1.0)
+    # the axial parts form an orthogonal 7 × 7 matrix: the basis spans every
+    # triad's axial direction, each once
+    axial = np.einsum("i,kij->kj", axis, Pr)
+    np.testing.assert_allclose(axial.T @ axial, np.eye(7), atol=1e-8)
     resid = Pr - axis[None, :, None] * np.einsum("i,kij->kj", axis, Pr)[:, None]
     assert np.abs(resid).max() < 1e-8 and np.abs(one.unobservable[:9]).max() < 1e-8
     ekf = ArrayEKF(r, accel_std=1, gyro_std=1, accel_bias_std=0.1)
