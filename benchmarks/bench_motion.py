@@ -1,4 +1,4 @@
-"""Benchmark of the per-sample ML motion estimator (issue 2).
+"""Benchmark of the per-sample ML motion estimator.
 
 32 accelerometer + 32 gyroscope triads (the MIMU4444 layout), 100,000
 samples: the vectorised estimator against a plain per-sample Python loop of

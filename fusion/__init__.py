@@ -4,7 +4,7 @@ estimator and the streaming filter. Imports nothing of ``datasets`` or
 
 from imuarray import __version__
 from imuarray.fusion.ekf import ArrayEKF
-from imuarray.fusion.observability import ObservabilityReport, observability
+from imuarray.fusion.ekf_observability import ObservabilityReport, observability
 from imuarray.fusion.process import motion_state_space
 from imuarray.fusion.results import FilterResult, UpdateResult
 from imuarray.errors import FilterDivergence, FormatError, ImuArrayError

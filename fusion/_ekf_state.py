@@ -1,6 +1,6 @@
 """The state of :class:`imuarray.fusion.ekf.ArrayEKF` in information form:
-the state vector, its layout, and the information matrix with the
-covariance recovered from it on demand.
+the state vector, its layout, Eq. 1 linearised at it, and the information
+matrix with the covariance recovered from it on demand.
 
 The filter keeps the **information matrix** ``Λ = P⁻¹`` of the
 state, not ``P``. Each accelerometer row touches only the nine motion
@@ -33,7 +33,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotri
 
 from imuarray.errors import FilterDivergence
-from imuarray.fusion.model import MOTION_SLICES
+from imuarray.fusion.model import MOTION_SLICES, accel_linearization
 
 __all__ = ["InformationState", "spd_inverse_from_factor"]
 
@@ -190,6 +190,52 @@ class InformationState:
         if self._bias is not None:
             out["accel_bias"] = self._bias
         return out
+
+    # ------------------------------------------- the model at the state --
+    def linearize(self):
+        """Prediction and Jacobian blocks of Eq. 1 at the current state.
+
+        Returns
+        -------
+        a_pred : ndarray, shape (K, 3) — predicted specific force at every
+            triad (plus the bias states, if any), m/s²
+        J_motion : ndarray, shape (K, 3, 9) — d a_k / d[s, w, dw]
+        J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
+        """
+        x = self._x
+        self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
+        a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
+        if self._bias is not None:
+            a_pred += x[self._own[:, 3:6]]
+        return a_pred, J, C
+
+    def measurement_matrix(self, gyro_count=1):
+        """The dense Jacobian ``H`` of all triads at the current state, for
+        comparisons and tests (the filter itself never forms it).
+
+        Parameters
+        ----------
+        gyro_count : int — number of gyroscope triads G
+
+        Returns
+        -------
+        ndarray, shape (3 K + 3 G, n_states) — accel rows in triad order,
+            then the gyro rows
+        """
+        _, J, Ar = self.linearize()
+        K = self.n_accel
+        H = np.zeros((3 * K + 3 * gyro_count, self.n_states))
+        for k in range(K):
+            H[3 * k:3 * k + 3, :9] = J[k]
+            if k != self.reference:
+                i = self._own[k, 0]
+                H[3 * k:3 * k + 3, i:i + 3] = Ar
+            if self._bias is not None:
+                i = self._own[k, 3]
+                H[3 * k:3 * k + 3, i:i + 3] = np.eye(3)
+        for g in range(gyro_count):
+            H[3 * K + 3 * g:3 * K + 3 * g + 3, _W] = np.eye(3)
+        return H
 
     # -------------------------------------------------- covariance recovery --
     def _set_pending(self, P):

@@ -17,15 +17,10 @@ accelerometer triad ``k`` relative to the reference triad (m), ``b_k`` its
 bias (m/s²). The reference triad is the gauge: its position is the origin
 and is not a state.
 
-Process model (continuous time, exactly discretised with the sample interval
-taken from the timestamps): ``dw`` is a random walk driven by angular jerk of
-spectral density ``jerk_density``, ``w`` its integral, ``s`` a random walk of
-density ``specific_force_density``, the positions (and biases) constant with
-an optional random walk. The motion block is a chain of integrators
-(``A @ A == 0``), so ``Phi = I + A dt`` and the Van Loan integral is a cubic
-in ``dt``; :meth:`ArrayEKF.discretize` computes the same pair with
-``control.sample_system`` and ``scipy.linalg.expm`` (Van Loan) and the tests
-hold the two equal.
+Process model (:mod:`imuarray.fusion.process`, exactly discretised with the
+sample interval taken from the timestamps): ``dw`` a random walk driven by
+angular jerk, ``w`` its integral, ``s`` a random walk, the positions (and
+biases) constant with an optional random walk.
 
 Measurements: every valid accelerometer triad through Eq. 1
 (:mod:`imuarray.fusion.model`, its one-sample form
@@ -65,18 +60,16 @@ from __future__ import annotations
 import importlib
 import logging
 import math
-from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from imuarray.errors import FilterDivergence
-from imuarray.fusion._batched import quadratic3
 from imuarray.fusion._checks import noise_std, positions_array
 from imuarray.fusion._ekf_state import InformationState, spd_inverse_from_factor
-from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_linearization,
-                                   accel_physical, gain_inverse, remove_intrinsics)
-from imuarray.fusion.observability import ObservabilityReport, observability
+from imuarray.fusion._ekf_update import chi2_ppf, information_update, leave_one_out
+from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
+                                   gain_inverse, remove_intrinsics)
+from imuarray.fusion.ekf_observability import ObservabilityReport, observability
 from imuarray.fusion.process import discretize_motion, motion_noise, motion_state_space
 from imuarray.fusion.results import FilterResult, UpdateResult
 
@@ -86,7 +79,6 @@ __all__ = ["ArrayEKF", "UpdateResult", "FilterResult", "ObservabilityReport",
 log = logging.getLogger(__name__)
 
 _N_MOTION = 9
-_I3_IDX = np.arange(3)
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
 # updates between two recoveries of the own-state covariance blocks that the
 # per-triad gate uses (see the module docstring)
@@ -119,26 +111,6 @@ def _load_kernels(name):
     kern = importlib.import_module(f"imuarray.fusion.{module}")  # lazy
     _LOADED[asked] = kern
     return kern
-
-
-class _Solution(tuple):
-    """One information update: ``(lam, L, dx, Pm, nis, dof)`` — the new
-    information matrix, the Cholesky factor of its reversal, the state
-    change, the motion rows of the new covariance, the NIS and its degrees of
-    freedom. A plain tuple underneath: built once per step."""
-
-    __slots__ = ()
-    lam = property(lambda self: self[0])
-    L = property(lambda self: self[1])
-    dx = property(lambda self: self[2])
-    Pm = property(lambda self: self[3])
-    nis = property(lambda self: self[4])
-    dof = property(lambda self: self[5])
-
-
-def _chi2_ppf(p, dof):
-    """Quantile of the χ² distribution (scipy.stats is slow to import)."""
-    return 2.0 * float(gammaincinv(0.5 * dof, p))
 
 
 def _per_triad_var(std, count, name):
@@ -247,7 +219,7 @@ class ArrayEKF(InformationState):
         self.specific_force_density = float(specific_force_density)
         self.position_density = float(position_density)
         self.accel_bias_density = float(accel_bias_density)
-        self._gate = None if gate_probability is None else _chi2_ppf(gate_probability, 3)
+        self._gate = None if gate_probability is None else chi2_ppf(gate_probability, 3)
         self.gate_probability = gate_probability
         self._intrinsics = tuple(None if a is None else np.asarray(a, dtype=float)
                                  for a in (accel_gain, accel_bias, gyro_gain, gyro_bias))
@@ -460,51 +432,6 @@ class ArrayEKF(InformationState):
             gyro = remove_intrinsics(gyro[None], bias=gb, gain_inv=self._gain_inv[1])[0]
         return accel, gyro
 
-    def linearize(self):
-        """Prediction and Jacobian blocks of Eq. 1 at the current state.
-
-        Returns
-        -------
-        a_pred : ndarray, shape (K, 3) — predicted specific force at every
-            triad (plus the bias states, if any), m/s²
-        J_motion : ndarray, shape (K, 3, 9) — d a_k / d[s, w, dw]
-        J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
-        """
-        x = self._x
-        self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
-        a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
-        if self._bias is not None:
-            a_pred += x[self._own[:, 3:6]]
-        return a_pred, J, C
-
-    def measurement_matrix(self, gyro_count=1):
-        """The dense Jacobian ``H`` of all triads at the current state, for
-        comparisons and tests (the filter itself never forms it).
-
-        Parameters
-        ----------
-        gyro_count : int — number of gyroscope triads G
-
-        Returns
-        -------
-        ndarray, shape (3 K + 3 G, n_states) — accel rows in triad order,
-            then the gyro rows
-        """
-        _, J, Ar = self.linearize()
-        K = self.n_accel
-        H = np.zeros((3 * K + 3 * gyro_count, self.n_states))
-        for k in range(K):
-            H[3 * k:3 * k + 3, :9] = J[k]
-            if k != self.reference:
-                i = self._own[k, 0]
-                H[3 * k:3 * k + 3, i:i + 3] = Ar
-            if self._bias is not None:
-                i = self._own[k, 3]
-                H[3 * k:3 * k + 3, i:i + 3] = np.eye(3)
-        for g in range(gyro_count):
-            H[3 * K + 3 * g:3 * K + 3 * g + 3, _W] = np.eye(3)
-        return H
-
     def update(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
         """Measurement update with one sample of the array.
 
@@ -608,58 +535,26 @@ class ArrayEKF(InformationState):
         """χ²(dof) bound of the whole update's NIS at the gate probability."""
         bound = self._total_gates.get(dof)
         if bound is None:
-            bound = self._total_gates[dof] = _chi2_ppf(self.gate_probability, dof)
+            bound = self._total_gates[dof] = chi2_ppf(self.gate_probability, dof)
         return bound
 
     def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
-        """The information update with the kept accel triads and the used
-        gyro triads: ``Λ⁺ = Λ + Hᵀ R⁻¹ H``, one Cholesky factorisation
-        ``Λ⁺ = L Lᵀ`` (reversed order), and triangular solves for the state
-        change ``δx = Λ⁺⁻¹ Hᵀ R⁻¹ ν`` and the motion rows of ``P⁺``, all in
-        one compiled call (:func:`_ekf_kernels.solve_update`). The NIS
-        of the update is ``νᵀ S⁻¹ ν = νᵀ R⁻¹ ν − (Hᵀ R⁻¹ ν)ᵀ δx``
-        (Woodbury), without forming ``S``."""
-        n = self.n_states
-        lam, Lr, dx, Pm = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n))
-        nis, dof, info = self._kernels().solve_update(
-            self._lam, J, C, nu, self._accel_var, keep, self._own, self._own_kind, nu_g,
-            gvar, use_g, _W.start, lam, Lr, self._rhs, dx, Pm)
-        if dof == 0:
-            return _Solution((lam, None, dx, self._Pm.copy(), 0.0, 0))
-        if info != 0:
-            raise FilterDivergence(
-                f"the information matrix is not positive definite after the update "
-                f"(LAPACK info {info}): the covariance has degenerated; re-initialise "
-                "the filter")
-        # Lr holds the factor column-major: Lr.T is the lower factor L of the
-        # reversed information matrix
-        return _Solution((lam, Lr.T, dx, Pm, nis, dof))
+        """:func:`~imuarray.fusion._ekf_update.information_update` with this
+        filter's information, layout and workspace."""
+        return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
+                                  self._accel_var, keep, self._own, self._own_kind, nu_g,
+                                  gvar, use_g, self._rhs)
 
     def _leave_one_out(self, sol, J, C, keep, nu):
-        """χ²(3) statistic of each kept accel triad against the estimate from
-        all the other readings: the posterior residual ``ε = ν − H δx`` over
-        its covariance ``R_k − H_k P⁺ H_kᵀ`` (zero for triads not kept)."""
-        K = self.n_accel
+        """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
+        accel triads (zero for the others)."""
         P_new = spd_inverse_from_factor(sol.L, reversed_order=True)
         dx = sol.dx
-        eps = nu - J @ dx[:9]
-        dr = np.zeros((K, 3))
+        dr = np.zeros((self.n_accel, 3))
         dr[self._nonref] = dx[self._pos].reshape(-1, 3)
-        eps -= dr @ C.T
-        if self._bias is not None:
-            eps -= dx[self._own[:, 3:6]]
-        S_post = np.empty((K, 3, 3))
-        var = self._accel_var
-        # H P⁺ Hᵀ + R from the same loop as the prior statistics, then
-        # R − H P⁺ Hᵀ = 2 R − (H P⁺ Hᵀ + R)
-        self._kernels().triad_stats(J, C, np.zeros((K, 3)), var, keep,
-                               np.ascontiguousarray(P_new[:9]), self._own_blocks(P_new),
-                               self._own, self._own_kind, S_post, np.empty(K))
-        D = -S_post[keep]
-        D[:, _I3_IDX, _I3_IDX] += 2.0 * var[keep]
-        out = np.zeros(K)
-        out[keep] = quadratic3(D, eps[keep])
-        return out
+        db = None if self._bias is None else dx[self._own[:, 3:6]]
+        return leave_one_out(self._kernels(), P_new, self._own_blocks(P_new), dx[:9], dr, db,
+                             J, C, keep, nu, self._accel_var, self._own, self._own_kind)
 
     # ------------------------------------------------------------------ run --
     def run(self, source, *, progress=False, decimate=1, initialize=True):

@@ -97,7 +97,7 @@ def test_high_rate_error_meets_the_crb_below_the_gyroscope_mean():
 
 
 def test_position_error_makes_the_error_grow_with_rate(positions32):
-    # The seed's Figure 2: with positions 0.5 mm off, the centripetal term is
+    # With positions 0.5 mm off, the centripetal term is
     # mis-modelled and the error grows with the angular rate instead.
     rng = np.random.default_rng(7)
     off = positions32 + 0.5e-3 * rng.normal(size=positions32.shape)
