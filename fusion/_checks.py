@@ -40,10 +40,10 @@ def noise_std(std, count, name, *, per_axis=False):
     array([0.01, 0.01])
     >>> noise_std([0.01, 0.02], 2, "accel_std", per_axis=True).shape
     (2, 3)
-    >>> noise_std([0.01, float("inf")], 2, "accel_std")
+    >>> noise_std([0.01, float("inf")], 2, "accel_std")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: accel_std must be positive and finite (one σ per triad); got [0.01  inf]
+    ValueError: accel_std must be a positive scalar or have shape (2,), every σ finite and > 0; ...
     """
     a = np.asarray(std, dtype=float)
     if a.ndim == 0:
@@ -56,10 +56,11 @@ def noise_std(std, count, name, *, per_axis=False):
     else:
         ok_shape = a.shape == (count,)
     if not ok_shape:
-        raise ValueError(f"{name} must be a scalar or have shape {shapes} (one σ per "
-                         f"triad); got shape {a.shape}")
+        raise ValueError(f"{name} must be a positive scalar or have shape {shapes} (one σ "
+                         f"per triad); got shape {a.shape}")
     if not np.all(np.isfinite(a) & (a > 0)):
-        raise ValueError(f"{name} must be positive and finite (one σ per triad); got {a}")
+        raise ValueError(f"{name} must be a positive scalar or have shape {shapes}, every σ "
+                         f"finite and > 0; got {a}")
     return a
 
 

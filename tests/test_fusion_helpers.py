@@ -56,7 +56,8 @@ def _entry_points(bad):
 @pytest.mark.parametrize("bad", [np.inf, [0.01, 0.01, np.inf, 0.01], 0.0, -0.01, np.nan])
 def test_every_estimator_refuses_a_sigma_that_is_not_positive_and_finite(bad):
     for call in _entry_points(bad):
-        with pytest.raises(ValueError, match=r"accel_std must be positive and finite"):
+        with pytest.raises(ValueError,
+                           match=r"accel_std must be a positive scalar .*every σ finite and > 0"):
             call()
 
 
@@ -64,7 +65,8 @@ def test_noise_std_shapes():
     assert noise_std(0.5, 3, "s").shape == (3,)
     np.testing.assert_array_equal(noise_std([1.0, 2.0], 2, "s", per_axis=True),
                                   [[1.0] * 3, [2.0] * 3])
-    with pytest.raises(ValueError, match=r"gyro_std must be a scalar or have shape \(2,\)"):
+    with pytest.raises(ValueError,
+                       match=r"gyro_std must be a positive scalar or have shape \(2,\)"):
         noise_std([1.0, 2.0, 3.0], 2, "gyro_std")
 
 

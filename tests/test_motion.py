@@ -163,8 +163,8 @@ def test_collinear_positions_cannot_determine_motion():
 @pytest.mark.parametrize("kwargs, match", [
     (dict(accel=np.zeros((5, 7, 3))), r"accel must have shape \(n, 8, 3\)"),
     (dict(gyro=np.zeros((4, 8, 3))), r"gyro must have shape \(5, G, 3\)"),
-    (dict(accel_std=np.ones(3)), r"accel_std must be a scalar or have shape \(8,\)"),
-    (dict(gyro_std=-1.0), "gyro_std must be positive"),
+    (dict(accel_std=np.ones(3)), r"accel_std must be a positive scalar or have shape \(8,\)"),
+    (dict(gyro_std=-1.0), "gyro_std must be a positive scalar .*every σ finite and > 0"),
     (dict(accel_valid=np.ones((5, 3), bool)), r"accel_valid must have shape \(5, 8\)"),
 ])
 def test_bad_input_is_named(positions8, kwargs, match):
