@@ -114,7 +114,7 @@ class InformationState:
 
     @property
     def x(self):
-        """State vector, shape (n_states,) (a copy). Order: see the module."""
+        """State vector, shape (n_states,) (a copy). Order: see :mod:`imuarray.fusion.ekf`."""
         return self._x.copy()
 
     @x.setter
