@@ -1,7 +1,8 @@
-"""Benchmark of the streaming EKF: median time per predict + update step,
-side by side with filterpy's ExtendedKalmanFilter running the same model
-(dense Jacobian from the same Eq. 1 functions) on the same data in the same
-process, both with BLAS limited to one thread.
+"""Benchmark of the streaming EKF: median time per predict + update step of
+its two implementations of the per-step loops (compiled with numba, and the
+pure-numpy reference), side by side with filterpy's ExtendedKalmanFilter
+running the same model (dense Jacobian from the same Eq. 1 functions) on the
+same data in the same process, all with BLAS limited to one thread.
 
 Usage::
 
@@ -52,8 +53,8 @@ def make_data(r, n_gyro, rate, n, seed=0):
 
 
 class _Ours:
-    def __init__(self, r, accel, gyro):
-        self.ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD)
+    def __init__(self, r, accel, gyro, kernels):
+        self.ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD, kernels=kernels)
         self.ekf.initialize(accel[0], gyro[0])
 
     def step(self, dt, accel, gyro):
@@ -107,34 +108,38 @@ class _FilterPy:
         return self.fp.x
 
 
-def time_both(r, t, accel, gyro, steps, warmup=50, block=50):
-    """Alternating blocks of ``block`` samples: ours takes a block, then
-    filterpy takes the same block, so that both see the same load on a
-    shared machine without evicting each other's arrays from the cache at
-    every step. Returns the per-step times (s) of ours and of filterpy, the
-    largest state difference at the end relative to our σ and the time of
-    the model calls."""
-    ours, theirs = _Ours(r, accel, gyro), _FilterPy(r, accel, gyro, t[1] - t[0])
+def time_all(r, t, accel, gyro, steps, warmup=50, block=50):
+    """Alternating blocks of ``block`` samples: the numba filter takes a
+    block, then the numpy one, then filterpy the same block, so that all see
+    the same load on a shared machine without evicting each other's arrays
+    from the cache at every step. Returns the per-step times (s) of the
+    three, the largest state differences at the end (filterpy and numpy
+    against numba) relative to our σ, and the time of the model calls."""
+    fast, ref = _Ours(r, accel, gyro, "numba"), _Ours(r, accel, gyro, "numpy")
+    theirs = _FilterPy(r, accel, gyro, t[1] - t[0])
+    filters = (fast, ref, theirs)
     n = warmup + steps + 1
-    times = {id(ours): np.empty(n), id(theirs): np.empty(n)}
+    times = {id(f): np.empty(n) for f in filters}
     for start in range(0, n, block):
-        for f in (ours, theirs):
+        for f in filters:
             out = times[id(f)]
             for i in range(start, min(start + block, n)):
                 dt = t[i] - t[i - 1] if i else 0.0
                 t0 = time.perf_counter()
                 f.step(dt, accel[i], gyro[i])
                 out[i] = time.perf_counter() - t0
-    t_ours, t_fp = times[id(ours)][warmup + 1:], times[id(theirs)][warmup + 1:]
-    gap = np.max(np.abs(ours.x - theirs.x) / np.sqrt(np.diagonal(ours.ekf.P)))
+    t_fast, t_ref, t_fp = (times[id(f)][warmup + 1:] for f in filters)
+    sd = np.sqrt(np.diagonal(fast.ekf.P))
+    gap = np.max(np.abs(fast.x - theirs.x) / sd)
+    gap_ref = np.max(np.abs(fast.x - ref.x) / sd)
     # of our step: the call of the shared model (Eq. 1 and its Jacobians at
     # one sample, accel_linearization)
     t_model = np.empty(200)
     for i in range(t_model.size):
         t0 = time.perf_counter()
-        ours.ekf.linearize()
+        fast.ekf.linearize()
         t_model[i] = time.perf_counter() - t0
-    return t_ours, t_fp, gap, t_model
+    return t_fast, t_ref, t_fp, gap, gap_ref, t_model
 
 
 def machine():
@@ -167,17 +172,19 @@ def main(argv=None):
     with threadpool_limits(limits=1, user_api="blas"):
         for name, r, G, rate in configs:
             t, accel, gyro = make_data(r, G, rate, args.steps + 100)
-            ours, theirs, gap, model = time_both(r, t, accel, gyro, args.steps)
+            ours, ref, theirs, gap, gap_ref, model = time_all(r, t, accel, gyro, args.steps)
             n = ArrayEKF(r, accel_std=1, gyro_std=1).n_states
-            m_o, m_f = np.median(ours) * 1e6, np.median(theirs) * 1e6
-            p_o, p_f = np.percentile(ours, 10) * 1e6, np.percentile(theirs, 10) * 1e6
+            m_o, m_n, m_f = (np.median(x) * 1e6 for x in (ours, ref, theirs))
+            p_o, p_n, p_f = (np.percentile(x, 10) * 1e6 for x in (ours, ref, theirs))
             mean_o = np.mean(ours) * 1e6
             m_m = np.median(model) * 1e6
-            rows.append((name, n, m_o, p_o, mean_o, m_m, m_f, p_f, 1e6 / rate / m_o, gap))
-            print(f"{name:26s} n={n:3d}  ours {m_o:6.1f} µs (p10 {p_o:6.1f}, mean {mean_o:6.1f}, "
-                  f"model {m_m:5.1f})  filterpy "
-                  f"{m_f:7.1f} µs (p10 {p_f:7.1f})  ×{m_f / m_o:4.1f}  real time "
-                  f"×{1e6 / rate / m_o:6.1f}  max |x_ours − x_filterpy|/σ {gap:.1e}", flush=True)
+            rows.append((name, n, m_o, p_o, mean_o, m_m, m_n, p_n, m_f, p_f, 1e6 / rate / m_o,
+                         gap, gap_ref))
+            print(f"{name:26s} n={n:3d}  numba {m_o:6.1f} µs (p10 {p_o:6.1f}, mean "
+                  f"{mean_o:6.1f}, model {m_m:5.1f})  numpy {m_n:6.1f} µs (p10 {p_n:6.1f}) "
+                  f"×{m_n / m_o:4.1f}  filterpy {m_f:7.1f} µs (p10 {p_f:7.1f}) ×{m_f / m_o:4.1f}"
+                  f"  real time ×{1e6 / rate / m_o:6.1f}  max state gap/σ filterpy {gap:.1e}, "
+                  f"numpy {gap_ref:.1e}", flush=True)
     args.load = (load0, os.getloadavg()[0])
     if args.write:
         with open(args.write, "w") as fh:
@@ -187,31 +194,39 @@ def main(argv=None):
 
 def _markdown(rows, args):
     lines = ["# EKF benchmark results", "",
-             "Time per predict + update step, BLAS limited to one thread for both filters, "
-             "same data, same process, in alternating blocks of 50 samples (both see the same "
-             "load). "
+             "Time per predict + update step, BLAS limited to one thread for every filter, "
+             "same data, same process, in alternating blocks of 50 samples (all see the same "
+             "load): our filter with its compiled per-step loops (numba, "
+             "`fusion/_ekf_kernels.py`) and with their pure-numpy reference "
+             "(`fusion/_ekf_numpy.py`, `ArrayEKF(kernels=\"numpy\")`, the path without numba "
+             "or under `NUMBA_DISABLE_JIT=1`), and filterpy. "
              "filterpy's `ExtendedKalmanFilter` runs the same model with the dense Jacobian "
              "(`measurement_matrix`, each gyro triad its own 3 rows) and the same exact "
              "discretisation (F, Q set once). Median and 10th percentile over the timed steps.",
              "", f"- Machine: {machine()}",
              f"- Load average (1 min) at start / end: {args.load[0]:.2f} / {args.load[1]:.2f} "
-             "(other sessions share these 2 cores; the p10 column is the less loaded figure)",
+             "(other jobs share these 2 cores; the p10 column is the less loaded figure)",
              f"- Command: `python benchmarks/bench_ekf.py --steps {args.steps} --write {args.write}`",
-             f"- Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", "",
-             "| configuration | states | ours median (µs) | ours p10 (µs) | ours mean (µs) | "
-             "of which the model call (µs) | filterpy median (µs) | filterpy p10 (µs) | "
-             "filterpy / ours (median) | real-time factor (ours, median) | max state gap / σ |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for name, n, m_o, p_o, mean_o, m_m, m_f, p_f, rt, gap in rows:
+             "",
+             "| configuration | states | numba median (µs) | numba p10 (µs) | numba mean (µs) | "
+             "of which the model call (µs) | numpy median (µs) | numpy p10 (µs) | "
+             "numpy / numba (median) | filterpy median (µs) | filterpy p10 (µs) | "
+             "filterpy / numba (median) | real-time factor (numba, median) | "
+             "max state gap / σ, filterpy | max state gap / σ, numpy |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+             "| ---: | ---: | ---: |"]
+    for name, n, m_o, p_o, mean_o, m_m, m_n, p_n, m_f, p_f, rt, gap, gap_ref in rows:
         lines.append(f"| {name} | {n} | {m_o:.1f} | {p_o:.1f} | {mean_o:.1f} | {m_m:.1f} | "
-                     f"{m_f:.1f} | {p_f:.1f} | {m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} |")
+                     f"{m_n:.1f} | {p_n:.1f} | {m_n / m_o:.1f} | {m_f:.1f} | {p_f:.1f} | "
+                     f"{m_f / m_o:.1f} | {rt:.1f} | {gap:.1e} | {gap_ref:.1e} |")
     lines += ["", "\"The model call\" is the median of `accel_linearization` (Eq. 1 and both "
               "Jacobians at one sample, what every step evaluates), measured separately "
               "after the run. The mean includes the recovery of the own-position covariance "
               "blocks every 16 updates (see `fusion/ekf.py`). \"max state gap / σ\": "
-              "after the same samples, the largest difference between the two filters' "
-              "states in units of our σ (the two compute the same update).",
-              "", "The BLAS threads above are the libraries' defaults; both timed loops "
+              "after the same samples, the largest difference between filterpy's (or the "
+              "numpy path's) state and the numba path's, in units of our σ (they compute "
+              "the same update).",
+              "", "The BLAS threads above are the libraries' defaults; all timed loops "
               "run under `threadpool_limits(1)`."]
     lines.append("")
     return "\n".join(lines)
