@@ -21,8 +21,9 @@ import sys
 import time
 
 import numpy as np
-from threadpoolctl import threadpool_info, threadpool_limits
+from threadpoolctl import threadpool_info
 
+from imuarray.fusion._threads import one_blas_thread
 from imuarray.fusion.ekf import ArrayEKF
 from imuarray.fusion.model import accel_physical
 
@@ -169,7 +170,7 @@ def main(argv=None):
                ("8 accel + 8 gyro, 62.5 Hz", r8 - r8[0], 8, 62.5)]
     rows = []
     load0 = os.getloadavg()[0]
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_blas_thread():
         for name, r, G, rate in configs:
             t, accel, gyro = make_data(r, G, rate, args.steps + 100)
             ours, ref, theirs, gap, gap_ref, model = time_all(r, t, accel, gyro, args.steps)
@@ -227,7 +228,7 @@ def _markdown(rows, args):
               "numpy path's) state and the numba path's, in units of our σ (they compute "
               "the same update).",
               "", "The BLAS threads above are the libraries' defaults; all timed loops "
-              "run under `threadpool_limits(1)`."]
+              "run with BLAS at one thread (`fusion/_threads.py`, as the filter's own `run`)."]
     lines.append("")
     return "\n".join(lines)
 
