@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from imuarray.fusion.motion import _inv3
+from imuarray.fusion._batched import inv3
 
 __all__ = ["SD", "pattern_information", "sd_inverse", "solve_motion_blocks"]
 
@@ -51,7 +51,7 @@ def solve_motion_blocks(U, R, Ci):
     E = U[:, SD, 3:6]  # (c, 6, 3): s/ω̇ against ω
     Et = np.swapaxes(E, 1, 2)
     G = Ci @ E
-    Si = _inv3(U[:, 3:6, 3:6] - Et @ G)  # ω's Schur complement, inverted
+    Si = inv3(U[:, 3:6, 3:6] - Et @ G)  # ω's Schur complement, inverted
     CR = Ci @ R[:, SD]
     Yw = Si @ (R[:, 3:6] - Et @ CR)
     Y = np.empty_like(R)

@@ -83,11 +83,12 @@ class StructuredFull:
     :func:`pose_blocks`). Interface as :class:`StructuredPositions`."""
 
     def __init__(self, data, layout):
-        from imuarray.fusion.motion import _mask_patterns, jacobian_basis
+        from imuarray.fusion._batched import mask_patterns
+        from imuarray.fusion.motion import jacobian_basis
 
         self.data, self.layout = data, layout
-        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
-        self.gpatterns, self.gpattern_of = _mask_patterns(data.gyro_valid)
+        self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
+        self.gpatterns, self.gpattern_of = mask_patterns(data.gyro_valid)
         combo = self.pattern_of * len(self.gpatterns) + self.gpattern_of
         self.combos, self.combo_of = np.unique(combo, return_inverse=True)
         self.combo_of = self.combo_of.reshape(-1)

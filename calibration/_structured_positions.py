@@ -43,10 +43,10 @@ class StructuredPositions:
     """
 
     def __init__(self, data, layout):
-        from imuarray.fusion.motion import _mask_patterns
+        from imuarray.fusion._batched import mask_patterns
 
         self.data, self.layout = data, layout
-        self.patterns, self.pattern_of = _mask_patterns(data.accel_valid)
+        self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
         self.wk2 = 1.0 / data.accel_std ** 2
         self.gw2 = 1.0 / data.gyro_std ** 2
         # masked readings may hold anything (NaN): zero them per chunk,

@@ -35,13 +35,12 @@ from __future__ import annotations
 import logging
 import os
 import queue
-import threading
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SerialExecutor", "ONE_BLAS_THREAD", "executor_for", "drive", "progress_bar",
+__all__ = ["SerialExecutor", "executor_for", "drive", "progress_bar",
            "failure_reason"]
 
 
@@ -68,45 +67,6 @@ class SerialExecutor(Executor):
         else:
             future.set_result(result)
         return future
-
-
-class OneBlasThread:
-    """BLAS limited to one thread while any task of this process runs.
-
-    Reference-counted, so that tasks running in threads of one worker (a
-    Dask worker with several threads) do not restore each other's limit.
-    The libraries are scanned once per process, after numpy's and scipy's
-    BLAS are loaded (a full ``threadpool_limits`` scan costs ~1 ms a task).
-    """
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._depth = 0
-        self._controller = None
-        self._limit = None
-
-    def __enter__(self):
-        with self._lock:
-            if self._depth == 0:
-                if self._controller is None:
-                    import scipy.linalg  # noqa: F401 - load scipy's own BLAS before the scan
-                    from threadpoolctl import ThreadpoolController
-
-                    self._controller = ThreadpoolController()
-                self._limit = self._controller.limit(limits=1)
-            self._depth += 1
-        return self
-
-    def __exit__(self, *exc):
-        with self._lock:
-            self._depth -= 1
-            if self._depth == 0:
-                self._limit.restore_original_limits()
-                self._limit = None
-        return False
-
-
-ONE_BLAS_THREAD = OneBlasThread()
 
 
 @contextmanager

@@ -30,7 +30,8 @@ import numpy as np
 
 from imuarray._atomic import atomic_write
 from imuarray.calibration.calibrate import calibrate
-from imuarray.calibration.executors import (ONE_BLAS_THREAD, SerialExecutor, drive,
+from imuarray.fusion._threads import one_blas_thread
+from imuarray.calibration.executors import (SerialExecutor, drive,
                                             executor_for, progress_bar, failure_reason)
 from imuarray.calibration.montecarlo import AccuracyTrial, TrialResult, monte_carlo
 from imuarray.calibration.problem import GRAVITY
@@ -186,7 +187,7 @@ def _calibrate_board(path, board, calibrate_args):
     """The worker's part: read, calibrate; a Calibration or a _Failure."""
     from imuarray.datasets import open_recording
 
-    with ONE_BLAS_THREAD:
+    with one_blas_thread():
         try:
             log_ = open_recording(path)
             if board is not None:

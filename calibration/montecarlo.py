@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from imuarray.calibration.calibrate import calibrate
-from imuarray.calibration.executors import (ONE_BLAS_THREAD, drive, executor_for, progress_bar,
+from imuarray.fusion._threads import one_blas_thread
+from imuarray.calibration.executors import (drive, executor_for, progress_bar,
                                             failure_reason)
 
 if TYPE_CHECKING:
@@ -25,7 +26,7 @@ __all__ = ["monte_carlo", "TrialResult", "AccuracyTrial"]
 
 
 def _run_trial(trial, seed):
-    with ONE_BLAS_THREAD:
+    with one_blas_thread():
         return trial(seed)
 
 

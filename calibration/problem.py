@@ -47,13 +47,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from imuarray.fusion.model import (
+    GRAVITY,
     accel_jacobian_motion,
     accel_jacobian_position,
     accel_physical,
     apply_intrinsics,
 )
-
-GRAVITY = 9.80665  #: standard gravity, m/s² (the default known magnitude)
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ def test_high_rate_error_meets_the_crb_below_the_gyroscope_mean():
 
 
 def test_position_error_makes_the_error_grow_with_rate(positions32):
-    # The seed's Figure 2: with positions 0.5 mm off, the centripetal term is
+    # With positions 0.5 mm off, the centripetal term is
     # mis-modelled and the error grows with the angular rate instead.
     rng = np.random.default_rng(7)
     off = positions32 + 0.5e-3 * rng.normal(size=positions32.shape)
@@ -163,8 +163,8 @@ def test_collinear_positions_cannot_determine_motion():
 @pytest.mark.parametrize("kwargs, match", [
     (dict(accel=np.zeros((5, 7, 3))), r"accel must have shape \(n, 8, 3\)"),
     (dict(gyro=np.zeros((4, 8, 3))), r"gyro must have shape \(5, G, 3\)"),
-    (dict(accel_std=np.ones(3)), r"accel_std must be a scalar or have shape \(8,\)"),
-    (dict(gyro_std=-1.0), "gyro_std must be positive"),
+    (dict(accel_std=np.ones(3)), r"accel_std must be a positive scalar or have shape \(8,\)"),
+    (dict(gyro_std=-1.0), "gyro_std must be a positive scalar .*every σ finite and > 0"),
     (dict(accel_valid=np.ones((5, 3), bool)), r"accel_valid must have shape \(5, 8\)"),
 ])
 def test_bad_input_is_named(positions8, kwargs, match):
