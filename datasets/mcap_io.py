@@ -62,6 +62,7 @@ from mcap.opcode import Opcode
 from mcap.records import Message
 
 from imuarray import __version__
+from imuarray._plain import plain
 from imuarray.datasets._mcap_frames import (SCHEMA_NAME, FrameClass, FrameLayout, check_schema,
                                             frame_descriptor_set)
 from imuarray.datasets._mcap_records import (MAGIC, MESSAGE_HEADER_SIZE, MessageBlock,
@@ -83,16 +84,6 @@ _BATCH = 2048  # frames decoded at a time by iter_mcap
 _CHANNEL_ID = 0
 
 # ---------------------------------------------------------------- writing
-def _plain(value):
-    """JSON fallback for numpy scalars and arrays in user metadata."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"metadata value {value!r} of type {type(value).__name__} "
-                    f"is not JSON-serialisable")
-
-
 def metadata_json(metadata):
     """A log's metadata as JSON (numpy scalars and arrays become plain values).
 
@@ -103,8 +94,8 @@ def metadata_json(metadata):
     '{"seed": 3, "gain": [1.0, 2.0]}'
     """
     try:
-        return json.dumps(metadata, default=_plain)
-    except (TypeError, ValueError) as exc:
+        return json.dumps(plain(metadata, "the log's metadata", holder="an MCAP file"))
+    except ValueError as exc:
         raise ValueError(f"the log's metadata cannot be stored: {exc}") from None
 
 
