@@ -12,6 +12,7 @@ Rules:
 - ``imuarray.fusion.model`` imports no other imuarray module;
 - ``imuarray.datasets`` imports nothing from ``imuarray.calibration``,
   ``imuarray.cli`` or ``imuarray.plots``;
+- ``imuarray.calibration`` imports nothing from ``imuarray.plots``;
 - no module outside ``imuarray.cli`` imports ``imuarray.cli``;
 - the package root (``imuarray/__init__.py``, ``imuarray/errors.py``)
   imports no subpackage;
@@ -137,6 +138,8 @@ def layer_violations(modules: dict[str, Path]) -> list[str]:
                          "imuarray.plots"]
         if _within(src, "imuarray.datasets"):
             forbidden = ["imuarray.calibration", "imuarray.cli", "imuarray.plots"]
+        if _within(src, "imuarray.calibration"):
+            forbidden = ["imuarray.cli", "imuarray.plots"]
         if not _within(src, "imuarray.cli"):
             forbidden.append("imuarray.cli")
         if any(_within(target, f) for f in forbidden):
@@ -239,6 +242,8 @@ def test_a_clean_tree_passes(tmp_path):
      "imuarray.datasets.log:1 -> imuarray.calibration.problem"),
     ("calibration/problem.py", "from imuarray.cli import main\n",
      "imuarray.calibration.problem:1 -> imuarray.cli.main"),
+    ("calibration/problem.py", "from imuarray import plots\n",
+     "imuarray.calibration.problem:1 -> imuarray.plots"),
     ("imuarray/errors.py", "from imuarray import fusion\n",
      "imuarray.errors:1 -> imuarray.fusion"),
 ])
