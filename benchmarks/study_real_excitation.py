@@ -1,4 +1,4 @@
-"""Study (issue 4, real data): does leaving out the badly fitting samples
+"""Study (real data): does leaving out the badly fitting samples
 reduce the run-to-run scatter of the full-model calibration?
 
 The five MIMU4444 runs ``../shared/data/mimu4444/exp_{1..5}/data.bin`` are

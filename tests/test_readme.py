@@ -23,3 +23,29 @@ def test_ci_runs_the_readme_test_command():
     m = re.search(r'TEST_COMMAND="(.*)"', ci)
     assert m is not None
     assert quick_start()[1] == m.group(1)
+
+
+def test_every_test_named_in_the_errors_doc_exists():
+    """docs/errors.md cites tests as ``file::test`` (``bad`` and ``prop``
+    abbreviate two files); each must be a test function in that file."""
+    import ast
+
+    text = (REPO / "docs" / "errors.md").read_text()
+    table = text.split("| case |", 1)[1]
+    alias = {"bad": "test_bad_input", "prop": "test_property_readers"}
+    cited = re.findall(r"`((?:bad|prop|test_\w+)(?:::\w+)?)`", table)
+    assert len(cited) > 40
+    defined = {}
+    missing = []
+    for ref in cited:
+        file, _, test = ref.partition("::")
+        path = REPO / "tests" / f"{alias.get(file, file)}.py"
+        if not path.exists():
+            missing.append(ref)
+            continue
+        if path not in defined:
+            defined[path] = {n.name for n in ast.walk(ast.parse(path.read_text()))
+                             if isinstance(n, ast.FunctionDef)}
+        if test and test not in defined[path]:
+            missing.append(ref)
+    assert missing == []
