@@ -49,3 +49,18 @@ def test_every_test_named_in_the_errors_doc_exists():
         if test and test not in defined[path]:
             missing.append(ref)
     assert missing == []
+
+
+def test_the_api_tour_runs(tmp_path, monkeypatch):
+    """The README's Python example runs as written, in a scratch directory,
+    and its calibration is one a user would accept."""
+    text = (REPO / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) == 1
+    monkeypatch.chdir(tmp_path)
+    scope = {}
+    exec(compile(blocks[0], "README.md", "exec"), scope)
+    cal, log, res = scope["cal"], scope["log"], scope["res"]
+    assert cal.converged
+    assert cal.positions.shape == (log.n_accel, 3) == res.positions[-1].shape
+    assert (tmp_path / "run.yaml").exists() and (tmp_path / "run.mcap").exists()
