@@ -2,7 +2,7 @@
 estimator and the streaming filter. Imports nothing of ``datasets`` or
 ``calibration``, and neither matplotlib nor control at import time."""
 
-from imuarray import __version__
+from imuarray import __version__  # noqa: F401 - kept importable from here
 from imuarray.fusion.ekf import ArrayEKF
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
 from imuarray.fusion.process import motion_state_space

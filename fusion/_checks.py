@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["noise_std", "positions_array"]
+__all__ = ["noise_std"]
 
 
 def noise_std(std, count, name, *, per_axis=False):
@@ -62,42 +62,3 @@ def noise_std(std, count, name, *, per_axis=False):
         raise ValueError(f"{name} must be a positive scalar or have shape {shapes}, every σ "
                          f"finite and > 0; got {a}")
     return a
-
-
-def positions_array(positions, reference):
-    """Sensor positions as a float array of shape (K, 3), checked.
-
-    Parameters
-    ----------
-    positions : array_like, shape (K, 3) — m, board frame
-    reference : int — index of the triad that fixes the origin
-
-    Returns
-    -------
-    ndarray, shape (K, 3) — the positions as given (not made relative)
-
-    Raises
-    ------
-    ValueError
-        On a wrong shape, a non-finite coordinate or a reference that is not
-        a triad index.
-
-    Examples
-    --------
-    >>> positions_array([[0, 0, 0], [0.01, 0, 0]], 0).shape
-    (2, 3)
-    >>> positions_array([[0, 0, 0]], 1)
-    Traceback (most recent call last):
-    ...
-    ValueError: reference=1 is not a triad index in 0..0
-    """
-    r = np.asarray(positions, dtype=float)
-    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
-        raise ValueError(
-            f"positions must have shape (K, 3) in metres; got shape {r.shape}")
-    if not np.all(np.isfinite(r)):
-        raise ValueError("positions contain NaN or inf; pass finite metres")
-    if not (0 <= int(reference) < r.shape[0]):
-        raise ValueError(
-            f"reference={reference} is not a triad index in 0..{r.shape[0] - 1}")
-    return r

@@ -64,7 +64,8 @@ import math
 import numpy as np
 
 from imuarray.errors import FilterDivergence
-from imuarray.fusion._checks import noise_std, positions_array
+from imuarray.fusion._checks import noise_std
+from imuarray.fusion.model import positions_array
 from imuarray.fusion._ekf_state import InformationState, spd_inverse_from_factor
 from imuarray.fusion._ekf_update import chi2_ppf, information_update, leave_one_out
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,

@@ -18,18 +18,16 @@ The intrinsic sensor model ``y = T u + b`` (gain/misalignment ``T``, bias
 :func:`apply_intrinsics` and :func:`remove_intrinsics`, which
 :class:`ArrayModel` uses when it is given gains and biases.
 
-This module imports numpy and the argument checks of
-:mod:`imuarray.fusion._checks` (numpy only) and nothing else of the library.
+This module imports numpy and nothing of the library.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from imuarray.fusion._checks import positions_array
-
 __all__ = [
     "GRAVITY",
+    "positions_array",
     "skew",
     "centripetal_matrix",
     "accel_physical",
@@ -51,6 +49,45 @@ GRAVITY = 9.80665
 
 #: Order of the 9 motion parameters of one sample: [s, w, dw].
 MOTION_SLICES = {"s": slice(0, 3), "w": slice(3, 6), "dw": slice(6, 9)}
+
+
+def positions_array(positions, reference):
+    """Sensor positions as a float array of shape (K, 3), checked.
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3) — m, board frame
+    reference : int — index of the triad that fixes the origin
+
+    Returns
+    -------
+    ndarray, shape (K, 3) — the positions as given (not made relative)
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, a non-finite coordinate or a reference that is not
+        a triad index.
+
+    Examples
+    --------
+    >>> positions_array([[0, 0, 0], [0.01, 0, 0]], 0).shape
+    (2, 3)
+    >>> positions_array([[0, 0, 0]], 1)
+    Traceback (most recent call last):
+    ...
+    ValueError: reference=1 is not a triad index in 0..0
+    """
+    r = np.asarray(positions, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+        raise ValueError(
+            f"positions must have shape (K, 3) in metres; got shape {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("positions contain NaN or inf; pass finite metres")
+    if not (0 <= int(reference) < r.shape[0]):
+        raise ValueError(
+            f"reference={reference} is not a triad index in 0..{r.shape[0] - 1}")
+    return r
 
 
 def skew(v):

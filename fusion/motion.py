@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.fusion._batched import inv3, mask_patterns, solve3
-from imuarray.fusion._checks import noise_std, positions_array
+from imuarray.fusion._checks import noise_std
+from imuarray.fusion.model import positions_array
 from imuarray.fusion.model import (
     accel_jacobian_motion,
     centripetal_basis,

@@ -189,9 +189,6 @@ def test_imports_point_the_documented_way(modules):
     assert layer_violations(modules) == []
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "underscore names still imported across modules while the fusion, calibration and "
-    "datasets splits are in progress; remove this mark once they are merged"))
 def test_no_underscore_name_is_imported_across_modules(modules):
     assert private_violations(modules) == []
 
