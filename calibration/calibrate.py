@@ -158,7 +158,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         marked invalid) and ``metadata["trimmed_samples"]`` (samples dropped)
         say what was left out. On the five real MIMU4444 recordings ``trim=2``
         took the run-to-run position scatter from 53 to 32 µm (median per
-        coordinate) at about 3× the time (``benchmarks/RESULTS_calibration.md``);
+        coordinate) at about 3× the time (``benchmarks/README.md``);
         on data that fit the model ``trim=3`` leaves out about 1 % of the
         readings (the Gaussian tails) and moves the positions by about a
         quarter of σ.
