@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.datasets.imu_spec import ImuSpec
+
 __all__ = ["Board", "mimu4444", "MIMU4444_C_BOTTOM", "MIMU4444_CORNERS"]
 
 #: Axis map of the bottom-side IMUs of the MIMU4444 (board = C · sensor),
@@ -25,10 +27,6 @@ MIMU4444_C_BOTTOM = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.
 #: The 8 corner IMUs streamed in the real recordings, 0-based in the 32-IMU
 #: numbering, in the order of ``IMU_positions.csv``.
 MIMU4444_CORNERS = (2, 3, 4, 5, 26, 27, 28, 29)
-
-_PITCH = 6.3e-3  # m, grid pitch in x and y
-_HALF_THICKNESS = 1.0e-3  # m, top side at +dz, bottom side at -dz
-_Y_SLOTS = np.array([0.5, 1.5, -1.5, -0.5])
 
 
 def _rotation_stack(C, count, what):
@@ -62,6 +60,9 @@ class Board:
         The same for each gyroscope triad.
     gyro_imu : array_like of int, shape (G,)
         Index of the IMU (= accelerometer triad) each gyroscope belongs to.
+    imus : sequence of ImuSpec, length K, optional
+        Name, ROS topic, noise densities and ranges of every IMU, as a board
+        file (:meth:`load`) gives them; None when unknown.
 
     Examples
     --------
@@ -75,6 +76,7 @@ class Board:
     C_board_accel: np.ndarray
     C_board_gyro: np.ndarray
     gyro_imu: np.ndarray
+    imus: tuple | None = None
 
     def __post_init__(self):
         r = np.asarray(self.positions, dtype=float)
@@ -95,6 +97,30 @@ class Board:
         object.__setattr__(self, "C_board_gyro",
                            _rotation_stack(self.C_board_gyro, gi.size, "C_board_gyro"))
         object.__setattr__(self, "gyro_imu", gi.astype(np.int64))
+        if self.imus is not None:
+            imus = tuple(s if isinstance(s, ImuSpec) else ImuSpec.from_dict(s)
+                         for s in self.imus)
+            if len(imus) != K:
+                raise ValueError(f"imus must hold one ImuSpec per IMU ({K}); got {len(imus)}")
+            names = [s.name for s in imus]
+            if len(set(names)) != K:
+                raise ValueError(f"IMU names must be unique; got {names}")
+            object.__setattr__(self, "imus", imus)
+
+    @classmethod
+    def load(cls, path):
+        """Read a board description file (YAML, see
+        :mod:`imuarray.datasets.board_file`)."""
+        from imuarray.datasets.board_file import load_board
+
+        return load_board(path)
+
+    def save(self, path, *, overwrite=False):
+        """Write this board as a board description file (YAML, see
+        :mod:`imuarray.datasets.board_file`); returns the path."""
+        from imuarray.datasets.board_file import save_board
+
+        return save_board(self, path, overwrite=overwrite)
 
     @classmethod
     def from_positions(cls, positions, *, name="custom"):
@@ -158,15 +184,19 @@ class Board:
         keep = np.flatnonzero(new_of_old[self.gyro_imu] >= 0)
         keep = keep[np.argsort(new_of_old[self.gyro_imu[keep]], kind="stable")]
         board = Board(self.name, self.positions[idx], self.C_board_accel[idx],
-                      self.C_board_gyro[keep], new_of_old[self.gyro_imu[keep]])
+                      self.C_board_gyro[keep], new_of_old[self.gyro_imu[keep]],
+                      None if self.imus is None else tuple(self.imus[i] for i in idx))
         return board, keep
 
     def to_dict(self):
         """A JSON-serialisable description (metres, plain lists)."""
-        return {"name": self.name, "positions_m": self.positions.tolist(),
-                "C_board_accel": self.C_board_accel.tolist(),
-                "C_board_gyro": self.C_board_gyro.tolist(),
-                "gyro_imu": self.gyro_imu.tolist()}
+        d = {"name": self.name, "positions_m": self.positions.tolist(),
+             "C_board_accel": self.C_board_accel.tolist(),
+             "C_board_gyro": self.C_board_gyro.tolist(),
+             "gyro_imu": self.gyro_imu.tolist()}
+        if self.imus is not None:
+            d["imus"] = [s.to_dict() for s in self.imus]
+        return d
 
     @classmethod
     def from_dict(cls, d):
@@ -180,7 +210,8 @@ class Board:
         """
         try:
             return cls(d["name"], d["positions_m"], d["C_board_accel"],
-                       d["C_board_gyro"], np.asarray(d["gyro_imu"], dtype=np.int64))
+                       d["C_board_gyro"], np.asarray(d["gyro_imu"], dtype=np.int64),
+                       d.get("imus"))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a board description: missing or bad {exc}") from None
 
@@ -189,7 +220,8 @@ class Board:
             return NotImplemented
         return (self.name == other.name
                 and all(np.array_equal(getattr(self, f), getattr(other, f))
-                        for f in ("positions", "C_board_accel", "C_board_gyro", "gyro_imu")))
+                        for f in ("positions", "C_board_accel", "C_board_gyro", "gyro_imu"))
+                and self.imus == other.imus)
 
     __hash__ = None
 
@@ -204,7 +236,10 @@ def mimu4444(corners=False):
     IMU ``i`` (0-based) sits at ``x = (i // 8 − 1.5)·6.3 mm``,
     ``y = [0.5, 1.5, −1.5, −0.5][(i // 2) % 4]·6.3 mm``, ``z = +1 mm`` for
     even ``i`` (top, identity axes) and ``−1 mm`` for odd ``i`` (bottom, axes
-    mapped by :data:`MIMU4444_C_BOTTOM`). Every IMU has one gyroscope.
+    mapped by :data:`MIMU4444_C_BOTTOM`). Every IMU has one gyroscope. The
+    layout is read from the board file shipped with the package
+    (``boards/mimu4444.yaml``, ``boards/mimu4444-corners.yaml``), which also
+    names the IMUs (``imu00`` … ``imu31``) and gives their ranges.
 
     Parameters
     ----------
@@ -225,17 +260,6 @@ def mimu4444(corners=False):
     >>> (b.positions[0] * 1e3).round(2).tolist()
     [-9.45, 9.45, 1.0]
     """
-    i = np.arange(32)
-    positions = np.column_stack([
-        (i // 8 - 1.5) * _PITCH,
-        _Y_SLOTS[(i // 2) % 4] * _PITCH,
-        np.where(i % 2 == 0, _HALF_THICKNESS, -_HALF_THICKNESS),
-    ])
-    C = np.where((i % 2 == 1)[:, None, None], MIMU4444_C_BOTTOM, np.eye(3))
-    board = Board("MIMU4444", positions, C, C.copy(), i.copy())
-    if not corners:
-        return board
-    sub, _ = board.select(list(MIMU4444_CORNERS))
-    return Board("MIMU4444-corners", sub.positions, sub.C_board_accel,
-                 sub.C_board_gyro, sub.gyro_imu)
+    from imuarray.datasets.board_file import builtin_board
 
+    return builtin_board("mimu4444-corners" if corners else "mimu4444")
