@@ -112,9 +112,10 @@ def board_to_yaml(board):
     --------
     >>> from imuarray.datasets import Board
     >>> text = board_to_yaml(Board.from_positions([[0.0, 0, 0], [0.0315, 0, 0]], name="pair"))
-    >>> print(text.splitlines()[2]); print(text.splitlines()[10])
-    name: pair
-      - [0.0, 0.0, 1.0, 0.0]
+    >>> print("\\n".join(text.splitlines()[10:13]))
+    imu1:
+      T_b_i:
+        - [1.0, 0.0, 0.0, 0.0315]
     """
     lines = [f"# imuarray board description: one block per IMU, T_b_i maps IMU axes "
              f"to the board frame (positions in m)",
