@@ -2,6 +2,7 @@
 calibration results and the command-line interface."""
 
 from imuarray.calibration.calibrate import calibrate
+from imuarray.calibration.fuse import fuse
 from imuarray.calibration.crb import excitation_report, position_crb, position_information
 from imuarray.calibration.result import Calibration, CalibrationError, Excitation, SchemaError
 from imuarray.calibration.fleet import (AccuracyTrial, BoardResult, SerialExecutor, TrialResult,
@@ -9,4 +10,5 @@ from imuarray.calibration.fleet import (AccuracyTrial, BoardResult, SerialExecut
 
 __all__ = ["calibrate", "Calibration", "CalibrationError", "Excitation", "SchemaError",
            "position_crb", "position_information", "excitation_report", "monte_carlo",
-           "calibrate_many", "BoardResult", "AccuracyTrial", "TrialResult", "SerialExecutor"]
+           "calibrate_many", "BoardResult", "AccuracyTrial", "TrialResult", "SerialExecutor",
+           "fuse"]
