@@ -24,6 +24,8 @@ COMMAND_MODULES = [
     "imuarray.cli.cmd_convert",
     "imuarray.cli.cmd_filter",
     "imuarray.cli.cmd_montecarlo",
+    "imuarray.cli.cmd_fuse",
+    "imuarray.cli.cmd_boards",
 ]
 
 

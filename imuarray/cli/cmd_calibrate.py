@@ -14,10 +14,9 @@ import errno
 from contextlib import contextmanager
 from pathlib import Path
 
+from imuarray.cli.cmd_boards import add_board_argument, board_from_args
+
 __all__ = ["register", "run", "add_executor_arguments", "executor_from_args"]
-
-BOARDS = ("mimu4444", "mimu4444-corners")
-
 
 def register(subparsers):
     p = subparsers.add_parser("calibrate", help="calibrate the sensor positions (and intrinsics) "
@@ -35,8 +34,8 @@ def register(subparsers):
     p.add_argument("--model", choices=("positions", "full"), default="full",
                    help="positions only, or positions with gains and biases (default: full)")
     p.add_argument("--method", choices=("gauss-newton", "alternating"), default="gauss-newton")
-    p.add_argument("--board", choices=BOARDS,
-                   help="nominal layout to report deviations against (default: the log's own)")
+    add_board_argument(p, "nominal layout to report deviations against, and the board of a "
+                       "CSV or ROS 2 LOG (default: the log's own)")
     p.add_argument("--reference", type=int, default=0, help="IMU index fixed at the origin")
     p.add_argument("--trim", type=float, metavar="C",
                    help="robust second pass (off by default): leave out the moving "
@@ -111,13 +110,12 @@ def run(args):
 
     src, out = check_paths(args.log[0], args.output, force=args.force,
                            suffixes=(".yaml", ".yml", ".json"))
-    log_ = open_recording(src)
-    if args.board:
+    board = board_from_args(args)
+    log_ = open_recording(src, board=board)
+    if board is not None:
         from imuarray.calibration.fleet import with_board
-        from imuarray.datasets import mimu4444
 
-        log_ = with_board(log_, mimu4444(corners=args.board == "mimu4444-corners"),
-                          f"--board {args.board}")
+        log_ = with_board(log_, board, f"--board {args.board}")
     cal = calibrate(log_, model=args.model, method=args.method, reference=args.reference,
                     progress=not args.no_progress, trim=args.trim)
     print(cal)
@@ -170,11 +168,7 @@ def run_fleet(args):
     out_dir = summary.parent if str(summary.parent) else Path(".")
     if not out_dir.is_dir():
         raise FileNotFoundError(errno.ENOENT, "no such directory", str(out_dir))
-    board = None
-    if args.board:
-        from imuarray.datasets import mimu4444
-
-        board = mimu4444(corners=args.board == "mimu4444-corners")
+    board = board_from_args(args)
     threshold = _threshold_m(args)
     with executor_from_args(args) as executor:
         rows = calibrate_many(args.log, output_dir=out_dir, summary=summary.name,

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from imuarray.cli.cmd_calibrate import BOARDS, add_executor_arguments, executor_from_args
+from imuarray.cli.cmd_boards import add_board_argument, board_from_args
+from imuarray.cli.cmd_calibrate import add_executor_arguments, executor_from_args
 
 __all__ = ["register", "run", "TRIAL_COLUMNS"]
 
@@ -26,8 +27,8 @@ def register(subparsers):
                               "runs against the Cramér–Rao bound", description=__doc__)
     p.add_argument("--trials", type=int, default=100, help="number of trials (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first trial (default 0)")
-    p.add_argument("--board", choices=BOARDS, default="mimu4444-corners",
-                   help="simulated layout (default: the 8 corner IMUs)")
+    add_board_argument(p, "simulated layout (default: mimu4444-corners, the 8 corner IMUs)",
+                       default="mimu4444-corners")
     p.add_argument("--motion", type=float, default=2.0, help="seconds of motion (default 2)")
     p.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz (default 100)")
     p.add_argument("--model", choices=("positions", "full"), default="positions",
@@ -47,7 +48,6 @@ def _rms(a):
 
 def run(args):
     from imuarray.calibration.fleet import AccuracyTrial, monte_carlo
-    from imuarray.datasets import mimu4444
 
     if args.trials < 1:
         raise ValueError(f"--trials must be at least 1; got {args.trials}")
@@ -59,7 +59,7 @@ def run(args):
             raise FileExistsError(errno.EEXIST, "output exists", str(out))
         if not (out.parent if str(out.parent) else Path(".")).is_dir():
             raise FileNotFoundError(errno.ENOENT, "no such directory", str(out.parent))
-    board = mimu4444(corners=args.board == "mimu4444-corners")
+    board = board_from_args(args)
     trial = AccuracyTrial(board, motion=args.motion, model=args.model, method=args.method,
                           rate=args.rate)
     seeds = range(args.seed, args.seed + args.trials)
