@@ -12,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from imuarray.fusion.fused import filter_motion, fuse_motion
+from imuarray.fusion.model import accel_physical, remove_intrinsics
 
-__all__ = ["fuse", "METHODS"]
+__all__ = ["fuse", "METHODS", "nominal_calibration", "residual_spread"]
 
 #: What ``fuse(method=...)`` accepts.
 METHODS = ("ml", "ekf")
@@ -90,3 +91,89 @@ def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5):
     ekf = ArrayEKF.from_calibration(cal, jerk_density=jerk_density)
     return filter_motion(ekf, log.time, log.accel, log.gyro, accel_valid=log.accel_valid,
                          gyro_valid=log.gyro_valid, point=offset)
+
+
+def nominal_calibration(board, *, accel_std, gyro_std, reference=0):
+    """A positions-only "calibration" that holds a board's nominal layout:
+    what :func:`fuse` uses when no calibration is at hand (no gains, no
+    biases, the design positions).
+
+    Parameters
+    ----------
+    board : imuarray.datasets.Board
+    accel_std : float or array_like, shape (K,) — m/s² per axis and sample
+    gyro_std : float or array_like, shape (G,) — rad/s per axis and sample
+    reference : int, keyword-only
+
+    Returns
+    -------
+    Calibration
+        ``method="nominal"``, zero position covariance.
+
+    Examples
+    --------
+    >>> from imuarray.datasets import mimu4444
+    >>> cal = nominal_calibration(mimu4444(corners=True), accel_std=0.04, gyro_std=0.0035)
+    >>> cal.method, cal.n_accel, (cal.positions[1] * 1e3).round(3).tolist()
+    ('nominal', 8, [0.0, 0.0, -2.0])
+    """
+    from imuarray.calibration.result import Calibration, Excitation
+
+    K, G = board.n_accel, board.n_gyro
+    a = np.broadcast_to(np.asarray(accel_std, dtype=float), (K,)).copy()
+    g = np.broadcast_to(np.asarray(gyro_std, dtype=float), (G,)).copy()
+    r = board.positions - board.positions[reference]
+    return Calibration(model="positions", method="nominal", reference=int(reference),
+                       positions=r, position_cov=np.zeros((K, 3, 3)), accel_std=a, gyro_std=g,
+                       sigma="none (nominal layout)", iterations=0, converged=True,
+                       cost_history=(), residual_rms_accel=a, residual_rms_gyro=g,
+                       excitation=Excitation(np.zeros((K, 3)), [], 1.0, True),
+                       nominal_positions=r, board_name=board.name)
+
+
+def residual_spread(log, calibration, fused, *, statistic="rms"):
+    """How well the sensors agree with the fused motion: RMS of every
+    corrected reading about what the fused ``ω``, ``ω̇`` and specific force
+    predict for it.
+
+    Gyroscope ``g``: ``T_g⁻¹ (y_g − b_g) − ω̂``; accelerometer ``k``:
+    ``T_k⁻¹ (y_k − b_k) − (ŝ + ω̂×(ω̂×r_k) + ω̂̇×r_k)``, with the calibration's
+    intrinsics and positions ``r_k`` (identity, zero and the nominal layout
+    for :func:`nominal_calibration`). A calibration that describes the
+    board leaves the noise; a wrong layout or bias leaves more.
+
+    Parameters
+    ----------
+    log : imuarray.datasets.ArrayLog
+    calibration : Calibration
+    fused : imuarray.fusion.fused.FusedImu
+        ``fuse(log, calibration)`` with the specific force at the reference.
+    statistic : {"rms", "robust"}, keyword-only
+        The RMS, or the robust σ ``median(|e|) / 0.6745`` (equal to the RMS
+        for Gaussian residuals, blind to a few large ones).
+
+    Returns
+    -------
+    gyro : float — rad/s, over valid readings, axes and fused samples
+    accel : float — m/s²
+    """
+    if statistic not in ("rms", "robust"):
+        raise ValueError(f"statistic must be 'rms' or 'robust'; got {statistic!r}")
+    cal = calibration
+    if np.any(np.asarray(fused.point) != 0):
+        raise ValueError("residual_spread needs the fused specific force at the reference "
+                         "IMU (fuse without point=)")
+    ok = np.asarray(fused.valid, bool)
+    gv = log.gyro_valid & ok[:, None]
+    av = log.accel_valid & ok[:, None]
+    u_g = remove_intrinsics(np.where(gv[..., None], log.gyro, 0.0), cal.gyro_gain, cal.gyro_bias)
+    u_a = remove_intrinsics(np.where(av[..., None], log.accel, 0.0), cal.accel_gain,
+                            cal.accel_bias)
+    w = np.where(ok[:, None], fused.omega, 0.0)
+    pred = accel_physical(np.where(ok[:, None], fused.specific_force, 0.0), w,
+                          np.where(ok[:, None], fused.domega, 0.0), np.asarray(cal.positions))
+    e_g = (u_g - w[:, None])[gv]
+    e_a = (u_a - pred)[av]
+    if statistic == "robust":
+        return (float(np.median(np.abs(e_g)) / 0.6745), float(np.median(np.abs(e_a)) / 0.6745))
+    return float(np.sqrt(np.mean(e_g ** 2))), float(np.sqrt(np.mean(e_a ** 2)))
