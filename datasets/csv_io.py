@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from imuarray.datasets._layout import gyro_of_imu
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog
 from imuarray.errors import FormatError
@@ -56,14 +57,7 @@ _UNIT = re.compile(r"^\s*(.*?)\s*(?:\[\s*([^\]]*?)\s*\])?\s*$")
 
 
 def _gyro_of_imu(board):
-    """Index of each IMU's gyroscope (-1: none); two on one IMU have no CSV form."""
-    g_of = np.full(board.n_accel, -1)
-    for g, k in enumerate(board.gyro_imu):
-        if g_of[k] >= 0:
-            raise ValueError(f"IMU {k} has more than one gyroscope; the CSV convention has "
-                             f"one gx gy gz per IMU")
-        g_of[k] = g
-    return g_of
+    return gyro_of_imu(board, "the CSV convention has one gx gy gz per IMU")
 
 
 def _names(board):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from imuarray.datasets._layout import gyro_of_imu
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog
 from imuarray.datasets.mcap_io import metadata_json
@@ -94,13 +95,7 @@ def imu_topics(path):
 def _gyro_of_imu(board):
     """Index of the gyroscope of each IMU (-1: none); an IMU with two has no
     single ``sensor_msgs/msg/Imu`` form."""
-    g_of = np.full(board.n_accel, -1)
-    for g, k in enumerate(board.gyro_imu):
-        if g_of[k] >= 0:
-            raise ValueError(f"IMU {k} has more than one gyroscope; sensor_msgs/msg/Imu "
-                             f"carries one angular velocity per IMU")
-        g_of[k] = g
-    return g_of
+    return gyro_of_imu(board, "sensor_msgs/msg/Imu carries one angular velocity per IMU")
 
 
 def _vec(v):
@@ -127,7 +122,8 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
     path : str or os.PathLike
         Overwritten if it exists.
     topics : list of str, optional
-        One topic per IMU (default :func:`default_topics`).
+        One topic per IMU (default: the board's ``rostopic`` of every IMU
+        when its board file gives them, else :func:`default_topics`).
     frame : {"board", "sensor"}, keyword-only
         Frame of the written readings: the board frame, or each sensor's own
         axes (``u_sensor = Cᵀ u_board`` with the board's ``C_board_*``).
@@ -163,7 +159,11 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
     if frame not in ("board", "sensor"):
         raise ValueError(f"frame must be 'board' or 'sensor'; got {frame!r}")
     K = log.n_accel
-    topics = default_topics(K) if topics is None else list(topics)
+    if topics is None:  # the board file's topics, else imuarray's
+        specs = log.board.imus
+        topics = ([s.rostopic for s in specs] if specs and all(s.rostopic for s in specs)
+                  else default_topics(K))
+    topics = list(topics)
     if len(topics) != K or len(set(topics)) != K:
         raise ValueError(f"topics must name {K} distinct topics, one per IMU; got {topics}")
     if frame_ids is None:

@@ -100,3 +100,12 @@ def test_fused_stream_is_one_better_imu(walkthrough):
     combined = 1 / np.sqrt(np.sum(1 / cal.gyro_std ** 2))
     assert np.median(sd_w) < 1.02 * combined < cal.gyro_std.min() / 1.9
     assert all(m.orientation_covariance[0] == -1 for m in msgs[:10])
+
+
+def test_export_uses_the_board_files_topics(walkthrough, tmp_path):
+    from imuarray.datasets import write_ros2_mcap
+    from imuarray.datasets.ros2_io import imu_topics
+
+    _, board, log, _, _ = walkthrough
+    path = write_ros2_mcap(log.slice_samples(0, 5), tmp_path / "out.mcap")
+    assert imu_topics(path) == [s.rostopic for s in board.imus]

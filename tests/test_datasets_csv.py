@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from imuarray import FormatError
-from imuarray.datasets import (Board, mimu4444, open_recording, read_mcap, recording_kind,
+from imuarray.datasets import (ArrayLog, Board, mimu4444, open_recording, read_mcap, recording_kind,
                                simulate, write_mcap)
 from imuarray.datasets.csv_io import read_csv, write_csv
 
@@ -18,7 +18,7 @@ def log8():
     av = rng.random(log.accel_valid.shape) > 0.1
     gv = rng.random(log.gyro_valid.shape) > 0.1
     accel = np.where(av[..., None], log.accel, np.nan)
-    return log._replace(accel=accel, accel_valid=av, gyro_valid=gv, truth=None)
+    return ArrayLog(log.time, accel, log.gyro, board=log.board, accel_valid=av, gyro_valid=gv)
 
 
 def assert_same_log(a, b, *, time_atol=0.0):
