@@ -86,3 +86,17 @@ def test_calibrate_a_csv_with_a_board_file(tmp_path, capsys):
     assert Calibration.load(tmp_path / "cal.yaml").n_accel == 8
     assert main(["calibrate", str(tmp_path / "log.csv"), "--model", "positions"]) == 2
     assert "does not carry its board" in capsys.readouterr().err
+
+
+def test_convert_and_filter_take_a_board_for_csv(tmp_path):
+    board = mimu4444(corners=True)
+    log = simulate(board, duration=1.0, rate=100.0, seed=3, n_poses=0)
+    write_csv(log, tmp_path / "log.csv")
+    assert main(["convert", str(tmp_path / "log.csv"), str(tmp_path / "log.mcap"),
+                 "--board", "mimu4444-corners"]) == 0
+    from imuarray.datasets import read_mcap
+
+    back = read_mcap(tmp_path / "log.mcap")
+    assert np.array_equal(back.accel, log.accel) and back.board == board
+    assert main(["filter", str(tmp_path / "log.csv"), "--board", "mimu4444-corners",
+                 "--accel-std", "0.04", "--gyro-std", "0.004", "--no-progress"]) == 0

@@ -12,6 +12,7 @@ import logging
 import os
 from pathlib import Path
 
+from imuarray.cli.cmd_boards import add_board_argument, board_from_args
 from imuarray.datasets import open_recording, write_mcap, write_ros2_mcap
 
 log = logging.getLogger(__name__)
@@ -33,6 +34,7 @@ def register(subparsers):
     p.add_argument("--topics", default=None,
                    help="ROS 2 input: comma-separated topics, IMU 0 first "
                         "(default: the stored order, else all Imu topics by name)")
+    add_board_argument(p, "the board of a CSV or ROS 2 INPUT")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.set_defaults(func=run)
 
@@ -49,7 +51,7 @@ def run(args):
     if dst.exists() and src.resolve() == dst.resolve():
         raise ValueError(f"{dst} is also the input; write to another file")
     topics = args.topics.split(",") if args.topics else None
-    array_log = open_recording(src, topics=topics)
+    array_log = open_recording(src, topics=topics, board=board_from_args(args))
     tmp = dst.with_name(dst.name + ".part")
     if args.to == "ros2":
         write_ros2_mcap(array_log, tmp)

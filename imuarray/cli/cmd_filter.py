@@ -18,6 +18,8 @@ import os
 
 import numpy as np
 
+from imuarray.cli.cmd_boards import add_board_argument, board_from_args
+
 __all__ = ["register", "run", "write_csv", "write_mcap_estimates"]
 
 SCHEMA_NAME = "imuarray.FilterEstimate"
@@ -45,6 +47,7 @@ def register(subparsers):
                    help="IMU index fixed at the origin without --init (default 0)")
     p.add_argument("--decimate", type=int, default=1,
                    help="keep one estimate in N (default 1: every sample)")
+    add_board_argument(p, "the board of a CSV or ROS 2 LOG")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -61,7 +64,7 @@ def run(args):
     src, out = check_paths(args.log, args.output, force=args.force, suffixes=(".csv", ".mcap"))
     if args.decimate < 1:
         raise UserError(f"--decimate must be >= 1; got {args.decimate}")
-    log_ = open_recording(src)
+    log_ = open_recording(src, board=board_from_args(args))
     if args.init:
         from imuarray.calibration import Calibration
 
