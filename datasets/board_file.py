@@ -375,7 +375,11 @@ def board_from_yaml(text, *, source="board file"):
                                                 f"imu{names.index(dup[0])}")
     gyro_imu = np.array([gyro_of[g][0] for g in range(G)], dtype=np.int64)
     C_gyro = np.array([gyro_of[g][1] for g in range(G)]).reshape(G, 3, 3)
-    return Board(name, np.array(positions), np.array(C_accel), C_gyro, gyro_imu, tuple(specs))
+    described = {"name", "rostopic", *_SPEC_FIELDS}
+    if not any(described & set(d[f"imu{k}"]) for k in range(n)):
+        specs = None  # geometry only: what Board.from_positions and friends hold
+    return Board(name, np.array(positions), np.array(C_accel), C_gyro, gyro_imu,
+                 None if specs is None else tuple(specs))
 
 
 def load_board(path):
@@ -388,7 +392,8 @@ def load_board(path):
     Returns
     -------
     Board
-        With ``imus`` (names, topics, noise densities, ranges) filled in.
+        With ``imus`` (names, topics, noise densities, ranges) filled in,
+        unless no IMU block has any of those fields (then ``imus`` is None).
 
     Raises
     ------

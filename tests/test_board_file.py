@@ -76,11 +76,8 @@ def boards(draw):
 @given(boards())
 def test_round_trip_bit_for_bit(board):
     back = board_from_yaml(board_to_yaml(board))
-    if board.imus is None:  # the file always names the IMUs
-        assert [s.name for s in back.imus] == [f"imu{k}" for k in range(board.n_accel)]
-        back = Board(back.name, back.positions, back.C_board_accel, back.C_board_gyro,
-                     back.gyro_imu)
     assert back == board
+    assert (back.imus is None) == (board.imus is None)
 
 
 def test_save_load_and_resolve(tmp_path):
@@ -104,6 +101,7 @@ def test_kalibr_T_i_b_is_read_as_the_inverse():
             + "\n  gyroscope: 0\nimu1:\n  rostopic: /imu1\n  T_i_b: " + str(T_i_b.tolist())
             + "\n  gyroscope: 1\n  gyroscope_noise_density: 1e-4\n")
     b = board_from_yaml(text)
+    assert [s.name for s in b.imus] == ["imu0", "imu1"]  # named by their keys
     assert np.allclose(b.positions[1], r, atol=1e-15, rtol=0)
     assert np.allclose(b.C_board_accel[1], C, atol=1e-15, rtol=0)
     assert b.imus[1].rostopic == "/imu1" and b.imus[1].gyro_noise_density == 1e-4
@@ -146,7 +144,8 @@ imu1:
 ])
 def test_schema_errors_name_the_imu_and_field(old, new, pattern):
     assert old in GOOD
-    assert board_from_yaml(GOOD).n_accel == 2
+    good = board_from_yaml(GOOD)
+    assert good.n_accel == 2 and good.imus is None  # geometry only
     with pytest.raises(SchemaError, match=pattern):
         board_from_yaml(GOOD.replace(old, new, 1), source="b.yaml")
 
