@@ -103,5 +103,5 @@ def run(args):
     if ok.any():
         print(f"median σ per axis: ω {np.rad2deg(np.median(sd_w)):.4f} °/s, specific force "
               f"{np.median(sd_f) * 1e3:.2f} mm/s²")
-    print(f"wrote {count} messages to {out} [{kind}]")
+    print(f"wrote {count} {'rows' if kind == 'CSV' else 'messages'} to {out} [{kind}]")
     return 0
