@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from imuarray._atomic import atomic_write
 from imuarray.datasets.imu_spec import SPEC_UNITS, ImuSpec
 from imuarray.errors import SchemaError
 
@@ -181,18 +182,7 @@ def save_board(board, path, *, overwrite=False):
     path = Path(os.fspath(path))
     if path.suffix.lower() not in (".yaml", ".yml"):
         raise ValueError(f"{path}: a board file ends in .yaml or .yml")
-    text = board_to_yaml(board)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    if overwrite:
-        os.replace(tmp, path)
-    else:
-        try:
-            os.link(tmp, path)  # fails if path exists: no clobbering
-        except FileExistsError:
-            tmp.unlink()
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
-        tmp.unlink()
+    atomic_write(path, board_to_yaml(board), overwrite=overwrite)
     return path
 
 
