@@ -188,7 +188,7 @@ def _calibrate_board(path, board, calibrate_args):
 
     with ONE_BLAS_THREAD:
         try:
-            log_ = open_recording(path)
+            log_ = open_recording(path, board=board)
             if board is not None:
                 log_ = with_board(log_, board, f"board {board.name!r}")
             return calibrate(log_, **calibrate_args)

@@ -100,3 +100,16 @@ def test_convert_and_filter_take_a_board_for_csv(tmp_path):
     assert np.array_equal(back.accel, log.accel) and back.board == board
     assert main(["filter", str(tmp_path / "log.csv"), "--board", "mimu4444-corners",
                  "--accel-std", "0.04", "--gyro-std", "0.004", "--no-progress"]) == 0
+
+
+def test_fleet_run_of_csv_recordings_with_a_board_file(tmp_path, capsys):
+    board = mimu4444(corners=True)
+    board.save(tmp_path / "b.yaml")
+    for seed in (1, 2):
+        write_csv(simulate(board, duration=3.0, rate=100.0, seed=seed, n_poses=0),
+                  tmp_path / f"sn{seed}.csv")
+    rc = main(["calibrate", str(tmp_path / "sn1.csv"), str(tmp_path / "sn2.csv"), "--board",
+               str(tmp_path / "b.yaml"), "--model", "positions", "--summary",
+               str(tmp_path / "fleet.csv"), "--workers", "1", "--no-progress"])
+    assert rc == 0, capsys.readouterr()
+    assert all(Calibration.load(tmp_path / f"sn{s}.yaml").n_accel == 8 for s in (1, 2))
