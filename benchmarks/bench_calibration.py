@@ -15,6 +15,12 @@ Sections (``--only`` picks some; default all):
     ``n_poses=20``, ``pose_duration=1`` s (transitions 0.5 s, static phase
     30 s) before the motion, default MPU-9150-class intrinsic errors. The
     true noise levels are passed to ``calibrate``.
+``sigma``
+    The same simulations: error/σ RMS, √mean(error²/σ²) over the runs and
+    the non-reference coordinates, of the σ ``calibrate`` reports by default
+    (the sandwich, leverage-corrected), of the plain sandwich
+    (``metadata["uncorrected_sandwich_position_std_m"]``) and of the
+    white-noise σ, with 95 % bootstrap intervals over the runs.
 ``alternating``
     Positions model, 8 corner IMUs, 2 s: alternating (``max_iter=1500``,
     ``tol=1e-14``) against Gauss–Newton (``tol=1e-14``) from the same
@@ -123,7 +129,10 @@ def efficiency_trial(args):
     out.update(converged=bool(cal.converged), iterations=int(cal.iterations),
                err=err.tolist(), crb=_crb_diag(log_).tolist(),
                white_var=(np.asarray(cal.metadata["white_position_std_m"]) ** 2).tolist(),
-               sandwich_var=(np.asarray(cal.position_std) ** 2).tolist())
+               sandwich_var=(np.asarray(cal.position_std) ** 2).tolist(),
+               plain_var=(np.asarray(cal.metadata.get("uncorrected_sandwich_position_std_m",
+                                                      np.full(err.shape, np.nan))) ** 2).tolist(),
+               sigma_text=cal.sigma)
     return out
 
 
@@ -212,6 +221,61 @@ def run_efficiency(runs, workers, quick, deadline=None, json_path=None):
                        "RMSE/√bound [95 % bootstrap]", "full: RMSE/√CRB(positions, floor)",
                        "median time s", "worst IMU ratio"], rows)
     return table, dict(configs=summary, wall_s=wall, runs=runs, workers=workers, raw=results)
+
+
+# ------------------------------------------------------------------ sigma
+def _z_rms(err2, var, rng, n_boot=2000):
+    """√mean(err²/σ²) over runs × non-reference coordinates, and a bootstrap
+    95 % interval over runs."""
+    z2 = (err2 / var).mean(axis=(1, 2))  # per run
+    idx = rng.integers(0, z2.size, size=(n_boot, z2.size))
+    b = np.sqrt(z2[idx].mean(axis=1))
+    return np.sqrt(z2.mean()), np.percentile(b, 2.5), np.percentile(b, 97.5)
+
+
+def run_sigma(runs, workers, quick, only_configs=None):
+    """error/σ RMS of the σ ``calibrate`` reports by default (the sandwich,
+    leverage-corrected where its budget allows), of the plain sandwich and of
+    the white-noise σ, over the efficiency configurations."""
+    configs = []
+    for model in ("positions", "full"):
+        for corners in (True, False):
+            for motion_s in ((2.0,) if quick else (2.0, 20.0)):
+                if quick and not corners:
+                    continue
+                configs.append((model, corners, motion_s))
+    if only_configs:  # "model:K:seconds"
+        want = {(m, int(k) == 8, float(t)) for m, k, t in (c.split(":") for c in only_configs)}
+        configs = [c for c in configs if c in want]
+    ex = ProcessPoolExecutor(workers, initializer=_limit_blas) if workers > 1 else None
+    if ex is None:
+        _limit_blas()
+    rng = np.random.default_rng(0)
+    rows, raw = [], []
+    t0 = time.perf_counter()
+    try:
+        for cfg in configs:
+            tasks = [cfg + (seed, None) for seed in range(runs)]
+            got = list(ex.map(efficiency_trial, tasks, chunksize=1)) if ex else [efficiency_trial(t) for t in tasks]
+            ok = [r for r in got if "error" not in r]
+            raw += got
+            err2 = np.array([r["err"] for r in ok])[:, 1:] ** 2
+            cols = []
+            for key in ("sandwich_var", "plain_var", "white_var"):
+                v = np.array([r[key] for r in ok])[:, 1:]
+                z = _z_rms(err2, v, rng)
+                cols.append(f"{z[0]:.3f} [{z[1]:.2f}, {z[2]:.2f}]")
+            corrected = sum("leverage-corrected (CR3" in r["sigma_text"] for r in ok)
+            m, c, T = cfg
+            rows.append([m, 8 if c else 32, T, len(ok), f"{corrected}/{len(ok)}", *cols,
+                         f"{np.median([r['time_s'] for r in ok]):.2f}"])
+            print(f"  sigma {cfg}: {len(ok)} runs, {time.perf_counter() - t0:.0f} s", flush=True)
+    finally:
+        if ex is not None:
+            ex.shutdown()
+    table = _md_table(["model", "IMUs", "motion s", "runs", "corrected", "default σ: error/σ RMS "
+                       "[95 % bootstrap]", "plain sandwich", "white σ", "median time s"], rows)
+    return table, raw
 
 
 # ------------------------------------------------------------ alternating
@@ -505,13 +569,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny sizes, < 1 min")
     ap.add_argument("--only", nargs="*", default=None,
-                    choices=["efficiency", "alternating", "speed", "scipy"])
+                    choices=["efficiency", "sigma", "alternating", "speed", "scipy"])
     ap.add_argument("--runs", type=int, default=None, help="Monte Carlo runs per configuration (default 50; quick 3)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 3; quick 1)")
     ap.add_argument("--json-dir", default=None, help="write raw results as JSON here")
     ap.add_argument("--speed-cases", nargs="*", default=None,
                     help="speed: only these cases, each model:K:n (K 8 or 32), e.g. positions:32:100000")
+    ap.add_argument("--sigma-configs", nargs="*", default=None,
+                    help="sigma: only these configurations, each model:K:seconds, e.g. full:8:2")
     ap.add_argument("--deadline", type=float, default=None,
                     help="efficiency: Unix time after which no new Monte Carlo trial starts")
     args = ap.parse_args(argv)
@@ -536,6 +602,12 @@ def main(argv=None):
         print(f"\n## Statistical efficiency ({runs} seeded runs per row, {args.workers} worker(s), "
               f"BLAS 1 thread per worker, {time.perf_counter() - t0:.0f} s)\n{table}", flush=True)
         dump("efficiency", raw)
+    if "sigma" in only:
+        t0 = time.perf_counter()
+        table, raw = run_sigma(runs, args.workers, args.quick, args.sigma_configs)
+        print(f"\n## error/σ RMS ({runs} seeded runs per row, {args.workers} worker(s), "
+              f"{time.perf_counter() - t0:.0f} s)\n{table}", flush=True)
+        dump("sigma", raw)
     if "alternating" in only:
         seeds = [0] if args.quick else [0, 1, 2]
         motion_s = 1.0 if args.quick else 2.0

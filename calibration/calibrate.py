@@ -22,8 +22,9 @@ How a run goes (each step logged at INFO):
 5. Optional robust second pass (``trim=c``): the moving accelerometer
    readings whose residual exceeds c × their triad's residual RMS on any
    axis are left out, and the problem solved again from the first solution.
-6. Uncertainty from the reduced information at the optimum, and the
-   excitation report from the same matrix.
+6. Uncertainty from the reduced information at the optimum (the sandwich
+   leverage-corrected per score block where affordable, see
+   ``covariance``), and the excitation report from the same matrix.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import Data, Layout, Params, reduced_covariance
@@ -131,7 +133,22 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         the white-noise model. ``"sandwich"``: corrected for the misfit,
         ``S⁻¹ (Σ_b g_b g_bᵀ) S⁻¹`` over the reduced scores ``g_b`` summed in
         time segments of ``segment_seconds`` (errors correlated within a
-        segment are accounted for); on data that fit the model the two agree.
+        segment are accounted for) and, in the full model, one block per
+        static pose; on data that fit the model the two agree. With few
+        blocks against the parameters the plain sum is biased low (each
+        block's score is shrunk by its own leverage ``H_b = S_b S⁻¹``; the
+        meat's rank is at most the number of blocks): every block's score is
+        therefore scaled by ``(I − H_b)⁻¹`` (CR3, the linearised
+        delete-one-block jackknife; :mod:`imuarray.calibration._sandwich`).
+        Rule: the correction is made when its per-block informations cost
+        at most ``n_dynamic × P² ≤ 4e8`` (P sensor parameters; about a second:
+        an 8-IMU board's full model up to about 8,500 moving samples, a
+        32-IMU board's up to about 500, the positions model of 32 IMUs up to
+        about 43,000); beyond, the plain sum is reported and ``sigma`` says
+        so. ``metadata["uncorrected_sandwich_position_std_m"]`` holds the
+        plain sum's position σ. Error/σ RMS over seeded simulations, 8 IMUs
+        and 2 s of motion: 1.33 plain, about 1.1 corrected (full model);
+        1.09 and 0.99 (positions model) (``benchmarks/README.md``).
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported
         as not excited, and the calibration refused.
@@ -499,11 +516,15 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
     _refuse_unexcited(exc, threshold)
     cov_white = reduced_covariance(acc.S, layout)
     if covariance == "sandwich":
-        meat = acc.scores.T @ acc.scores
-        cov = cov_white @ meat @ cov_white
+        cov, corrected, plain = sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg,
+                                                full=full)
         sigma = (f"sandwich: white-noise inverse information corrected for the misfit over "
                  f"{n_seg} time segments of {seg_length_s:.2g} s"
-                 + (f" and {data.n_poses} poses" if data.n_poses else ""))
+                 + (f" and {data.n_poses} poses" if data.n_poses else "")
+                 + ("; each block's score leverage-corrected (CR3, delete-one-block jackknife)"
+                    if corrected else "; not leverage-corrected (blocks too many or too large "
+                    "for the correction's budget: biased low when they are few against the "
+                    "parameters)"))
     else:
         cov = cov_white
         sigma = "white-noise inverse Fisher information (CRB at the estimate)"
@@ -524,6 +545,11 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
                      gyro_gain=st.prm.Tg, gyro_gain_std=gg[:, 0:9].reshape(G, 3, 3),
                      gyro_bias=st.prm.bg, gyro_bias_std=gg[:, 9:12])
     white_std = np.sqrt(np.maximum(np.diagonal(cov_white)[pc], 0.0))
+    if covariance == "sandwich":
+        extra_meta = {"uncorrected_sandwich_position_std_m":
+                      np.sqrt(np.maximum(np.diagonal(plain)[pc], 0.0)).tolist()}
+    else:
+        extra_meta = {}
     return Calibration(
         model=model, method=method, reference=reference, positions=st.prm.r,
         position_cov=position_cov, accel_std=data.accel_std, gyro_std=data.gyro_std, sigma=sigma,
@@ -534,7 +560,7 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
         n_dynamic=int(data.n), n_poses=int(data.n_poses),
         metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
                   "noise_from": "residuals" if from_residuals else
-                  ("given/static poses"), **(trimmed or {})},
+                  ("given/static poses"), **extra_meta, **(trimmed or {})},
         **extra)
 
 

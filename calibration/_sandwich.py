@@ -1,0 +1,195 @@
+"""The cluster-robust ("sandwich") covariance of the sensor parameters, with
+the small-sample correction for few score blocks.
+
+At the optimum the reduced score of block b (a time segment of dynamic
+samples, or a static pose) is, to first order, ``ĝ_b = g_b − S_b C g`` with
+``S_b`` the block's own reduced information, ``S = Σ_b S_b`` and ``C = S⁻¹``
+(under the gauge). The plain sandwich ``C (Σ_b ĝ_b ĝ_bᵀ) C`` therefore
+expects ``C (S − Σ_b S_b C S_b) C`` on data that fit the model: it is low by
+the blocks' leverages ``H_b = S_b C``, and with few blocks compared with the
+parameters (a short record, or the 20 poses of the full model) by far
+(error/σ RMS 1.3 on an 8-IMU board with 2 s of motion).
+
+The correction is the bias-reduced linearisation of R. M. Bell and D. F.
+McCaffrey, "Bias reduction in standard errors for linear regression with
+multi-stage samples", Survey Methodology 28(2), 2002 (CR2): each block's
+score is scaled by ``(I − H_b)^(−1/2)``, in the symmetric form
+``M_b = Lᵀ S_b L`` with ``C = L Lᵀ``::
+
+    Σ = L [Σ_b (I − M_b)^(−1/2) z_b z_bᵀ (I − M_b)^(−1/2)] Lᵀ,   z_b = Lᵀ ĝ_b,
+
+which is unbiased when the model holds and the errors are independent
+between blocks, and tends to the plain sandwich as the blocks multiply
+(``M_b → 0``). The ``(I − M_b)^(−1)`` scaling (CR3, the linearised
+delete-one-block jackknife) is also available; it over-corrects.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["block_informations", "cluster_covariance", "sandwich_covariance", "MAX_WORK",
+           "MAX_BLOCK_DOUBLES"]
+
+#: The leverage correction is computed when ``n_dynamic × P²`` (the work of
+#: the per-block informations, P the sensor parameters) is at most this:
+#: about a second on one core. An 8-IMU board (full model, P = 216) passes up
+#: to about 8,500 moving samples, a 32-IMU board (P = 864) up to about 500,
+#: the positions model of 32 IMUs (P = 96) up to about 43,000.
+MAX_WORK = 4e8
+
+#: ... and the per-block informations fit in ``n_blocks × P²`` doubles
+#: (8 bytes each: 512 MB).
+MAX_BLOCK_DOUBLES = 2 ** 26
+
+
+def block_informations(data, st, layout, seg_id, n_seg, *, full, chunk=512):
+    """Each score block's reduced information ``S_b``, shape
+    (n_seg + n_poses, P, P): time segment ``seg_id`` (n,) of the dynamic
+    samples (0..n_seg−1), then one block per static pose (full model).
+
+    Computed with the generic :class:`._schur.Accumulator` on
+    :func:`.problem.dynamic_blocks` and :func:`.problem.pose_blocks`, the
+    same algebra as the structured passes (their sum is ``S``)."""
+    from imuarray.calibration._schur import Accumulator
+    from imuarray.calibration.problem import dynamic_blocks, pose_blocks
+
+    P = layout.size
+    n_poses = data.n_poses if (full and st.g is not None) else 0
+    out = np.zeros((n_seg + n_poses, P, P))
+    order = np.argsort(seg_id, kind="stable")
+    bounds = np.searchsorted(seg_id[order], np.arange(n_seg + 1))
+    for b in range(n_seg):
+        rows = order[bounds[b]:bounds[b + 1]]
+        for a in range(0, rows.size, chunk):
+            r = rows[a:a + chunk]
+            acc = Accumulator(layout)
+            acc.add(dynamic_blocks(st.prm, st.x[r], data, r, full=full))
+            out[b] += acc.S
+    if n_poses:
+        blk = pose_blocks(st.prm, st.g, data)
+        for p in range(n_poses):
+            one = type(blk)(*(None if a is None else a[p:p + 1] for a in
+                              (blk.ea, blk.Aa, blk.Ba, blk.eg, blk.Ag, blk.Bg)))
+            acc = Accumulator(layout)
+            acc.add(one)
+            out[n_seg + p] = acc.S
+    out = 0.5 * (out + np.swapaxes(out, 1, 2))
+    return out
+
+
+def cluster_covariance(cov_white, scores, block_S=None, *, power=1.0, rtol=1e-10):
+    """Sandwich covariance over score blocks, leverage-corrected.
+
+    Parameters
+    ----------
+    cov_white : ndarray, shape (P, P)
+        ``C``, the inverse reduced information under the gauge (zero on the
+        fixed entries), in the units of θ squared.
+    scores : ndarray, shape (B, P)
+        Reduced score of every block at the optimum (whitened units).
+    block_S : ndarray, shape (B, P, P), optional
+        Each block's reduced information (:func:`block_informations`).
+        Without it: the plain sandwich ``C (Σ ĝ ĝᵀ) C``.
+    power : float
+        ``1``: CR3, the linearised delete-one-block jackknife (the default
+        of :func:`imuarray.calibration.calibrate`); ``0.5``: CR2
+        (Bell–McCaffrey); ``0``: no correction.
+    rtol : float
+        Directions of ``C`` below ``rtol`` × its largest eigenvalue are
+        treated as the gauge's null space.
+
+    Returns
+    -------
+    cov : ndarray, shape (P, P)
+    max_leverage : float
+        The largest eigenvalue of any ``M_b`` (NaN without ``block_S``); at
+        1 a block alone determines a direction (its score is zero there),
+        and the factor is capped at ``1e9 ** power``.
+    """
+    if block_S is None or power == 0:
+        meat = scores.T @ scores
+        return cov_white @ meat @ cov_white, float("nan")
+    lam, V = np.linalg.eigh(0.5 * (cov_white + cov_white.T))
+    keep = lam > rtol * lam.max()
+    L = V[:, keep] * np.sqrt(lam[keep])  # C = L Lᵀ
+    z = scores @ L  # (B, r): z_b = Lᵀ ĝ_b
+    if power == 1.0:
+        zc, worst = _jackknife_solve(L, block_S, z)
+    else:
+        zc = np.empty_like(z)
+        worst = 0.0
+        for b in range(len(z)):
+            mu, Q = np.linalg.eigh(L.T @ block_S[b] @ L)
+            mu = np.clip(mu, 0.0, None)
+            worst = max(worst, float(mu.max()))
+            f = (1.0 - np.minimum(mu, 1.0 - 1e-9)) ** (-power)
+            zc[b] = Q @ (f * (Q.T @ z[b]))
+    return L @ (zc.T @ zc) @ L.T, worst
+
+
+def _jackknife_solve(L, block_S, z, *, tol=1e-9, max_iter=1000):
+    """``(I − M_b)⁻¹ z_b`` for every block at once by conjugate gradients,
+    ``M_b = Lᵀ S_b L`` applied as three matrix–vector products (never
+    formed: r³ work per block for the product against r² per iteration).
+    ``I − M_b`` has its eigenvalues in (0, 1]; a direction a block alone
+    determines (μ = 1) carries no score and is damped by 1e-9. Returns the
+    solutions (B, r) and a lower bound on the largest leverage (from the
+    Rayleigh quotients of the iterates)."""
+    def apply(Pd):
+        return (1.0 + 1e-9) * Pd - np.einsum("bij,bj->bi", block_S, Pd @ L.T) @ L
+
+    Y = np.zeros_like(z)
+    R = z.copy()
+    Pd = R.copy()
+    rs = np.einsum("bi,bi->b", R, R)
+    stop = (tol ** 2) * np.maximum(rs, 1e-300)
+    worst = 0.0
+    for _ in range(max_iter):
+        active = rs > stop
+        if not active.any():
+            break
+        AP = apply(Pd)
+        pAp = np.einsum("bi,bi->b", Pd, AP)
+        pp = np.einsum("bi,bi->b", Pd, Pd)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            worst = max(worst, float(np.nanmax(np.where(active, 1.0 - pAp / pp, 0.0))))
+            alpha = np.where(active, rs / pAp, 0.0)
+        Y += alpha[:, None] * Pd
+        R -= alpha[:, None] * AP
+        rs_new = np.einsum("bi,bi->b", R, R)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            beta = np.where(active, rs_new / rs, 0.0)
+        Pd = R + beta[:, None] * Pd
+        rs = rs_new
+    return Y, worst
+
+
+def sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg, *, full,
+                        correct=None):
+    """The covariance :func:`imuarray.calibration.calibrate` reports with
+    ``covariance="sandwich"``, and how it was obtained.
+
+    Rule: the blocks' scores are leverage-corrected (CR3, see the module
+    docstring) when the per-block informations are affordable (``n_dynamic
+    × P² ≤`` :data:`MAX_WORK` and ``n_blocks × P² ≤`` :data:`MAX_BLOCK_DOUBLES`);
+    otherwise the plain sandwich is reported and says so. ``correct``: force
+    (True) or skip (False) the correction.
+
+    Returns
+    -------
+    cov : ndarray, shape (P, P)
+    corrected : bool
+    plain : ndarray, shape (P, P)
+        The plain (uncorrected) sandwich.
+    """
+    P = layout.size
+    n_blocks = acc.scores.shape[0]
+    if correct is None:
+        correct = data.n * P * P <= MAX_WORK and n_blocks * P * P <= MAX_BLOCK_DOUBLES
+    plain, _ = cluster_covariance(cov_white, acc.scores)
+    if not correct:
+        return plain, False, plain
+    BS = block_informations(data, st, layout, seg_id, n_seg, full=full)
+    cov, _ = cluster_covariance(cov_white, acc.scores, BS, power=1.0)
+    return cov, True, plain
