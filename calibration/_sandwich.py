@@ -28,19 +28,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["block_informations", "cluster_covariance", "sandwich_covariance", "MAX_WORK",
-           "MAX_BLOCK_DOUBLES"]
+__all__ = ["BlockInformations", "block_informations", "cluster_covariance",
+           "sandwich_covariance", "MAX_DOUBLES"]
 
-#: The leverage correction is computed when ``n_dynamic × P²`` (the work of
-#: the per-block informations, P the sensor parameters) is at most this:
-#: about a second on one core. An 8-IMU board (full model, P = 216) passes up
-#: to about 8,500 moving samples, a 32-IMU board (P = 864) up to about 500,
-#: the positions model of 32 IMUs (P = 96) up to about 43,000.
-MAX_WORK = 4e8
-
-#: ... and the per-block informations fit in ``n_blocks × P²`` doubles
-#: (8 bytes each: 512 MB).
-MAX_BLOCK_DOUBLES = 2 ** 26
+#: The leverage correction is computed when its operator, ``9 × n_dynamic ×
+#: P`` doubles (P sensor parameters), fits in this many (8 bytes each: 256
+#: MB): the full model of an 8-IMU board (P = 216) up to about 17,000 moving
+#: samples, of a 32-IMU board (P = 864) up to about 4,300; the positions
+#: model of 32 IMUs (P = 96) up to about 39,000.
+MAX_DOUBLES = 2 ** 25
 
 
 def block_informations(data, st, layout, seg_id, n_seg, *, full, chunk=512):
@@ -78,6 +74,68 @@ def block_informations(data, st, layout, seg_id, n_seg, *, full, chunk=512):
     return out
 
 
+class BlockInformations:
+    """Each score block's reduced information ``S_b`` as an operator,
+    never formed: ``S_b x = Σ_{i∈b} (B_iᵀB_i x − W_iᵀ U_i⁻¹ W_i x)`` over the
+    block's nuisance blocks i (samples or a pose), with ``W_i = A_iᵀB_i``
+    (9 × P per sample) and ``B_iᵀB_i`` block-diagonal per triad. Memory:
+    ``9 P`` doubles per dynamic sample. Blocks: time segment ``seg_id`` (n,)
+    of the dynamic samples (0..n_seg−1), then one per static pose (full
+    model)."""
+
+    def __init__(self, data, st, layout, seg_id, n_seg, *, full, chunk=2048):
+        from imuarray.calibration._schur import Accumulator
+        from imuarray.calibration.problem import dynamic_blocks, pose_blocks
+
+        self.layout = L = layout
+        n_poses = data.n_poses if (full and st.g is not None) else 0
+        self.n_blocks = n_seg + n_poses
+        self.Va = np.zeros((self.n_blocks, L.K, L.pa, L.pa))
+        self.Vg = np.zeros((self.n_blocks, L.G, L.pg, L.pg)) if L.pg else None
+        acc = Accumulator(layout)
+        parts = {}  # block → list of (W (c, m, P), U⁻¹ (c, m, m))
+
+        def take(blk, block):
+            U, W = acc.nuisance_blocks(blk)
+            Ui = np.linalg.inv(U)
+            starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+            for a, e in zip(starts, np.r_[starts[1:], len(block)]):
+                b = int(block[a])
+                parts.setdefault(b, []).append((W[a:e], Ui[a:e]))
+                self.Va[b] += np.einsum("ckip,ckiq->kpq", blk.Ba[a:e], blk.Ba[a:e])
+                if L.pg:
+                    self.Vg[b] += np.einsum("cgip,cgiq->gpq", blk.Bg[a:e], blk.Bg[a:e])
+
+        order = np.argsort(seg_id, kind="stable")  # blocks as runs of samples
+        for a in range(0, data.n, chunk):
+            rows = order[a:a + chunk]
+            take(dynamic_blocks(st.prm, st.x[rows], data, rows, full=full), seg_id[rows])
+        if n_poses:
+            take(pose_blocks(st.prm, st.g, data), n_seg + np.arange(n_poses))
+        # per block: W stacked (rows × P) for one BLAS product each, U⁻¹ (c, m, m)
+        self.blocks = []
+        for b, lst in sorted(parts.items()):
+            W = np.concatenate([w for w, _ in lst])
+            self.blocks.append((b, W.reshape(-1, L.size), np.concatenate([u for _, u in lst])))
+
+    def matvec(self, X):
+        """``S_b x_b`` for every block b at once: X (n_blocks, P) → (n_blocks, P)."""
+        L = self.layout
+        ka = L.K * L.pa
+        out = np.zeros_like(X)
+        out[:, :ka] = np.einsum("bkpq,bkq->bkp", self.Va,
+                                X[:, :ka].reshape(-1, L.K, L.pa)).reshape(len(X), -1)
+        if L.pg:
+            out[:, ka:] = np.einsum("bgpq,bgq->bgp", self.Vg,
+                                    X[:, ka:].reshape(-1, L.G, L.pg)).reshape(len(X), -1)
+        for b, W, Ui in self.blocks:
+            m = Ui.shape[-1]
+            t = (W @ X[b]).reshape(-1, m)
+            u = np.einsum("nmk,nk->nm", Ui, t).reshape(-1)
+            out[b] -= u @ W
+        return out
+
+
 def cluster_covariance(cov_white, scores, block_S=None, *, power=1.0, rtol=1e-10):
     """Sandwich covariance over score blocks, leverage-corrected.
 
@@ -88,8 +146,9 @@ def cluster_covariance(cov_white, scores, block_S=None, *, power=1.0, rtol=1e-10
         fixed entries), in the units of θ squared.
     scores : ndarray, shape (B, P)
         Reduced score of every block at the optimum (whitened units).
-    block_S : ndarray, shape (B, P, P), optional
-        Each block's reduced information (:func:`block_informations`).
+    block_S : ndarray, shape (B, P, P), or BlockInformations, optional
+        Each block's reduced information (:func:`block_informations`, or
+        the operator :class:`BlockInformations`; CR3 only).
         Without it: the plain sandwich ``C (Σ ĝ ĝᵀ) C``.
     power : float
         ``1``: CR3, the linearised delete-one-block jackknife (the default
@@ -116,6 +175,8 @@ def cluster_covariance(cov_white, scores, block_S=None, *, power=1.0, rtol=1e-10
     z = scores @ L  # (B, r): z_b = Lᵀ ĝ_b
     if power == 1.0:
         zc, worst = _jackknife_solve(L, block_S, z)
+    elif not isinstance(block_S, np.ndarray):
+        raise ValueError("power other than 1 needs the per-block informations as an array")
     else:
         zc = np.empty_like(z)
         worst = 0.0
@@ -136,8 +197,14 @@ def _jackknife_solve(L, block_S, z, *, tol=1e-9, max_iter=1000):
     determines (μ = 1) carries no score and is damped by 1e-9. Returns the
     solutions (B, r) and a lower bound on the largest leverage (from the
     Rayleigh quotients of the iterates)."""
+    if isinstance(block_S, np.ndarray):
+        def S_x(X):
+            return np.einsum("bij,bj->bi", block_S, X)
+    else:
+        S_x = block_S.matvec
+
     def apply(Pd):
-        return (1.0 + 1e-9) * Pd - np.einsum("bij,bj->bi", block_S, Pd @ L.T) @ L
+        return (1.0 + 1e-9) * Pd - S_x(Pd @ L.T) @ L
 
     Y = np.zeros_like(z)
     R = z.copy()
@@ -171,10 +238,10 @@ def sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg, *, full
     ``covariance="sandwich"``, and how it was obtained.
 
     Rule: the blocks' scores are leverage-corrected (CR3, see the module
-    docstring) when the per-block informations are affordable (``n_dynamic
-    × P² ≤`` :data:`MAX_WORK` and ``n_blocks × P² ≤`` :data:`MAX_BLOCK_DOUBLES`);
-    otherwise the plain sandwich is reported and says so. ``correct``: force
-    (True) or skip (False) the correction.
+    docstring) when the operator of the per-block informations fits in
+    memory, ``9 × n_dynamic × P ≤`` :data:`MAX_DOUBLES` (P sensor
+    parameters); otherwise the plain sandwich is reported and says so.
+    ``correct``: force (True) or skip (False) the correction.
 
     Returns
     -------
@@ -183,13 +250,11 @@ def sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg, *, full
     plain : ndarray, shape (P, P)
         The plain (uncorrected) sandwich.
     """
-    P = layout.size
-    n_blocks = acc.scores.shape[0]
-    if correct is None:
-        correct = data.n * P * P <= MAX_WORK and n_blocks * P * P <= MAX_BLOCK_DOUBLES
     plain, _ = cluster_covariance(cov_white, acc.scores)
+    if correct is None:
+        correct = 9 * data.n * layout.size <= MAX_DOUBLES
     if not correct:
         return plain, False, plain
-    BS = block_informations(data, st, layout, seg_id, n_seg, full=full)
-    cov, _ = cluster_covariance(cov_white, acc.scores, BS, power=1.0)
+    blocks = BlockInformations(data, st, layout, seg_id, n_seg, full=full)
+    cov, _ = cluster_covariance(cov_white, acc.scores, blocks, power=1.0)
     return cov, True, plain

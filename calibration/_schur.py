@@ -64,6 +64,11 @@ class Accumulator:
         AT = np.swapaxes(A, -1, -2)
         return AT @ A, (AT @ e[..., None])[..., 0]
 
+    def nuisance_blocks(self, blk):
+        """Per block of a chunk: the nuisance information ``U = AᵀA``
+        (c, m, m) and the coupling ``W = AᵀB`` (c, m, P)."""
+        return self._U(blk)[0], self._W(blk)[0]
+
     def add(self, blk, score_block=None):
         """Add a chunk; ``score_block`` (c,) int assigns each block's reduced
         score to a time segment (for the sandwich covariance)."""

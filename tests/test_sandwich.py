@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from imuarray.calibration import calibrate
-from imuarray.calibration._sandwich import block_informations, cluster_covariance
+from imuarray.calibration._sandwich import BlockInformations, block_informations, cluster_covariance
 from imuarray.calibration.solvers import truth_in_gauge
 from imuarray.datasets import mimu4444, simulate
 
@@ -70,7 +70,8 @@ def test_cr2_is_unbiased_on_a_linear_model():
 @pytest.mark.parametrize("model", ["positions", "full"])
 def test_block_informations_add_up_to_the_accumulated_information(model, monkeypatch):
     # calibrate's own accumulation at its optimum: the blocks (time segments,
-    # then poses) sum to S, and the corrected σ is the one reported.
+    # then poses) sum to S, the matrix-free operator applies them, and the
+    # corrected σ is the one reported.
     import importlib
 
     mod = importlib.import_module("imuarray.calibration.calibrate")
@@ -90,6 +91,12 @@ def test_block_informations_add_up_to_the_accumulated_information(model, monkeyp
                             seen["n_seg"], full=seen["full"])
     assert BS.shape[0] == acc.scores.shape[0] == seen["n_seg"] + (20 if model == "full" else 0)
     np.testing.assert_allclose(BS.sum(axis=0), acc.S, atol=1e-11 * np.abs(acc.S).max())
+    # the operator calibrate uses applies the same matrices
+    op = BlockInformations(seen["data"], seen["st"], seen["layout"], seen["seg_id"],
+                           seen["n_seg"], full=seen["full"])
+    X = np.random.default_rng(8).normal(size=(BS.shape[0], BS.shape[1]))
+    want = np.einsum("bij,bj->bi", BS, X)
+    np.testing.assert_allclose(op.matvec(X), want, atol=1e-10 * np.abs(want).max())
     assert "leverage-corrected (CR3" in cal.sigma
     plain = np.asarray(cal.metadata["uncorrected_sandwich_position_std_m"])[1:]
     assert np.all(cal.position_std[1:] > plain)
