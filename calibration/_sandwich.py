@@ -10,18 +10,24 @@ the blocks' leverages ``H_b = S_b C``, and with few blocks compared with the
 parameters (a short record, or the 20 poses of the full model) by far
 (error/σ RMS 1.3 on an 8-IMU board with 2 s of motion).
 
-The correction is the bias-reduced linearisation of R. M. Bell and D. F.
-McCaffrey, "Bias reduction in standard errors for linear regression with
-multi-stage samples", Survey Methodology 28(2), 2002 (CR2): each block's
-score is scaled by ``(I − H_b)^(−1/2)``, in the symmetric form
-``M_b = Lᵀ S_b L`` with ``C = L Lᵀ``::
+Each block's score is scaled by ``(I − H_b)⁻¹`` (CR3): the correction
+of the linearised delete-one-block jackknife, ``C ĝ*_b = (S − S_b)⁻¹ ĝ_b``
+the change of θ when block b is left out, so that the covariance is
+``Σ_b (S − S_b)⁻¹ ĝ_b ĝ_bᵀ (S − S_b)⁻¹``. It is computed in the symmetric
+form ``M_b = Lᵀ S_b L`` with ``C = L Lᵀ``: ``(I − M_b) y_b = Lᵀ ĝ_b`` solved by
+conjugate gradients for all blocks at once, ``S_b`` applied without being
+formed (:class:`BlockInformations`), then ``Σ = L (Σ_b y_b y_bᵀ) Lᵀ``.
 
-    Σ = L [Σ_b (I − M_b)^(−1/2) z_b z_bᵀ (I − M_b)^(−1/2)] Lᵀ,   z_b = Lᵀ ĝ_b,
-
-which is unbiased when the model holds and the errors are independent
-between blocks, and tends to the plain sandwich as the blocks multiply
-(``M_b → 0``). The ``(I − M_b)^(−1)`` scaling (CR3, the linearised
-delete-one-block jackknife) is also available; it over-corrects.
+The ``(I − H_b)^(−1/2)`` scaling (CR2, the bias-reduced linearisation of
+R. M. Bell and D. F. McCaffrey, "Bias reduction in standard errors for
+linear regression with multi-stage samples", Survey Methodology 28(2),
+2002) is unbiased when the model is linear and holds; it was measured
+against CR3 on the efficiency simulations (``benchmarks/README.md``): on
+an 8-IMU board with 2 s of motion, full model, error/σ RMS 1.33 plain, 1.22
+CR2, 1.10 CR3 (50 runs), the white-noise σ itself 1.11 there (the
+estimator's error exceeds its linearised covariance in that short
+record); positions model 1.09, 1.04, 0.99. CR3 is the one used. Both tend
+to the plain sandwich as the blocks multiply (``M_b → 0``).
 """
 
 from __future__ import annotations

@@ -140,15 +140,17 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         meat's rank is at most the number of blocks): every block's score is
         therefore scaled by ``(I − H_b)⁻¹`` (CR3, the linearised
         delete-one-block jackknife; :mod:`imuarray.calibration._sandwich`).
-        Rule: the correction is made when its per-block informations cost
-        at most ``n_dynamic × P² ≤ 4e8`` (P sensor parameters; about a second:
-        an 8-IMU board's full model up to about 8,500 moving samples, a
-        32-IMU board's up to about 500, the positions model of 32 IMUs up to
-        about 43,000); beyond, the plain sum is reported and ``sigma`` says
-        so. ``metadata["uncorrected_sandwich_position_std_m"]`` holds the
-        plain sum's position σ. Error/σ RMS over seeded simulations, 8 IMUs
-        and 2 s of motion: 1.33 plain, about 1.1 corrected (full model);
-        1.09 and 0.99 (positions model) (``benchmarks/README.md``).
+        Rule: the correction is made when its operator fits in memory,
+        ``9 × n_dynamic × P ≤ 2²⁵`` doubles (256 MB; P sensor parameters:
+        the full model of an 8-IMU board up to about 17,000 moving samples,
+        of a 32-IMU board up to about 4,300, the positions model of 32 IMUs
+        up to about 39,000); beyond, the blocks are many, the plain sum is
+        reported and ``sigma`` says so. ``metadata["uncorrected_sandwich_position_std_m"]``
+        holds the plain sum's position σ. Error/σ RMS over seeded
+        simulations (``benchmarks/README.md``): within [0.9, 1.1] corrected
+        in every efficiency configuration (8 and 32 IMUs, 2 and 20 s,
+        both models), against up to 1.31 plain. The correction adds about
+        0.1 s to an 8-IMU calibration and 1.5–3 s to a 32-IMU full one.
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported
         as not excited, and the calibration refused.

@@ -129,18 +129,19 @@ def _z2_per_run(model, seeds):
 
 @pytest.mark.parametrize("model", ["positions", "full"])
 def test_default_sigma_is_honest_with_few_blocks(model):
-    """error/σ RMS, √mean((error/σ)²) over 40 seeded runs × 21 coordinates,
-    lies in [0.9, 1.1] for the 8-IMU, 2 s configurations (34 time segments,
-    and 20 poses in the full model, against 21 and 210 free parameters).
+    """error/σ RMS, √mean((error/σ)²) over 100 seeded runs × 21 coordinates,
+    lies in [0.9, 1.1] for the 8-IMU, 2 s configurations (about 30 time
+    segments, and 20 poses in the full model, against 21 and 210 free
+    parameters), with the σ calibrate reports by default.
 
-    Monte Carlo spread of the statistic (bootstrap over 50 runs, scaled to
-    40): 0.038 for the positions model, 0.063 for the full model, whose
-    per-run values are heavy-tailed (the errors of one run are correlated
-    across coordinates). The plain sandwich measured 1.09 and 1.33 here. A σ
-    20 % too small (statistic × 1.25) fails both by more than 3 spreads; a σ
-    20 % too large (× 0.83) fails the positions model by 2 spreads, the full
-    model only by about one.
+    Measured with these seeds: 1.009 (positions model) and 0.951 (full
+    model); Monte Carlo spread of the statistic (bootstrap over the runs)
+    0.028 and 0.025 (the per-run values are heavy-tailed: the errors of one
+    run are correlated across coordinates). The plain sandwich measured 1.06
+    and 1.31 over the benchmark's seeds. A σ 20 % too small (statistic
+    × 1.25) fails both by more than 3 spreads, a σ 20 % too large (× 0.83)
+    by 2 (positions) and 4 (full). About 30 s on 2 cores.
     """
-    z2 = _z2_per_run(model, range(100, 140))
+    z2 = _z2_per_run(model, range(100, 200))
     stat = float(np.sqrt(z2.mean()))
     assert 0.9 <= stat <= 1.1, f"error/σ RMS {stat:.3f} over {z2.size} runs"
