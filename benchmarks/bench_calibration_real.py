@@ -5,7 +5,8 @@ The five MIMU4444 runs in ``../shared/data/mimu4444/exp_{1..5}/data.bin``
 ``calibrate(load_mimu4444(path), model="full")`` (noise levels from the
 static poses, Gauss–Newton, sandwich σ). Reports, per position coordinate,
 the run-to-run standard deviation, the mean reported σ (sandwich), the mean
-white-noise σ and the mean deviation from the nominal layout; per run the
+white-noise σ (and, in the summary, the sandwich σ without its leverage
+correction) and the mean deviation from the nominal layout; per run the
 time, iterations, convergence, poses found and residual RMS. A run that
 fails is reported with its exception text.
 
@@ -70,6 +71,8 @@ def run_one(path, *, quick, trim=None):
         positions=np.asarray(cal.positions).tolist(),
         sandwich_std=np.asarray(cal.position_std).tolist(),
         white_std=list(cal.metadata["white_position_std_m"]),
+        plain_sandwich_std=list(cal.metadata.get("uncorrected_sandwich_position_std_m",
+                                                 cal.metadata["white_position_std_m"])),
         nominal=None if cal.nominal_positions is None else np.asarray(cal.nominal_positions).tolist(),
         residual_rms_accel=np.asarray(cal.residual_rms_accel).tolist(),
         residual_rms_gyro=np.asarray(cal.residual_rms_gyro).tolist(),
@@ -152,6 +155,7 @@ def summarise(runs):
     P = np.array([r["positions"] for r in ok])  # (R, K, 3)
     S = np.array([r["sandwich_std"] for r in ok])
     W = np.array([r["white_std"] for r in ok])
+    U = np.array([r.get("plain_sandwich_std", r["sandwich_std"]) for r in ok])
     nom = np.array(ok[0]["nominal"]) if ok[0]["nominal"] is not None else None
     scatter = P.std(axis=0, ddof=1)  # run-to-run std
     mean_s = np.sqrt((S ** 2).mean(axis=0))  # RMS over runs of the reported σ
@@ -173,6 +177,7 @@ def summarise(runs):
     sc = scatter[1:].ravel()
     ra = (mean_s[1:] / scatter[1:]).ravel()
     rw = (mean_w[1:] / scatter[1:]).ravel()
+    ru = (np.sqrt((U ** 2).mean(axis=0))[1:] / scatter[1:]).ravel()
     times = np.array([r["time_s"] for r in ok])
     agg = dict(n_runs=len(ok), time_median_s=float(np.median(times)), time_max_s=float(times.max()), scatter_median_um=float(np.median(sc) * 1e6),
                scatter_max_um=float(sc.max() * 1e6),
@@ -181,6 +186,8 @@ def summarise(runs):
                sandwich_over_scatter_min=float(ra.min()), sandwich_over_scatter_max=float(ra.max()),
                n_coords_sandwich_within_2x=int(((ra >= 0.5) & (ra <= 2.0)).sum()),
                white_over_scatter_median=float(np.median(rw)),
+               plain_sandwich_over_scatter_median=float(np.median(ru)),
+               n_coords_plain_sandwich_within_2x=int(((ru >= 0.5) & (ru <= 2.0)).sum()),
                abs_deviation_median_um=float(np.median(np.abs(dev[1:])) * 1e6))
     lines.append("")
     lines.append(
@@ -189,6 +196,8 @@ def summarise(runs):
         f"sandwich σ / scatter median {agg['sandwich_over_scatter_median']:.2f} "
         f"(range {agg['sandwich_over_scatter_min']:.2f}–{agg['sandwich_over_scatter_max']:.2f}; "
         f"{agg['n_coords_sandwich_within_2x']}/{agg['n_coords']} within a factor 2); "
+        f"without the leverage correction {agg['plain_sandwich_over_scatter_median']:.2f} "
+        f"({agg['n_coords_plain_sandwich_within_2x']}/{agg['n_coords']} within 2×); "
         f"white σ / scatter median {agg['white_over_scatter_median']:.3f}; "
         f"|mean deviation from nominal| median {agg['abs_deviation_median_um']:.0f} µm; "
         f"calibrate {agg['time_median_s']:.1f} s median ({agg['time_max_s']:.1f} s max) a run.")

@@ -252,15 +252,21 @@ def sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg, *, full
     Returns
     -------
     cov : ndarray, shape (P, P)
-    corrected : bool
+    note : str
+        How it was obtained, for ``Calibration.sigma``.
     plain : ndarray, shape (P, P)
         The plain (uncorrected) sandwich.
     """
     plain, _ = cluster_covariance(cov_white, acc.scores)
+    size = 9 * data.n * layout.size
     if correct is None:
-        correct = 9 * data.n * layout.size <= MAX_DOUBLES
+        correct = size <= MAX_DOUBLES
     if not correct:
-        return plain, False, plain
+        return plain, (f"not leverage-corrected: its operator, 9 × {data.n} samples × "
+                       f"{layout.size} parameters = {size:.3g} doubles, exceeds the budget of "
+                       f"{MAX_DOUBLES:.3g} (with many blocks the plain sum's bias is small; "
+                       "with few against the parameters it is low)"), plain
     blocks = BlockInformations(data, st, layout, seg_id, n_seg, full=full)
-    cov, _ = cluster_covariance(cov_white, acc.scores, blocks, power=1.0)
-    return cov, True, plain
+    cov, lev = cluster_covariance(cov_white, acc.scores, blocks, power=1.0)
+    return cov, (f"each block's score leverage-corrected (CR3, the linearised "
+                 f"delete-one-block jackknife; largest leverage ≥ {lev:.2f})"), plain

@@ -149,8 +149,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         holds the plain sum's position σ. Error/σ RMS over seeded
         simulations (``benchmarks/README.md``): within [0.9, 1.1] corrected
         in every efficiency configuration (8 and 32 IMUs, 2 and 20 s,
-        both models), against up to 1.31 plain. The correction adds about
-        0.1 s to an 8-IMU calibration and 1.5–3 s to a 32-IMU full one.
+        both models), against up to 1.31 plain. The correction adds
+        0.2–0.8 s to an 8-IMU full calibration (2–20 s of motion) and
+        1.5–3 s to a 32-IMU one, one to two times its time.
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported
         as not excited, and the calibration refused.
@@ -518,15 +519,11 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
     _refuse_unexcited(exc, threshold)
     cov_white = reduced_covariance(acc.S, layout)
     if covariance == "sandwich":
-        cov, corrected, plain = sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg,
-                                                full=full)
+        cov, note, plain = sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg,
+                                               full=full)
         sigma = (f"sandwich: white-noise inverse information corrected for the misfit over "
                  f"{n_seg} time segments of {seg_length_s:.2g} s"
-                 + (f" and {data.n_poses} poses" if data.n_poses else "")
-                 + ("; each block's score leverage-corrected (CR3, delete-one-block jackknife)"
-                    if corrected else "; not leverage-corrected (blocks too many or too large "
-                    "for the correction's budget: biased low when they are few against the "
-                    "parameters)"))
+                 + (f" and {data.n_poses} poses" if data.n_poses else "") + f"; {note}")
     else:
         cov = cov_white
         sigma = "white-noise inverse Fisher information (CRB at the estimate)"
