@@ -36,7 +36,7 @@ class Sample(NamedTuple):
     gyro_valid: np.ndarray
 
 
-_PER_SAMPLE = ("s", "w", "dw", "pose")
+_PER_SAMPLE = ("s", "w", "dw", "pose", "readout_offset")
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,6 +62,28 @@ class Truth:
     gyro_std : ndarray, shape (G,) — white-noise std per sample, rad/s
     pose : ndarray of int, shape (n,)
         True static pose of each sample, -1 while moving.
+    readout_offset : ndarray, shape (n, K), optional
+        Read-out timing ``τ_k(i)``, s: the gyroscope of IMU ``k`` reads the
+        motion at ``time_i + τ_k(i)`` and its accelerometer at
+        ``time_i + τ_k(i) − accel_delay`` (``time_i = i / rate``, the true
+        frame time). None: every reading at its frame's time.
+    readout_period : float, optional
+        Period ``P`` of the read-out sawtooth, s.
+    readout_phase : ndarray, shape (K,), optional
+        Phase ``φ_k`` of each IMU's sawtooth at time 0, cycles in [0, 1).
+    beat_frequency : ndarray, shape (K,), optional
+        Beat frequency ``ν_k`` of each IMU's sawtooth at time 0, Hz:
+        ``τ_k(i) = P·frac(φ_k + ∫₀^{t_i} ν_k(t) dt) + ε_k(i)``, with ``ν_k(t)``
+        drifting slowly from ``ν_k`` and ``ε`` the white remainder.
+    accel_delay : float, optional
+        Delay ``c`` of every accelerometer behind its chip's gyroscope, s.
+    motion : object, optional
+        The continuous-time motion (a
+        :class:`~imuarray.datasets.trajectory.Trajectory`):
+        ``motion.evaluate(t)`` gives ``s`` (at ``motion.origin``, the true
+        position of the simulated board's triad 0), ``w`` and ``dw`` at any
+        time ``t`` of the log, s. None when the simulator evaluated the
+        motion at the frame times only.
     """
 
     positions: np.ndarray
@@ -75,6 +97,12 @@ class Truth:
     accel_std: np.ndarray
     gyro_std: np.ndarray
     pose: np.ndarray
+    readout_offset: np.ndarray | None = None
+    readout_period: float | None = None
+    readout_phase: np.ndarray | None = None
+    beat_frequency: np.ndarray | None = None
+    accel_delay: float | None = None
+    motion: object | None = None
 
     @property
     def n_samples(self):
@@ -82,18 +110,24 @@ class Truth:
         return self.s.shape[0]
 
     def _take_samples(self, index):
-        return dataclasses.replace(self, **{f: getattr(self, f)[index] for f in _PER_SAMPLE})
+        return dataclasses.replace(self, **{f: getattr(self, f)[index] for f in _PER_SAMPLE
+                                            if getattr(self, f) is not None})
 
     def _select(self, accel_index, gyro_index):
         r = self.positions
         # s is defined at triad 0: move it to the new triad 0 through Eq. 1
         offset = (r[accel_index[0]] - r[0])[None]
         s = accel_physical(self.s, self.w, self.dw, offset)[:, 0]
+        timing = {}
+        if self.readout_offset is not None:
+            timing = dict(readout_offset=self.readout_offset[:, accel_index],
+                          readout_phase=self.readout_phase[accel_index],
+                          beat_frequency=self.beat_frequency[accel_index])
         return dataclasses.replace(
             self, positions=r[accel_index], accel_gain=self.accel_gain[accel_index],
             accel_bias=self.accel_bias[accel_index], accel_std=self.accel_std[accel_index],
             gyro_gain=self.gyro_gain[gyro_index], gyro_bias=self.gyro_bias[gyro_index],
-            gyro_std=self.gyro_std[gyro_index], s=s)
+            gyro_std=self.gyro_std[gyro_index], s=s, **timing)
 
 
 def _first_bad(mask):
@@ -128,6 +162,26 @@ def _as_mask(x, name, shape):
         raise ValueError(f"{name} must be a bool array; got dtype {m.dtype}")
     if m.shape != shape:
         raise ValueError(f"{name} must have shape {shape}; got {m.shape}")
+    return m
+
+
+def _as_axis_mask(x, what, shape):
+    return None if x is None else _as_mask(x, f"{what}_axis_valid", shape)
+
+
+def _triad_mask(x, axis_valid, what, shape):
+    """The triad mask: given, derived from the per-axis mask, or both and equal."""
+    if axis_valid is None:
+        return _as_mask(x, f"{what}_valid", shape)
+    derived = axis_valid.all(axis=-1)
+    if x is None:
+        return derived
+    m = _as_mask(x, f"{what}_valid", shape)
+    bad = _first_bad(m != derived)
+    if bad is not None:
+        raise ValueError(f"{what}_valid disagrees with {what}_axis_valid.all(axis=-1) at "
+                         f"[sample, sensor] = [{_fmt_index(bad)}]; pass only "
+                         f"{what}_axis_valid (the triad mask follows from it)")
     return m
 
 
@@ -179,11 +233,21 @@ def _check_truth(truth, n, K, G):
     expected = {"positions": (K, 3), "accel_gain": (K, 3, 3), "accel_bias": (K, 3),
                 "gyro_gain": (G, 3, 3), "gyro_bias": (G, 3), "s": (n, 3), "w": (n, 3),
                 "dw": (n, 3), "accel_std": (K,), "gyro_std": (G,), "pose": (n,)}
+    if truth.readout_offset is not None:
+        expected.update(readout_offset=(n, K), readout_phase=(K,), beat_frequency=(K,))
     for field, shape in expected.items():
         got = np.shape(getattr(truth, field))
         if got != shape:
             raise ValueError(f"truth.{field} must have shape {shape}; got {got}")
     return truth
+
+
+def _take_rows(mask, index):
+    return None if mask is None else mask[index]
+
+
+def _take_cols(mask, index):
+    return None if mask is None else mask[:, index]
 
 
 class ArrayLog:
@@ -202,6 +266,15 @@ class ArrayLog:
         False where a reading is missing or saturated (it may then hold NaN).
         Default: all True.
     gyro_valid : array_like of bool, shape (n, G), optional
+    accel_axis_valid : array_like of bool, shape (n, K, 3), optional
+        Per-axis validity: False where one axis of a reading is missing or
+        saturated while the other axes of the triad hold valid readings.
+        When given, ``accel_valid`` defaults to (and, if also given, must
+        equal) ``accel_axis_valid.all(axis=-1)``, so a consumer of the triad
+        masks sees a triad with any axis at the rail as invalid. None: not
+        known per axis (the attribute stays None).
+    gyro_axis_valid : array_like of bool, shape (n, G, 3), optional
+        The same for the gyroscopes.
     pose : array_like of int, shape (n,), optional
         Static pose labels: -1 while moving, ``p >= 0`` for static pose
         ``p``. None means unknown.
@@ -238,7 +311,8 @@ class ArrayLog:
     """
 
     def __init__(self, time, accel, gyro, *, board, accel_valid=None, gyro_valid=None,
-                 pose=None, truth=None, metadata=None):
+                 pose=None, truth=None, metadata=None, accel_axis_valid=None,
+                 gyro_axis_valid=None):
         if not isinstance(board, Board):
             raise ValueError(f"board must be a Board; got {type(board).__name__}")
         t = np.asarray(time)
@@ -258,8 +332,10 @@ class ArrayLog:
         self.board = board
         self.accel = _as_float_array(accel, "accel", (n, K, 3))
         self.gyro = _as_float_array(gyro, "gyro", (n, G, 3))
-        self.accel_valid = _as_mask(accel_valid, "accel_valid", (n, K))
-        self.gyro_valid = _as_mask(gyro_valid, "gyro_valid", (n, G))
+        self.accel_axis_valid = _as_axis_mask(accel_axis_valid, "accel", (n, K, 3))
+        self.gyro_axis_valid = _as_axis_mask(gyro_axis_valid, "gyro", (n, G, 3))
+        self.accel_valid = _triad_mask(accel_valid, self.accel_axis_valid, "accel", (n, K))
+        self.gyro_valid = _triad_mask(gyro_valid, self.gyro_axis_valid, "gyro", (n, G))
         for name, y, valid in (("accel", self.accel, self.accel_valid),
                                ("gyro", self.gyro, self.gyro_valid)):
             with np.errstate(over="ignore", invalid="ignore"):  # huge finite values sum to inf
@@ -335,7 +411,9 @@ class ArrayLog:
     def _replace(self, **changes):
         fields = dict(time=self.time, accel=self.accel, gyro=self.gyro, board=self.board,
                       accel_valid=self.accel_valid, gyro_valid=self.gyro_valid,
-                      pose=self.pose, truth=self.truth, metadata=self.metadata)
+                      pose=self.pose, truth=self.truth, metadata=self.metadata,
+                      accel_axis_valid=self.accel_axis_valid,
+                      gyro_axis_valid=self.gyro_axis_valid)
         fields.update(changes)
         t, a, g = fields.pop("time"), fields.pop("accel"), fields.pop("gyro")
         return ArrayLog(t, a, g, **fields)
@@ -344,6 +422,8 @@ class ArrayLog:
         return self._replace(
             time=self.time[index], accel=self.accel[index], gyro=self.gyro[index],
             accel_valid=self.accel_valid[index], gyro_valid=self.gyro_valid[index],
+            accel_axis_valid=_take_rows(self.accel_axis_valid, index),
+            gyro_axis_valid=_take_rows(self.gyro_axis_valid, index),
             pose=None if self.pose is None else self.pose[index],
             truth=None if self.truth is None else self.truth._take_samples(index))
 
@@ -400,7 +480,9 @@ class ArrayLog:
         return self._replace(
             board=board, accel=self.accel[:, accel_index], gyro=self.gyro[:, gyro_index],
             accel_valid=self.accel_valid[:, accel_index],
-            gyro_valid=self.gyro_valid[:, gyro_index], truth=truth)
+            gyro_valid=self.gyro_valid[:, gyro_index],
+            accel_axis_valid=_take_cols(self.accel_axis_valid, accel_index),
+            gyro_axis_valid=_take_cols(self.gyro_axis_valid, gyro_index), truth=truth)
 
     def with_pose(self, pose):
         """The same log with other pose labels (e.g. from :func:`segment_static`).
