@@ -106,7 +106,9 @@ def decode_mimu4444(buf, *, source="<bytes>"):
     -------
     ArrayLog
         Board :func:`mimu4444` ``(corners=True)``; time from 0 s; readings
-        in m/s² and rad/s, board frame; saturated triads masked.
+        in m/s² and rad/s, board frame; saturated readings flagged per
+        board axis in ``accel_axis_valid`` / ``gyro_axis_valid`` (a raw
+        count at ±32767 or −32768 is at the rail) and their triads masked.
         ``metadata`` holds ``source``, ``n_frames``, ``n_bad_frames``
         (corrupted frames skipped), ``n_lost_frames`` (gaps in the packet
         counter beyond the skipped frames: frames never received), ``trailing_bytes`` and the raw
@@ -167,8 +169,27 @@ def decode_mimu4444(buf, *, source="<bytes>"):
                 "n_lost_frames": n_lost, "trailing_bytes": int(trailing),
                 "first_tick": int(rec["timestamp"][0])}
     return ArrayLog(ticks / TICK_RATE, accel, gyro, board=board,
-                    accel_valid=~sat[:, :, :3].any(axis=-1),
-                    gyro_valid=~sat[:, :, 3:].any(axis=-1), metadata=metadata)
+                    accel_axis_valid=~_board_axes(board.C_board_accel, sat[:, :, :3]),
+                    gyro_axis_valid=~_board_axes(board.C_board_gyro, sat[:, :, 3:]),
+                    metadata=metadata)
+
+
+def _board_axes(C_board_sensor, sensor_flags):
+    """Per-axis flags of sensor-frame readings carried to the board axes: a
+    board axis is flagged when any sensor axis it mixes in is.
+
+    Parameters
+    ----------
+    C_board_sensor : ndarray, shape (K, 3, 3)
+    sensor_flags : ndarray of bool, shape (n, K, 3)
+
+    Returns
+    -------
+    ndarray of bool, shape (n, K, 3)
+    """
+    mixes = np.abs(C_board_sensor) > 1e-12  # (K, board axis, sensor axis)
+    return np.einsum("kij,nkj->nki", mixes.astype(np.int64),
+                     sensor_flags.astype(np.int64)) > 0
 
 
 def load_mimu4444(path):
@@ -179,8 +200,8 @@ def load_mimu4444(path):
     (64 MHz ticks, 2³² wrap) into seconds from the first frame, readings
     scaled to SI (accelerometer ``raw/2048·g``, gyroscope ``raw/16.4`` °/s),
     the bottom-side IMUs rotated into the board frame by
-    ``C = [[0,-1,0],[-1,0,0],[0,0,-1]]``, and saturated triads (any axis at
-    ±32767 / −32768) masked.
+    ``C = [[0,-1,0],[-1,0,0],[0,0,-1]]``, and saturated readings (raw
+    count at ±32767 / −32768) flagged per board axis, their triads masked.
 
     Parameters
     ----------
@@ -208,6 +229,8 @@ def load_mimu4444(path):
     >>> log = load_mimu4444(path)
     >>> log.n_samples, bool(log.gyro_valid.any()), bool(log.accel_valid.all())
     (5, False, True)
+    >>> log.gyro_axis_valid[0].tolist()[:2]  # sensor x is board x (top), −y (bottom)
+    [[False, True, True], [True, False, True]]
     """
     path = Path(os.fspath(path))
     return decode_mimu4444(path.read_bytes(), source=str(path))
