@@ -40,6 +40,8 @@ def _file_descriptor():
     _field(m, "accel_valid", 4, F.TYPE_BOOL, repeated=True)
     _field(m, "gyro_valid", 5, F.TYPE_BOOL, repeated=True)
     _field(m, "pose", 6, F.TYPE_SFIXED32)
+    _field(m, "accel_axis_valid", 7, F.TYPE_BOOL, repeated=True)
+    _field(m, "gyro_axis_valid", 8, F.TYPE_BOOL, repeated=True)
     return fd
 
 
@@ -49,6 +51,7 @@ _POOL.Add(_FILE_DESCRIPTOR)
 #: The generated protobuf message class of one frame.
 FrameClass = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(SCHEMA_NAME))
 _FIELDS = {(f.name, f.number, f.type) for f in _FILE_DESCRIPTOR.message_type[0].field}
+_OPTIONAL_FIELDS = ("pose", "accel_axis_valid", "gyro_axis_valid")
 
 
 def frame_descriptor_set():
@@ -66,7 +69,7 @@ def check_schema(name, encoding, data, source):
         fields = {(f.name, f.number, f.type) for f in msgs[SCHEMA_NAME].field}
     except (DecodeError, KeyError) as exc:
         raise FormatError(f"{source}: schema {SCHEMA_NAME} is unreadable ({exc!r})") from None
-    if not fields >= {f for f in _FIELDS if f[0] != "pose"}:
+    if not fields >= {f for f in _FIELDS if f[0] not in _OPTIONAL_FIELDS}:
         raise FormatError(f"{source}: schema {SCHEMA_NAME} has other fields than "
                           f"this version of imuarray writes: {sorted(fields, key=repr)}")
     return True
@@ -85,7 +88,7 @@ class FrameLayout:
     """Byte layout of a frame as :func:`write_mcap` encodes it: every field
     present, so every frame of a file has the same length ``size``."""
 
-    def __init__(self, n_accel, n_gyro, has_pose):
+    def __init__(self, n_accel, n_gyro, has_pose, has_axis=False):
         parts = []  # (name, header bytes, payload length)
         parts.append(("time_ns", b"\x09", 8))
         parts.append(("accel", b"\x12" + _varint(24 * n_accel), 24 * n_accel))
@@ -94,7 +97,11 @@ class FrameLayout:
         parts.append(("gyro_valid", b"\x2a" + _varint(n_gyro), n_gyro))
         if has_pose:
             parts.append(("pose", b"\x35", 4))
+        if has_axis:
+            parts.append(("accel_axis_valid", b"\x3a" + _varint(3 * n_accel), 3 * n_accel))
+            parts.append(("gyro_axis_valid", b"\x42" + _varint(3 * n_gyro), 3 * n_gyro))
         self.n_accel, self.n_gyro, self.has_pose = n_accel, n_gyro, has_pose
+        self.has_axis = has_axis
         self.slices, header_cols, header_vals = {}, [], []
         off = 0
         for name, head, length in parts:
@@ -107,7 +114,8 @@ class FrameLayout:
         self.header_cols = np.array(header_cols)
         self.header_vals = np.array(header_vals, dtype=np.uint8)
 
-    def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose, out=None):
+    def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose, out=None,
+               accel_axis_valid=None, gyro_axis_valid=None):
         """All frames at once, shape (n, size) uint8 (into ``out`` if given)."""
         n = time_ns.shape[0]
         buf = np.empty((n, self.size), dtype=np.uint8) if out is None else out
@@ -119,6 +127,9 @@ class FrameLayout:
                 "gyro_valid": gyro_valid.astype(np.uint8)}
         if self.has_pose:
             cols["pose"] = pose.astype("<i4")
+        if self.has_axis:
+            cols["accel_axis_valid"] = accel_axis_valid.astype(np.uint8)
+            cols["gyro_axis_valid"] = gyro_axis_valid.astype(np.uint8)
         for name, values in cols.items():
             buf[:, self.slices[name]] = np.ascontiguousarray(values).reshape(n, -1).view(np.uint8)
         return buf
@@ -152,7 +163,9 @@ class FrameLayout:
         K, G = self.n_accel, self.n_gyro
         return {"time_ns": np.zeros(n, dtype=np.int64), "accel": np.empty((n, K, 3)),
                 "gyro": np.empty((n, G, 3)), "accel_valid": np.empty((n, K), dtype=bool),
-                "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64)}
+                "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64),
+                **({"accel_axis_valid": np.empty((n, K, 3), dtype=bool),
+                    "gyro_axis_valid": np.empty((n, G, 3), dtype=bool)} if self.has_axis else {})}
 
     def _decode_fixed(self, buf, source, datas=None):
         """Decode payloads of the writer's length; those whose field headers
@@ -167,6 +180,9 @@ class FrameLayout:
                "gyro_valid": buf[:, s["gyro_valid"]] != 0,
                "pose": (buf[:, s["pose"]].copy().view("<i4")[:, 0].astype(np.int64)
                         if self.has_pose else np.zeros(n, dtype=np.int64))}
+        if self.has_axis:
+            out["accel_axis_valid"] = (buf[:, s["accel_axis_valid"]] != 0).reshape(n, K, 3)
+            out["gyro_axis_valid"] = (buf[:, s["gyro_axis_valid"]] != 0).reshape(n, G, 3)
         for i in np.flatnonzero(~ok):
             self._decode_one(datas[i] if datas is not None else buf[i].tobytes(), i, out,
                              source)
@@ -190,6 +206,15 @@ class FrameLayout:
                 raise FormatError(f"{source}: frame {i} has {values.size} {name} flags; "
                                   f"the board needs {count}")
             out[name][i] = values if values.size else True  # absent: all valid
+        if self.has_axis:
+            for name, count in (("accel_axis_valid", K), ("gyro_axis_valid", G)):
+                values = np.asarray(getattr(m, name), dtype=bool)
+                if values.size not in (0, 3 * count):
+                    raise FormatError(f"{source}: frame {i} has {values.size} {name} flags; "
+                                      f"the board needs {3 * count}")
+                triad = out[name.replace("_axis", "")][i]
+                # absent: every axis as valid as its triad
+                out[name][i] = values.reshape(-1, 3) if values.size else triad[:, None]
         out["time_ns"][i] = m.time_ns
         out["pose"][i] = m.pose
 

@@ -15,7 +15,17 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
         repeated bool accel_valid = 4;   // (K,)
         repeated bool gyro_valid = 5;    // (G,)
         sfixed32 pose = 6;               // -1 moving, p >= 0 static pose p
+        repeated bool accel_axis_valid = 7;  // (K, 3), optional
+        repeated bool gyro_axis_valid = 8;   // (G, 3), optional
       }
+
+  Fields 7 and 8 (per-axis validity, e.g. one saturated axis) are written
+  only for logs whose per-axis masks say more than the triad masks (a
+  triad with some axes valid and some not; metadata ``has_axis_valid``);
+  the triad masks 4 and 5 are then their all-axes reduction. A file
+  without them reads as before, and a reader that predates them still
+  reads a file with them (protobuf skips the unknown fields; the frames
+  then go through its per-frame decoder, slower, same values).
 
 - a metadata record ``imuarray`` (written before the first message, so a
   truncated file still has it) with the board description (JSON), the
@@ -136,8 +146,24 @@ def _message_records(layout, log, time_ns, log_times, channel_id):
     recs["seq"] = np.arange(n) & 0xFFFFFFFF
     recs["log_time"] = recs["publish_time"] = log_times
     layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid, log.pose,
-                  out=recs["data"])
+                  out=recs["data"], **_axis_masks(log))
     return recs
+
+
+def _axis_masks(log):
+    """The per-axis masks to write: none when they say no more than the
+    triad masks (every triad all valid or all invalid), else both (a missing
+    one from its triads)."""
+    if all(axis is None or np.array_equal(axis.any(axis=-1), axis.all(axis=-1))
+           for axis in (log.accel_axis_valid, log.gyro_axis_valid)):
+        return {}
+    out = {}
+    for name, triad in (("accel_axis_valid", log.accel_valid),
+                        ("gyro_axis_valid", log.gyro_valid)):
+        axis = getattr(log, name)
+        out[name] = (np.broadcast_to(triad[..., None], triad.shape + (3,))
+                     if axis is None else axis)
+    return out
 
 
 def _write_chunks(out, recs, channel_id, level):
@@ -265,13 +291,16 @@ def write_mcap(log, path, *, level=1):
     if log.n_samples > 1 and np.any(np.diff(time_ns) <= 0):
         raise ValueError("two samples are closer than 1 ns; MCAP stores integer ns")
     offset = min(0, int(time_ns[0])) if log.n_samples else 0
-    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None)
+    has_axis = bool(_axis_masks(log))
+    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None, has_axis)
     recs = _message_records(layout, log, time_ns, time_ns - offset, _CHANNEL_ID)
     meta = {"board": json.dumps(log.board.to_dict()), "units": json.dumps(UNITS),
             "library_version": __version__, "format_version": FORMAT_VERSION,
             "n_accel": str(log.n_accel), "n_gyro": str(log.n_gyro),
             "has_pose": "true" if layout.has_pose else "false",
             "log_time_offset_ns": str(offset), "metadata": metadata_json(log.metadata)}
+    if has_axis:
+        meta["has_axis_valid"] = "true"
     with open(path, "wb") as f:
         _write_file(f, recs, meta, level)
     return path
@@ -310,7 +339,8 @@ class _FrameStream:
             raise FormatError(f"{self.source}: unreadable '{METADATA_NAME}' metadata ({exc})") \
                 from None
         self.meta = meta
-        self.layout = FrameLayout(self.board.n_accel, self.board.n_gyro, has_pose)
+        self.layout = FrameLayout(self.board.n_accel, self.board.n_gyro, has_pose,
+                                  meta.get("has_axis_valid") == "true")
         return True
 
     def batches(self, batch):
@@ -444,6 +474,9 @@ def read_mcap(path):
         cat = {"time_ns": np.zeros(0, np.int64), "accel": np.zeros((0, K, 3)),
                "gyro": np.zeros((0, G, 3)), "accel_valid": np.zeros((0, K), bool),
                "gyro_valid": np.zeros((0, G), bool), "pose": np.zeros(0, np.int64)}
+        if stream.layout is not None and stream.layout.has_axis:
+            cat.update(accel_axis_valid=np.zeros((0, K, 3), bool),
+                       gyro_axis_valid=np.zeros((0, G, 3), bool))
     order = np.argsort(cat["time_ns"], kind="stable")
     if np.any(order != np.arange(order.size)):  # a foreign writer may interleave
         cat = {k: v[order] for k, v in cat.items()}
@@ -458,7 +491,9 @@ def read_mcap(path):
     has_pose = stream.layout is not None and stream.layout.has_pose
     return ArrayLog(cat["time_ns"] * 1e-9, cat["accel"], cat["gyro"], board=stream.board,
                     accel_valid=cat["accel_valid"], gyro_valid=cat["gyro_valid"],
-                    pose=cat["pose"] if has_pose else None, metadata=metadata)
+                    pose=cat["pose"] if has_pose else None, metadata=metadata,
+                    accel_axis_valid=cat.get("accel_axis_valid"),
+                    gyro_axis_valid=cat.get("gyro_axis_valid"))
 
 
 def iter_mcap(path, *, start=None, end=None):
