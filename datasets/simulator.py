@@ -55,14 +55,19 @@ bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Truth
-from imuarray.fusion.model import GRAVITY, ArrayModel
+from imuarray.datasets.trajectory import (MIN_GRID_RATE, HandheldMotion, Trajectory,
+                                          handheld_nodes, rigid_body_nodes)
+from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, apply_intrinsics
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
-           "fibonacci_sphere"]
+           "fibonacci_sphere", "ReadoutTiming", "Regime", "HandheldMotion", "REGIMES"]
 
 #: Gravity in the world frame (z up), m/s².
 _G_WORLD = np.array([0.0, 0.0, -GRAVITY])
@@ -74,8 +79,10 @@ _N_SINES = 5  # sinusoids per axis
 _FREQ_BAND = (0.2, 2.0)  # Hz
 _MAX_STEP_ANGLE = 0.1  # rad per integration step (4th order: ~1e-7 rad after 1000 s)
 _RAMP = 1.0  # s, ramp-in of the dynamic phase
+# new streams go at the end: spawned children do not depend on their count
 _STREAMS = ("poses", "motion", "linear", "positions", "accel_intrinsics",
-            "gyro_intrinsics", "accel_noise", "gyro_noise", "drops", "jitter")
+            "gyro_intrinsics", "accel_noise", "gyro_noise", "drops", "jitter", "shocks",
+            "timing")
 
 
 # --------------------------------------------------------------- quaternions
@@ -343,6 +350,122 @@ def _dynamic_phase(rng_motion, rng_linear, t, q0, peak_rate, linear_accel, motio
     return q, w, dw, a
 
 
+def _dynamic_nodes(rng_motion, rng_linear, t, t_nodes, peak_rate, linear_accel, motion):
+    """The sum-of-sinusoids motion of :func:`_dynamic_phase` (the same draws
+    and scales, set on the sample times ``t``) at the node times ``t_nodes``
+    (from the phase start; negative: not started), with ``w``, ``dw``,
+    ``ddw`` and the world acceleration with its first two derivatives."""
+    n = t.shape[0]
+    if n == 0:  # the static phase fills the log
+        return tuple(np.zeros((t_nodes.shape[0], 3)) for _ in range(6))
+    ramp = min(_RAMP, 0.25 * t[-1]) if n > 1 else 1.0
+    params = _sines(rng_motion, 3 if motion == "random" else 1)
+    env = _smoothstep(t / ramp)[0]
+    peak_raw = np.linalg.norm(env[:, None] * _eval_sines(params, t), axis=1).max()
+    scale = peak_rate / peak_raw if peak_raw > 0 else 0.0
+    lin = _sines(rng_linear, 3)
+    peak_a = np.linalg.norm(env[:, None] * _eval_sines(lin, t), axis=1).max()
+    scale_a = linear_accel / peak_a if peak_a > 0 else 0.0
+    e, de, dde = _smoothstep(np.maximum(t_nodes, 0.0) / ramp)
+    e, de, dde = e[:, None], de[:, None] / ramp, dde[:, None] / ramp**2
+
+    def product(p, k):  # k · env · sines and its first two derivatives
+        v, dv, ddv = _eval_sines_d2(p, t_nodes)
+        return k * e * v, k * (de * v + e * dv), k * (dde * v + 2 * de * dv + e * ddv)
+
+    w = product(params, scale)
+    if motion == "single-axis":  # about board z
+        w = tuple(np.column_stack([np.zeros_like(x), np.zeros_like(x), x]) for x in w)
+    return w + product(lin, scale_a)
+
+
+def _eval_sines_d2(params, t):
+    """The sums of sinusoids at ``t`` with their first two derivatives."""
+    f, amp, phase = params
+    arg = np.multiply.outer(t, 2 * np.pi * f.ravel()) + phase.ravel()
+    om = (2 * np.pi * f)
+    n, (S, n_out) = t.shape[0], f.shape
+    sin = np.sin(arg).reshape(n, S, n_out)
+    cos = np.cos(arg).reshape(n, S, n_out)
+    return ((sin * amp).sum(axis=1), (cos * (amp * om)).sum(axis=1),
+            -(sin * (amp * om * om)).sum(axis=1))
+
+
+# ---------------------------------------------------------- read-out timing
+@dataclass(frozen=True)
+class ReadoutTiming:
+    """Per-chip read-out timing of an array whose chips update their output
+    registers on free-running clocks and are read in turn by the host.
+
+    Chip ``k``'s gyroscope reads the motion at ``t_i + τ_k(i)`` and its
+    accelerometer at ``t_i + τ_k(i) − accel_delay``, with::
+
+        τ_k(i) = period · frac(θ_k(t_i)) + ε_k(i),
+        θ_k(t) = φ_k + ∫₀ᵗ ν_k(t') dt',
+
+    ``φ_k`` uniform in [0, 1), ``ν_k(0)`` uniform in ``beat_range``,
+    ``ν_k(t)`` a random walk of ``beat_drift`` Hz/√s, and ``ε`` white with
+    std ``jitter``. A register updated at ~1 kHz and read at 62.5 Hz gives
+    ``period`` ≈ 1 ms and a beat ``ν_k`` of a few hertz.
+
+    Parameters
+    ----------
+    period : float — P, s (0: no sawtooth)
+    beat_range : tuple of float — (low, high) Hz
+    beat_drift : float — Hz/√s
+    jitter : float — s
+    accel_delay : float — c, s (the accelerometers read that much earlier)
+
+    Examples
+    --------
+    >>> ReadoutTiming().period, ReadoutTiming().accel_delay
+    (0.001, 0.0015)
+    """
+
+    period: float = 1e-3
+    beat_range: tuple = (-2.6, 1.1)
+    beat_drift: float = 2e-3
+    jitter: float = 0.06e-3
+    accel_delay: float = 1.5e-3
+
+    def __post_init__(self):
+        for name in ("period", "beat_drift", "jitter"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"ReadoutTiming.{name} must be finite and >= 0; got {v}")
+        if not np.isfinite(self.accel_delay):
+            raise ValueError(f"ReadoutTiming.accel_delay must be finite; got {self.accel_delay}")
+        lo, hi = self.beat_range
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"ReadoutTiming.beat_range must be (low, high) Hz with "
+                             f"low <= high; got {self.beat_range}")
+        if self.period + 6 * self.jitter + abs(self.accel_delay) > 0.02:
+            raise ValueError("ReadoutTiming offsets beyond 20 ms are not a read-out delay; "
+                             "lower period, jitter or accel_delay")
+
+    @property
+    def is_zero(self):
+        """True when every reading falls on its frame's time."""
+        return self.period == 0 and self.jitter == 0 and self.accel_delay == 0
+
+    def draw(self, rng, n, K, rate):
+        """Offsets ``τ`` (n, K) s, phases ``φ`` (K,), beat frequencies ``ν(0)`` (K,) Hz."""
+        phase = rng.uniform(0.0, 1.0, K)
+        beat = rng.uniform(*self.beat_range, K)
+        dt = 1.0 / rate
+        nu = beat + self.beat_drift * np.sqrt(dt) * np.cumsum(rng.standard_normal((n, K)),
+                                                              axis=0)
+        theta = phase + np.concatenate([np.zeros((1, K)), np.cumsum(nu[:-1], axis=0) * dt])
+        tau = self.period * (theta % 1.0) + self.jitter * rng.standard_normal((n, K))
+        return tau, phase, beat
+
+    def as_dict(self):
+        """The parameters as plain JSON values."""
+        return {"period": float(self.period), "beat_range": [float(v) for v in self.beat_range],
+                "beat_drift": float(self.beat_drift), "jitter": float(self.jitter),
+                "accel_delay": float(self.accel_delay)}
+
+
 # ---------------------------------------------------------------- the log
 def _check_nonneg(**values):
     for name, v in values.items():
@@ -355,11 +478,12 @@ def _identity_plus(rng, count, std):
 
 
 def _saturate(y, limit):
-    """Clip readings to ±limit and mark triads with any axis at the limit."""
-    valid = np.ones(y.shape[:-1], dtype=bool)
+    """Clip readings to ±limit; per-axis validity, False exactly where a
+    reading is at the rail."""
+    valid = np.ones(y.shape, dtype=bool)
     if limit is None or max(-y.min(), y.max()) < limit:
         return y, valid
-    valid = (np.abs(y) < limit).all(axis=-1)
+    valid = np.abs(y) < limit
     np.clip(y, -limit, limit, out=y)
     return y, valid
 
@@ -370,7 +494,7 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
              gyro_bias_std=np.deg2rad(1.0), accel_noise_density=ACCEL_NOISE_DENSITY,
              gyro_noise_density=GYRO_NOISE_DENSITY, accel_range=16 * GRAVITY,
              gyro_range=np.deg2rad(2000.0), motion="random", drop_prob=0.0,
-             time_jitter=0.0, linear_accel=2.0):
+             time_jitter=0.0, linear_accel=2.0, handheld=None, timing=None):
     """Simulate a recording of an inertial sensor array (see the module docstring).
 
     Parameters
@@ -404,8 +528,11 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     accel_range : float or None
         Saturation limit, m/s² (readings clipped there and masked); None: off.
     gyro_range : float or None — rad/s
-    motion : {"random", "single-axis"}
-        ``"single-axis"``: the dynamic phase rotates about the board z axis only.
+    motion : {"random", "single-axis", "handheld"}
+        ``"single-axis"``: the dynamic phase rotates about the board z axis
+        only; ``"handheld"``: abrupt hand-held motion with shocks
+        (:class:`HandheldMotion`; ``peak_rate`` and ``linear_accel`` do not
+        apply).
     drop_prob : float
         Probability that a whole sample frame is lost (removed from the log).
     time_jitter : float
@@ -414,11 +541,23 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         true instants ``i / rate``.
     linear_accel : float
         Peak norm of the world-frame acceleration of the dynamic phase, m/s².
+    handheld : HandheldMotion, optional
+        Parameters of ``motion="handheld"`` (default ``HandheldMotion()``).
+    timing : ReadoutTiming, optional
+        Per-chip read-out timing: every reading is Eq. 1 (or the gyroscope
+        model) evaluated exactly at its own instant, from the continuous-time
+        motion (:class:`~imuarray.datasets.trajectory.Trajectory`). None, or
+        a timing whose offsets are all zero (``timing.is_zero``): every
+        reading at its frame's time, the log bit for bit as without timing.
 
     Returns
     -------
     ArrayLog
-        With ``truth`` (see :class:`Truth`) and ``pose`` = ``truth.pose``;
+        With ``truth`` (see :class:`Truth`; with ``timing`` also the true
+        ``τ_k(i)``, ``P``, ``φ_k``, ``ν_k``, ``c``, and where the motion is
+        continuous-time, ``truth.motion``) and ``pose`` = ``truth.pose``;
+        per-axis validity ``accel_axis_valid`` / ``gyro_axis_valid``, False
+        exactly at the rails, the triad masks their all-axes reduction;
         ``metadata["simulate"]`` records the arguments.
 
     Examples
@@ -434,8 +573,18 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     """
     if not isinstance(board, Board):
         raise ValueError(f"board must be a Board; got {type(board).__name__}")
-    if motion not in ("random", "single-axis"):
-        raise ValueError(f"motion must be 'random' or 'single-axis'; got {motion!r}")
+    if motion not in ("random", "single-axis", "handheld"):
+        raise ValueError(f"motion must be 'random', 'single-axis' or 'handheld'; got {motion!r}")
+    if handheld is not None and not isinstance(handheld, HandheldMotion):
+        raise ValueError(f"handheld must be a HandheldMotion or None; got "
+                         f"{type(handheld).__name__}")
+    if handheld is not None and motion != "handheld":
+        raise ValueError(f"handheld parameters given with motion={motion!r}; pass "
+                         f"motion='handheld' or drop handheld")
+    if timing is not None and not isinstance(timing, ReadoutTiming):
+        raise ValueError(f"timing must be a ReadoutTiming or None; got {type(timing).__name__}")
+    if motion == "handheld" and handheld is None:
+        handheld = HandheldMotion()
     _check_nonneg(position_std=position_std, accel_gain_std=accel_gain_std,
                   accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
                   gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
@@ -475,23 +624,26 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
                                for s in np.random.SeedSequence(seed).spawn(len(_STREAMS)))))
     t = np.arange(n) / rate
     n_static = int(np.searchsorted(t, static_end, side="left"))
-    q = np.empty((n, 4))
-    w = np.empty((n, 3))
-    dw = np.empty((n, 3))
-    a = np.zeros((n, 3))
-    pose = np.full(n, -1, dtype=np.int64)
     q0 = quat_exp(rngs["poses"].normal(size=3))  # start of a log without static phase
+    q_pose = None
     if n_static:
         q_pose = _pose_orientations(rngs["poses"], n_poses)
-        q[:n_static], w[:n_static], dw[:n_static], pose[:n_static] = _static_phase(
-            t[:n_static], q_pose, pose_duration, transition_duration)
         q0 = q_pose[-1]
-    if n_static < n:
-        q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
-            rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
-            linear_accel, motion, rate)
-    C = quat_to_matrix(q)  # board → world
-    s = np.einsum("nji,nj->ni", C, a - _G_WORLD)  # Cᵀ (a − g)
+    timed = timing is not None and not timing.is_zero
+    trajectory = None
+    if motion == "handheld" or timed:
+        trajectory = _trajectory(rngs, t, static_end, q0, q_pose, pose_duration,
+                                 transition_duration, motion, handheld, peak_rate,
+                                 linear_accel, rate, timing if timed else None)
+        s, w, dw = _at_offsets(trajectory, t, rate, np.zeros(n))
+        pose = np.full(n, -1, dtype=np.int64)
+        if n_static:
+            pose[:n_static] = _static_phase(t[:n_static], q_pose, pose_duration,
+                                            transition_duration)[3]
+    else:
+        s, w, dw, pose = _frame_motion(rngs, t, n_static, static_end, q0, q_pose,
+                                       pose_duration, transition_duration, peak_rate,
+                                       linear_accel, motion, rate)
 
     K, G = board.n_accel, board.n_gyro
     positions = board.positions + position_std * rngs["positions"].normal(size=(K, 3))
@@ -503,8 +655,19 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     gyro_bias = gyro_bias_std * rng.normal(size=(G, 3))
     model = ArrayModel(positions, reference=0, accel_gain=accel_gain, accel_bias=accel_bias,
                        gyro_gain=gyro_gain, gyro_bias=gyro_bias)
-    accel = model.accel(s, w, dw)
-    gyro = model.gyro(w, G)
+    timing_truth = {}
+    if timed:
+        tau, phase, beat = timing.draw(rngs["timing"], n, K, rate)
+        accel, gyro = _timed_readings(model, trajectory, board, t, rate, tau,
+                                      timing.accel_delay)
+        timing_truth = dict(readout_offset=tau, readout_period=float(timing.period),
+                            readout_phase=phase, beat_frequency=beat,
+                            accel_delay=float(timing.accel_delay))
+    else:
+        accel = model.accel(s, w, dw)
+        gyro = model.gyro(w, G)
+    if trajectory is not None:
+        trajectory.origin = positions[0].copy()
     accel_std = np.full(K, accel_noise_density * np.sqrt(rate))
     gyro_std = np.full(G, gyro_noise_density * np.sqrt(rate))
     for y, std, stream in ((accel, accel_std, "accel_noise"), (gyro, gyro_std, "gyro_noise")):
@@ -512,8 +675,8 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
             noise = rngs[stream].standard_normal(y.shape)
             noise *= std[0]
             y += noise
-    accel, accel_valid = _saturate(accel, accel_range)
-    gyro, gyro_valid = _saturate(gyro, gyro_range)
+    accel, accel_axis_valid = _saturate(accel, accel_range)
+    gyro, gyro_axis_valid = _saturate(gyro, gyro_range)
 
     time = t.copy()
     if time_jitter > 0:
@@ -524,7 +687,10 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         keep = np.flatnonzero(rngs["drops"].random(n) >= drop_prob)
     truth = Truth(positions=positions, accel_gain=accel_gain, accel_bias=accel_bias,
                   gyro_gain=gyro_gain, gyro_bias=gyro_bias, s=s[keep], w=w[keep],
-                  dw=dw[keep], accel_std=accel_std, gyro_std=gyro_std, pose=pose[keep])
+                  dw=dw[keep], accel_std=accel_std, gyro_std=gyro_std, pose=pose[keep],
+                  motion=trajectory,
+                  **{k: (v[keep] if k == "readout_offset" else v)
+                     for k, v in timing_truth.items()})
     metadata = {"simulate": {
         "seed": seed, "duration": duration, "rate": rate, "peak_rate": peak_rate,
         "n_poses": n_poses, "pose_duration": pose_duration,
@@ -535,8 +701,210 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         "gyro_noise_density": gyro_noise_density, "accel_range": accel_range,
         "gyro_range": gyro_range, "motion": motion, "drop_prob": drop_prob,
         "time_jitter": time_jitter, "linear_accel": linear_accel}}
+    if handheld is not None:
+        metadata["simulate"]["handheld"] = handheld.as_dict()
+    if timing is not None:
+        metadata["simulate"]["timing"] = timing.as_dict()
     metadata["simulate"] = {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                             for k, v in metadata["simulate"].items()}
     return ArrayLog(time[keep], accel[keep], gyro[keep], board=board,
-                    accel_valid=accel_valid[keep], gyro_valid=gyro_valid[keep],
+                    accel_axis_valid=accel_axis_valid[keep],
+                    gyro_axis_valid=gyro_axis_valid[keep],
                     pose=pose[keep], truth=truth, metadata=metadata)
+
+
+def _frame_motion(rngs, t, n_static, static_end, q0, q_pose, pose_duration,
+                  transition_duration, peak_rate, linear_accel, motion, rate):
+    """s, w, dw and pose labels at the frame times only (smooth motions
+    without read-out timing)."""
+    n = t.shape[0]
+    q = np.empty((n, 4))
+    w = np.empty((n, 3))
+    dw = np.empty((n, 3))
+    a = np.zeros((n, 3))
+    pose = np.full(n, -1, dtype=np.int64)
+    if n_static:
+        q[:n_static], w[:n_static], dw[:n_static], pose[:n_static] = _static_phase(
+            t[:n_static], q_pose, pose_duration, transition_duration)
+    if n_static < n:
+        q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
+            rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
+            linear_accel, motion, rate)
+    C = quat_to_matrix(q)  # board → world
+    s = np.einsum("nji,nj->ni", C, a - _G_WORLD)  # Cᵀ (a − g)
+    return s, w, dw, pose
+
+
+def _trajectory(rngs, t, static_end, q0, q_pose, pose_duration, transition_duration,
+                motion, handheld, peak_rate, linear_accel, rate, timing):
+    """The continuous-time motion of the whole log (see :class:`Trajectory`)."""
+    sub = int(np.ceil(MIN_GRID_RATE / rate))
+    h = 1.0 / (rate * sub)
+    first = int(np.floor(static_end / h))
+    reach = 0.0 if timing is None else timing.period + 6 * timing.jitter + abs(timing.accel_delay)
+    stop = t[-1] + reach + 4 * h  # the last instant any reading needs, with a margin
+    if motion == "handheld":
+        nodes = handheld_nodes(handheld, rngs["motion"], rngs["linear"], rngs["shocks"],
+                               start=static_end, length=stop - static_end, h=h, first=first)
+    else:
+        m = int(np.ceil(stop / h)) - first + 2
+        t_nodes = (first + np.arange(m)) * h - static_end
+        n_static = int(np.searchsorted(t, static_end, side="left"))
+        nodes = _dynamic_nodes(rngs["motion"], rngs["linear"], t[n_static:] - static_end,
+                               t_nodes, peak_rate, linear_accel, motion)
+    s, ds, dds = rigid_body_nodes(q0, h, *nodes)
+
+    def before(tt):  # closed form: the static phase, or still at q0
+        tt = np.clip(tt, 0.0, None)
+        if q_pose is None:
+            qq = np.broadcast_to(q0, tt.shape + (4,))
+            ww = np.zeros(tt.shape + (3,))
+            dd = np.zeros(tt.shape + (3,))
+        else:
+            qq, ww, dd, _ = _static_phase(tt, q_pose, pose_duration, transition_duration)
+        ss = np.einsum("nji,j->ni", quat_to_matrix(qq), -_G_WORLD)
+        return ss, ww, dd
+
+    w, dw, ddw = nodes[:3]
+    return Trajectory(step=h, first=first, w=w, dw=dw, ddw=ddw, s=s, ds=ds, dds=dds,
+                      origin=np.zeros(3), before=before)
+
+
+def _at_offsets(trajectory, t, rate, offset):
+    """s, w, dw at ``t_i + offset_i`` (frame i's node plus the offset, so
+    that a zero offset gives the node's values exactly)."""
+    sub = int(round(1.0 / (rate * trajectory.step)))
+    x = offset / trajectory.step
+    whole = np.floor(x)
+    j = np.arange(t.shape[0]) * sub + whole.astype(np.int64) - trajectory.first
+    u = x - whole
+    s = np.empty((t.shape[0], 3))
+    w = np.empty_like(s)
+    dw = np.empty_like(s)
+    early = j < 0
+    if early.any():
+        s[early], w[early], dw[early] = trajectory.before(t[early] + offset[early])
+    late = ~early
+    s[late], w[late], dw[late] = trajectory.at_nodes(j[late], u[late])
+    return s, w, dw
+
+
+def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
+    """Noiseless readings, each at its own instant: gyroscope of IMU k at
+    ``t_i + τ_k(i)``, accelerometer at ``t_i + τ_k(i) − c``, through the
+    shared model (Eq. 1 and the intrinsics) one triad at a time."""
+    n, K, G = t.shape[0], board.n_accel, board.n_gyro
+    accel = np.empty((n, K, 3))
+    gyro = np.empty((n, G, 3))
+    r = model.positions  # relative to triad 0, where the trajectory's s is
+    for k in range(K):
+        s, w, dw = _at_offsets(trajectory, t, rate, tau[:, k] - accel_delay)
+        u = accel_physical(s, w, dw, r[k:k + 1])
+        accel[:, k:k + 1] = apply_intrinsics(
+            u, None if model.accel_gain is None else model.accel_gain[k:k + 1],
+            None if model.accel_bias is None else model.accel_bias[k:k + 1])
+    for g in range(G):
+        _, w, _ = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]])
+        gyro[:, g:g + 1] = apply_intrinsics(
+            w[:, None], None if model.gyro_gain is None else model.gyro_gain[g:g + 1],
+            None if model.gyro_bias is None else model.gyro_bias[g:g + 1])
+    return accel, gyro
+
+
+# ------------------------------------------------------------------ regimes
+@dataclass(frozen=True)
+class Regime:
+    """A named set of :func:`simulate` options: the sampling, motion, sensor
+    errors and read-out timing of one kind of recording.
+
+    Every field is the :func:`simulate` argument of the same name, in SI
+    units; vary one with :func:`dataclasses.replace`.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from imuarray.datasets import mimu4444
+    >>> r = Regime.preset("mimu4444-handheld")
+    >>> r.rate, round(float(np.rad2deg(r.gyro_range)), 2)
+    (62.5, 1997.99)
+    >>> log = r.simulate(mimu4444(corners=True), duration=20.0, seed=1)
+    >>> log.n_samples, log.truth.readout_offset.shape
+    (1250, (1250, 8))
+    >>> still = dataclasses.replace(r, timing=None).simulate(
+    ...     mimu4444(corners=True), duration=20.0, seed=1)
+    >>> still.truth.readout_offset is None
+    True
+    """
+
+    name: str
+    rate: float
+    n_poses: int
+    pose_duration: float | None
+    transition_duration: float | None
+    position_std: float
+    accel_gain_std: float
+    accel_bias_std: float
+    gyro_gain_std: float
+    gyro_bias_std: float
+    accel_noise_density: float
+    gyro_noise_density: float
+    accel_range: float | None
+    gyro_range: float | None
+    motion: str
+    handheld: HandheldMotion | None
+    timing: ReadoutTiming | None
+    peak_rate: float = np.deg2rad(1000.0)
+    linear_accel: float = 2.0
+
+    @classmethod
+    def preset(cls, name):
+        """The regime called ``name`` (a key of :data:`REGIMES`)."""
+        try:
+            return REGIMES[name]
+        except KeyError:
+            raise ValueError(f"no simulator regime {name!r}; the presets are "
+                             f"{', '.join(sorted(REGIMES))}") from None
+
+    def simulate(self, board, *, duration, seed, drop_prob=0.0, time_jitter=0.0):
+        """:func:`simulate` with this regime's options.
+
+        Parameters
+        ----------
+        board : Board
+        duration : float, keyword-only — s
+        seed : int, keyword-only
+        drop_prob, time_jitter : float — as in :func:`simulate`
+
+        Returns
+        -------
+        ArrayLog
+            ``metadata["simulate"]["regime"]`` names the regime.
+        """
+        options = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                   if f.name != "name"}
+        log = simulate(board, duration=duration, seed=seed, drop_prob=drop_prob,
+                       time_jitter=time_jitter, **options)
+        log.metadata["simulate"]["regime"] = self.name
+        return log
+
+
+def _mimu4444_handheld():
+    rate = 62.5
+    return Regime(
+        name="mimu4444-handheld", rate=rate, n_poses=20, pose_duration=None,
+        transition_duration=None, position_std=3e-4,
+        # gains off by ~0.5–1 %, gyro biases up to ~2 °/s, accel biases 0.2–0.5 m/s²
+        accel_gain_std=5e-3, accel_bias_std=0.25, gyro_gain_std=5e-3,
+        gyro_bias_std=np.deg2rad(1.0),
+        # per-sample noise 0.04 m/s² and 0.2 °/s at 62.5 Hz
+        accel_noise_density=0.04 / np.sqrt(rate),
+        gyro_noise_density=np.deg2rad(0.2) / np.sqrt(rate),
+        # MPU-9150 rails: ±32767 counts at 2048 counts/g and 16.4 counts/(°/s)
+        accel_range=32767 / 2048 * GRAVITY, gyro_range=np.deg2rad(32767 / 16.4),
+        motion="handheld", handheld=HandheldMotion(), timing=ReadoutTiming())
+
+
+#: The named regimes of :meth:`Regime.preset`. ``"mimu4444-handheld"``: the
+#: MIMU4444 recordings (8 or 32 MPU-9150 at 62.5 Hz, moved by hand),
+#: compared with the real runs in ``benchmarks/RESULTS_simulator_regime.md``.
+REGIMES = {"mimu4444-handheld": _mimu4444_handheld()}
