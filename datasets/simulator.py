@@ -67,7 +67,8 @@ from imuarray.datasets.trajectory import (MIN_GRID_RATE, HandheldMotion, Traject
 from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, apply_intrinsics
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
-           "fibonacci_sphere", "ReadoutTiming", "Regime", "HandheldMotion", "REGIMES"]
+           "fibonacci_sphere", "ReadoutTiming", "Regime", "HandheldMotion", "REGIMES",
+           "MotionStatistics", "motion_statistics"]
 
 #: Gravity in the world frame (z up), m/s².
 _G_WORLD = np.array([0.0, 0.0, -GRAVITY])
@@ -908,3 +909,98 @@ def _mimu4444_handheld():
 #: MIMU4444 recordings (8 or 32 MPU-9150 at 62.5 Hz, moved by hand),
 #: compared with the real runs in ``benchmarks/RESULTS_simulator_regime.md``.
 REGIMES = {"mimu4444-handheld": _mimu4444_handheld()}
+
+
+# ------------------------------------------------ comparing with recordings
+@dataclass(frozen=True)
+class MotionStatistics:
+    """What a recording's dynamic phase looks like, from its readings alone
+    (so that a simulated log and a real one are measured the same way).
+
+    Attributes
+    ----------
+    duration : float — s, length of the dynamic phase
+    saturated_share : float
+        Share of its samples with at least one gyroscope axis flagged
+        invalid (per-axis masks; triad masks where the log has none).
+    rate : ndarray, shape (3,)
+        50th, 90th, 99th percentile of ``|w|``, rad/s, ``w`` the mean of the
+        valid gyroscope triads of a sample (samples without one left out).
+    angular_accel : ndarray, shape (3,)
+        The same percentiles of ``|Δw| / Δt`` between consecutive samples, rad/s².
+    accel_norm : ndarray, shape (3,)
+        1st, 50th, 99th percentile of ``|s|``, m/s², ``s`` the mean of the
+        valid accelerometer triads.
+    band_share : float
+        Share of the power of ``s`` (mean removed; a sample without a valid
+        triad counts as the mean) in ``band``, of all power above 0 Hz.
+    band : tuple of float — Hz
+    """
+
+    duration: float
+    saturated_share: float
+    rate: np.ndarray
+    angular_accel: np.ndarray
+    accel_norm: np.ndarray
+    band_share: float
+    band: tuple
+
+
+def _mean_valid(y, valid):
+    count = valid.sum(axis=1)
+    total = np.where(valid[..., None], y, 0.0).sum(axis=1)
+    out = np.full(total.shape, np.nan)
+    np.divide(total, count[:, None], out=out, where=count[:, None] > 0)
+    return out
+
+
+def motion_statistics(log, *, band=(20.0, 31.25)):
+    """Statistics of a log's dynamic phase (see :class:`MotionStatistics`).
+
+    The dynamic phase is ``segment_static(log).dynamic``: the longest
+    stretch outside the static poses.
+
+    Parameters
+    ----------
+    log : ArrayLog
+    band : tuple of float, keyword-only — Hz (default: 20 Hz to the Nyquist
+        frequency of 62.5 Hz sampling)
+
+    Returns
+    -------
+    MotionStatistics
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from imuarray.datasets import mimu4444
+    >>> spinning = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=0)
+    >>> st = motion_statistics(spinning.simulate(mimu4444(corners=True), duration=60.0,
+    ...                                          seed=0))
+    >>> bool(st.rate[2] > np.deg2rad(2000)), bool(0.1 < st.saturated_share < 0.3)
+    (True, True)
+    """
+    from imuarray.datasets.segment import segment_static
+
+    start, stop = segment_static(log).dynamic
+    if stop - start < 16:
+        raise ValueError(f"the log's dynamic phase has {stop - start} samples; "
+                         f"motion_statistics needs at least 16")
+    part = slice(start, stop)
+    axis_valid = log.gyro_axis_valid
+    invalid = (~log.gyro_valid[part] if axis_valid is None
+               else ~axis_valid[part].all(axis=-1))
+    w = _mean_valid(log.gyro[part], log.gyro_valid[part])
+    dw = np.linalg.norm(np.diff(w, axis=0), axis=1) / np.diff(log.time[part])
+    sf = _mean_valid(log.accel[part], log.accel_valid[part])
+    x = np.nan_to_num(sf - np.nanmean(sf, axis=0))
+    power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
+    f = np.fft.rfftfreq(x.shape[0], 1.0 / log.rate)
+    inside = (f >= band[0]) & (f <= band[1])
+    return MotionStatistics(
+        duration=float(log.time[stop - 1] - log.time[start]),
+        saturated_share=float(invalid.any(axis=1).mean()),
+        rate=np.nanpercentile(np.linalg.norm(w, axis=1), [50, 90, 99]),
+        angular_accel=np.nanpercentile(dw, [50, 90, 99]),
+        accel_norm=np.nanpercentile(np.linalg.norm(sf, axis=1), [1, 50, 99]),
+        band_share=float(power[inside].sum() / power[1:].sum()), band=tuple(band))

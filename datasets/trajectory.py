@@ -19,7 +19,7 @@ hand and knocked about, as in the MIMU4444 recordings of H. Carlsson,
 I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor Arrays", IEEE
 Sensors Journal 21(6), 2021: a fast back-and-forth twist at a few hertz
 whose amplitude reaches past a 2000 °/s gyroscope range, a slower random
-wander, and shocks (Gabor pulses of 20–200 Hz in ``dw`` and in the linear
+wander, and shocks (Gabor pulses of 60–200 Hz in ``dw`` and in the linear
 acceleration) that ring far above a 62.5 Hz sampling rate, so that the
 sampled specific force carries aliased shock power and ``dw`` cannot be
 predicted from one sample to the next.
@@ -372,18 +372,18 @@ class HandheldMotion:
     ramp : float — s, quintic ramp-in of the dynamic phase
     """
 
-    twist_frequency: float = 4.0
-    twist_frequency_spread: float = 0.15
-    twist_rate: float = 29.0
-    twist_depth: float = 0.15
-    wander_rate: float = 6.0
+    twist_frequency: float = 4.2
+    twist_frequency_spread: float = 0.08
+    twist_rate: float = 30.5
+    twist_depth: float = 0.08
+    wander_rate: float = 3.0
     wander_band: tuple = (0.3, 8.0)
     hand_accel: float = 11.0
     hand_band: tuple = (0.3, 8.0)
     shock_rate: float = 50.0
-    shock_angular_accel: float = 2000.0
+    shock_angular_accel: float = 3000.0
     shock_accel: float = 40.0
-    shock_frequency: tuple = (20.0, 200.0)
+    shock_frequency: tuple = (60.0, 200.0)
     shock_width: float = 0.006
     shock_spread: float = 0.3
     ramp: float = 1.0
