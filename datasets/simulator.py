@@ -406,7 +406,9 @@ class ReadoutTiming:
 
     ``φ_k`` uniform in [0, 1), ``ν_k(0)`` uniform in ``beat_range``,
     ``ν_k(t)`` a random walk of ``beat_drift`` Hz/√s, and ``ε`` white with
-    std ``jitter``. A register updated at ~1 kHz and read at 62.5 Hz gives
+    std ``jitter``. The default drift moves ``ν`` by about 2e-4 Hz and the
+    phase by about 0.1 cycle over a 10-minute run (std), so that one phase
+    and one beat frequency per chip describe a run, as on the MIMU4444. A register updated at ~1 kHz and read at 62.5 Hz gives
     ``period`` ≈ 1 ms and a beat ``ν_k`` of a few hertz.
 
     Parameters
@@ -425,7 +427,7 @@ class ReadoutTiming:
 
     period: float = 1e-3
     beat_range: tuple = (-2.6, 1.1)
-    beat_drift: float = 2e-3
+    beat_drift: float = 1e-5
     jitter: float = 0.06e-3
     accel_delay: float = 1.5e-3
 

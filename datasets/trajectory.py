@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numba import njit
+from scipy.fft import next_fast_len
 
 __all__ = ["Trajectory", "HandheldMotion", "MIN_GRID_RATE"]
 
@@ -41,14 +42,13 @@ _G_WORLD = np.array([0.0, 0.0, -9.80665])
 
 # -------------------------------------------------------- quintic Hermite
 @njit(cache=True, nogil=True)
-def _basis(u):
-    """Quintic Hermite basis at u ∈ [0, 1): values, first and second
-    derivatives (in u) of the weights of p0, h·v0, h²·a0, h²·a1, h·v1, p1."""
+def _basis(u, b):
+    """Quintic Hermite basis at u ∈ [0, 1) into b (3, 6): values, first and
+    second derivatives (in u) of the weights of p0, h·v0, h²·a0, h²·a1, h·v1, p1."""
     u2 = u * u
     u3 = u2 * u
     u4 = u3 * u
     u5 = u4 * u
-    b = np.empty((3, 6))
     b[0, 0] = 1.0 - 10.0 * u3 + 15.0 * u4 - 6.0 * u5
     b[0, 1] = u - 6.0 * u3 + 8.0 * u4 - 3.0 * u5
     b[0, 2] = 0.5 * u2 - 1.5 * u3 + 1.5 * u4 - 0.5 * u5
@@ -67,14 +67,14 @@ def _basis(u):
     b[2, 3] = 3.0 * u - 12.0 * u2 + 10.0 * u3
     b[2, 4] = -24.0 * u + 84.0 * u2 - 60.0 * u3
     b[2, 5] = -b[2, 0]
-    return b
 
 
 @njit(cache=True, nogil=True)
-def _spline_at(p, v, a, j, u, h, out_p, out_v, i):
+def _spline_at(p, v, a, j, u, h, out_p, out_v, i, b):
     """Value and derivative of the spline of (p, v, a) at node j + u into
-    row i of out_p, out_v. Written so that u = 0 returns p[j], v[j] exactly."""
-    b = _basis(u)
+    row i of out_p, out_v (b: scratch (3, 6)). Written so that u = 0 returns
+    p[j], v[j] exactly."""
+    _basis(u, b)
     for c in range(3):
         out_p[i, c] = (b[0, 0] * p[j, c] + b[0, 5] * p[j + 1, c]
                        + h * (b[0, 1] * v[j, c] + b[0, 4] * v[j + 1, c])
@@ -91,9 +91,10 @@ def _evaluate(j, u, h, w, dw, ddw, s, ds, dds):
     out_ds = np.empty((n, 3))
     out_w = np.empty((n, 3))
     out_dw = np.empty((n, 3))
+    b = np.empty((3, 6))
     for i in range(n):
-        _spline_at(s, ds, dds, j[i], u[i], h, out_s, out_ds, i)
-        _spline_at(w, dw, ddw, j[i], u[i], h, out_w, out_dw, i)
+        _spline_at(s, ds, dds, j[i], u[i], h, out_s, out_ds, i, b)
+        _spline_at(w, dw, ddw, j[i], u[i], h, out_w, out_dw, i, b)
     return out_s, out_w, out_dw
 
 
@@ -105,6 +106,7 @@ def _resample(src, dsrc, ddsrc, H, x0, dx, m):
     v = np.zeros((m, 3))
     acc = np.zeros((m, 3))
     last = src.shape[0] - 2
+    b = np.empty((3, 6))
     for i in range(m):
         x = x0 + i * dx
         if x < 0.0:
@@ -113,7 +115,7 @@ def _resample(src, dsrc, ddsrc, H, x0, dx, m):
         if j > last:
             j = last
         u = x - j
-        b = _basis(u)
+        _basis(u, b)
         for c in range(3):
             p[i, c] = (b[0, 0] * src[j, c] + b[0, 5] * src[j + 1, c]
                        + H * (b[0, 1] * dsrc[j, c] + b[0, 4] * dsrc[j + 1, c])
@@ -152,37 +154,16 @@ def _add_pulses(t0, h, m, times, widths, freqs, phases, amps, dirs, p, v, acc):
                 acc[j, d] += g2 * dirs[k, d]
 
 
-@njit(cache=True, nogil=True)
-def _qmul(p, q):
-    return np.array([p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-                     p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-                     p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-                     p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0]])
+@njit(cache=True, nogil=True, inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True, nogil=True)
-def _qexp(phi):
-    angle = np.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
-    k = 0.5 - angle * angle / 48.0 if angle < 1e-4 else np.sin(0.5 * angle) / angle
-    return np.array([np.cos(0.5 * angle), k * phi[0], k * phi[1], k * phi[2]])
-
-
-@njit(cache=True, nogil=True)
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
-
-@njit(cache=True, nogil=True)
-def _rotate_T(q, x):
-    """Cᵀ x for the board → world rotation C of the unit quaternion q."""
-    w, a, b, c = q[0], q[1], q[2], q[3]
-    r00, r01, r02 = 1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)
-    r10, r11, r12 = 2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)
-    r20, r21, r22 = 2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)
-    return np.array([r00 * x[0] + r10 * x[1] + r20 * x[2],
-                     r01 * x[0] + r11 * x[1] + r21 * x[2],
-                     r02 * x[0] + r12 * x[1] + r22 * x[2]])
+@njit(cache=True, nogil=True, inline="always")
+def _rotate_T(R, x0, x1, x2):
+    """Cᵀ x for the row-major rotation R (9 entries) of C."""
+    return (R[0] * x0 + R[3] * x1 + R[6] * x2, R[1] * x0 + R[4] * x1 + R[7] * x2,
+            R[2] * x0 + R[5] * x1 + R[8] * x2)
 
 
 @njit(cache=True, nogil=True)
@@ -194,27 +175,45 @@ def _rigid_body(q0, h, w, dw, ddw, a, da, dda, g):
     s = np.empty((m, 3))
     ds = np.empty((m, 3))
     dds = np.empty((m, 3))
-    q = q0.copy()
+    qw, qx, qy, qz = q0[0], q0[1], q0[2], q0[3]
     c = np.sqrt(3.0) / 6.0
-    g1 = np.empty((1, 3))
-    g2 = np.empty((1, 3))
-    scratch = np.empty((1, 3))
+    k12 = np.sqrt(3.0) / 12.0 * h * h
+    gp = np.empty((2, 3))
+    scratch = np.empty((2, 3))
+    R = np.empty(9)
+    b = np.empty((3, 6))
     for j in range(m):
         if j > 0:
-            _spline_at(w, dw, ddw, j - 1, 0.5 - c, h, g1, scratch, 0)
-            _spline_at(w, dw, ddw, j - 1, 0.5 + c, h, g2, scratch, 0)
-            phi = 0.5 * h * (g1[0] + g2[0]) + (np.sqrt(3.0) / 12.0) * h * h * _cross(g1[0], g2[0])
-            q = _qmul(q, _qexp(phi))
-            q = q / np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-        sj = _rotate_T(q, a[j] - g)
-        ra = _rotate_T(q, da[j])
-        wj, dwj = w[j], dw[j]
-        dsj = ra - _cross(wj, sj)
-        ddsj = _rotate_T(q, dda[j]) - _cross(dwj, sj) - _cross(wj, dsj) - _cross(wj, ra)
-        for k in range(3):
-            s[j, k] = sj[k]
-            ds[j, k] = dsj[k]
-            dds[j, k] = ddsj[k]
+            _spline_at(w, dw, ddw, j - 1, 0.5 - c, h, gp, scratch, 0, b)
+            _spline_at(w, dw, ddw, j - 1, 0.5 + c, h, gp, scratch, 1, b)
+            cx, cy, cz = _cross(gp[0, 0], gp[0, 1], gp[0, 2], gp[1, 0], gp[1, 1], gp[1, 2])
+            px = 0.5 * h * (gp[0, 0] + gp[1, 0]) + k12 * cx
+            py = 0.5 * h * (gp[0, 1] + gp[1, 1]) + k12 * cy
+            pz = 0.5 * h * (gp[0, 2] + gp[1, 2]) + k12 * cz
+            angle = np.sqrt(px * px + py * py + pz * pz)
+            k = 0.5 - angle * angle / 48.0 if angle < 1e-4 else np.sin(0.5 * angle) / angle
+            ew, ex, ey, ez = np.cos(0.5 * angle), k * px, k * py, k * pz
+            qw, qx, qy, qz = (qw * ew - qx * ex - qy * ey - qz * ez,
+                              qw * ex + qx * ew + qy * ez - qz * ey,
+                              qw * ey - qx * ez + qy * ew + qz * ex,
+                              qw * ez + qx * ey - qy * ex + qz * ew)
+            norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw / norm, qx / norm, qy / norm, qz / norm
+        R[0], R[1], R[2] = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+        R[3], R[4], R[5] = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+        R[6], R[7], R[8] = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+        s0, s1, s2 = _rotate_T(R, a[j, 0] - g[0], a[j, 1] - g[1], a[j, 2] - g[2])
+        r0, r1, r2 = _rotate_T(R, da[j, 0], da[j, 1], da[j, 2])
+        u0, u1, u2 = _rotate_T(R, dda[j, 0], dda[j, 1], dda[j, 2])
+        w0, w1, w2 = w[j, 0], w[j, 1], w[j, 2]
+        c0, c1, c2 = _cross(w0, w1, w2, s0, s1, s2)
+        d0, d1, d2 = r0 - c0, r1 - c1, r2 - c2  # ṡ = Cᵀȧ − w × s
+        e0, e1, e2 = _cross(dw[j, 0], dw[j, 1], dw[j, 2], s0, s1, s2)
+        f0, f1, f2 = _cross(w0, w1, w2, d0, d1, d2)
+        h0, h1, h2 = _cross(w0, w1, w2, r0, r1, r2)
+        s[j, 0], s[j, 1], s[j, 2] = s0, s1, s2
+        ds[j, 0], ds[j, 1], ds[j, 2] = d0, d1, d2
+        dds[j, 0], dds[j, 1], dds[j, 2] = u0 - e0 - f0 - h0, u1 - e1 - f1 - h1, u2 - e2 - f2 - h2
     return s, ds, dds
 
 
@@ -465,7 +464,7 @@ def handheld_nodes(params, rng_motion, rng_linear, rng_shocks, *, start, length,
     # ends), differentiated spectrally, then splined onto the nodes
     H = 1.0 / 250.0
     pad = 2.0
-    nc = int(np.ceil((length + pad) / H)) + 8
+    nc = next_fast_len(int(np.ceil((length + pad) / H)) + 8, real=True)
     tc = np.arange(nc) * H
     env = _envelope(tc, params.ramp, length, pad)[:, None]
     slow = _smooth(rng_motion, nc, H, (0.02, 0.3), 5)
