@@ -773,22 +773,26 @@ def _trajectory(rngs, t, static_end, q0, q_pose, pose_duration, transition_durat
                       origin=np.zeros(3), before=before)
 
 
-def _at_offsets(trajectory, t, rate, offset):
+def _at_offsets(trajectory, t, rate, offset, want_s=True):
     """s, w, dw at ``t_i + offset_i`` (frame i's node plus the offset, so
-    that a zero offset gives the node's values exactly)."""
+    that a zero offset gives the node's values exactly; ``want_s`` False:
+    s is not computed)."""
     sub = int(round(1.0 / (rate * trajectory.step)))
     x = offset / trajectory.step
     whole = np.floor(x)
     j = np.arange(t.shape[0]) * sub + whole.astype(np.int64) - trajectory.first
     u = x - whole
+    early = j < 0
+    if not early.any():
+        return trajectory.at_nodes(j, u, want_s=want_s)
     s = np.empty((t.shape[0], 3))
     w = np.empty_like(s)
     dw = np.empty_like(s)
-    early = j < 0
-    if early.any():
-        s[early], w[early], dw[early] = trajectory.before(t[early] + offset[early])
+    s[early], w[early], dw[early] = trajectory.before(t[early] + offset[early])
     late = ~early
-    s[late], w[late], dw[late] = trajectory.at_nodes(j[late], u[late])
+    ls, w[late], dw[late] = trajectory.at_nodes(j[late], u[late], want_s=want_s)
+    if want_s:
+        s[late] = ls
     return s, w, dw
 
 
@@ -807,7 +811,7 @@ def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
             u, None if model.accel_gain is None else model.accel_gain[k:k + 1],
             None if model.accel_bias is None else model.accel_bias[k:k + 1])
     for g in range(G):
-        _, w, _ = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]])
+        _, w, _ = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]], want_s=False)
         gyro[:, g:g + 1] = apply_intrinsics(
             w[:, None], None if model.gyro_gain is None else model.gyro_gain[g:g + 1],
             None if model.gyro_bias is None else model.gyro_bias[g:g + 1])

@@ -85,16 +85,43 @@ def _spline_at(p, v, a, j, u, h, out_p, out_v, i, b):
 
 
 @njit(cache=True, nogil=True)
-def _evaluate(j, u, h, w, dw, ddw, s, ds, dds):
+def _evaluate(j, u, h, w, dw, ddw, s, ds, dds, want_s):
+    """s (if want_s), w and dw at nodes j + u: the two quintic splines, the
+    basis in scalars (u = 0 returns the node values exactly)."""
     n = j.shape[0]
-    out_s = np.empty((n, 3))
-    out_ds = np.empty((n, 3))
+    out_s = np.empty((n if want_s else 0, 3))
     out_w = np.empty((n, 3))
     out_dw = np.empty((n, 3))
-    b = np.empty((3, 6))
+    hh = h * h
     for i in range(n):
-        _spline_at(s, ds, dds, j[i], u[i], h, out_s, out_ds, i, b)
-        _spline_at(w, dw, ddw, j[i], u[i], h, out_w, out_dw, i, b)
+        x = u[i]
+        x2 = x * x
+        x3 = x2 * x
+        x4 = x3 * x
+        x5 = x4 * x
+        b0 = 1.0 - 10.0 * x3 + 15.0 * x4 - 6.0 * x5
+        b1 = x - 6.0 * x3 + 8.0 * x4 - 3.0 * x5
+        b2 = 0.5 * x2 - 1.5 * x3 + 1.5 * x4 - 0.5 * x5
+        b3 = 0.5 * x3 - x4 + 0.5 * x5
+        b4 = -4.0 * x3 + 7.0 * x4 - 3.0 * x5
+        b5 = 10.0 * x3 - 15.0 * x4 + 6.0 * x5
+        d0 = -30.0 * x2 + 60.0 * x3 - 30.0 * x4
+        d1 = 1.0 - 18.0 * x2 + 32.0 * x3 - 15.0 * x4
+        d2 = x - 4.5 * x2 + 6.0 * x3 - 2.5 * x4
+        d3 = 1.5 * x2 - 4.0 * x3 + 2.5 * x4
+        d4 = -12.0 * x2 + 28.0 * x3 - 15.0 * x4
+        k = j[i]
+        for c in range(3):
+            out_w[i, c] = (b0 * w[k, c] + b5 * w[k + 1, c]
+                           + h * (b1 * dw[k, c] + b4 * dw[k + 1, c])
+                           + hh * (b2 * ddw[k, c] + b3 * ddw[k + 1, c]))
+            out_dw[i, c] = ((d0 * w[k, c] - d0 * w[k + 1, c]) / h
+                            + (d1 * dw[k, c] + d4 * dw[k + 1, c])
+                            + h * (d2 * ddw[k, c] + d3 * ddw[k + 1, c]))
+            if want_s:
+                out_s[i, c] = (b0 * s[k, c] + b5 * s[k + 1, c]
+                               + h * (b1 * ds[k, c] + b4 * ds[k + 1, c])
+                               + hh * (b2 * dds[k, c] + b3 * dds[k + 1, c]))
     return out_s, out_w, out_dw
 
 
@@ -306,7 +333,7 @@ class Trajectory:
                        or (j.max() == self.n_nodes - 1 and u[j == self.n_nodes - 1].max() > 0)):
             raise ValueError(f"a time beyond the trajectory's end ({self.end:.6g} s)")
 
-    def at_nodes(self, j, u):
+    def at_nodes(self, j, u, *, want_s=True):
         """``s``, ``w``, ``dw`` at ``(first + j + u)·h`` (``j`` integer node
         offsets, ``u`` fractions): exact node values where ``u == 0``.
 
@@ -314,6 +341,9 @@ class Trajectory:
         ----------
         j : ndarray of int, shape (n,)
         u : ndarray, shape (n,)
+
+        want_s : bool, keyword-only
+            False: skip ``s`` (returned with shape (0, 3)).
 
         Returns
         -------
@@ -327,9 +357,11 @@ class Trajectory:
             j = np.where(at_end, last - 1, j)
             u = np.where(at_end, 1.0, u)
         s, w, dw = _evaluate(j, u, self.step, self.w, self.dw, self.ddw, self.s,
-                             self.ds, self.dds)
+                             self.ds, self.dds, want_s)
         if at_end.any():  # a node is exact: take the stored values
-            s[at_end], w[at_end], dw[at_end] = self.s[last], self.w[last], self.dw[last]
+            w[at_end], dw[at_end] = self.w[last], self.dw[last]
+            if want_s:
+                s[at_end] = self.s[last]
         return s, w, dw
 
 
