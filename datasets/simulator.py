@@ -30,6 +30,35 @@ Motion, in two phases:
    ten times finer grid, gravity in the board frame differs by about
    3e-6 m/s² (3e-7 rad) after 1000 s at 1000 °/s. The linear acceleration
    is a sum of sinusoids with peak norm ``linear_accel``, ramped like ``w``.
+   With ``motion="handheld"`` the dynamic phase is instead the abrupt
+   motion of a board moved by hand and knocked about
+   (:class:`~imuarray.datasets.trajectory.HandheldMotion`: a fast twist,
+   a slow wander and 60–200 Hz shocks).
+
+Read-out timing (``timing=ReadoutTiming(...)``): chip ``k``'s gyroscope
+reads the motion at ``t_i + τ_k(i)`` and its accelerometer at ``t_i +
+τ_k(i) − c``, ``τ_k(i)`` a sawtooth of period ``P`` ≈ 1 ms beating at
+``ν_k`` (see :class:`ReadoutTiming`). Every reading is then the shared
+model evaluated exactly at its own instant, not a first-order correction:
+the motion is continuous-time (a
+:class:`~imuarray.datasets.trajectory.Trajectory` on a ≥ 2 kHz grid, in
+``truth.motion``), and the true ``τ``, ``P``, ``φ_k``, ``ν_k`` and ``c``
+are in the truth. The handheld motion always goes through the
+trajectory; the smooth motions do so only with a non-zero timing, so
+that without one the log is what it has always been, bit for bit.
+
+Saturation: a reading beyond a range is clipped at the rail and flagged
+in the per-axis masks ``accel_axis_valid`` / ``gyro_axis_valid`` (False
+exactly where ``|y| == range``); the triad masks are their all-axes
+reduction.
+
+Regimes: :class:`Regime` bundles the options of one kind of recording;
+``Regime.preset("mimu4444-handheld")`` is the MIMU4444 board as recorded
+by hand (62.5 Hz, the handheld motion, MPU-9150 rails ±16 g and
+±32767/16.4 °/s, noise 0.04 m/s² and 0.2 °/s per sample, gains off by
+~0.5 %, gyro biases ~1 °/s, accel biases ~0.25 m/s², read-out timing with
+``P`` = 1 ms, ``ν`` in [−2.6, 1.1] Hz, jitter 0.06 ms, ``c`` = 1.5 ms),
+compared with the five real runs in ``benchmarks/RESULTS_simulator_regime.md``.
 
 Default sensor errors, MPU-9150-class (document of record for the values):
 
@@ -43,8 +72,8 @@ gyro_gain_std          3e-3                             per element of ``T − I
 gyro_bias_std          1 °/s = 0.01745 rad/s            per axis
 accel_noise_density    400 µg/√Hz = 3.923e-3 m/s²/√Hz   std = density · √rate
 gyro_noise_density     0.005 °/s/√Hz = 8.727e-5 rad/s   std = density · √rate
-accel_range            ±16 g = ±156.9 m/s²              readings clipped, masked
-gyro_range             ±2000 °/s = ±34.9 rad/s          readings clipped, masked
+accel_range            ±16 g = ±156.9 m/s²              clipped, flagged per axis
+gyro_range             ±2000 °/s = ±34.9 rad/s          clipped, flagged per axis
 =====================  ===============================  =========================
 
 Every random component draws from its own stream spawned from ``seed``
