@@ -786,15 +786,27 @@ def _trajectory(rngs, t, static_end, q0, q_pose, pose_duration, transition_durat
                                t_nodes, peak_rate, linear_accel, motion)
     s, ds, dds = rigid_body_nodes(q0, h, *nodes)
 
+    if q_pose is None:
+        s_still = np.einsum("ji,j->i", quat_to_matrix(q0), -_G_WORLD)[None]
+    else:
+        s_still = np.einsum("nji,j->ni", quat_to_matrix(q_pose), -_G_WORLD)
+        slot = pose_duration + transition_duration
+
     def before(tt):  # closed form: the static phase, or still at q0
         tt = np.clip(tt, 0.0, None)
+        ww = np.zeros(tt.shape + (3,))
+        dd = np.zeros(tt.shape + (3,))
         if q_pose is None:
-            qq = np.broadcast_to(q0, tt.shape + (4,))
-            ww = np.zeros(tt.shape + (3,))
-            dd = np.zeros(tt.shape + (3,))
-        else:
-            qq, ww, dd, _ = _static_phase(tt, q_pose, pose_duration, transition_duration)
-        ss = np.einsum("nji,j->ni", quat_to_matrix(qq), -_G_WORLD)
+            return np.repeat(s_still, tt.shape[0], axis=0), ww, dd
+        # a still pose reads its own gravity; only the transitions need the
+        # closed-form rotation
+        k = np.minimum((tt // slot).astype(np.int64), q_pose.shape[0] - 1)
+        moving = ((tt - k * slot - pose_duration) > 0) & (k < q_pose.shape[0] - 1)
+        ss = s_still[k]
+        if moving.any():
+            qq, ww[moving], dd[moving], _ = _static_phase(tt[moving], q_pose, pose_duration,
+                                                          transition_duration)
+            ss[moving] = np.einsum("nji,j->ni", quat_to_matrix(qq), -_G_WORLD)
         return ss, ww, dd
 
     w, dw, ddw = nodes[:3]
@@ -828,22 +840,24 @@ def _at_offsets(trajectory, t, rate, offset, want_s=True):
 def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
     """Noiseless readings, each at its own instant: gyroscope of IMU k at
     ``t_i + τ_k(i)``, accelerometer at ``t_i + τ_k(i) − c``, through the
-    shared model (Eq. 1 and the intrinsics) one triad at a time."""
+    shared model (Eq. 1 and the intrinsics), one triad at a time."""
     n, K, G = t.shape[0], board.n_accel, board.n_gyro
-    accel = np.empty((n, K, 3))
-    gyro = np.empty((n, G, 3))
     r = model.positions  # relative to triad 0, where the trajectory's s is
+
+    def triad(gain, bias, i):
+        return (None if gain is None else gain[i:i + 1]), (None if bias is None else bias[i:i + 1])
+
+    accel = np.empty((K, n, 3))  # per triad, contiguous; transposed once at the end
     for k in range(K):
         s, w, dw = _at_offsets(trajectory, t, rate, tau[:, k] - accel_delay)
         u = accel_physical(s, w, dw, r[k:k + 1])
-        accel[:, k:k + 1] = apply_intrinsics(
-            u, None if model.accel_gain is None else model.accel_gain[k:k + 1],
-            None if model.accel_bias is None else model.accel_bias[k:k + 1])
+        accel[k] = apply_intrinsics(u, *triad(model.accel_gain, model.accel_bias, k))[:, 0]
+    gyro = np.empty((G, n, 3))
     for g in range(G):
-        _, w, _ = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]], want_s=False)
-        gyro[:, g:g + 1] = apply_intrinsics(
-            w[:, None], None if model.gyro_gain is None else model.gyro_gain[g:g + 1],
-            None if model.gyro_bias is None else model.gyro_bias[g:g + 1])
+        w = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]], want_s=False)[1]
+        gyro[g] = apply_intrinsics(w[:, None], *triad(model.gyro_gain, model.gyro_bias, g))[:, 0]
+    accel = np.ascontiguousarray(accel.transpose(1, 0, 2))
+    gyro = np.ascontiguousarray(gyro.transpose(1, 0, 2))
     return accel, gyro
 
 
