@@ -169,20 +169,19 @@ def _as_axis_mask(x, what, shape):
     return None if x is None else _as_mask(x, f"{what}_axis_valid", shape)
 
 
-def _triad_mask(x, axis_valid, what, shape):
-    """The triad mask: given, derived from the per-axis mask, or both and equal."""
+def _combined_masks(x, axis_valid, what, shape):
+    """Triad and per-axis masks that agree. Without a triad mask, the triads
+    follow from their axes. With both, a triad that the triad mask marks
+    invalid while all its axes are valid has its axes marked invalid too;
+    the triad mask is then the all-axes reduction."""
     if axis_valid is None:
-        return _as_mask(x, f"{what}_valid", shape)
+        return _as_mask(x, f"{what}_valid", shape), None
     derived = axis_valid.all(axis=-1)
     if x is None:
-        return derived
-    m = _as_mask(x, f"{what}_valid", shape)
-    bad = _first_bad(m != derived)
-    if bad is not None:
-        raise ValueError(f"{what}_valid disagrees with {what}_axis_valid.all(axis=-1) at "
-                         f"[sample, sensor] = [{_fmt_index(bad)}]; pass only "
-                         f"{what}_axis_valid (the triad mask follows from it)")
-    return m
+        return derived, axis_valid
+    triad = _as_mask(x, f"{what}_valid", shape)
+    axis_valid = axis_valid & (triad | ~derived)[..., None]
+    return axis_valid.all(axis=-1), axis_valid
 
 
 def _as_pose(pose, n):
@@ -269,10 +268,11 @@ class ArrayLog:
     accel_axis_valid : array_like of bool, shape (n, K, 3), optional
         Per-axis validity: False where one axis of a reading is missing or
         saturated while the other axes of the triad hold valid readings.
-        When given, ``accel_valid`` defaults to (and, if also given, must
-        equal) ``accel_axis_valid.all(axis=-1)``, so a consumer of the triad
-        masks sees a triad with any axis at the rail as invalid. None: not
-        known per axis (the attribute stays None).
+        When given, ``accel_valid`` becomes ``accel_axis_valid.all(axis=-1)``,
+        so a consumer of the triad masks sees a triad with any axis at the
+        rail as invalid. If ``accel_valid`` is given too, a triad it marks
+        invalid whose axes are all valid gets all its axes marked invalid.
+        None: not known per axis (the attribute stays None).
     gyro_axis_valid : array_like of bool, shape (n, G, 3), optional
         The same for the gyroscopes.
     pose : array_like of int, shape (n,), optional
@@ -332,10 +332,10 @@ class ArrayLog:
         self.board = board
         self.accel = _as_float_array(accel, "accel", (n, K, 3))
         self.gyro = _as_float_array(gyro, "gyro", (n, G, 3))
-        self.accel_axis_valid = _as_axis_mask(accel_axis_valid, "accel", (n, K, 3))
-        self.gyro_axis_valid = _as_axis_mask(gyro_axis_valid, "gyro", (n, G, 3))
-        self.accel_valid = _triad_mask(accel_valid, self.accel_axis_valid, "accel", (n, K))
-        self.gyro_valid = _triad_mask(gyro_valid, self.gyro_axis_valid, "gyro", (n, G))
+        self.accel_valid, self.accel_axis_valid = _combined_masks(
+            accel_valid, _as_axis_mask(accel_axis_valid, "accel", (n, K, 3)), "accel", (n, K))
+        self.gyro_valid, self.gyro_axis_valid = _combined_masks(
+            gyro_valid, _as_axis_mask(gyro_axis_valid, "gyro", (n, G, 3)), "gyro", (n, G))
         for name, y, valid in (("accel", self.accel, self.accel_valid),
                                ("gyro", self.gyro, self.gyro_valid)):
             with np.errstate(over="ignore", invalid="ignore"):  # huge finite values sum to inf
@@ -414,6 +414,11 @@ class ArrayLog:
                       pose=self.pose, truth=self.truth, metadata=self.metadata,
                       accel_axis_valid=self.accel_axis_valid,
                       gyro_axis_valid=self.gyro_axis_valid)
+        for what in ("accel", "gyro"):
+            # an unchanged triad mask follows from the per-axis one; a changed
+            # one is combined with it by the constructor
+            if getattr(self, f"{what}_axis_valid") is not None and f"{what}_valid" not in changes:
+                changes[f"{what}_valid"] = None
         fields.update(changes)
         t, a, g = fields.pop("time"), fields.pop("accel"), fields.pop("gyro")
         return ArrayLog(t, a, g, **fields)

@@ -258,9 +258,20 @@ def test_axis_masks_give_the_triad_masks():
     assert log.accel_axis_valid is None and log.accel_valid.all()
     assert log.slice_samples(1, 3).gyro_axis_valid.shape == (2, 2, 3)
     assert log.select_imus([1]).gyro_axis_valid[:, 0].all()
-    with pytest.raises(ValueError, match=r"gyro_valid disagrees with gyro_axis_valid.*\[1, 0\]"):
-        ArrayLog(np.arange(3) / 10, np.zeros((3, 2, 3)), np.zeros((3, 2, 3)), board=board,
-                 gyro_axis_valid=axis, gyro_valid=np.ones((3, 2), dtype=bool))
+    # both given: a triad masked while all its axes are valid loses its axes;
+    # the triad masks equal to the axes' reduction change nothing
+    triad = log.gyro_valid.copy()
+    triad[2, 1] = False  # e.g. a triad masked by a consumer
+    both = ArrayLog(np.arange(3) / 10, np.zeros((3, 2, 3)), np.zeros((3, 2, 3)), board=board,
+                    gyro_axis_valid=axis, gyro_valid=triad)
+    assert both.gyro_valid.tolist() == [[True, True], [False, True], [True, False]]
+    assert np.array_equal(both.gyro_axis_valid.all(axis=-1), both.gyro_valid)
+    assert both.gyro_axis_valid[1, 0].tolist() == [True, True, False]
+    assert not both.gyro_axis_valid[2, 1].any()
+    # a consumer that masks a triad of a log masks its axes
+    masked = log._replace(gyro_valid=triad)
+    assert np.array_equal(masked.gyro_axis_valid, both.gyro_axis_valid)
+    assert np.array_equal(log._replace(pose=None).gyro_axis_valid, axis)
 
 
 def test_mimu4444_reader_flags_each_board_axis():
