@@ -33,11 +33,13 @@ import numpy as np
 from numba import njit
 from scipy.fft import next_fast_len
 
+from imuarray.fusion.model import GRAVITY
+
 __all__ = ["Trajectory", "HandheldMotion", "MIN_GRID_RATE"]
 
 #: Lowest rate of the fine grid of a :class:`Trajectory`, Hz.
 MIN_GRID_RATE = 2000.0
-_G_WORLD = np.array([0.0, 0.0, -9.80665])
+_G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 
 
 # -------------------------------------------------------- quintic Hermite

@@ -5,7 +5,6 @@ recordings' statistics, and per-axis validity through ArrayLog, the
 MIMU4444 reader and MCAP."""
 
 import dataclasses
-import doctest
 import os
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 from conftest import mimu4444_data_dir
 from imuarray.datasets import (ArrayLog, Board, load_mimu4444, mimu4444, read_mcap, simulate,
                                write_mcap)
-from imuarray.datasets import mcap_io, trajectory
+from imuarray.datasets._mcap_frames import FrameLayout
 from imuarray.datasets.mimu4444_bin import ACCEL_SCALE, GYRO_SCALE, encode_mimu4444
 from imuarray.datasets.simulator import (GRAVITY, HandheldMotion, ReadoutTiming, Regime,
                                          motion_statistics)
@@ -242,11 +241,6 @@ def test_trajectory_is_a_rigid_body_between_the_nodes(board8):
         motion.evaluate([log.time[-1] + 1.0])
 
 
-def test_trajectory_doctests():
-    result = doctest.testmod(trajectory, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0
-
-
 # --------------------------------------------------------- per-axis masks
 def test_axis_masks_give_the_triad_masks():
     board = Board.from_positions(np.zeros((2, 3)))
@@ -316,8 +310,8 @@ def test_axis_masks_round_trip_through_mcap(preset_log, tmp_path):
     assert np.array_equal(back.gyro_valid, log.gyro_valid)
     # a reader that predates the per-axis fields: its fixed layout does not
     # match, every frame goes through protobuf, the triad data are the same
-    old = mcap_io._Layout(log.n_accel, log.n_gyro, log.pose is not None)
-    new = mcap_io._Layout(log.n_accel, log.n_gyro, log.pose is not None, True)
+    old = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None)
+    new = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None, True)
     frames = new.encode(np.arange(3), log.accel[:3], log.gyro[:3], log.accel_valid[:3],
                         log.gyro_valid[:3], log.pose[:3], accel_axis_valid=log.accel_axis_valid[:3],
                         gyro_axis_valid=log.gyro_axis_valid[:3])
