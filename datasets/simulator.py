@@ -435,7 +435,8 @@ class ReadoutTiming:
 
     ``φ_k`` uniform in [0, 1), ``ν_k(0)`` uniform in ``beat_range``,
     ``ν_k(t)`` a random walk of ``beat_drift`` Hz/√s, and ``ε`` white with
-    std ``jitter``. The default drift moves ``ν`` by about 2e-4 Hz and the
+    std ``jitter`` (clipped at ±6σ, so that every instant stays within
+    ``period + 6·jitter + |accel_delay|`` of its frame). The default drift moves ``ν`` by about 2e-4 Hz and the
     phase by about 0.1 cycle over a 10-minute run (std), so that one phase
     and one beat frequency per chip describe a run, as on the MIMU4444. A register updated at ~1 kHz and read at 62.5 Hz gives
     ``period`` ≈ 1 ms and a beat ``ν_k`` of a few hertz.
@@ -488,7 +489,8 @@ class ReadoutTiming:
         nu = beat + self.beat_drift * np.sqrt(dt) * np.cumsum(rng.standard_normal((n, K)),
                                                               axis=0)
         theta = phase + np.concatenate([np.zeros((1, K)), np.cumsum(nu[:-1], axis=0) * dt])
-        tau = self.period * (theta % 1.0) + self.jitter * rng.standard_normal((n, K))
+        white = np.clip(rng.standard_normal((n, K)), -6.0, 6.0)  # bounded: ±6σ
+        tau = self.period * (theta % 1.0) + self.jitter * white
         return tau, phase, beat
 
     def as_dict(self):

@@ -326,12 +326,13 @@ class Trajectory:
         if late.any():
             j = np.floor(x[late]).astype(np.int64)
             u = x[late] - j
-            self._check(j, u)
             s[late], w[late], dw[late] = self.at_nodes(j, u)
         return s.reshape(t.shape + (3,)), w.reshape(t.shape + (3,)), dw.reshape(t.shape + (3,))
 
     def _check(self, j, u):
-        if j.size and (j.min() < 0 or j.max() > self.n_nodes - 1
+        if j.size and j.min() < 0:
+            raise ValueError("a time before the trajectory's first node")
+        if j.size and (j.max() > self.n_nodes - 1
                        or (j.max() == self.n_nodes - 1 and u[j == self.n_nodes - 1].max() > 0)):
             raise ValueError(f"a time beyond the trajectory's end ({self.end:.6g} s)")
 
@@ -353,6 +354,7 @@ class Trajectory:
         """
         j = np.asarray(j, dtype=np.int64)
         u = np.asarray(u, dtype=float)
+        self._check(j, u)
         last = self.n_nodes - 1
         at_end = j == last  # the last node itself (u == 0): step back one interval
         if at_end.any():
