@@ -788,32 +788,42 @@ def _trajectory(rngs, t, static_end, q0, q_pose, pose_duration, transition_durat
                                t_nodes, peak_rate, linear_accel, motion)
     s, ds, dds = rigid_body_nodes(q0, h, *nodes)
 
-    if q_pose is None:
-        s_still = np.einsum("ji,j->i", quat_to_matrix(q0), -_G_WORLD)[None]
-    else:
-        s_still = np.einsum("nji,j->ni", quat_to_matrix(q_pose), -_G_WORLD)
-        slot = pose_duration + transition_duration
-
-    def before(tt):  # closed form: the static phase, or still at q0
-        tt = np.clip(tt, 0.0, None)
-        ww = np.zeros(tt.shape + (3,))
-        dd = np.zeros(tt.shape + (3,))
-        if q_pose is None:
-            return np.repeat(s_still, tt.shape[0], axis=0), ww, dd
-        # a still pose reads its own gravity; only the transitions need the
-        # closed-form rotation
-        k = np.minimum((tt // slot).astype(np.int64), q_pose.shape[0] - 1)
-        moving = ((tt - k * slot - pose_duration) > 0) & (k < q_pose.shape[0] - 1)
-        ss = s_still[k]
-        if moving.any():
-            qq, ww[moving], dd[moving], _ = _static_phase(tt[moving], q_pose, pose_duration,
-                                                          transition_duration)
-            ss[moving] = np.einsum("nji,j->ni", quat_to_matrix(qq), -_G_WORLD)
-        return ss, ww, dd
-
+    before = _StaticMotion(q0, q_pose, pose_duration, transition_duration)
     w, dw, ddw = nodes[:3]
     return Trajectory(step=h, first=first, w=w, dw=dw, ddw=ddw, s=s, ds=ds, dds=dds,
                       origin=np.zeros(3), before=before)
+
+
+class _StaticMotion:
+    """The closed-form motion before the dynamic phase (the static poses and
+    their transitions, or still at ``q0``): ``s, w, dw`` at times ``t`` (s).
+    A class rather than a closure, so that a log's truth pickles."""
+
+    def __init__(self, q0, q_pose, pose_duration, transition_duration):
+        self.q_pose, self.pose_duration = q_pose, pose_duration
+        self.transition_duration = transition_duration
+        q = q0[None] if q_pose is None else q_pose
+        self.s_still = np.einsum("nji,j->ni", quat_to_matrix(q), -_G_WORLD)
+
+    def __call__(self, t):
+        t = np.clip(t, 0.0, None)
+        w = np.zeros(t.shape + (3,))
+        dw = np.zeros(t.shape + (3,))
+        if self.q_pose is None:
+            return np.repeat(self.s_still, t.shape[0], axis=0), w, dw
+        # a still pose reads its own gravity; only the transitions need the
+        # closed-form rotation
+        n_poses = self.q_pose.shape[0]
+        slot = self.pose_duration + self.transition_duration
+        k = np.minimum((t // slot).astype(np.int64), n_poses - 1)
+        moving = ((t - k * slot - self.pose_duration) > 0) & (k < n_poses - 1)
+        s = self.s_still[k]
+        if moving.any():
+            q, w[moving], dw[moving], _ = _static_phase(t[moving], self.q_pose,
+                                                        self.pose_duration,
+                                                        self.transition_duration)
+            s[moving] = np.einsum("nji,j->ni", quat_to_matrix(q), -_G_WORLD)
+        return s, w, dw
 
 
 def _at_offsets(trajectory, t, rate, offset, want_s=True):

@@ -365,3 +365,12 @@ def test_handheld_components_have_their_documented_size(alone):
     inv_f2 = (f1**-2 - f2**-2) / (2 * np.log(f2 / f1)) / (2 * np.pi) ** 2  # E[1/(2πf)²]
     w, _ = alone(shock_angular_accel=3000.0)
     assert _rms_norm(w) == pytest.approx(3000.0 * np.sqrt(energy * inv_f2), rel=0.08)
+
+
+def test_a_timed_log_pickles_with_its_continuous_motion(board8):
+    import pickle
+    log = PRESET.simulate(board8, duration=10.0, seed=13)
+    back = pickle.loads(pickle.dumps(log))
+    t = np.linspace(0.0, log.time[-1], 50)
+    for a, b in zip(log.truth.motion.evaluate(t), back.truth.motion.evaluate(t)):
+        assert np.array_equal(a, b)
