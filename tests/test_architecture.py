@@ -14,7 +14,7 @@ Rules:
   ``imuarray.cli`` or ``imuarray.plots``;
 - ``imuarray.calibration`` imports nothing from ``imuarray.plots``;
 - no module outside ``imuarray.cli`` imports ``imuarray.cli``;
-- the package root (``imuarray/__init__.py``, ``imuarray/errors.py``)
+- the package root (``src/imuarray/__init__.py``, ``src/imuarray/errors.py``)
   imports no subpackage;
 - no module imports an underscore name from another module (a name that two
   modules share is public API of a small named internal module, such as a
@@ -32,7 +32,7 @@ import pytest
 from conftest import REPO
 
 # Source directory -> the package it installs as (pyproject.toml, package-dir).
-SOURCE_DIRS = {"imuarray": "imuarray", "fusion": "imuarray.fusion",
+SOURCE_DIRS = {"src/imuarray": "imuarray", "fusion": "imuarray.fusion",
                "datasets": "imuarray.datasets", "calibration": "imuarray.calibration"}
 
 
@@ -204,9 +204,9 @@ def _tree(tmp_path, files):
     return discover(tmp_path, SOURCE_DIRS)
 
 
-BASE = {"imuarray/__init__.py": "from imuarray.errors import ImuArrayError\n",
-        "imuarray/errors.py": "class ImuArrayError(Exception):\n    pass\n",
-        "imuarray/cli/__init__.py": "from imuarray.datasets import log\n",
+BASE = {"src/imuarray/__init__.py": "from imuarray.errors import ImuArrayError\n",
+        "src/imuarray/errors.py": "class ImuArrayError(Exception):\n    pass\n",
+        "src/imuarray/cli/__init__.py": "from imuarray.datasets import log\n",
         "fusion/__init__.py": "from .model import f\n",
         "fusion/model.py": "import numpy as np\n\ndef f():\n    return np\n",
         "fusion/_batched.py": "def inv3(a):\n    return a\n",
@@ -241,7 +241,7 @@ def test_a_clean_tree_passes(tmp_path):
      "imuarray.calibration.problem:1 -> imuarray.cli.main"),
     ("calibration/problem.py", "from imuarray import plots\n",
      "imuarray.calibration.problem:1 -> imuarray.plots"),
-    ("imuarray/errors.py", "from imuarray import fusion\n",
+    ("src/imuarray/errors.py", "from imuarray import fusion\n",
      "imuarray.errors:1 -> imuarray.fusion"),
 ])
 def test_layer_rule_catches(tmp_path, rel, text, expected):
