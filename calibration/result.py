@@ -22,6 +22,7 @@ from imuarray._plain import plain
 from imuarray.calibration import schema
 from imuarray.calibration.schema import SCHEMA_VERSION
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
+from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import remove_intrinsics
 
 __all__ = ["SCHEMA_VERSION", "SchemaError", "CalibrationError", "Excitation",
@@ -43,14 +44,6 @@ def _frozen_array(value, name, shape, *, optional=False):
         raise ValueError(f"{name} must have shape {shape}; got {a.shape}")
     a.setflags(write=False)
     return a
-
-
-def _check_nonneg(a, name):
-    bad = np.flatnonzero(~(np.asarray(a) >= 0))  # NaN counts as bad
-    if bad.size:
-        idx = np.unravel_index(bad[0], a.shape)
-        raise ValueError(f"{name} must be finite and >= 0; {name}[{', '.join(map(str, idx))}]"
-                         f" = {a[idx]!r}")
 
 
 def _values_equal(a, b):
@@ -305,9 +298,9 @@ class Calibration:
                              f"relative to the reference triad")
         if not np.all(np.isfinite(self.position_cov)):
             raise ValueError("position_cov contains NaN or inf")
-        _check_nonneg(np.diagonal(self.position_cov, axis1=1, axis2=2), "position_cov diagonal")
+        nonnegative(np.diagonal(self.position_cov, axis1=1, axis2=2), "position_cov diagonal")
         for name in ("accel_std", "gyro_std", "residual_rms_accel", "residual_rms_gyro"):
-            _check_nonneg(getattr(self, name), name)
+            nonnegative(getattr(self, name), name)
         for name in ("method", "sigma", "board_name"):
             if not isinstance(getattr(self, name), str):
                 raise ValueError(f"{name} must be a str; got {getattr(self, name)!r}")

@@ -93,6 +93,7 @@ from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Truth
 from imuarray.datasets.trajectory import (MIN_GRID_RATE, HandheldMotion, Trajectory,
                                           handheld_nodes, rigid_body_nodes)
+from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, apply_intrinsics
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
@@ -463,9 +464,7 @@ class ReadoutTiming:
 
     def __post_init__(self):
         for name in ("period", "beat_drift", "jitter"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"ReadoutTiming.{name} must be finite and >= 0; got {v}")
+            nonnegative(getattr(self, name), f"ReadoutTiming.{name}")
         if not np.isfinite(self.accel_delay):
             raise ValueError(f"ReadoutTiming.accel_delay must be finite; got {self.accel_delay}")
         lo, hi = self.beat_range
@@ -501,12 +500,6 @@ class ReadoutTiming:
 
 
 # ---------------------------------------------------------------- the log
-def _check_nonneg(**values):
-    for name, v in values.items():
-        if v is not None and not (np.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0; got {v}")
-
-
 def _identity_plus(rng, count, std):
     return np.eye(3)[None] + std * rng.normal(size=(count, 3, 3))
 
@@ -619,11 +612,13 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         raise ValueError(f"timing must be a ReadoutTiming or None; got {type(timing).__name__}")
     if motion == "handheld" and handheld is None:
         handheld = HandheldMotion()
-    _check_nonneg(position_std=position_std, accel_gain_std=accel_gain_std,
-                  accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
-                  gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
-                  gyro_noise_density=gyro_noise_density, time_jitter=time_jitter,
-                  linear_accel=linear_accel, peak_rate=peak_rate)
+    for name, value in dict(position_std=position_std, accel_gain_std=accel_gain_std,
+                            accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
+                            gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
+                            gyro_noise_density=gyro_noise_density, time_jitter=time_jitter,
+                            linear_accel=linear_accel, peak_rate=peak_rate).items():
+        if value is not None:
+            nonnegative(value, name)
     if not (np.isfinite(rate) and rate > 0 and np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration and rate must be > 0; got duration={duration}, rate={rate}")
     if not 0.0 <= drop_prob < 1.0:

@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 from scipy.fft import next_fast_len
 
+from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import GRAVITY
 
 __all__ = ["Trajectory", "HandheldMotion", "MIN_GRID_RATE"]
@@ -425,9 +426,7 @@ class HandheldMotion:
 
     def __post_init__(self):
         for name, value in asdict(self).items():
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(np.isfinite(v) and v >= 0 for v in values):
-                raise ValueError(f"HandheldMotion.{name} must be finite and >= 0; got {value}")
+            nonnegative(value, f"HandheldMotion.{name}")
         for name in ("wander_band", "hand_band", "shock_frequency"):
             lo, hi = getattr(self, name)
             if not 0 < lo < hi:

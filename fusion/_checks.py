@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["noise_std"]
+__all__ = ["noise_std", "nonnegative"]
 
 
 def noise_std(std, count, name, *, per_axis=False):
@@ -61,4 +61,43 @@ def noise_std(std, count, name, *, per_axis=False):
     if not np.all(np.isfinite(a) & (a > 0)):
         raise ValueError(f"{name} must be a positive scalar or have shape {shapes}, every σ "
                          f"finite and > 0; got {a}")
+    return a
+
+
+def nonnegative(value, name):
+    """``value`` as a float array, refused unless every entry is finite and >= 0.
+
+    Parameters
+    ----------
+    value : float or array_like
+    name : str
+        How the error message names ``value``.
+
+    Returns
+    -------
+    ndarray
+        ``value`` as floats (a 0-d array for a scalar).
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad entry (NaN, inf or negative) by its index.
+
+    Examples
+    --------
+    >>> float(nonnegative(0.5, "position_std"))
+    0.5
+    >>> nonnegative([[0.1, 0.0], [-2.0, 1.0]], "std")
+    Traceback (most recent call last):
+    ...
+    ValueError: std must be finite and >= 0; std[1, 0] = -2.0
+    """
+    a = np.asarray(value, dtype=float)
+    bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0)))
+    if bad.size:
+        if a.ndim == 0:
+            raise ValueError(f"{name} must be finite and >= 0; got {a.item()!r}")
+        idx = np.unravel_index(bad[0], a.shape)
+        raise ValueError(f"{name} must be finite and >= 0; {name}[{', '.join(map(str, idx))}] = "
+                         f"{a[idx].item()!r}")
     return a

@@ -164,7 +164,7 @@ def test_static_phase_filling_the_log(board8):
     (dict(n_poses=20, pose_duration=5.0),
      r"static phase .* = 119 s\) does not fit in duration=10 s"),
     (dict(motion="circle"), "motion must be 'random', 'single-axis' or 'handheld'"),
-    (dict(accel_noise_density=-1.0), "accel_noise_density must be a finite number >= 0"),
+    (dict(accel_noise_density=-1.0), "accel_noise_density must be finite and >= 0"),
     (dict(drop_prob=1.0), r"drop_prob must be in \[0, 1\)"),
 ])
 def test_argument_errors(board8, kwargs, match):

@@ -82,3 +82,14 @@ def test_one_blas_thread_is_reentrant_and_restores():
             assert set(blas()) <= {1}
         assert set(blas()) <= {1}  # the outer user still holds the limit
     assert blas() == before
+
+
+@pytest.mark.parametrize("bad", [np.inf, -1e-9, np.nan])
+def test_nonnegative_refuses_inf_negative_and_nan_by_index(bad):
+    from imuarray.fusion._checks import nonnegative
+
+    a = np.ones((2, 3))
+    a[1, 2] = bad
+    with pytest.raises(ValueError, match=r"std must be finite and >= 0; std\[1, 2\] = "):
+        nonnegative(a, "std")
+    assert np.array_equal(nonnegative(np.zeros(3), "std"), np.zeros(3))
