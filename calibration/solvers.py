@@ -235,12 +235,7 @@ def motion_given_params(data, prm, w_init=None, *, workers=None):
     workers = default_workers() if workers is None else int(workers)
     size = CHUNK * max(1, -(-data.n // (CHUNK * 2 * workers)))  # ~2 pieces a worker
     parts = [m for _, m in map_chunks(piece, data.n, size, workers)]
-    if len(parts) == 1:
-        mot = parts[0]
-    else:
-        mot = Motion(*(np.concatenate([getattr(m, f) for m in parts])
-                       for f in ("s", "w", "dw", "cov", "converged", "determined")),
-                     iterations=max(m.iterations for m in parts))
+    mot = Motion.concatenate(parts)  # the covariances stay unread
     return mot, np.concatenate([mot.s, mot.w, mot.dw], axis=1)
 
 

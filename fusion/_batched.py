@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CHUNK", "inv3", "solve3", "quadratic3", "mask_patterns"]
+__all__ = ["CHUNK", "inv3", "solve3", "quadratic3", "matvec3", "rows_times", "mask_patterns"]
 
 #: Samples per piece of per-sample work (cache-sized): ``estimate_motion``
 #: processes longer records in pieces of this many samples, and the
@@ -116,6 +116,57 @@ def quadratic3(B, v):
     y1 = v[:, 1] - l10 * y0
     y2 = v[:, 2] - l20 * y0 - l21 * y1
     return y0 * y0 / d0 + y1 * y1 / d1 + y2 * y2 / d2
+
+
+def matvec3(A, v):
+    """Batched ``A_i v_i`` for 3 × 3 matrices, written out over the stack
+    (three multiply-adds of (n, 3) arrays instead of n tiny products).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, 3, 3)
+    v : ndarray, shape (n, 3)
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> matvec3(np.array([[[1.0, 2, 0], [0, 1, 0], [0, 0, 3]]]), np.array([[1.0, 1, 1]]))
+    array([[3., 1., 3.]])
+    """
+    return A[:, :, 0] * v[:, 0:1] + A[:, :, 1] * v[:, 1:2] + A[:, :, 2] * v[:, 2:3]
+
+
+def rows_times(x, mats, which):
+    """Row ``i`` of ``x`` times the matrix ``mats[which[i]]``: one matrix
+    product for all rows when there is one matrix (one pattern of valid
+    sensors, the usual case), a batched product otherwise.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, a)
+    mats : ndarray, shape (p, a, b)
+    which : ndarray of intp, shape (n,) — indices into ``mats``
+
+    Returns
+    -------
+    ndarray, shape (n, b)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> mats = np.array([np.eye(2), 2 * np.eye(2)])
+    >>> rows_times(np.ones((3, 2)), mats, np.array([0, 1, 1]))
+    array([[1., 1.],
+           [2., 2.],
+           [2., 2.]])
+    """
+    if mats.shape[0] == 1:
+        return x @ mats[0]
+    return (x[:, None, :] @ mats[which])[:, 0]
 
 
 def mask_patterns(mask):
