@@ -7,7 +7,7 @@ from scipy.optimize import least_squares
 
 from conftest import random_motion
 from imuarray.fusion.model import ArrayModel
-from imuarray.fusion.motion import estimate_motion, motion_information
+from imuarray.fusion.motion import Motion, estimate_motion, motion_information
 
 SA = 0.04  # m/s², accelerometer σ per axis (MPU-9150 class at ~60 Hz)
 SG = np.deg2rad(0.2)  # rad/s, gyroscope σ per axis
@@ -199,3 +199,54 @@ def test_intrinsics_enter_the_likelihood_exactly(positions8):
     F = motion_information(est.w, positions8, accel_std=0.3, gyro_std=0.05, accel_gain=Ta,
                            gyro_gain=Tg)
     np.testing.assert_allclose(est.cov @ F, np.broadcast_to(np.eye(9), F.shape), atol=1e-8)
+
+
+def test_cov_read_later_is_the_inverse_information_over_pieces_and_patterns(positions8, monkeypatch):
+    # Several pieces (a small CHUNK), several patterns of valid
+    # accelerometers, intrinsics and undetermined samples: the covariance
+    # assembled at the first read equals the dense inverse of the Fisher
+    # information of motion_information, and NaN where undetermined.
+    import imuarray.fusion._batched as batched
+    monkeypatch.setattr(batched, "CHUNK", 16)
+    rng = np.random.default_rng(13)
+    n, K = 50, 8
+    Ta = np.eye(3) + 0.05 * rng.normal(size=(K, 3, 3))
+    Tg = np.eye(3) + 0.05 * rng.normal(size=(K, 3, 3))
+    s, w, dw = random_motion(rng, n, rate=20.0)
+    m = ArrayModel(positions8, accel_gain=Ta, gyro_gain=Tg)
+    ya = m.accel(s, w, dw) + SA * rng.normal(size=(n, K, 3))
+    yg = m.gyro(w, K) + SG * rng.normal(size=(n, K, 3))
+    av = rng.random((n, K)) > 0.15
+    gv = rng.random((n, K)) > 0.2
+    av[7, 2:] = False  # two accelerometers: undetermined
+    gv[30] = False  # no gyroscope: undetermined
+    est = estimate_motion(ya, yg, positions8, accel_std=SA, gyro_std=SG, accel_valid=av,
+                          gyro_valid=gv, accel_gain=Ta, gyro_gain=Tg)
+    assert not isinstance(est.__dict__["_cov"], np.ndarray)  # not assembled yet
+    d = est.determined
+    assert not d[7] and not d[30] and d.sum() >= n - 10
+    F = motion_information(est.w[d], positions8, accel_std=SA, gyro_std=SG, accel_valid=av[d],
+                           gyro_valid=gv[d], accel_gain=Ta, gyro_gain=Tg)
+    dense = np.linalg.inv(F)
+    sd = np.sqrt(np.diagonal(dense, axis1=1, axis2=2))
+    np.testing.assert_allclose(est.cov[d] / (sd[:, :, None] * sd[:, None, :]),
+                               dense / (sd[:, :, None] * sd[:, None, :]), rtol=0, atol=1e-10)
+    assert np.isnan(est.cov[~d]).all()
+    np.testing.assert_allclose(est.std[d], sd, rtol=1e-10)
+
+
+def test_concatenated_pieces_equal_one_call(positions8):
+    rng = np.random.default_rng(14)
+    s, w, dw = random_motion(rng, 30, rate=10.0)
+    ya, yg = readings(rng, positions8, s, w, dw)
+    whole = estimate_motion(ya, yg, positions8, accel_std=SA, gyro_std=SG)
+    parts = [estimate_motion(ya[a:a + 10], yg[a:a + 10], positions8, accel_std=SA, gyro_std=SG)
+             for a in (0, 10, 20)]
+    parts[1].cov  # one part read before, the others not
+    both = Motion.concatenate(parts)
+    for f in ("converged", "determined"):
+        np.testing.assert_array_equal(getattr(both, f), getattr(whole, f))
+    for f in ("s", "w", "dw"):  # the same to rounding (BLAS rounds by a row's place)
+        np.testing.assert_allclose(getattr(both, f), getattr(whole, f), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(both.cov, whole.cov, rtol=1e-12, atol=0)
+    assert both.iterations == max(p.iterations for p in parts)
