@@ -568,7 +568,9 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     Motion
         A sample needs at least one valid gyroscope (the accelerometers fix
         ω only up to its sign) and three non-collinear valid accelerometers;
-        otherwise its outputs are NaN and ``determined`` is False.
+        otherwise its outputs are NaN and ``determined`` is False. Its
+        ``cov`` is assembled when first read (about a third of the time of
+        the estimate itself at 32 + 32 triads, and 648 bytes a sample).
 
     Examples
     --------
