@@ -237,18 +237,38 @@ def _check_readings(accel, gyro, n_accel, accel_valid, gyro_valid):
 
 
 def _piece_readings(x, bias, valid):
-    """One piece of readings (n, T, 3) as a C-contiguous array with the
-    bias (T, 3) removed, and the mask (n, T) of its valid triads: a
-    non-finite reading is never fitted, so it counts as masked."""
-    if bias is None:
-        x = np.ascontiguousarray(x)
-    else:
+    """One piece of readings (n, T, 3) as the rows that the operators
+    multiply, with the bias (T, 3) removed and masked readings zeroed.
+
+    Returns ``(flat, valid, axis_major)``: ``flat`` (n, 3T), a view where
+    the memory allows — triad-major ``[T][3]`` per sample, or axis-major
+    ``[3][T]`` (``axis_major`` True, the layout Eq. 1's vectorised readings
+    come in) —, and the mask (n, T) of the valid triads: a non-finite
+    reading is never fitted, so it counts as masked.
+    """
+    if bias is not None:
         x = np.subtract(x, bias[None], out=np.empty(x.shape))
-    # (a non-finite axis makes the triad's sum non-finite: one matrix-vector
-    # product over all triads is much cheaper than isfinite over every axis)
+    n, T = x.shape[:2]
+    xt = x.transpose(0, 2, 1)
+    axis_major = not x.flags.c_contiguous and xt.flags.c_contiguous
+    v = xt if axis_major else np.ascontiguousarray(x)
+    # (a non-finite axis makes the triad's sum non-finite: one sum over the
+    # axes is much cheaper than isfinite over every axis)
     with np.errstate(invalid="ignore", over="ignore"):
-        finite = np.isfinite(x.reshape(-1, 3) @ np.ones(3)).reshape(x.shape[:2])
-    return x, valid & finite
+        if axis_major:
+            finite = np.isfinite(v[:, 0] + v[:, 1] + v[:, 2])
+        else:
+            finite = np.isfinite(v.reshape(-1, 3) @ np.ones(3)).reshape(n, T)
+    valid = valid & finite
+    if not valid.all():  # masked readings (NaN, say) must not leak
+        v = np.where(valid[:, None, :] if axis_major else valid[..., None], v, 0.0)
+    return v.reshape(n, 3 * T), valid, axis_major
+
+
+def _axis_major(rows, T):
+    """Operator rows (..., 3T, c) ordered triad-major, reordered axis-major."""
+    shape = rows.shape
+    return np.swapaxes(rows.reshape(shape[:-2] + (T, 3, shape[-1])), -3, -2).reshape(shape)
 
 
 def motion_information(w, positions, *, accel_std, gyro_std, accel_valid=None,
@@ -623,34 +643,30 @@ def _estimate_piece(accel, gyro, av, gv, accel_ops, g_w, gyro_ops, ba, bg, w_ini
     ``accel_ops(patterns)`` gives the :class:`_AccelOperators` of patterns."""
     n, K = av.shape
     G = gv.shape[1]
-    accel, av = _piece_readings(accel, ba, av)
-    gyro, gv = _piece_readings(gyro, bg, gv)
+    flat, av, accel_axis_major = _piece_readings(accel, ba, av)
+    gflat, gv, gyro_axis_major = _piece_readings(gyro, bg, gv)
     patterns, which = mask_patterns(av)
     ops = accel_ops(patterns)
+    reduce = _axis_major(ops.reduce, K) if accel_axis_major else ops.reduce
 
     # Gyroscopes: their information Λ about ω and their weighted mean ḡ.
     TgTg, Wg = gyro_ops
     Lam = ((gv * g_w) @ TgTg).reshape(n, 3, 3)
-    if not gv.all():
-        gyro = np.where(gv[..., None], gyro, 0.0)  # masked readings must not leak
-    h = gyro.reshape(n, 3 * G) @ Wg  # Σ_j w_j T_jᵀ g_j
+    h = gflat @ (_axis_major(Wg, G) if gyro_axis_major else Wg)  # Σ_j w_j T_jᵀ g_j
     determined = gv.any(axis=1) & ops.usable[which]
     Lam_d = np.where(determined[:, None, None], Lam, np.eye(3))
     gbar = np.where(determined[:, None], solve3(Lam_d, h), 0.0)
 
     # Accelerometers: the sufficient statistics b and Gỹ of every sample, by
     # one product per pattern.
-    if not av.all():
-        accel = np.where(av[..., None], accel, 0.0)  # masked NaNs must not leak
-    flat = accel.reshape(n, 3 * K)
-    if ops.reduce.shape[0] == 1:
-        stats = flat @ ops.reduce[0]
+    if reduce.shape[0] == 1:
+        stats = flat @ reduce[0]
     else:
         stats = np.empty((n, 12))
         order = np.argsort(which, kind="stable")
         cuts = np.flatnonzero(np.diff(which[order])) + 1
         for rows in np.split(order, cuts):
-            stats[rows] = flat[rows] @ ops.reduce[which[rows[0]]]
+            stats[rows] = flat[rows] @ reduce[which[rows[0]]]
     b, x_lin = stats[:, 0:6], stats[:, 6:12]
 
     # Gauss–Newton on the concentrated cost, vectorised over samples.

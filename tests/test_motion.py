@@ -250,3 +250,27 @@ def test_concatenated_pieces_equal_one_call(positions8):
         np.testing.assert_allclose(getattr(both, f), getattr(whole, f), rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(both.cov, whole.cov, rtol=1e-12, atol=0)
     assert both.iterations == max(p.iterations for p in parts)
+
+
+def test_memory_layout_of_the_readings_does_not_matter(positions8):
+    # Readings stored axis-major ([3][K] per sample, as Eq. 1's vectorised
+    # readings come) or triad-major, with masked readings set to NaN.
+    rng = np.random.default_rng(15)
+    s, w, dw = random_motion(rng, 40, rate=10.0)
+    ya, yg = readings(rng, positions8, s, w, dw)
+    av = rng.random((40, 8)) > 0.1
+    ya[~av] = np.nan
+    est = {}
+    for layout in ("axis-major", "triad-major"):
+        a = np.ascontiguousarray(ya.transpose(0, 2, 1)).transpose(0, 2, 1)
+        g = np.ascontiguousarray(yg.transpose(0, 2, 1)).transpose(0, 2, 1)
+        if layout == "triad-major":
+            a, g = np.ascontiguousarray(a), np.ascontiguousarray(g)
+        assert a.flags.c_contiguous == (layout == "triad-major")
+        est[layout] = estimate_motion(a, g, positions8, accel_std=SA, gyro_std=SG,
+                                      accel_valid=av)
+    e1, e2 = est.values()
+    assert e1.determined.all() and e2.determined.all()
+    np.testing.assert_allclose(e1.w, e2.w, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e1.dw, e2.dw, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(e1.cov, e2.cov, rtol=1e-10, atol=0)
