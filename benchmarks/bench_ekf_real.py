@@ -1,0 +1,74 @@
+"""The online self-calibrating filter on the five real MIMU4444 runs against
+the batch full-model calibration of each run: the acceptance figures of
+``OnlineCalibrator`` started from the nominal layout (noise levels from the
+recording's static poses, no other argument) and from the next run's
+calibration (``--init``).
+
+Usage::
+
+    python benchmarks/bench_ekf_real.py [--data ../shared/data/mimu4444] [--runs 1 2 3 4 5]
+
+Per run and start: RMS and max distance of the 21 non-reference position
+coordinates to the batch, reported σ over the batch σ (median, min, max),
+mean NIS/dof, the share of triad updates down-weighted and down-weighted to
+nothing (weight < 0.01), the misfit scale κ and the CPU time per moving sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from imuarray.calibration import calibrate
+from imuarray.datasets import load_mimu4444, segment_static
+from imuarray.fusion.online import OnlineCalibrator
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    here = Path(__file__).resolve().parents[1]
+    ap.add_argument("--data", default=os.environ.get("IMUARRAY_MIMU4444",
+                                                     here.parent / "shared" / "data" / "mimu4444"))
+    ap.add_argument("--runs", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    a = ap.parse_args(argv)
+    print(f"machine: {platform.node()}, {os.cpu_count()} cores, {platform.python_version()}; "
+          f"load average {os.getloadavg()[0]:.2f}")
+    logs, cals = {}, {}
+    for n in a.runs:
+        lg = load_mimu4444(Path(a.data) / f"exp_{n}" / "data.bin")
+        logs[n] = lg.with_pose(segment_static(lg).pose)
+        cals[n] = calibrate(logs[n], model="full")
+    print("| run | start | RMS vs batch (µm) | max (µm) | σ / batch σ median [min, max] | "
+          "NIS/dof | down-weighted | to nothing | κ | ms per moving sample (CPU) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for i, n in enumerate(a.runs):
+        other = a.runs[(i + 1) % len(a.runs)]
+        for label, init in (("nominal", None), (f"init exp_{other}", other)):
+            lg, cal = logs[n], cals[n]
+            if init is None:
+                f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro)
+            else:
+                c = cals[init]
+                f = OnlineCalibrator(c.positions, n_gyro=lg.n_gyro, position_std=c.position_cov,
+                                     accel_gain=c.accel_gain, accel_bias=c.accel_bias,
+                                     gyro_gain=c.gyro_gain, gyro_bias=c.gyro_bias)
+            t0 = time.process_time()
+            res = f.run(lg)
+            cpu = time.process_time() - t0
+            d = (res.final_positions - cal.positions)[1:].ravel() * 1e6
+            sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
+            r = sd / np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
+            print(f"| {n} | {label} | {np.sqrt(np.mean(d ** 2)):.1f} | {np.abs(d).max():.0f} | "
+                  f"{np.median(r):.2f} [{r.min():.2f}, {r.max():.2f}] | {res.mean_nis_dof:.2f} | "
+                  f"{100 * res.downweighted_share:.2f} % | {100 * res.nothing_share:.2f} % | "
+                  f"{res.misfit_scale:.0f} | {1e3 * cpu / max(res.n_used, 1):.2f} |", flush=True)
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,718 @@
+"""Online self-calibration of an inertial sensor array: a streaming filter
+whose state is the array's slow parameters (accelerometer positions and,
+optionally, every triad's gain and bias), built for real hand-held
+recordings.
+
+What it estimates
+-----------------
+``θ`` holds, in this order: the position ``r_k`` (m, relative to the
+reference triad) of every non-reference accelerometer triad; with
+``intrinsics="all"`` also every accelerometer triad's gain ``T_k`` (row
+major; the reference's upper triangle only) and bias ``b_k`` (m/s²), and
+every gyroscope triad's gain and bias (rad/s); with ``"accel_bias"`` the
+accelerometer biases only. Readings follow ``y = T u + b`` with ``u`` from
+Eq. 1 (:mod:`imuarray.fusion.model`). The gauge is the batch calibrator's
+(C. Carlsson, I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor
+Arrays", IEEE Sensors Journal 21(6), 2021): the reference triad at the
+origin, the reference accelerometer's gain upper triangular, the mean of the
+gyroscope gains' diagonals one (a pseudo-measurement of weight
+``gauge_weight``), the magnitude of gravity known (static poses).
+
+How one sample is used (and why)
+--------------------------------
+The motion ``m = [s, ω, ω̇]`` of each sample is *not* predicted from the
+last one: it is re-estimated from that sample's readings alone, by
+Gauss–Newton iterated to convergence at the current ``θ`` (so the bilinear
+``ω̇ × r`` and ``ω × (ω × r)`` terms are linearised at the sample's own
+motion, never at a prediction), and then eliminated by the Schur
+complement. The sample adds its reduced information ``ΔΛ`` and score
+``Δg`` to an information filter over ``θ`` (linearised at the current
+estimate), and ``θ = Λ⁻¹ η``. With the motion free, the filter is the
+streaming form of the batch maximum-likelihood problem
+(``calibrate(log, model="full")``): on the five MIMU4444 runs its positions
+end 8–14 µm RMS from the batch's. A motion model does not help here: at
+62.5 Hz a hand-held board's ω̇ changes by thousands of rad/s² from one
+sample to the next (no white-jerk model predicts it) and eight
+accelerometers and gyroscopes determine the motion of each sample by
+themselves.
+
+Weights and honesty
+-------------------
+The readings of moving samples misfit Eq. 1 by 30–50 times the white noise
+(per-chip read-out timing, among others). The filter therefore keeps three
+things apart:
+
+* **relative weights**: every reading is weighted by its triad's white-noise
+  variance (``accel_std``, ``gyro_std``, by default the within-pose scatter),
+  the static poses included — the weighting of the batch calibrator, so the
+  estimate follows the batch's;
+* **scale**: that information is divided by the misfit scale ``κ̄``, the
+  mean over the samples so far of the motion-fitted residual's
+  ``χ²/dof`` (each sample's term clipped at 25 κ̄), so that it weighs
+  honestly against the priors (the nominal layout, another run's
+  calibration). Without it, on the real runs, the first hundred samples of
+  slow motion claim a millimetre-level σ and drag the positions by
+  centimetres;
+* **reported covariance**: the sandwich ``Λ⁻¹ M Λ⁻¹``, ``M`` summed from
+  the posterior scores over time segments of ``segment_seconds`` (errors
+  correlated within a segment are counted as such) and over the static
+  poses, as the batch calibrator's ``covariance="sandwich"`` does. On the
+  five runs it comes out at 0.71–1.06 times the batch σ.
+
+The innovation statistics use a local misfit scale ``κ_t`` (an exponential
+average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
+is ``χ²/κ_t`` over ``dof = rows − 9`` (the motion is fitted), mean NIS/dof
+1.00–1.06 on the five runs. A triad whose whitened residual exceeds
+``huber`` (in units of ``κ_t``) is down-weighted by the Huber weight
+``huber/z`` instead of being thrown away (0.3 % of the triads on the real
+runs, none to a weight below 0.01).
+
+Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
+their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
+the sphere of known radius as the nuisance, eliminated pose by pose.
+
+This module imports numpy and scipy.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from imuarray.errors import FilterDivergence
+from imuarray.fusion._checks import noise_std
+from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
+from imuarray.fusion._threads import one_blas_thread
+from imuarray.fusion.model import GRAVITY, accel_linearization
+from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
+
+__all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
+
+log = logging.getLogger(__name__)
+
+_RELINEARISE_EVERY = 10  # segments between two relinearisations of the static poses
+
+
+class OnlineCalibrator:
+    """Streaming self-calibration of an inertial sensor array (see the module).
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3)
+        Initial accelerometer positions, m, board frame (the nominal layout
+        or a calibration's; made relative to the reference).
+    accel_std, gyro_std : float or array_like, shape (K,) / (G,), optional
+        White-noise σ per axis and sample (m/s², rad/s): the relative weights.
+        Default: the pooled within-pose scatter of the static poses given
+        to :meth:`update_static` (or :meth:`run`) before the first moving
+        sample; without poses they must be given.
+    n_gyro : int, keyword-only — number of gyroscope triads G
+    reference : int, keyword-only — the triad fixed at the origin (default 0)
+    position_std : float or array_like, shape (K, 3, 3)
+        Prior σ of the initial positions, m (default 1 mm), or the prior
+        covariance blocks (m²), e.g. a calibration's ``position_cov``.
+    intrinsics : {"fixed", "accel_bias", "all"}
+        Which intrinsics are states; default ``"all"``. ``"fixed"`` takes
+        ``accel_gain``... as known.
+    accel_gain, accel_bias, gyro_gain, gyro_bias : array_like, optional
+        Initial (or, with ``"fixed"``, known) intrinsics, shapes (K, 3, 3),
+        (K, 3), (G, 3, 3), (G, 3); default identity and zero. The reference
+        accelerometer gain's lower triangle is kept as given (rotation gauge).
+    gyro_gain_std : float
+        Prior σ of every gyroscope gain entry (the static poses say nothing
+        about them); default 0.05.
+    bias_std : float
+        Prior σ of the biases that are states, m/s² and rad/s; default 1.0
+        (the static poses determine them).
+    huber : float or None
+        Huber threshold on a triad's whitened residual norm per axis, in
+        units of the local misfit; default 5.0. None: no down-weighting.
+    misfit_time_constant : float — s, of the local misfit scale κ_t (default 2)
+    initial_misfit : float — κ for the first sample (default 1000); from then on both
+        scales come from the samples
+    segment_seconds : float — s, score segments of the sandwich (default 0.5)
+    motion_iterations : int — Gauss–Newton iterations of each sample's motion (3)
+    gravity : float — m/s², magnitude of gravity in the static poses
+    gauge_weight : float — weight of the gyroscope scale pseudo-measurement
+
+    Examples
+    --------
+    Four triads with known intrinsics, one sample of a simulated spin; the
+    motion is fitted and the sample enters:
+
+    >>> import numpy as np
+    >>> from imuarray.fusion.model import accel_physical
+    >>> r = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0], [0, 0, 0.02]])
+    >>> f = OnlineCalibrator(r, accel_std=0.01, gyro_std=0.001, n_gyro=2,
+    ...                      intrinsics="fixed")
+    >>> w, dw, s = np.array([3.0, -2, 1]), np.array([20.0, 5, -10]), np.array([0, 0, 9.81])
+    >>> a = accel_physical(s[None], w[None], dw[None], r)[0]
+    >>> res = f.update(a, np.tile(w, (2, 1)), time=0.0)
+    >>> res.used, res.dof, np.round(res.motion[3:6], 6)
+    (True, 9, array([ 3., -2.,  1.]))
+    """
+
+    def __init__(self, positions, *, accel_std=None, gyro_std=None, n_gyro, reference=0,
+                 position_std=1e-3, intrinsics="all", accel_gain=None, accel_bias=None,
+                 gyro_gain=None, gyro_bias=None, gyro_gain_std=0.05, bias_std=1.0,
+                 huber=5.0, misfit_time_constant=2.0, initial_misfit=1000.0,
+                 segment_seconds=0.5, motion_iterations=3, gravity=GRAVITY,
+                 gauge_weight=1e12, min_rate=0.0):
+        r = np.asarray(positions, dtype=float)
+        if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
+            raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
+                             f"got shape {r.shape}")
+        K, G = r.shape[0], int(n_gyro)
+        if G < 1:
+            raise ValueError(f"n_gyro must be >= 1; got {n_gyro}")
+        if isinstance(reference, bool) or not 0 <= int(reference) < K:
+            raise ValueError(f"reference={reference!r} is not a triad index in 0..{K - 1}")
+        if intrinsics not in INTRINSICS:
+            raise ValueError(f"intrinsics must be one of {INTRINSICS}; got {intrinsics!r}")
+        if huber is not None and not (math.isfinite(huber) and huber > 0):
+            raise ValueError(f"huber must be a positive number or None; got {huber!r}")
+        for name, v in (("misfit_time_constant", misfit_time_constant),
+                        ("initial_misfit", initial_misfit), ("segment_seconds", segment_seconds),
+                        ("gyro_gain_std", gyro_gain_std), ("bias_std", bias_std),
+                        ("gravity", gravity)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number; got {v!r}")
+        self.reference = ref = int(reference)
+        self.n_accel, self.n_gyro = K, G
+        self.intrinsics = intrinsics
+        self.min_rate = float(min_rate)
+        self.n_slow = 0
+        self.huber = huber
+        self.gravity = float(gravity)
+        self.segment_seconds = float(segment_seconds)
+        self.motion_iterations = int(motion_iterations)
+        self._alpha = 1.0 - math.exp(-1.0 / (62.5 * misfit_time_constant))
+        self._tau = float(misfit_time_constant)
+        lay = self._lay = Layout(K, G, ref, intrinsics)
+        n = lay.n
+        self._Ta = np.tile(np.eye(3), (K, 1, 1)) if accel_gain is None else np.array(accel_gain, float)
+        self._ba = np.zeros((K, 3)) if accel_bias is None else np.array(accel_bias, float)
+        self._Tg = np.tile(np.eye(3), (G, 1, 1)) if gyro_gain is None else np.array(gyro_gain, float)
+        self._bg = np.zeros((G, 3)) if gyro_bias is None else np.array(gyro_bias, float)
+        for name, a, shape in (("accel_gain", self._Ta, (K, 3, 3)), ("accel_bias", self._ba, (K, 3)),
+                               ("gyro_gain", self._Tg, (G, 3, 3)), ("gyro_bias", self._bg, (G, 3))):
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be finite with shape {shape}; got {a.shape}")
+        th = np.zeros(n)
+        rel = r - r[ref]
+        for k in range(K):
+            th[lay.r[k][lay.r[k] >= 0]] = rel[k][lay.r[k] >= 0]
+            th[lay.Ta[k][lay.has_Ta[k]]] = self._Ta[k].ravel()[lay.has_Ta[k]]
+            th[lay.ba[k][lay.ba[k] >= 0]] = self._ba[k][lay.ba[k] >= 0]
+        for j in range(G):
+            th[lay.Tg[j][lay.Tg[j] >= 0]] = self._Tg[j].ravel()[lay.Tg[j] >= 0]
+            th[lay.bg[j][lay.bg[j] >= 0]] = self._bg[j][lay.bg[j] >= 0]
+        self._th = th
+        # honest priors (information, not divided by the misfit scale)
+        Lh = np.zeros((n, n))
+        ps = np.asarray(position_std, float)
+        if ps.shape == (K, 3, 3):
+            for k in range(K):
+                if k != ref:
+                    c = lay.r[k]
+                    Lh[np.ix_(c, c)] += np.linalg.inv(0.5 * (ps[k] + ps[k].T) + 1e-14 * np.eye(3))
+        else:
+            std = noise_std(ps, 1, "position_std")[0] if ps.ndim == 0 else None
+            if std is None:
+                raise ValueError(f"position_std must be a scalar (m) or have shape ({K}, 3, 3) "
+                                 f"(m²); got shape {ps.shape}")
+            idx = np.arange(lay.n_r)
+            Lh[idx, idx] += 1.0 / std ** 2
+        for j in range(G):
+            c = lay.Tg[j][lay.Tg[j] >= 0]
+            Lh[c, c] += 1.0 / gyro_gain_std ** 2
+            c = lay.bg[j][lay.bg[j] >= 0]
+            Lh[c, c] += 1.0 / bias_std ** 2
+        for k in range(K):
+            c = lay.ba[k][lay.ba[k] >= 0]
+            Lh[c, c] += 1.0 / bias_std ** 2
+            c = lay.Ta[k][lay.has_Ta[k]]
+            Lh[c, c] += 1.0 / 0.05 ** 2
+        self._prior_diag_var = 1.0 / np.diag(Lh).copy()
+        if (lay.Tg >= 0).any():
+            cg = np.zeros(n)
+            for j in range(G):
+                cg[lay.Tg[j, [0, 4, 8]]] = 1.0 / (3 * G)
+            Lh += gauge_weight * np.outer(cg, cg)
+        self._Lh = Lh
+        self._eta_h = Lh @ th
+        # white-weighted information of the data (divided by κ̄ when used)
+        self._Lw = np.zeros((n, n))
+        self._eta_w = np.zeros(n)
+        self._cf = None
+        self._accel_var = None if accel_std is None else noise_std(accel_std, K, "accel_std") ** 2
+        self._gyro_var = None if gyro_std is None else noise_std(gyro_std, G, "gyro_std") ** 2
+        self._noise_given = (accel_std is not None, gyro_std is not None)
+        self._pose_ss = np.zeros(K)
+        self._pose_dof = np.zeros(K)
+        self._pose_ss_g = np.zeros(G)
+        self._pose_dof_g = np.zeros(G)
+        # misfit scales: κ̄ (cumulative, weights) and κ_t (local, NIS and Huber)
+        self._kappa0 = float(initial_misfit)
+        self._chi_sum = 0.0
+        self._dof_sum = 0
+        self.misfit_scale = self._kappa0
+        self.local_misfit = self._kappa0
+        # sandwich meat: time segments of posterior scores, static pose blocks
+        self._M = np.zeros((n, n))
+        self._seg = np.zeros(n)
+        self._seg_t0 = None
+        self._n_seg = 0
+        self._poses = []  # (cols, Λ_p, g_p, θ_lin[cols]) at the last relinearisation
+        self._pose_data = []  # (accel mean, counts, gyro mean, counts) of every pose
+        self._Ls = np.zeros((n, n))
+        self._eta_s = np.zeros(n)
+        self._last_t = None
+        self.n_used = 0
+        self._n_triads = 0
+        self._n_down = 0
+        self._n_nothing = 0
+        self._nis_sum = 0.0
+        self._nis_dof = 0
+        self._solve()
+
+    # ------------------------------------------------------------ state --
+    def _params(self):
+        """Current ``r, T_a, b_a, T_g, b_g`` from ``θ`` (and the fixed values)."""
+        lay, th = self._lay, self._th
+        K, G = self.n_accel, self.n_gyro
+        r = np.zeros((K, 3))
+        m = lay.r >= 0
+        r[m] = th[lay.r[m]]
+        Ta, ba, Tg, bg = self._Ta.copy(), self._ba.copy(), self._Tg.copy(), self._bg.copy()
+        Ta.reshape(K, 9)[lay.has_Ta] = th[lay.Ta[lay.has_Ta]]
+        m = lay.ba >= 0
+        ba[m] = th[lay.ba[m]]
+        m = lay.Tg >= 0
+        Tg.reshape(G, 9)[m] = th[lay.Tg[m]]
+        m = lay.bg >= 0
+        bg[m] = th[lay.bg[m]]
+        return r, Ta, ba, Tg, bg
+
+    def _information(self):
+        """Λ = Λ_white / κ̄ + Λ_prior and η likewise."""
+        k = self.misfit_scale
+        return (self._Lw + self._Ls) / k + self._Lh, (self._eta_w + self._eta_s) / k + self._eta_h
+
+    def _solve(self):
+        Lam, eta = self._information()
+        try:
+            self._cf = cho_factor(Lam, lower=True, check_finite=False)
+        except np.linalg.LinAlgError as exc:
+            raise FilterDivergence(
+                "the information matrix of the parameters is not positive definite; "
+                "re-initialise the filter (a prior σ of zero?)") from exc
+        self._th = cho_solve(self._cf, eta, check_finite=False)
+
+    @property
+    def positions(self):
+        """Position estimates, shape (K, 3), m; the reference row is zero."""
+        return self._params()[0]
+
+    @property
+    def accel_gain(self):
+        """Accelerometer gains, shape (K, 3, 3)."""
+        return self._params()[1]
+
+    @property
+    def accel_bias(self):
+        """Accelerometer biases, shape (K, 3), m/s²."""
+        return self._params()[2]
+
+    @property
+    def gyro_gain(self):
+        """Gyroscope gains, shape (G, 3, 3)."""
+        return self._params()[3]
+
+    @property
+    def gyro_bias(self):
+        """Gyroscope biases, shape (G, 3), rad/s."""
+        return self._params()[4]
+
+    @property
+    def n_states(self):
+        """Length of ``θ``."""
+        return self._lay.n
+
+    # ---------------------------------------------------------- noise --
+    def _noise(self):
+        if self._accel_var is None:
+            if not (self._pose_dof > 0).all():
+                raise ValueError(
+                    "no noise level: pass accel_std= and gyro_std= (m/s², rad/s per sample), "
+                    "or give static poses first (update_static, or a log with pose labels)")
+            self._accel_var = self._pose_ss / self._pose_dof
+            log.info("accel noise from the static poses: median %.3g m/s²",
+                     float(np.sqrt(np.median(self._accel_var))))
+        if self._gyro_var is None:
+            if not (self._pose_dof_g > 0).all():
+                raise ValueError(
+                    "no gyroscope noise level: pass gyro_std= (rad/s per sample) or give "
+                    "static poses first")
+            self._gyro_var = self._pose_ss_g / self._pose_dof_g
+        return self._accel_var, self._gyro_var
+
+    # ---------------------------------------------------- static poses --
+    def update_static(self, accel_mean, accel_count, gyro_mean, gyro_count, *,
+                      accel_scatter=None, gyro_scatter=None):
+        """Add one static pose: the mean readings over the pose.
+
+        ``ȳ_k = T_k g + b_k`` for every accelerometer (``g`` the pose's
+        gravity, of magnitude ``gravity``, a nuisance eliminated here) and
+        ``ȳ_j = b_j`` for every gyroscope, each weighted by its count over
+        the white-noise variance.
+
+        Parameters
+        ----------
+        accel_mean : array_like, shape (K, 3) — m/s²
+        accel_count : array_like, shape (K,) — valid samples behind each mean
+        gyro_mean : array_like, shape (G, 3) — rad/s
+        gyro_count : array_like, shape (G,)
+        accel_scatter, gyro_scatter : array_like, shape (K,) / (G,), optional
+            Sum of squared deviations from the mean over the pose (all three
+            axes): pooled into the noise levels when those are not given.
+        """
+        K, G = self.n_accel, self.n_gyro
+        ya = np.asarray(accel_mean, float)
+        na = np.asarray(accel_count, float)
+        yg = np.asarray(gyro_mean, float)
+        ng = np.asarray(gyro_count, float)
+        if ya.shape != (K, 3) or na.shape != (K,) or yg.shape != (G, 3) or ng.shape != (G,):
+            raise ValueError(f"a static pose needs accel_mean ({K}, 3), accel_count ({K},), "
+                             f"gyro_mean ({G}, 3), gyro_count ({G},)")
+        if accel_scatter is not None:
+            self._pose_ss += np.asarray(accel_scatter, float)
+            self._pose_dof += 3 * np.maximum(na - 1, 0)
+            if not self._noise_given[0]:
+                self._accel_var = None  # pooled again over the poses so far
+        if gyro_scatter is not None:
+            self._pose_ss_g += np.asarray(gyro_scatter, float)
+            self._pose_dof_g += 3 * np.maximum(ng - 1, 0)
+            if not self._noise_given[1]:
+                self._gyro_var = None
+        if self.intrinsics == "fixed" or not (na > 0).any():
+            return
+        self._pose_data.append((ya, na, yg, ng))
+        # the static part is small: relinearise every pose at the current θ
+        # (Gauss–Newton over the poses so far), so that the first poses,
+        # linearised at T = I, b = 0, do not bias the gains
+        for _ in range(3):
+            self._relinearise_static()
+            self._solve()
+
+    def _relinearise_static(self):
+        """Recompute the static poses' information and scores at the current θ."""
+        n = self._lay.n
+        self._Ls = np.zeros((n, n))
+        self._eta_s = np.zeros(n)
+        self._poses = []
+        for ya, na, yg, ng in self._pose_data:
+            va, vg = self._noise()
+            cols, dL, dg = pose_information(self._lay, *self._params(), va, vg, ya, na, yg, ng,
+                                            self.gravity)
+            th_lin = self._th[cols].copy()
+            self._Ls[np.ix_(cols, cols)] += dL
+            self._eta_s[cols] += dL @ th_lin + dg
+            self._poses.append((cols, dL, dg, th_lin))
+
+    # --------------------------------------------------------- moving --
+    def update(self, accel, gyro, *, time, accel_valid=None, gyro_valid=None):
+        """Add one moving sample.
+
+        Parameters
+        ----------
+        accel : array_like, shape (K, 3) — raw accelerometer readings, m/s²
+        gyro : array_like, shape (G, 3) — raw gyroscope readings, rad/s
+        time : float, keyword-only — s (segments of the sandwich)
+        accel_valid, gyro_valid : array_like of bool, optional
+
+        Returns
+        -------
+        OnlineUpdate
+        """
+        K, G = self.n_accel, self.n_gyro
+        ya = np.asarray(accel, float)
+        yg = np.asarray(gyro, float)
+        if ya.shape != (K, 3) or yg.shape != (G, 3):
+            raise ValueError(f"accel must have shape ({K}, 3) and gyro ({G}, 3); got "
+                             f"{ya.shape}, {yg.shape}")
+        av = np.ones(K, bool) if accel_valid is None else np.array(accel_valid, bool)
+        gv = np.ones(G, bool) if gyro_valid is None else np.array(gyro_valid, bool)
+        av &= np.isfinite(ya).all(axis=1)
+        gv &= np.isfinite(yg).all(axis=1)
+        ref = self.reference
+        if not (gv.any() and av[ref] and av.sum() >= 3):
+            return OnlineUpdate(False, np.full(9, np.nan), 0.0, 0, np.zeros(K), np.zeros(G))
+        va, vg = self._noise()
+        lay = self._lay
+        r, Ta, ba, Tg, bg = self._params()
+        ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
+        # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
+        # squares, then Gauss–Newton on all nine (iterated to the sample)
+        wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
+        w = wg.mean(axis=0)
+        ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
+        _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
+        X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
+        Y = (ua - r[ia] @ A0.T).ravel()
+        sol = np.linalg.lstsq(X, Y, rcond=None)[0]
+        m = np.r_[sol[:3], w, sol[3:]]
+        W0 = np.r_[np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)]
+        hw = np.ones(ia.size + ig.size)
+        Hg_m = np.zeros((3 * ig.size, 9))
+        Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
+        for it in range(self.motion_iterations + 1):
+            u, J, A = accel_linearization(m[0:3], m[3:6], m[6:9], r[ia])
+            ea = ya[ia] - np.einsum("kij,kj->ki", Ta[ia], u) - ba[ia]
+            eg = yg[ig] - np.einsum("gij,j->gi", Tg[ig], m[3:6]) - bg[ig]
+            e = np.r_[ea.ravel(), eg.ravel()]
+            if self.huber is not None:
+                z = np.sqrt((e * e * W0).reshape(-1, 3).sum(axis=1) / (3 * self.local_misfit))
+                hw = np.minimum(1.0, self.huber / np.maximum(z, 1e-300))
+            Wt = W0 * np.repeat(hw, 3)
+            Hm = np.r_[np.einsum("kij,kjc->kic", Ta[ia], J).reshape(-1, 9), Hg_m]
+            HmW = Hm * Wt[:, None]
+            Nm = HmW.T @ Hm
+            gm = HmW.T @ e
+            if it == self.motion_iterations:
+                break
+            m = m + np.linalg.solve(Nm, gm)
+        if float(np.linalg.norm(m[3:6])) < self.min_rate:
+            self.n_slow += 1
+            return OnlineUpdate(False, m, 0.0, 0, np.zeros(K), np.zeros(G))
+        # the sample's rows of the Jacobian in θ (only its own columns)
+        n = lay.n
+        nr = e.size
+        Ht = np.zeros((nr, n))
+        for i, k in enumerate(ia):
+            rows = slice(3 * i, 3 * i + 3)
+            if k != ref:
+                Ht[rows, lay.r[k]] = Ta[k] @ A
+            if lay.has_Ta[k].any():
+                hT = lay.has_Ta[k]
+                Ht[3 * i + ROW9[hT], lay.Ta[k][hT]] = u[i][COL9[hT]]
+            if lay.ba[k, 0] >= 0:
+                Ht[rows, lay.ba[k]] = np.eye(3)
+        off = 3 * ia.size
+        for i, j in enumerate(ig):
+            rows = slice(off + 3 * i, off + 3 * i + 3)
+            if lay.Tg[j, 0] >= 0:
+                Ht[off + 3 * i + ROW9, lay.Tg[j]] = m[3 + COL9]
+            if lay.bg[j, 0] >= 0:
+                Ht[rows, lay.bg[j]] = np.eye(3)
+        used = np.flatnonzero(np.abs(Ht).sum(axis=0) > 0)
+        Hu = Ht[:, used]
+        HuW = Hu * Wt[:, None]
+        Ntm = HuW.T @ Hm
+        Xs = np.linalg.solve(Nm, Ntm.T)  # (9, nu)
+        dL = HuW.T @ Hu - Ntm @ Xs
+        dg = HuW.T @ e - Xs.T @ gm
+        chi = float(e @ (Wt * e) - gm @ np.linalg.solve(Nm, gm))
+        dof = nr - 9
+        th_lin = self._th.copy()
+        self._Lw[np.ix_(used, used)] += dL
+        self._eta_w[used] += dL @ th_lin[used] + dg
+        self._solve()
+        dth = self._th[used] - th_lin[used]
+        # misfit scales (each term clipped at 25 κ): κ_t from the innovation,
+        # κ̄ from the posterior residual (the positions' transient left out)
+        # NIS against the innovation covariance R + H P Hᵀ (the parameters'
+        # uncertainty included), by the information identity
+        # νᵀ S⁻¹ ν = νᵀ R⁻¹ ν − gᵀ Λ⁺⁻¹ g, with Λ⁺⁻¹ g the step just taken
+        chi_fit = max(chi - dth @ dg, 0.0)
+        nis = chi_fit / self.local_misfit if dof > 0 else 0.0
+        if dof > 0:
+            chi_post = max(chi - 2.0 * dth @ dg + dth @ dL @ dth, 0.0)
+            first = self._dof_sum == 0
+            self._chi_sum += chi_post if first else min(chi_post, 25.0 * self.misfit_scale * dof)
+            self._dof_sum += dof
+            self.misfit_scale = max(self._chi_sum / self._dof_sum, 1e-12)
+            if self._dof_sum == dof:  # the first sample replaces the initial guess
+                self.local_misfit = max(chi / dof, 1e-12)
+            else:
+                self.local_misfit += self._alpha * (min(chi / dof, 25.0 * self.local_misfit)
+                                                    - self.local_misfit)
+        # posterior score into the current sandwich segment
+        t = float(time)
+        if self._seg_t0 is None:
+            self._seg_t0 = t
+        elif t - self._seg_t0 >= self.segment_seconds or t < self._seg_t0:
+            self._M += np.outer(self._seg, self._seg)
+            self._seg[:] = 0.0
+            self._seg_t0 = t
+            self._n_seg += 1
+            if self._pose_data and self._n_seg % _RELINEARISE_EVERY == 0:
+                self._relinearise_static()
+
+        self._seg[used] += dg - dL @ dth
+        self.n_used += 1
+        self._n_triads += hw.size
+        self._n_down += int(np.sum(hw < 1.0))
+        self._n_nothing += int(np.sum(hw < 0.01))
+        self._nis_sum += nis
+        self._nis_dof += max(dof, 0)
+        aw = np.zeros(K)
+        aw[ia] = hw[:ia.size]
+        gw = np.zeros(G)
+        gw[ig] = hw[ia.size:]
+        return OnlineUpdate(True, m, nis, dof, aw, gw)
+
+    # ----------------------------------------------------- covariance --
+    def _meat(self):
+        """``M``: the closed segments, the open one, the static poses'
+        scores at the current θ (white scale, over κ̄²) and the priors."""
+        n = self._lay.n
+        M = self._M + np.outer(self._seg, self._seg)
+        for cols, dL, dg, th_lin in self._poses:
+            s = np.zeros(n)
+            s[cols] = dg - dL @ (self._th[cols] - th_lin)
+            M += np.outer(s, s)
+        return M / (self.misfit_scale) ** 2 + self._Lh
+
+    def covariance(self, columns=None):
+        """Sandwich covariance ``Λ⁻¹ M Λ⁻¹`` of ``θ`` (or of the given
+        columns of ``θ``), exact at the current state.
+
+        Parameters
+        ----------
+        columns : array_like of int, optional — default all of ``θ``
+
+        Returns
+        -------
+        ndarray, shape (c, c)
+        """
+        n = self._lay.n
+        cols = np.arange(n) if columns is None else np.asarray(columns, np.int64)
+        E = np.zeros((n, cols.size))
+        E[cols, np.arange(cols.size)] = 1.0
+        X = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E, (n, c)
+        C = X.T @ self._meat() @ X
+        return 0.5 * (C + C.T)
+
+    @property
+    def position_cov(self):
+        """Joint sandwich covariance of the non-reference positions, shape
+        (K - 1, 3, K - 1, 3), m² (triads in index order, reference left out)."""
+        K = self.n_accel
+        C = self.covariance(np.arange(self._lay.n_r))
+        return C.reshape(K - 1, 3, K - 1, 3)
+
+    @property
+    def accel_std(self):
+        """White-noise σ of every accelerometer triad, shape (K,), m/s² (given,
+        or pooled from the static poses so far)."""
+        return np.sqrt(self._noise()[0])
+
+    @property
+    def gyro_std(self):
+        """White-noise σ of every gyroscope triad, shape (G,), rad/s."""
+        return np.sqrt(self._noise()[1])
+
+    @property
+    def noise_levels_known(self):
+        """Whether the white-noise levels are set (given, or pooled from the
+        static poses so far)."""
+        try:
+            self._noise()
+        except ValueError:
+            return False
+        return True
+
+    @property
+    def downweighted_share(self):
+        """Share of the triad updates so far with a Huber weight below one."""
+        return self._n_down / max(self._n_triads, 1)
+
+    @property
+    def nothing_share(self):
+        """Share of the triad updates so far down-weighted below 0.01."""
+        return self._n_nothing / max(self._n_triads, 1)
+
+    @property
+    def mean_nis_dof(self):
+        """Σ NIS / Σ dof over the samples so far."""
+        return self._nis_sum / max(self._nis_dof, 1)
+
+    def position_stats(self):
+        """σ of every position coordinate (K, 3), the share of its posterior
+        information that comes from the readings (K, 3) and the σ the
+        readings alone would give (K, 3, m; inf before any); zero (inf for
+        the last) for the reference."""
+        K, n, nr = self.n_accel, self._lay.n, self._lay.n_r
+        E = np.zeros((n, nr))
+        E[np.arange(nr), np.arange(nr)] = 1.0
+        X = cho_solve(self._cf, E, check_finite=False)
+        var = np.einsum("ij,ik,kj->j", X, self._meat(), X)
+        data = np.einsum("ij,ik,kj->j", X, (self._Lw + self._Ls) / self.misfit_scale, X)
+        xd = X[np.arange(nr), np.arange(nr)]
+        share = data / np.maximum(xd, 1e-300)
+        with np.errstate(divide="ignore"):
+            data_var = np.where(data > 0, xd * xd / np.maximum(data, 1e-300), np.inf)
+        sd = np.zeros((K, 3))
+        sh = np.zeros((K, 3), bool)
+        dsd = np.full((K, 3), np.inf)
+        m = self._lay.r[:, 0] >= 0
+        sd[m] = np.sqrt(np.maximum(var, 0.0)).reshape(-1, 3)
+        sh[m] = share.reshape(-1, 3)
+        dsd[m] = np.sqrt(data_var).reshape(-1, 3)
+        return sd, sh, dsd
+
+    def position_std(self):
+        """σ of every position coordinate, shape (K, 3), m (zero for the
+        reference): the sandwich, exact at the current state."""
+        return self.position_stats()[0]
+
+    def not_excited(self, excitation_std=1e-4):
+        """Names (``'r3.z'``) of the position coordinates that the motion
+        has not yet excited: the readings alone would leave them a σ above
+        ``excitation_std`` (m; the σ of the data's information alone, from
+        the share of the posterior information it holds), whatever the
+        prior says.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> r = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0], [0, 0, 0.02]])
+        >>> OnlineCalibrator(r, accel_std=0.01, gyro_std=0.001, n_gyro=1,
+        ...                  intrinsics="fixed").not_excited()[:4]
+        ['r1.x', 'r1.y', 'r1.z', 'r2.x']
+        """
+        sd, sh, data_sd = self.position_stats()
+        m = self._lay.r >= 0
+        bad = m & ~(data_sd <= excitation_std)
+        return [f"r{k}.{'xyz'[a]}" for k, a in zip(*np.nonzero(bad))]
+
+    def run(self, log_, *, decimate=62, cov_every=10, progress=False, excitation_std=1e-4):
+        """Filter a whole recording in time order.
+
+        Samples with a pose label (``log_.pose >= 0``) are gathered pose by
+        pose and enter as static poses when the pose ends; the others are
+        moving samples (:meth:`update`).
+
+        Parameters
+        ----------
+        log_ : object
+            With ``time`` (n,) s, ``accel`` (n, K, 3) m/s², ``gyro`` (n, G, 3)
+            rad/s, ``accel_valid`` (n, K), ``gyro_valid`` (n, G) and
+            ``pose`` (n,) int or None (an ``imuarray.datasets.ArrayLog``).
+        decimate : int, keyword-only — keep one estimate in this many used samples
+        cov_every : int — recompute σ at one kept estimate in this many (the
+            final covariance is always exact)
+        progress : bool — a tqdm bar on stderr
+        excitation_std : float — m, see :meth:`not_excited`
+
+        Returns
+        -------
+        OnlineResult
+        """
+        from imuarray.fusion.online_run import run_online  # the loop lives there
+
+        return run_online(self, log_, decimate=decimate, cov_every=cov_every, progress=progress,
+                          excitation_std=excitation_std)

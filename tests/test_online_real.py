@@ -1,0 +1,46 @@
+"""The online self-calibrating filter on a real MIMU4444 recording (a slice
+of exp_1: its static poses and the first 45 s of hand-held motion), from the
+nominal layout with no other argument, against the batch full-model
+calibration of the same slice. Skips when the recordings are absent."""
+
+import numpy as np
+import pytest
+
+from imuarray.calibration import calibrate
+from imuarray.datasets import ArrayLog, load_mimu4444, segment_static
+from imuarray.fusion.online import OnlineCalibrator
+
+from conftest import mimu4444_data_dir
+
+DATA = mimu4444_data_dir()
+needs_data = pytest.mark.skipif(DATA is None, reason="MIMU4444 recordings absent "
+                                "(../shared/data/mimu4444 or $IMUARRAY_MIMU4444)")
+MOVING_SECONDS = 45.0
+
+
+@pytest.fixture(scope="module")
+def real_slice():
+    log_ = load_mimu4444(DATA / "exp_1" / "data.bin")
+    seg = segment_static(log_)
+    a = seg.dynamic[0]
+    idx = np.r_[np.flatnonzero(seg.pose >= 0), a:a + int(MOVING_SECONDS * log_.rate)]
+    sl = ArrayLog(log_.time[idx], log_.accel[idx], log_.gyro[idx], board=log_.board,
+                  accel_valid=log_.accel_valid[idx], gyro_valid=log_.gyro_valid[idx],
+                  pose=seg.pose[idx])
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro)
+    res = f.run(sl)
+    return sl, f, res, calibrate(sl, model="full")
+
+
+@needs_data
+def test_online_from_nominal_meets_the_batch(real_slice):
+    sl, f, res, cal = real_slice
+    d = (res.final_positions - cal.positions)[1:]
+    assert np.sqrt(np.mean(d ** 2)) < 30e-6
+    sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
+    sd_b = np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
+    assert np.all((sd / sd_b > 0.5) & (sd / sd_b < 2.0))
+    assert 0.7 <= res.mean_nis_dof <= 1.5
+    assert res.nothing_share < 0.02 and res.downweighted_share < 0.02
+    # the misfit, not the static scatter, sets the scale: residuals ~40x the noise
+    assert 300 < res.misfit_scale < 5000
