@@ -85,7 +85,7 @@ from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
 from imuarray.fusion._threads import one_blas_thread
-from imuarray.fusion.model import GRAVITY, accel_linearization
+from imuarray.fusion.model import GRAVITY, accel_linearization, centripetal_matrix
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
 __all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
@@ -265,6 +265,10 @@ class OnlineCalibrator:
         self._seg = np.zeros(n)
         self._seg_t0 = None
         self._n_seg = 0
+        # excitation from the gyroscopes' motion (ω and its difference
+        # quotient), not from the fitted ω̇, which follows the noise
+        self._exc = np.zeros((K, 3, 3))
+        self._w_prev = None
         self._poses = []  # (cols, Λ_p, g_p, θ_lin[cols]) at the last relinearisation
         self._pose_data = []  # (accel mean, counts, gyro mean, counts) of every pose
         self._Ls = np.zeros((n, n))
@@ -458,6 +462,7 @@ class OnlineCalibrator:
         # squares, then Gauss–Newton on all nine (iterated to the sample)
         wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
         w = wg.mean(axis=0)
+        self._excitation(float(time), w, ia)
         ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
         _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
         X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
@@ -669,12 +674,39 @@ class OnlineCalibrator:
         reference): the sandwich, exact at the current state."""
         return self.position_stats()[0]
 
+    def _excitation(self, t, w, ia):
+        """Add the position information this sample's gyroscope motion gives
+        (``Aᵀ A`` over twice the noise and misfit variance, ``A`` the
+        centripetal matrix at ω and the difference quotient of ω, the
+        reading differenced against the reference)."""
+        prev, self._w_prev = self._w_prev, (t, w)
+        if prev is None or not 0.0 < t - prev[0] < 0.1:
+            return
+        A = centripetal_matrix(w, (w - prev[1]) / (t - prev[0]))
+        va = self._noise()[0]
+        self._exc[ia] += (A.T @ A)[None] / (2.0 * self.local_misfit * va[ia, None, None])
+
+    def excitation_std(self):
+        """σ of every position coordinate that the gyroscopes' motion so
+        far would give (the information at ω and its difference quotient,
+        per triad), shape (K, 3), m; inf where not determined, zero for the
+        reference."""
+        out = np.full((self.n_accel, 3), np.inf)
+        for k in range(self.n_accel):
+            if k == self.reference:
+                out[k] = 0.0
+                continue
+            E = self._exc[k]
+            lam = np.linalg.eigvalsh(E)
+            if lam[0] > 1e-12 * max(lam[-1], 1e-300):
+                out[k] = np.sqrt(np.diag(np.linalg.inv(E)))
+        return out
+
     def not_excited(self, excitation_std=1e-4):
         """Names (``'r3.z'``) of the position coordinates that the motion
-        has not yet excited: the readings alone would leave them a σ above
-        ``excitation_std`` (m; the σ of the data's information alone, from
-        the share of the posterior information it holds), whatever the
-        prior says.
+        has not yet excited: the gyroscopes' motion so far would determine
+        them to no better than ``excitation_std`` (m), whatever the prior
+        says (:meth:`excitation_std`).
 
         Examples
         --------
@@ -684,9 +716,8 @@ class OnlineCalibrator:
         ...                  intrinsics="fixed").not_excited()[:4]
         ['r1.x', 'r1.y', 'r1.z', 'r2.x']
         """
-        sd, sh, data_sd = self.position_stats()
         m = self._lay.r >= 0
-        bad = m & ~(data_sd <= excitation_std)
+        bad = m & ~(self.excitation_std() <= excitation_std)
         return [f"r{k}.{'xyz'[a]}" for k, a in zip(*np.nonzero(bad))]
 
     def run(self, log_, *, decimate=62, cov_every=10, progress=False, excitation_std=1e-4):

@@ -51,9 +51,10 @@ class OnlineResult:
     position_std : ndarray, shape (n, K, 3) — m, sandwich σ at the kept
         samples (recomputed every ``cov_every`` kept samples, held between)
     nis, dof : ndarray, shape (n,) — of the kept samples
-    excited : ndarray of bool, shape (n, K, 3) — the readings alone give the
-        coordinate a σ below ``excitation_std`` (False for the reference),
-        at the samples where σ was recomputed (held between)
+    excited : ndarray of bool, shape (n, K, 3) — the gyroscopes' motion so far
+        determines the coordinate to better than ``excitation_std``
+        (:meth:`~imuarray.fusion.online.OnlineCalibrator.not_excited`), at
+        the samples where σ was recomputed (held between)
     n_samples, n_used, n_static_poses : int
     downweighted_share : float — triad updates with a Huber weight < 1
     nothing_share : float — triad updates down-weighted below 0.01

@@ -72,8 +72,8 @@ def run_online(f, log_, *, decimate=62, cov_every=10, progress=False, excitation
             if res.used:
                 if (f.n_used - 1) % decimate == 0:
                     if kept % cov_every == 0:
-                        sd, _, dsd = f.position_stats()
-                        sh = dsd <= excitation_std
+                        sd = f.position_std()
+                        sh = f.excitation_std() <= excitation_std
                     kept += 1
                     rec["t"].append(t_all[i])
                     rec["m"].append(res.motion)

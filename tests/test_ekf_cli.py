@@ -78,3 +78,34 @@ def test_filter_starts_from_a_calibration(log_file, tmp_path, capsys):
     assert np.abs(r0 - cal.positions).max() < 1e-4
     assert main(["filter", str(path), "--init", str(tmp_path / "missing.yaml"),
                  "--no-progress"]) == 2
+
+
+def test_filter_with_no_argument_takes_noise_and_intrinsics_from_the_static_poses(tmp_path,
+                                                                                 capsys):
+    r = mimu4444_positions()[[2, 3, 4, 5, 26, 27, 28, 29]]
+    log = simulate(Board.from_positions(r - r[0]), duration=24.0, rate=62.5, seed=4,
+                   n_poses=8)
+    path = tmp_path / "log.mcap"
+    write_mcap(log, path)
+    out = tmp_path / "est.csv"
+    assert main(["filter", str(path), "-o", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "8 static poses" in text and "intrinsics all" in text
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    sd = data[-1, 10 + 24:10 + 48].reshape(8, 3)
+    assert np.all(sd[1:] > 0) and np.all(sd[1:] < 1e-3)
+
+
+def test_filter_says_which_coordinates_are_not_yet_excited(tmp_path, capsys):
+    r = mimu4444_positions()[[2, 3, 4, 5, 26, 27, 28, 29]]
+    # spinning about the board's z axis only: no motion determines the z
+    # components of the positions
+    log = simulate(Board.from_positions(r - r[0]), duration=10.0, rate=62.5, seed=4,
+                   n_poses=0, motion="single-axis", accel_gain_std=0.0, accel_bias_std=0.0,
+                   gyro_gain_std=0.0, gyro_bias_std=0.0)
+    path = tmp_path / "log.mcap"
+    write_mcap(log, path)
+    assert main(["filter", str(path), "--accel-std", "0.03", "--gyro-std", "0.0007",
+                 "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "not yet excited: r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z —" in text

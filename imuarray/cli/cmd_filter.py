@@ -1,14 +1,19 @@
 """``imuarray filter LOG``: stream a recording (MIMU4444 ``data.bin``,
-imuarray MCAP or ROS 2 MCAP) through the streaming EKF whose state holds the
-accelerometer positions, and write the motion and the position estimates
-over time (``-o out.csv`` or ``-o out.mcap``).
+imuarray MCAP or ROS 2 MCAP) through the online self-calibrating filter
+and write the motion and the position estimates over time (``-o out.csv``
+or ``-o out.mcap``).
 
-The filter starts from a batch calibration (``--init cal.yaml``: positions,
-their covariance, intrinsics and noise levels) or, without one, from the
-log's nominal layout with the noise levels given by ``--accel-std`` and
-``--gyro-std``; then no gain or bias is removed from the readings, which
-suits only an ideal (simulated) array: on real boards, gains off by 0.5 %
-during spins of 1000 °/s are errors far above the noise.
+With no other argument the filter (``OnlineCalibrator``) starts from the
+board's nominal layout, finds the recording's static poses, takes the noise
+levels from them and estimates every accelerometer and gyroscope gain and
+bias along with the positions. ``--init cal.yaml`` starts from a batch
+calibration instead (its positions and their σ as the prior, its intrinsics
+as the start); ``--known-intrinsics`` then keeps its intrinsics fixed
+(faster, but on real boards the gains differ from run to run by 0.5 %, which
+moves positions by tens of µm). A recording without static poses needs
+``--accel-std`` and ``--gyro-std`` and is filtered with its intrinsics
+taken as ideal (or the calibration's). ``--filter ekf`` runs the
+motion-model EKF (``ArrayEKF``) instead.
 """
 
 from __future__ import annotations
@@ -32,15 +37,21 @@ def register(subparsers):
     p.add_argument("--init", metavar="CAL",
                    help="calibration (.yaml, .yml or .json) to start from")
     p.add_argument("--accel-std", type=float,
-                   help="accelerometer noise σ per sample, m/s² (required without --init)")
+                   help="accelerometer noise σ per sample, m/s² (default: from the static "
+                   "poses, or the calibration's)")
     p.add_argument("--gyro-std", type=float,
-                   help="gyroscope noise σ per sample, rad/s (required without --init)")
+                   help="gyroscope noise σ per sample, rad/s (default: as --accel-std)")
     p.add_argument("--position-std", type=float, default=1e-3,
                    help="prior σ of the nominal positions without --init, m (default 1e-3)")
     p.add_argument("--jerk-density", type=float, default=1e5,
-                   help="angular jerk spectral density, (rad/s³)²/Hz (default 1e5)")
+                   help="--filter ekf: angular jerk spectral density, (rad/s³)²/Hz (default 1e5)")
     p.add_argument("--reference", type=int, default=0,
                    help="IMU index fixed at the origin without --init (default 0)")
+    p.add_argument("--filter", choices=("online", "ekf"), default="online",
+                   help="online: the self-calibrating filter (default); ekf: the "
+                   "motion-model EKF with known intrinsics")
+    p.add_argument("--known-intrinsics", action="store_true",
+                   help="with --init: keep the calibration's gains and biases fixed")
     p.add_argument("--decimate", type=int, default=1,
                    help="keep one estimate in N (default 1: every sample)")
     add_board_argument(p, "the board of a CSV or ROS 2 LOG")
@@ -53,12 +64,12 @@ def run(args):
     """Execute ``filter``; returns the exit code."""
     from imuarray.cli import UserError, check_paths
     from imuarray.datasets import open_recording, write_estimates_csv, write_estimates_mcap
-    from imuarray.fusion import ArrayEKF
 
     src, out = check_paths(args.log, args.output, force=args.force, suffixes=(".csv", ".mcap"))
     if args.decimate < 1:
         raise UserError(f"--decimate must be >= 1; got {args.decimate}")
     log_ = open_recording(src, board=board_from_args(args))
+    cal = None
     if args.init:
         from imuarray.calibration import Calibration
 
@@ -66,19 +77,12 @@ def run(args):
         if np.shape(cal.positions)[0] != log_.n_accel:
             raise UserError(f"{args.init} calibrates {np.shape(cal.positions)[0]} IMUs but "
                             f"{src} has {log_.n_accel}")
-        ekf = ArrayEKF.from_calibration(
-            cal, accel_std=args.accel_std, gyro_std=args.gyro_std,
-            jerk_density=args.jerk_density)
+    if args.filter == "ekf":
+        res, f = _run_ekf(args, log_, cal, UserError)
+        _print_summary(res, f[0], f[1])
     else:
-        if args.accel_std is None or args.gyro_std is None:
-            raise UserError("without --init, give the noise levels: --accel-std (m/s²) and "
-                            "--gyro-std (rad/s)")
-        ekf = ArrayEKF(log_.board.positions, accel_std=args.accel_std,
-                       gyro_std=args.gyro_std, position_std=args.position_std,
-                       jerk_density=args.jerk_density, reference=args.reference)
-    start = ekf.positions
-    res = ekf.run(log_, progress=not args.no_progress, decimate=args.decimate)
-    _print_summary(res, start, ekf.reference)
+        res, f, start = _run_online(args, log_, cal, UserError)
+        _print_online_summary(res, f, start)
     if out is not None:
         tmp = out.with_name(out.name + ".part")
         if out.suffix.lower() == ".csv":
@@ -88,6 +92,84 @@ def run(args):
         os.replace(tmp, out)  # never leave a half-written OUTPUT behind
         print(f"wrote {res.time.size} estimates to {out}")
     return 0
+
+
+def _run_online(args, log_, cal, UserError):
+    """The self-calibrating filter: static poses found in the recording give
+    the noise levels and the intrinsics' prior."""
+    from imuarray.datasets import segment_static
+    from imuarray.fusion import OnlineCalibrator
+
+    pose = log_.pose if log_.pose is not None else segment_static(log_).pose
+    log_ = log_.with_pose(pose)
+    n_poses = int(np.unique(np.asarray(pose)[np.asarray(pose) >= 0]).size)
+    accel_std, gyro_std = args.accel_std, args.gyro_std
+    if n_poses == 0 and cal is not None:
+        accel_std = cal.accel_std if accel_std is None else accel_std
+        gyro_std = cal.gyro_std if gyro_std is None else gyro_std
+    if n_poses == 0 and (accel_std is None or gyro_std is None):
+        raise UserError("the recording has no static poses to take the noise levels from: "
+                        "give --accel-std (m/s²) and --gyro-std (rad/s), or record the board "
+                        "still in a few orientations first")
+    intrinsics = "all" if n_poses >= 4 and not args.known_intrinsics else "fixed"
+    if intrinsics == "fixed" and cal is None and n_poses < 4:
+        print(f"note: {n_poses} static poses (fewer than 4): the gains and biases are taken "
+              "as ideal, not estimated")
+    if cal is None:
+        f = OnlineCalibrator(log_.board.positions, n_gyro=log_.n_gyro, reference=args.reference,
+                             position_std=args.position_std, intrinsics=intrinsics,
+                             accel_std=accel_std, gyro_std=gyro_std)
+    else:
+        cov = np.array(cal.position_cov, float)
+        cov[cal.reference] = np.eye(3) * 1e-6  # the gauge: not a state
+        f = OnlineCalibrator(cal.positions, n_gyro=log_.n_gyro, reference=cal.reference,
+                             position_std=cov + 1e-14 * np.eye(3), intrinsics=intrinsics,
+                             accel_gain=cal.accel_gain, accel_bias=cal.accel_bias,
+                             gyro_gain=cal.gyro_gain, gyro_bias=cal.gyro_bias,
+                             accel_std=accel_std, gyro_std=gyro_std)
+    start = f.positions
+    res = f.run(log_, decimate=args.decimate, progress=not args.no_progress)
+    return res, f, start
+
+
+def _run_ekf(args, log_, cal, UserError):
+    from imuarray.fusion import ArrayEKF
+
+    if cal is not None:
+        ekf = ArrayEKF.from_calibration(
+            cal, accel_std=args.accel_std, gyro_std=args.gyro_std,
+            jerk_density=args.jerk_density)
+    else:
+        if args.accel_std is None or args.gyro_std is None:
+            raise UserError("--filter ekf without --init: give the noise levels: --accel-std "
+                            "(m/s²) and --gyro-std (rad/s)")
+        ekf = ArrayEKF(log_.board.positions, accel_std=args.accel_std,
+                       gyro_std=args.gyro_std, position_std=args.position_std,
+                       jerk_density=args.jerk_density, reference=args.reference)
+    start = ekf.positions
+    res = ekf.run(log_, progress=not args.no_progress, decimate=args.decimate)
+    return res, (start, ekf.reference)
+
+
+def _print_online_summary(res, f, start):
+    K = res.final_positions.shape[0]
+    moved = np.linalg.norm(res.final_positions - start, axis=1) * 1e3
+    sd = f.position_std() * 1e3
+    print(f"filtered {res.n_samples} samples ({res.n_used} moving samples used, "
+          f"{res.n_static_poses} static poses), reference IMU {f.reference}, intrinsics "
+          f"{f.intrinsics}; mean NIS/dof {res.mean_nis_dof:.2f}; misfit {np.sqrt(res.misfit_scale):.1f}× "
+          f"the static-pose noise; down-weighted {100 * res.downweighted_share:.2f} % of the "
+          f"triads ({100 * res.nothing_share:.2f} % to nothing)")
+    weak = f.not_excited() if res.n_used else [f"r{k}" for k in range(K) if k != f.reference]
+    if weak:
+        print(f"not yet excited: {', '.join(weak)} — the readings alone do not determine them "
+              "to 0.1 mm; their estimate is still the start's. Rotate the board about all "
+              "three axes.")
+    print(" IMU     x (mm)     y (mm)     z (mm)   moved (mm)   σx (mm)   σy (mm)   σz (mm)")
+    for k in range(K):
+        x, y, z = res.final_positions[k] * 1e3
+        print(f"{k:4d} {x:10.3f} {y:10.3f} {z:10.3f} {moved[k]:12.3f} {sd[k, 0]:9.4f} "
+              f"{sd[k, 1]:9.4f} {sd[k, 2]:9.4f}")
 
 
 def _print_summary(res, start, reference):
