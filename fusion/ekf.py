@@ -558,7 +558,7 @@ class ArrayEKF(InformationState):
                              J, C, keep, nu, self._accel_var, self._own, self._own_kind)
 
     # ------------------------------------------------------------------ run --
-    def run(self, source, *, progress=False, decimate=1, initialize=True):
+    def run(self, source, *, progress=False, decimate=1, initialize=True, std_every=100):
         """Filter a whole recording, keeping every ``decimate``-th state.
 
         Parameters
@@ -576,6 +576,13 @@ class ArrayEKF(InformationState):
             Set ``w`` from the first sample's gyroscopes and ``s``, ``dw``
             from its accelerometers (least squares) before filtering, keeping
             the prior covariance. Default True.
+        std_every : int, keyword-only
+            Recover the position σ at one kept state in ``std_every`` (the
+            first one always) and hold it in between: recovering the
+            covariance from the information matrix costs 2–3 steps, so at
+            every sample it would make ``run`` 3–4× slower than the step.
+            ``final_position_cov`` is always exact. Default 100; 1 recovers
+            it at every kept state.
 
         Returns
         -------
@@ -589,7 +596,7 @@ class ArrayEKF(InformationState):
         from imuarray.fusion.ekf_run import run_filter
 
         return run_filter(self, source, progress=progress, decimate=decimate,
-                          initialize=initialize)
+                          initialize=initialize, std_every=std_every)
 
     def initialize(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
         """Set the motion states from one sample, keeping the covariance.

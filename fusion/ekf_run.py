@@ -17,7 +17,7 @@ __all__ = ["run_filter"]
 log = logging.getLogger("imuarray.fusion.ekf")
 
 
-def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True):
+def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_every=100):
     """Filter a whole recording with ``ekf``, keeping every ``decimate``-th
     state; see :meth:`imuarray.fusion.ekf.ArrayEKF.run`.
 
@@ -26,15 +26,18 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True):
     ekf : ArrayEKF — advanced in place
     source : iterable of samples (``time``, ``accel``, ``gyro``,
         ``accel_valid``, ``gyro_valid``)
-    progress, decimate, initialize : as :meth:`~imuarray.fusion.ekf.ArrayEKF.run`
+    progress, decimate, initialize, std_every : as :meth:`~imuarray.fusion.ekf.ArrayEKF.run`
 
     Returns
     -------
     FilterResult
     """
-    decimate = int(decimate)
+    decimate, std_every = int(decimate), int(std_every)
     if decimate < 1:
         raise ValueError(f"decimate must be >= 1; got {decimate}")
+    if std_every < 1:
+        raise ValueError(f"std_every must be >= 1; got {std_every}")
+    sd_held = None
     it = iter(source)
     if progress:
         import sys
@@ -79,7 +82,9 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True):
                 rec["dw"].append(ekf.domega)
                 rec["s"].append(ekf.specific_force)
                 rec["r"].append(ekf.positions)
-                rec["sd"].append(np.sqrt(np.diagonal(ekf.position_cov, axis1=1, axis2=2)))
+                if sd_held is None or (n_done // decimate) % std_every == 0:
+                    sd_held = np.sqrt(np.diagonal(ekf.position_cov, axis1=1, axis2=2))
+                rec["sd"].append(sd_held)
                 rec["nis"].append(res.nis)
                 rec["dof"].append(res.dof)
             n_done += 1

@@ -57,7 +57,8 @@ class FilterResult:
     domega : ndarray, shape (n, 3) — angular acceleration, rad/s²
     specific_force : ndarray, shape (n, 3) — at the reference triad, m/s²
     positions : ndarray, shape (n, K, 3) — m, relative to the reference
-    position_std : ndarray, shape (n, K, 3) — m, one σ per axis
+    position_std : ndarray, shape (n, K, 3) — m, one σ per axis, recovered at one
+        kept state in ``std_every`` and held in between (see ``ArrayEKF.run``)
     nis : ndarray, shape (n,) — NIS of each kept update
     dof : ndarray of int, shape (n,)
     accel_gated : ndarray of int, shape (K,) — updates in which each accel

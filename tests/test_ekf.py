@@ -474,3 +474,22 @@ def test_handheld_motion_reaches_the_batch_crb():
     sigma = np.sqrt(np.mean(np.square(sds)))
     assert rmse <= 1.5 * crb_rms, (rmse, crb_rms)
     assert 1 / 1.5 <= sigma / rmse <= 1.5, (sigma, rmse)
+
+
+def test_run_recovers_sigma_at_decimated_states_and_the_final_covariance_exactly():
+    r, t, accel, gyro = handheld_case(8, 120, n_gyro=2)
+    every = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD).run(samples(t, accel, gyro),
+                                                                   std_every=1)
+    held = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD).run(samples(t, accel, gyro),
+                                                                  std_every=50)
+    # the same filter: the states identical, the final covariance to rounding
+    # (a recovery refreshes the cached blocks the gate reads)
+    np.testing.assert_array_equal(held.positions, every.positions)
+    np.testing.assert_allclose(held.final_position_cov, every.final_position_cov, rtol=1e-12)
+    # σ recovered at states 0, 50, 100 and held in between
+    for i in range(120):
+        np.testing.assert_array_equal(held.position_std[i], every.position_std[50 * (i // 50)])
+    assert not np.array_equal(every.position_std[49], every.position_std[0])
+    with pytest.raises(ValueError, match="std_every must be >= 1"):
+        ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD).run(samples(t, accel, gyro),
+                                                                std_every=0)
