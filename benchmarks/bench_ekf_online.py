@@ -1,5 +1,6 @@
-"""Benchmark of the streaming filters, time per sample, side by side in one
-process with BLAS limited to one thread:
+"""Benchmark of the streaming filters, CPU time per sample, side by side in
+one process with BLAS limited to one thread (CPU time: on a loaded machine
+wall time measures the other jobs too):
 
 * ``OnlineCalibrator`` (the robust filter for real recordings) with every
   intrinsic online, 8 IMUs at 62.5 Hz (its own recording's rate), and with
@@ -56,11 +57,13 @@ def make_log(K, rate, n, seed=0):
 
 
 def time_online(lg, intrinsics):
+    """CPU time per sample (BLAS at one thread: the process's CPU time is the
+    filter's, whatever the load of the machine)."""
     f = OnlineCalibrator(lg.r, accel_std=ACCEL_STD, gyro_std=GYRO_STD, n_gyro=lg.gyro.shape[1],
                          intrinsics=intrinsics, initial_misfit=1.0)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     f.run(lg)
-    return (time.perf_counter() - t0) / lg.time.size
+    return (time.process_time() - t0) / lg.time.size
 
 
 def time_ekf(lg, mode):
@@ -69,17 +72,17 @@ def time_ekf(lg, mode):
                                accel_valid=lg.accel_valid[i], gyro_valid=lg.gyro_valid[i])
                for i in range(lg.time.size)]
     if mode == "run":
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         ekf.run(samples)
-        return (time.perf_counter() - t0) / len(samples)
+        return (time.process_time() - t0) / len(samples)
     ekf.initialize(samples[0].accel, samples[0].gyro)
     with threadpool_limits(limits=1, user_api="blas"):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for i, smp in enumerate(samples):
             if i:
                 ekf.predict(smp.time - samples[i - 1].time)
             ekf.update(smp.accel, smp.gyro)
-        return (time.perf_counter() - t0) / len(samples)
+        return (time.process_time() - t0) / len(samples)
 
 
 def main(argv=None):
@@ -94,7 +97,7 @@ def main(argv=None):
              ("OnlineCalibrator, intrinsics fixed", 32, 1000.0, "fixed")]
     warm = make_log(8, 1000.0, 20)
     time_ekf(warm, "run"), time_ekf(warm, "step")  # compile the EKF's loops
-    print("| filter | triads | rate | µs per sample (median) | runs |")
+    print("| filter | triads | rate | CPU µs per sample (median) | runs |")
     print("|---|---|---|---|---|")
     for name, K, rate, intr in cases:
         lg = make_log(K, rate, a.samples)

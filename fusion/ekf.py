@@ -22,6 +22,16 @@ sample interval taken from the timestamps): ``dw`` a random walk driven by
 angular jerk, ``w`` its integral, ``s`` a random walk, the positions (and
 biases) constant with an optional random walk.
 
+On real hand-held recordings (62.5 Hz, ω̇ bursts no white-jerk model
+predicts, a misfit 30–50 times the white noise, gains off by 1 %) this
+filter drifts by millimetres, reports σ 10–100 times too small and its gate
+rejects most triads; use :class:`imuarray.fusion.online.OnlineCalibrator`
+there, whose module says what was chosen instead and the measurements that
+decided it (each sample's motion fitted alone, the gains and biases in the
+state, the information divided by the misfit scale, Huber down-weighting, a
+sandwich σ). ``ArrayEKF`` remains the fast filter for known intrinsics and
+motion its process model describes.
+
 Measurements: every valid accelerometer triad through Eq. 1
 (:mod:`imuarray.fusion.model`, its one-sample form
 :func:`~imuarray.fusion.model.accel_linearization`) and every valid

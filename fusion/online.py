@@ -12,7 +12,7 @@ major; the reference's upper triangle only) and bias ``b_k`` (m/s²), and
 every gyroscope triad's gain and bias (rad/s); with ``"accel_bias"`` the
 accelerometer biases only. Readings follow ``y = T u + b`` with ``u`` from
 Eq. 1 (:mod:`imuarray.fusion.model`). The gauge is the batch calibrator's
-(C. Carlsson, I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor
+(H. Carlsson, I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor
 Arrays", IEEE Sensors Journal 21(6), 2021): the reference triad at the
 origin, the reference accelerometer's gain upper triangular, the mean of the
 gyroscope gains' diagonals one (a pseudo-measurement of weight
@@ -30,7 +30,7 @@ complement. The sample adds its reduced information ``ΔΛ`` and score
 estimate), and ``θ = Λ⁻¹ η``. With the motion free, the filter is the
 streaming form of the batch maximum-likelihood problem
 (``calibrate(log, model="full")``): on the five MIMU4444 runs its positions
-end 8–14 µm RMS from the batch's. A motion model does not help here: at
+end 6.7–14.3 µm RMS from the batch's (``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
 62.5 Hz a hand-held board's ω̇ changes by thousands of rad/s² from one
 sample to the next (no white-jerk model predicts it) and eight
 accelerometers and gyroscopes determine the motion of each sample by
@@ -57,15 +57,48 @@ things apart:
   the posterior scores over time segments of ``segment_seconds`` (errors
   correlated within a segment are counted as such) and over the static
   poses, as the batch calibrator's ``covariance="sandwich"`` does. On the
-  five runs it comes out at 0.71–1.06 times the batch σ.
+  five runs it comes out at 0.71–1.06 times the batch σ (median 0.90–0.97).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
-is ``χ²/κ_t`` over ``dof = rows − 9`` (the motion is fitted), mean NIS/dof
-1.00–1.06 on the five runs. A triad whose whitened residual exceeds
-``huber`` (in units of ``κ_t``) is down-weighted by the Huber weight
-``huber/z`` instead of being thrown away (0.3 % of the triads on the real
-runs, none to a weight below 0.01).
+is ``(χ² − gᵀ δθ)/κ_t`` over ``dof = rows − 9`` (the motion is fitted; the
+information identity ``νᵀ S⁻¹ ν = νᵀ R⁻¹ ν − gᵀ Λ⁺⁻¹ g`` counts the
+parameters' uncertainty), mean NIS/dof 1.09–1.21 on the five runs. A triad
+whose whitened residual exceeds ``huber`` (in units of ``κ_t``) is
+down-weighted by the Huber weight ``huber/z`` instead of being thrown away
+(0.33–0.41 % of the triads on the real runs, none to a weight below 0.01);
+the χ² gate of :class:`~imuarray.fusion.ekf.ArrayEKF` rejects 83–95 % of
+them on the same runs.
+
+What was measured to decide (the five runs, against the batch):
+
+==========================================================  ==============  =========
+variant                                                     RMS vs batch    NIS/dof
+==========================================================  ==============  =========
+``ArrayEKF`` from the batch, white-jerk motion model, gate  1–2.3 mm        4.7–22.6
+motion free, white weights, no misfit scale (run 1)         1.2 mm          1.7
+… intrinsics known, misfit scale κ̄ (run 1)                 1.8 µm          2.4
+… every intrinsic online, κ̄, NIS against κ_t, Huber        6.7–14.3 µm     1.09–1.21
+positions only with the static poses' intrinsics (batch)    73–94 µm        —
+positions only with another run's intrinsics (batch)        31–65 µm        —
+==========================================================  ==============  =========
+
+The last two rows are why the gains are states: the full model's dynamic
+phase moves the accelerometer gains by up to 1 % and the gyroscope gains by
+2–2.5 % from what the static poses say, and another run's gains differ by
+0.4–0.95 %. From another run's calibration (its positions and σ blocks as
+the prior, its intrinsics as the start) the positions end 31–53 µm from this
+run's batch with σ 0.49–0.80 times this run's batch σ: the estimate holds two
+runs' information.
+
+Limits, measured: on the simulator's ``mimu4444-handheld`` regime (read-out
+timing that drifts slowly) with 60 s records the position NEES is about 2.5
+times its dof (σ too small by about 1.6×): the sandwich of a short record
+has too few segments. On short white-noise simulations in which the
+dynamic phase determines the gyroscopes' common misalignment, the single
+pass ends 1–2 white-noise σ from the batch optimum along that direction
+(the first samples are linearised at the nominal layout). ``update`` costs
+about 2 ms per sample for 8 + 8 triads with every intrinsic online (numpy).
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on

@@ -131,3 +131,53 @@ def test_errors_say_what_to_do():
 def test_unexcited_coordinates_are_named():
     f = OnlineCalibrator(R8, accel_std=0.04, gyro_std=0.0035, n_gyro=8, intrinsics="fixed")
     assert len(f.not_excited()) == 21  # nothing seen yet: the prior decides all
+
+
+@pytest.mark.xfail(strict=True, reason="measured: on this regime the position NEES is about "
+                   "2.5x its dof (median 79-80 for 21 over seeds 0 and 1, 60 s records): the "
+                   "sandwich of a short record with slowly drifting read-out timing has too "
+                   "few segments; see fusion/online.py, Limits")
+def test_position_nees_in_the_95_band_on_the_realistic_regime():
+    """Seeded Monte Carlo on the simulator's ``mimu4444-handheld`` regime
+    (62.5 Hz, hand-held bursts, saturation, per-chip read-out timing, the real
+    noise): the position NEES at checkpoints every 2 s of motion (once every
+    coordinate is excited) must lie in the 95 % χ²(21) band at least 90 % of
+    the time."""
+    import dataclasses
+
+    from scipy.stats import chi2
+
+    from imuarray.datasets import mimu4444
+    from imuarray.datasets.simulator import Regime
+    from imuarray.fusion.online_run import add_pose
+
+    lo, hi = chi2.ppf([0.025, 0.975], 21)
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
+    inside = []
+    for seed in (0, 1):
+        log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
+        tr = log.truth
+        t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
+        f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro)
+        i, last = 0, None
+        while i < log.n_samples:
+            if log.pose[i] >= 0:
+                j = i
+                while j < log.n_samples and log.pose[j] == log.pose[i]:
+                    j += 1
+                add_pose(f, log.accel[i:j], log.gyro[i:j], log.accel_valid[i:j],
+                         log.gyro_valid[i:j])
+                i = j
+                continue
+            if f.noise_levels_known:
+                f.update(log.accel[i], log.gyro[i], time=log.time[i],
+                         accel_valid=log.accel_valid[i], gyro_valid=log.gyro_valid[i])
+                if f.n_used and (last is None or log.time[i] - last >= 2.0) \
+                        and not f.not_excited():
+                    last = log.time[i]
+                    e = (f.positions - t.r)[1:].ravel()
+                    nees = e @ np.linalg.solve(f.position_cov.reshape(21, 21), e)
+                    inside.append(lo < nees < hi)
+            i += 1
+    assert len(inside) >= 20
+    assert np.mean(inside) >= 0.9, np.mean(inside)
