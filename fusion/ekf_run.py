@@ -46,7 +46,7 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_
         it = tqdm(it, total=_length(source), file=sys.stderr, unit="sample",
                   desc="filter")
     K = ekf.n_accel
-    rec = {k: [] for k in ("t", "w", "dw", "s", "r", "sd", "nis", "dof")}
+    rec = {k: [] for k in ("t", "x", "sd", "nis", "dof")}
     gated_a = np.zeros(K, int)
     gated_g = None
     t_prev = None
@@ -77,11 +77,9 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_
             gated_a += res.accel_gated
             gated_g += res.gyro_gated
             if n_done % decimate == 0:
+                # one copy of the state; split into motion and positions at the end
                 rec["t"].append(t)
-                rec["w"].append(ekf.omega)
-                rec["dw"].append(ekf.domega)
-                rec["s"].append(ekf.specific_force)
-                rec["r"].append(ekf.positions)
+                rec["x"].append(ekf.x)
                 if sd_held is None or (n_done // decimate) % std_every == 0:
                     sd_held = np.sqrt(np.diagonal(ekf.position_cov, axis1=1, axis2=2))
                 rec["sd"].append(sd_held)
@@ -90,15 +88,17 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_
             n_done += 1
             t_prev = t
     n_out = len(rec["t"])
+    sl = ekf.state_slices()
+    X = np.reshape(rec["x"], (n_out, ekf.n_states))
     pos = np.zeros((n_out, K, 3))
+    pos[:, [k for k in range(K) if k != ekf.reference]] = X[:, sl["positions"]].reshape(
+        n_out, K - 1, 3)
     sd = np.zeros((n_out, K, 3))
     if n_out:
-        pos[:] = rec["r"]
         sd[:] = rec["sd"]
     return FilterResult(
-        time=np.asarray(rec["t"], float), omega=np.reshape(rec["w"], (n_out, 3)),
-        domega=np.reshape(rec["dw"], (n_out, 3)),
-        specific_force=np.reshape(rec["s"], (n_out, 3)), positions=pos,
+        time=np.asarray(rec["t"], float), omega=X[:, sl["w"]], domega=X[:, sl["dw"]],
+        specific_force=X[:, sl["s"]], positions=pos,
         position_std=sd, nis=np.asarray(rec["nis"], float),
         dof=np.asarray(rec["dof"], int), accel_gated=gated_a,
         gyro_gated=np.zeros(0, int) if gated_g is None else gated_g,
