@@ -493,3 +493,14 @@ def test_run_recovers_sigma_at_decimated_states_and_the_final_covariance_exactly
     with pytest.raises(ValueError, match="std_every must be >= 1"):
         ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD).run(samples(t, accel, gyro),
                                                                 std_every=0)
+
+
+def test_run_history_is_the_filter_state_with_any_reference():
+    r, t, accel, gyro = handheld_case(8, 60, n_gyro=2)
+    ekf = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD, reference=3)
+    res = ekf.run(samples(t, accel, gyro))
+    np.testing.assert_array_equal(res.positions[-1], ekf.positions)
+    assert np.all(res.positions[:, 3] == 0) and np.any(res.positions[:, 0] != 0)
+    np.testing.assert_array_equal(res.omega[-1], ekf.omega)
+    np.testing.assert_array_equal(res.domega[-1], ekf.domega)
+    np.testing.assert_array_equal(res.specific_force[-1], ekf.specific_force)
