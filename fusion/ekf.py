@@ -22,6 +22,16 @@ sample interval taken from the timestamps): ``dw`` a random walk driven by
 angular jerk, ``w`` its integral, ``s`` a random walk, the positions (and
 biases) constant with an optional random walk.
 
+On real hand-held recordings (62.5 Hz, ω̇ bursts no white-jerk model
+predicts, a misfit 30–50 times the white noise, gains off by 1 %) this
+filter drifts by millimetres, reports σ 10–100 times too small and its gate
+rejects most triads; use :class:`imuarray.fusion.online.OnlineCalibrator`
+there, whose module says what was chosen instead and the measurements that
+decided it (each sample's motion fitted alone, the gains and biases in the
+state, the information divided by the misfit scale, Huber down-weighting, a
+sandwich σ). ``ArrayEKF`` remains the fast filter for known intrinsics and
+motion its process model describes.
+
 Measurements: every valid accelerometer triad through Eq. 1
 (:mod:`imuarray.fusion.model`, its one-sample form
 :func:`~imuarray.fusion.model.accel_linearization`) and every valid
@@ -558,7 +568,7 @@ class ArrayEKF(InformationState):
                              J, C, keep, nu, self._accel_var, self._own, self._own_kind)
 
     # ------------------------------------------------------------------ run --
-    def run(self, source, *, progress=False, decimate=1, initialize=True):
+    def run(self, source, *, progress=False, decimate=1, initialize=True, std_every=100):
         """Filter a whole recording, keeping every ``decimate``-th state.
 
         Parameters
@@ -576,6 +586,13 @@ class ArrayEKF(InformationState):
             Set ``w`` from the first sample's gyroscopes and ``s``, ``dw``
             from its accelerometers (least squares) before filtering, keeping
             the prior covariance. Default True.
+        std_every : int, keyword-only
+            Recover the position σ at one kept state in ``std_every`` (the
+            first one always) and hold it in between: recovering the
+            covariance from the information matrix costs 2–3 steps, so at
+            every sample it would make ``run`` 3–4× slower than the step.
+            ``final_position_cov`` is always exact. Default 100; 1 recovers
+            it at every kept state.
 
         Returns
         -------
@@ -589,7 +606,7 @@ class ArrayEKF(InformationState):
         from imuarray.fusion.ekf_run import run_filter
 
         return run_filter(self, source, progress=progress, decimate=decimate,
-                          initialize=initialize)
+                          initialize=initialize, std_every=std_every)
 
     def initialize(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
         """Set the motion states from one sample, keeping the covariance.
