@@ -30,6 +30,35 @@ Motion, in two phases:
    ten times finer grid, gravity in the board frame differs by about
    3e-6 m/s² (3e-7 rad) after 1000 s at 1000 °/s. The linear acceleration
    is a sum of sinusoids with peak norm ``linear_accel``, ramped like ``w``.
+   With ``motion="handheld"`` the dynamic phase is instead the abrupt
+   motion of a board moved by hand and knocked about
+   (:class:`~imuarray.datasets.trajectory.HandheldMotion`: a fast twist,
+   a slow wander and 60–200 Hz shocks).
+
+Read-out timing (``timing=ReadoutTiming(...)``): chip ``k``'s gyroscope
+reads the motion at ``t_i + τ_k(i)`` and its accelerometer at ``t_i +
+τ_k(i) − c``, ``τ_k(i)`` a sawtooth of period ``P`` ≈ 1 ms beating at
+``ν_k`` (see :class:`ReadoutTiming`). Every reading is then the shared
+model evaluated exactly at its own instant, not a first-order correction:
+the motion is continuous-time (a
+:class:`~imuarray.datasets.trajectory.Trajectory` on a ≥ 2 kHz grid, in
+``truth.motion``), and the true ``τ``, ``P``, ``φ_k``, ``ν_k`` and ``c``
+are in the truth. The handheld motion always goes through the
+trajectory; the smooth motions do so only with a non-zero timing, so
+that without one the log is what it has always been, bit for bit.
+
+Saturation: a reading beyond a range is clipped at the rail and flagged
+in the per-axis masks ``accel_axis_valid`` / ``gyro_axis_valid`` (False
+exactly where ``|y| == range``); the triad masks are their all-axes
+reduction.
+
+Regimes: :class:`Regime` bundles the options of one kind of recording;
+``Regime.preset("mimu4444-handheld")`` is the MIMU4444 board as recorded
+by hand (62.5 Hz, the handheld motion, MPU-9150 rails ±16 g and
+±32767/16.4 °/s, noise 0.04 m/s² and 0.2 °/s per sample, gains off by
+~0.5 %, gyro biases ~1 °/s, accel biases ~0.25 m/s², read-out timing with
+``P`` = 1 ms, ``ν`` in [−2.6, 1.1] Hz, jitter 0.06 ms, ``c`` = 1.5 ms),
+compared with the five real runs in ``benchmarks/RESULTS_simulator_regime.md``.
 
 Default sensor errors, MPU-9150-class (document of record for the values):
 
@@ -43,8 +72,8 @@ gyro_gain_std          3e-3                             per element of ``T − I
 gyro_bias_std          1 °/s = 0.01745 rad/s            per axis
 accel_noise_density    400 µg/√Hz = 3.923e-3 m/s²/√Hz   std = density · √rate
 gyro_noise_density     0.005 °/s/√Hz = 8.727e-5 rad/s   std = density · √rate
-accel_range            ±16 g = ±156.9 m/s²              readings clipped, masked
-gyro_range             ±2000 °/s = ±34.9 rad/s          readings clipped, masked
+accel_range            ±16 g = ±156.9 m/s²              clipped, flagged per axis
+gyro_range             ±2000 °/s = ±34.9 rad/s          clipped, flagged per axis
 =====================  ===============================  =========================
 
 Every random component draws from its own stream spawned from ``seed``
@@ -55,14 +84,21 @@ bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
 from imuarray.datasets.board import Board
 from imuarray.datasets.log import ArrayLog, Truth
-from imuarray.fusion.model import GRAVITY, ArrayModel
+from imuarray.datasets.trajectory import (MIN_GRID_RATE, HandheldMotion, Trajectory,
+                                          handheld_nodes, rigid_body_nodes)
+from imuarray.fusion._checks import nonnegative
+from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, apply_intrinsics
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
-           "fibonacci_sphere"]
+           "fibonacci_sphere", "ReadoutTiming", "Regime", "HandheldMotion", "REGIMES",
+           "MotionStatistics", "motion_statistics"]
 
 #: Gravity in the world frame (z up), m/s².
 _G_WORLD = np.array([0.0, 0.0, -GRAVITY])
@@ -74,8 +110,10 @@ _N_SINES = 5  # sinusoids per axis
 _FREQ_BAND = (0.2, 2.0)  # Hz
 _MAX_STEP_ANGLE = 0.1  # rad per integration step (4th order: ~1e-7 rad after 1000 s)
 _RAMP = 1.0  # s, ramp-in of the dynamic phase
+# new streams go at the end: spawned children do not depend on their count
 _STREAMS = ("poses", "motion", "linear", "positions", "accel_intrinsics",
-            "gyro_intrinsics", "accel_noise", "gyro_noise", "drops", "jitter")
+            "gyro_intrinsics", "accel_noise", "gyro_noise", "drops", "jitter", "shocks",
+            "timing")
 
 
 # --------------------------------------------------------------- quaternions
@@ -343,23 +381,136 @@ def _dynamic_phase(rng_motion, rng_linear, t, q0, peak_rate, linear_accel, motio
     return q, w, dw, a
 
 
+def _dynamic_nodes(rng_motion, rng_linear, t, t_nodes, peak_rate, linear_accel, motion):
+    """The sum-of-sinusoids motion of :func:`_dynamic_phase` (the same draws
+    and scales, set on the sample times ``t``) at the node times ``t_nodes``
+    (from the phase start; negative: not started), with ``w``, ``dw``,
+    ``ddw`` and the world acceleration with its first two derivatives."""
+    n = t.shape[0]
+    if n == 0:  # the static phase fills the log
+        return tuple(np.zeros((t_nodes.shape[0], 3)) for _ in range(6))
+    ramp = min(_RAMP, 0.25 * t[-1]) if n > 1 else 1.0
+    params = _sines(rng_motion, 3 if motion == "random" else 1)
+    env = _smoothstep(t / ramp)[0]
+    peak_raw = np.linalg.norm(env[:, None] * _eval_sines(params, t), axis=1).max()
+    scale = peak_rate / peak_raw if peak_raw > 0 else 0.0
+    lin = _sines(rng_linear, 3)
+    peak_a = np.linalg.norm(env[:, None] * _eval_sines(lin, t), axis=1).max()
+    scale_a = linear_accel / peak_a if peak_a > 0 else 0.0
+    e, de, dde = _smoothstep(np.maximum(t_nodes, 0.0) / ramp)
+    e, de, dde = e[:, None], de[:, None] / ramp, dde[:, None] / ramp**2
+
+    def product(p, k):  # k · env · sines and its first two derivatives
+        v, dv, ddv = _eval_sines_d2(p, t_nodes)
+        return k * e * v, k * (de * v + e * dv), k * (dde * v + 2 * de * dv + e * ddv)
+
+    w = product(params, scale)
+    if motion == "single-axis":  # about board z
+        w = tuple(np.column_stack([np.zeros_like(x), np.zeros_like(x), x]) for x in w)
+    return w + product(lin, scale_a)
+
+
+def _eval_sines_d2(params, t):
+    """The sums of sinusoids at ``t`` with their first two derivatives."""
+    f, amp, phase = params
+    arg = np.multiply.outer(t, 2 * np.pi * f.ravel()) + phase.ravel()
+    om = (2 * np.pi * f)
+    n, (S, n_out) = t.shape[0], f.shape
+    sin = np.sin(arg).reshape(n, S, n_out)
+    cos = np.cos(arg).reshape(n, S, n_out)
+    return ((sin * amp).sum(axis=1), (cos * (amp * om)).sum(axis=1),
+            -(sin * (amp * om * om)).sum(axis=1))
+
+
+# ---------------------------------------------------------- read-out timing
+@dataclass(frozen=True)
+class ReadoutTiming:
+    """Per-chip read-out timing of an array whose chips update their output
+    registers on free-running clocks and are read in turn by the host.
+
+    Chip ``k``'s gyroscope reads the motion at ``t_i + τ_k(i)`` and its
+    accelerometer at ``t_i + τ_k(i) − accel_delay``, with::
+
+        τ_k(i) = period · frac(θ_k(t_i)) + ε_k(i),
+        θ_k(t) = φ_k + ∫₀ᵗ ν_k(t') dt',
+
+    ``φ_k`` uniform in [0, 1), ``ν_k(0)`` uniform in ``beat_range``,
+    ``ν_k(t)`` a random walk of ``beat_drift`` Hz/√s, and ``ε`` white with
+    std ``jitter`` (clipped at ±6σ, so that every instant stays within
+    ``period + 6·jitter + |accel_delay|`` of its frame). The default drift moves ``ν`` by about 2e-4 Hz and the
+    phase by about 0.1 cycle over a 10-minute run (std), so that one phase
+    and one beat frequency per chip describe a run, as on the MIMU4444. A register updated at ~1 kHz and read at 62.5 Hz gives
+    ``period`` ≈ 1 ms and a beat ``ν_k`` of a few hertz.
+
+    Parameters
+    ----------
+    period : float — P, s (0: no sawtooth)
+    beat_range : tuple of float — (low, high) Hz
+    beat_drift : float — Hz/√s
+    jitter : float — s
+    accel_delay : float — c, s (the accelerometers read that much earlier)
+
+    Examples
+    --------
+    >>> ReadoutTiming().period, ReadoutTiming().accel_delay
+    (0.001, 0.0015)
+    """
+
+    period: float = 1e-3
+    beat_range: tuple = (-2.6, 1.1)
+    beat_drift: float = 1e-5
+    jitter: float = 0.06e-3
+    accel_delay: float = 1.5e-3
+
+    def __post_init__(self):
+        for name in ("period", "beat_drift", "jitter"):
+            nonnegative(getattr(self, name), f"ReadoutTiming.{name}")
+        if not np.isfinite(self.accel_delay):
+            raise ValueError(f"ReadoutTiming.accel_delay must be finite; got {self.accel_delay}")
+        lo, hi = self.beat_range
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"ReadoutTiming.beat_range must be (low, high) Hz with "
+                             f"low <= high; got {self.beat_range}")
+        if self.period + 6 * self.jitter + abs(self.accel_delay) > 0.02:
+            raise ValueError("ReadoutTiming offsets beyond 20 ms are not a read-out delay; "
+                             "lower period, jitter or accel_delay")
+
+    @property
+    def is_zero(self):
+        """True when every reading falls on its frame's time."""
+        return self.period == 0 and self.jitter == 0 and self.accel_delay == 0
+
+    def draw(self, rng, n, K, rate):
+        """Offsets ``τ`` (n, K) s, phases ``φ`` (K,), beat frequencies ``ν(0)`` (K,) Hz."""
+        phase = rng.uniform(0.0, 1.0, K)
+        beat = rng.uniform(*self.beat_range, K)
+        dt = 1.0 / rate
+        nu = beat + self.beat_drift * np.sqrt(dt) * np.cumsum(rng.standard_normal((n, K)),
+                                                              axis=0)
+        theta = phase + np.concatenate([np.zeros((1, K)), np.cumsum(nu[:-1], axis=0) * dt])
+        white = np.clip(rng.standard_normal((n, K)), -6.0, 6.0)  # bounded: ±6σ
+        tau = self.period * (theta % 1.0) + self.jitter * white
+        return tau, phase, beat
+
+    def as_dict(self):
+        """The parameters as plain JSON values."""
+        return {"period": float(self.period), "beat_range": [float(v) for v in self.beat_range],
+                "beat_drift": float(self.beat_drift), "jitter": float(self.jitter),
+                "accel_delay": float(self.accel_delay)}
+
+
 # ---------------------------------------------------------------- the log
-def _check_nonneg(**values):
-    for name, v in values.items():
-        if v is not None and not (np.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0; got {v}")
-
-
 def _identity_plus(rng, count, std):
     return np.eye(3)[None] + std * rng.normal(size=(count, 3, 3))
 
 
 def _saturate(y, limit):
-    """Clip readings to ±limit and mark triads with any axis at the limit."""
-    valid = np.ones(y.shape[:-1], dtype=bool)
+    """Clip readings to ±limit; per-axis validity, False exactly where a
+    reading is at the rail."""
+    valid = np.ones(y.shape, dtype=bool)
     if limit is None or max(-y.min(), y.max()) < limit:
         return y, valid
-    valid = (np.abs(y) < limit).all(axis=-1)
+    valid = np.abs(y) < limit
     np.clip(y, -limit, limit, out=y)
     return y, valid
 
@@ -370,7 +521,7 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
              gyro_bias_std=np.deg2rad(1.0), accel_noise_density=ACCEL_NOISE_DENSITY,
              gyro_noise_density=GYRO_NOISE_DENSITY, accel_range=16 * GRAVITY,
              gyro_range=np.deg2rad(2000.0), motion="random", drop_prob=0.0,
-             time_jitter=0.0, linear_accel=2.0):
+             time_jitter=0.0, linear_accel=2.0, handheld=None, timing=None):
     """Simulate a recording of an inertial sensor array (see the module docstring).
 
     Parameters
@@ -404,8 +555,11 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     accel_range : float or None
         Saturation limit, m/s² (readings clipped there and masked); None: off.
     gyro_range : float or None — rad/s
-    motion : {"random", "single-axis"}
-        ``"single-axis"``: the dynamic phase rotates about the board z axis only.
+    motion : {"random", "single-axis", "handheld"}
+        ``"single-axis"``: the dynamic phase rotates about the board z axis
+        only; ``"handheld"``: abrupt hand-held motion with shocks
+        (:class:`HandheldMotion`; ``peak_rate`` and ``linear_accel`` do not
+        apply).
     drop_prob : float
         Probability that a whole sample frame is lost (removed from the log).
     time_jitter : float
@@ -414,11 +568,23 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         true instants ``i / rate``.
     linear_accel : float
         Peak norm of the world-frame acceleration of the dynamic phase, m/s².
+    handheld : HandheldMotion, optional
+        Parameters of ``motion="handheld"`` (default ``HandheldMotion()``).
+    timing : ReadoutTiming, optional
+        Per-chip read-out timing: every reading is Eq. 1 (or the gyroscope
+        model) evaluated exactly at its own instant, from the continuous-time
+        motion (:class:`~imuarray.datasets.trajectory.Trajectory`). None, or
+        a timing whose offsets are all zero (``timing.is_zero``): every
+        reading at its frame's time, the log bit for bit as without timing.
 
     Returns
     -------
     ArrayLog
-        With ``truth`` (see :class:`Truth`) and ``pose`` = ``truth.pose``;
+        With ``truth`` (see :class:`Truth`; with ``timing`` also the true
+        ``τ_k(i)``, ``P``, ``φ_k``, ``ν_k``, ``c``, and where the motion is
+        continuous-time, ``truth.motion``) and ``pose`` = ``truth.pose``;
+        per-axis validity ``accel_axis_valid`` / ``gyro_axis_valid``, False
+        exactly at the rails, the triad masks their all-axes reduction;
         ``metadata["simulate"]`` records the arguments.
 
     Examples
@@ -434,13 +600,25 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     """
     if not isinstance(board, Board):
         raise ValueError(f"board must be a Board; got {type(board).__name__}")
-    if motion not in ("random", "single-axis"):
-        raise ValueError(f"motion must be 'random' or 'single-axis'; got {motion!r}")
-    _check_nonneg(position_std=position_std, accel_gain_std=accel_gain_std,
-                  accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
-                  gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
-                  gyro_noise_density=gyro_noise_density, time_jitter=time_jitter,
-                  linear_accel=linear_accel, peak_rate=peak_rate)
+    if motion not in ("random", "single-axis", "handheld"):
+        raise ValueError(f"motion must be 'random', 'single-axis' or 'handheld'; got {motion!r}")
+    if handheld is not None and not isinstance(handheld, HandheldMotion):
+        raise ValueError(f"handheld must be a HandheldMotion or None; got "
+                         f"{type(handheld).__name__}")
+    if handheld is not None and motion != "handheld":
+        raise ValueError(f"handheld parameters given with motion={motion!r}; pass "
+                         f"motion='handheld' or drop handheld")
+    if timing is not None and not isinstance(timing, ReadoutTiming):
+        raise ValueError(f"timing must be a ReadoutTiming or None; got {type(timing).__name__}")
+    if motion == "handheld" and handheld is None:
+        handheld = HandheldMotion()
+    for name, value in dict(position_std=position_std, accel_gain_std=accel_gain_std,
+                            accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
+                            gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
+                            gyro_noise_density=gyro_noise_density, time_jitter=time_jitter,
+                            linear_accel=linear_accel, peak_rate=peak_rate).items():
+        if value is not None:
+            nonnegative(value, name)
     if not (np.isfinite(rate) and rate > 0 and np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration and rate must be > 0; got duration={duration}, rate={rate}")
     if not 0.0 <= drop_prob < 1.0:
@@ -475,23 +653,26 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
                                for s in np.random.SeedSequence(seed).spawn(len(_STREAMS)))))
     t = np.arange(n) / rate
     n_static = int(np.searchsorted(t, static_end, side="left"))
-    q = np.empty((n, 4))
-    w = np.empty((n, 3))
-    dw = np.empty((n, 3))
-    a = np.zeros((n, 3))
-    pose = np.full(n, -1, dtype=np.int64)
     q0 = quat_exp(rngs["poses"].normal(size=3))  # start of a log without static phase
+    q_pose = None
     if n_static:
         q_pose = _pose_orientations(rngs["poses"], n_poses)
-        q[:n_static], w[:n_static], dw[:n_static], pose[:n_static] = _static_phase(
-            t[:n_static], q_pose, pose_duration, transition_duration)
         q0 = q_pose[-1]
-    if n_static < n:
-        q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
-            rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
-            linear_accel, motion, rate)
-    C = quat_to_matrix(q)  # board → world
-    s = np.einsum("nji,nj->ni", C, a - _G_WORLD)  # Cᵀ (a − g)
+    timed = timing is not None and not timing.is_zero
+    trajectory = None
+    if motion == "handheld" or timed:
+        trajectory = _trajectory(rngs, t, static_end, q0, q_pose, pose_duration,
+                                 transition_duration, motion, handheld, peak_rate,
+                                 linear_accel, rate, timing if timed else None)
+        s, w, dw = _at_offsets(trajectory, t, rate, np.zeros(n))
+        pose = np.full(n, -1, dtype=np.int64)
+        if n_static:
+            pose[:n_static] = _static_phase(t[:n_static], q_pose, pose_duration,
+                                            transition_duration)[3]
+    else:
+        s, w, dw, pose = _frame_motion(rngs, t, n_static, static_end, q0, q_pose,
+                                       pose_duration, transition_duration, peak_rate,
+                                       linear_accel, motion, rate)
 
     K, G = board.n_accel, board.n_gyro
     positions = board.positions + position_std * rngs["positions"].normal(size=(K, 3))
@@ -503,8 +684,19 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     gyro_bias = gyro_bias_std * rng.normal(size=(G, 3))
     model = ArrayModel(positions, reference=0, accel_gain=accel_gain, accel_bias=accel_bias,
                        gyro_gain=gyro_gain, gyro_bias=gyro_bias)
-    accel = model.accel(s, w, dw)
-    gyro = model.gyro(w, G)
+    timing_truth = {}
+    if timed:
+        tau, phase, beat = timing.draw(rngs["timing"], n, K, rate)
+        accel, gyro = _timed_readings(model, trajectory, board, t, rate, tau,
+                                      timing.accel_delay)
+        timing_truth = dict(readout_offset=tau, readout_period=float(timing.period),
+                            readout_phase=phase, beat_frequency=beat,
+                            accel_delay=float(timing.accel_delay))
+    else:
+        accel = model.accel(s, w, dw)
+        gyro = model.gyro(w, G)
+    if trajectory is not None:
+        trajectory.origin = positions[0].copy()
     accel_std = np.full(K, accel_noise_density * np.sqrt(rate))
     gyro_std = np.full(G, gyro_noise_density * np.sqrt(rate))
     for y, std, stream in ((accel, accel_std, "accel_noise"), (gyro, gyro_std, "gyro_noise")):
@@ -512,8 +704,8 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
             noise = rngs[stream].standard_normal(y.shape)
             noise *= std[0]
             y += noise
-    accel, accel_valid = _saturate(accel, accel_range)
-    gyro, gyro_valid = _saturate(gyro, gyro_range)
+    accel, accel_axis_valid = _saturate(accel, accel_range)
+    gyro, gyro_axis_valid = _saturate(gyro, gyro_range)
 
     time = t.copy()
     if time_jitter > 0:
@@ -524,7 +716,10 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         keep = np.flatnonzero(rngs["drops"].random(n) >= drop_prob)
     truth = Truth(positions=positions, accel_gain=accel_gain, accel_bias=accel_bias,
                   gyro_gain=gyro_gain, gyro_bias=gyro_bias, s=s[keep], w=w[keep],
-                  dw=dw[keep], accel_std=accel_std, gyro_std=gyro_std, pose=pose[keep])
+                  dw=dw[keep], accel_std=accel_std, gyro_std=gyro_std, pose=pose[keep],
+                  motion=trajectory,
+                  **{k: (v[keep] if k == "readout_offset" else v)
+                     for k, v in timing_truth.items()})
     metadata = {"simulate": {
         "seed": seed, "duration": duration, "rate": rate, "peak_rate": peak_rate,
         "n_poses": n_poses, "pose_duration": pose_duration,
@@ -535,8 +730,333 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         "gyro_noise_density": gyro_noise_density, "accel_range": accel_range,
         "gyro_range": gyro_range, "motion": motion, "drop_prob": drop_prob,
         "time_jitter": time_jitter, "linear_accel": linear_accel}}
+    if handheld is not None:
+        metadata["simulate"]["handheld"] = handheld.as_dict()
+    if timing is not None:
+        metadata["simulate"]["timing"] = timing.as_dict()
     metadata["simulate"] = {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                             for k, v in metadata["simulate"].items()}
     return ArrayLog(time[keep], accel[keep], gyro[keep], board=board,
-                    accel_valid=accel_valid[keep], gyro_valid=gyro_valid[keep],
+                    accel_axis_valid=accel_axis_valid[keep],
+                    gyro_axis_valid=gyro_axis_valid[keep],
                     pose=pose[keep], truth=truth, metadata=metadata)
+
+
+def _frame_motion(rngs, t, n_static, static_end, q0, q_pose, pose_duration,
+                  transition_duration, peak_rate, linear_accel, motion, rate):
+    """s, w, dw and pose labels at the frame times only (smooth motions
+    without read-out timing)."""
+    n = t.shape[0]
+    q = np.empty((n, 4))
+    w = np.empty((n, 3))
+    dw = np.empty((n, 3))
+    a = np.zeros((n, 3))
+    pose = np.full(n, -1, dtype=np.int64)
+    if n_static:
+        q[:n_static], w[:n_static], dw[:n_static], pose[:n_static] = _static_phase(
+            t[:n_static], q_pose, pose_duration, transition_duration)
+    if n_static < n:
+        q[n_static:], w[n_static:], dw[n_static:], a[n_static:] = _dynamic_phase(
+            rngs["motion"], rngs["linear"], t[n_static:] - static_end, q0, peak_rate,
+            linear_accel, motion, rate)
+    C = quat_to_matrix(q)  # board → world
+    s = np.einsum("nji,nj->ni", C, a - _G_WORLD)  # Cᵀ (a − g)
+    return s, w, dw, pose
+
+
+def _trajectory(rngs, t, static_end, q0, q_pose, pose_duration, transition_duration,
+                motion, handheld, peak_rate, linear_accel, rate, timing):
+    """The continuous-time motion of the whole log (see :class:`Trajectory`)."""
+    sub = int(np.ceil(MIN_GRID_RATE / rate))
+    h = 1.0 / (rate * sub)
+    first = int(np.floor(static_end / h))
+    reach = 0.0 if timing is None else timing.period + 6 * timing.jitter + abs(timing.accel_delay)
+    stop = t[-1] + reach + 4 * h  # the last instant any reading needs, with a margin
+    if motion == "handheld":
+        nodes = handheld_nodes(handheld, rngs["motion"], rngs["linear"], rngs["shocks"],
+                               start=static_end, length=stop - static_end, h=h, first=first)
+    else:
+        m = int(np.ceil(stop / h)) - first + 2
+        t_nodes = (first + np.arange(m)) * h - static_end
+        n_static = int(np.searchsorted(t, static_end, side="left"))
+        nodes = _dynamic_nodes(rngs["motion"], rngs["linear"], t[n_static:] - static_end,
+                               t_nodes, peak_rate, linear_accel, motion)
+    s, ds, dds = rigid_body_nodes(q0, h, *nodes)
+
+    before = _StaticMotion(q0, q_pose, pose_duration, transition_duration)
+    w, dw, ddw = nodes[:3]
+    return Trajectory(step=h, first=first, w=w, dw=dw, ddw=ddw, s=s, ds=ds, dds=dds,
+                      origin=np.zeros(3), before=before)
+
+
+class _StaticMotion:
+    """The closed-form motion before the dynamic phase (the static poses and
+    their transitions, or still at ``q0``): ``s, w, dw`` at times ``t`` (s).
+    A class rather than a closure, so that a log's truth pickles."""
+
+    def __init__(self, q0, q_pose, pose_duration, transition_duration):
+        self.q_pose, self.pose_duration = q_pose, pose_duration
+        self.transition_duration = transition_duration
+        q = q0[None] if q_pose is None else q_pose
+        self.s_still = np.einsum("nji,j->ni", quat_to_matrix(q), -_G_WORLD)
+
+    def __call__(self, t):
+        t = np.clip(t, 0.0, None)
+        w = np.zeros(t.shape + (3,))
+        dw = np.zeros(t.shape + (3,))
+        if self.q_pose is None:
+            return np.repeat(self.s_still, t.shape[0], axis=0), w, dw
+        # a still pose reads its own gravity; only the transitions need the
+        # closed-form rotation
+        n_poses = self.q_pose.shape[0]
+        slot = self.pose_duration + self.transition_duration
+        k = np.minimum((t // slot).astype(np.int64), n_poses - 1)
+        moving = ((t - k * slot - self.pose_duration) > 0) & (k < n_poses - 1)
+        s = self.s_still[k]
+        if moving.any():
+            q, w[moving], dw[moving], _ = _static_phase(t[moving], self.q_pose,
+                                                        self.pose_duration,
+                                                        self.transition_duration)
+            s[moving] = np.einsum("nji,j->ni", quat_to_matrix(q), -_G_WORLD)
+        return s, w, dw
+
+
+def _at_offsets(trajectory, t, rate, offset, want_s=True):
+    """s, w, dw at ``t_i + offset_i`` (frame i's node plus the offset, so
+    that a zero offset gives the node's values exactly; ``want_s`` False:
+    s is not computed)."""
+    sub = int(round(1.0 / (rate * trajectory.step)))
+    x = offset / trajectory.step
+    whole = np.floor(x)
+    j = np.arange(t.shape[0]) * sub + whole.astype(np.int64) - trajectory.first
+    u = x - whole
+    early = j < 0
+    if not early.any():
+        return trajectory.at_nodes(j, u, want_s=want_s)
+    s = np.empty((t.shape[0], 3))
+    w = np.empty_like(s)
+    dw = np.empty_like(s)
+    s[early], w[early], dw[early] = trajectory.before(t[early] + offset[early])
+    late = ~early
+    ls, w[late], dw[late] = trajectory.at_nodes(j[late], u[late], want_s=want_s)
+    if want_s:
+        s[late] = ls
+    return s, w, dw
+
+
+def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
+    """Noiseless readings, each at its own instant: gyroscope of IMU k at
+    ``t_i + τ_k(i)``, accelerometer at ``t_i + τ_k(i) − c``, through the
+    shared model (Eq. 1 and the intrinsics), one triad at a time."""
+    n, K, G = t.shape[0], board.n_accel, board.n_gyro
+    r = model.positions  # relative to triad 0, where the trajectory's s is
+
+    def triad(gain, bias, i):
+        return (None if gain is None else gain[i:i + 1]), (None if bias is None else bias[i:i + 1])
+
+    accel = np.empty((K, n, 3))  # per triad, contiguous; transposed once at the end
+    for k in range(K):
+        s, w, dw = _at_offsets(trajectory, t, rate, tau[:, k] - accel_delay)
+        u = accel_physical(s, w, dw, r[k:k + 1])
+        accel[k] = apply_intrinsics(u, *triad(model.accel_gain, model.accel_bias, k))[:, 0]
+    gyro = np.empty((G, n, 3))
+    for g in range(G):
+        w = _at_offsets(trajectory, t, rate, tau[:, board.gyro_imu[g]], want_s=False)[1]
+        gyro[g] = apply_intrinsics(w[:, None], *triad(model.gyro_gain, model.gyro_bias, g))[:, 0]
+    accel = np.ascontiguousarray(accel.transpose(1, 0, 2))
+    gyro = np.ascontiguousarray(gyro.transpose(1, 0, 2))
+    return accel, gyro
+
+
+# ------------------------------------------------------------------ regimes
+@dataclass(frozen=True)
+class Regime:
+    """A named set of :func:`simulate` options: the sampling, motion, sensor
+    errors and read-out timing of one kind of recording.
+
+    Every field is the :func:`simulate` argument of the same name, in SI
+    units; vary one with :func:`dataclasses.replace`.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from imuarray.datasets import mimu4444
+    >>> r = Regime.preset("mimu4444-handheld")
+    >>> r.rate, round(float(np.rad2deg(r.gyro_range)), 2)
+    (62.5, 1997.99)
+    >>> log = r.simulate(mimu4444(corners=True), duration=20.0, seed=1)
+    >>> log.n_samples, log.truth.readout_offset.shape
+    (1250, (1250, 8))
+    >>> still = dataclasses.replace(r, timing=None).simulate(
+    ...     mimu4444(corners=True), duration=20.0, seed=1)
+    >>> still.truth.readout_offset is None
+    True
+    """
+
+    name: str
+    rate: float
+    n_poses: int
+    pose_duration: float | None
+    transition_duration: float | None
+    position_std: float
+    accel_gain_std: float
+    accel_bias_std: float
+    gyro_gain_std: float
+    gyro_bias_std: float
+    accel_noise_density: float
+    gyro_noise_density: float
+    accel_range: float | None
+    gyro_range: float | None
+    motion: str
+    handheld: HandheldMotion | None
+    timing: ReadoutTiming | None
+    peak_rate: float = np.deg2rad(1000.0)
+    linear_accel: float = 2.0
+
+    @classmethod
+    def preset(cls, name):
+        """The regime called ``name`` (a key of :data:`REGIMES`)."""
+        try:
+            return REGIMES[name]
+        except KeyError:
+            raise ValueError(f"no simulator regime {name!r}; the presets are "
+                             f"{', '.join(sorted(REGIMES))}") from None
+
+    def simulate(self, board, *, duration, seed, drop_prob=0.0, time_jitter=0.0):
+        """:func:`simulate` with this regime's options.
+
+        Parameters
+        ----------
+        board : Board
+        duration : float, keyword-only — s
+        seed : int, keyword-only
+        drop_prob, time_jitter : float — as in :func:`simulate`
+
+        Returns
+        -------
+        ArrayLog
+            ``metadata["simulate"]["regime"]`` names the regime.
+        """
+        options = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                   if f.name != "name"}
+        log = simulate(board, duration=duration, seed=seed, drop_prob=drop_prob,
+                       time_jitter=time_jitter, **options)
+        log.metadata["simulate"]["regime"] = self.name
+        return log
+
+
+def _mimu4444_handheld():
+    rate = 62.5
+    return Regime(
+        name="mimu4444-handheld", rate=rate, n_poses=20, pose_duration=None,
+        transition_duration=None, position_std=3e-4,
+        # gains off by ~0.5–1 %, gyro biases up to ~2 °/s, accel biases 0.2–0.5 m/s²
+        accel_gain_std=5e-3, accel_bias_std=0.25, gyro_gain_std=5e-3,
+        gyro_bias_std=np.deg2rad(1.0),
+        # per-sample noise 0.04 m/s² and 0.2 °/s at 62.5 Hz
+        accel_noise_density=0.04 / np.sqrt(rate),
+        gyro_noise_density=np.deg2rad(0.2) / np.sqrt(rate),
+        # MPU-9150 rails: ±32767 counts at 2048 counts/g and 16.4 counts/(°/s)
+        accel_range=32767 / 2048 * GRAVITY, gyro_range=np.deg2rad(32767 / 16.4),
+        motion="handheld", handheld=HandheldMotion(), timing=ReadoutTiming())
+
+
+#: The named regimes of :meth:`Regime.preset`. ``"mimu4444-handheld"``: the
+#: MIMU4444 recordings (8 or 32 MPU-9150 at 62.5 Hz, moved by hand),
+#: compared with the real runs in ``benchmarks/RESULTS_simulator_regime.md``.
+REGIMES = {"mimu4444-handheld": _mimu4444_handheld()}
+
+
+# ------------------------------------------------ comparing with recordings
+@dataclass(frozen=True)
+class MotionStatistics:
+    """What a recording's dynamic phase looks like, from its readings alone
+    (so that a simulated log and a real one are measured the same way).
+
+    Attributes
+    ----------
+    duration : float — s, length of the dynamic phase
+    saturated_share : float
+        Share of its samples with at least one gyroscope axis flagged
+        invalid (per-axis masks; triad masks where the log has none).
+    rate : ndarray, shape (3,)
+        50th, 90th, 99th percentile of ``|w|``, rad/s, ``w`` the mean of the
+        valid gyroscope triads of a sample (samples without one left out).
+    angular_accel : ndarray, shape (3,)
+        The same percentiles of ``|Δw| / Δt`` between consecutive samples, rad/s².
+    accel_norm : ndarray, shape (3,)
+        1st, 50th, 99th percentile of ``|s|``, m/s², ``s`` the mean of the
+        valid accelerometer triads.
+    band_share : float
+        Share of the power of ``s`` (mean removed; a sample without a valid
+        triad counts as the mean) in ``band``, of all power above 0 Hz.
+    band : tuple of float — Hz
+    """
+
+    duration: float
+    saturated_share: float
+    rate: np.ndarray
+    angular_accel: np.ndarray
+    accel_norm: np.ndarray
+    band_share: float
+    band: tuple
+
+
+def _mean_valid(y, valid):
+    count = valid.sum(axis=1)
+    total = np.where(valid[..., None], y, 0.0).sum(axis=1)
+    out = np.full(total.shape, np.nan)
+    np.divide(total, count[:, None], out=out, where=count[:, None] > 0)
+    return out
+
+
+def motion_statistics(log, *, band=(20.0, 31.25)):
+    """Statistics of a log's dynamic phase (see :class:`MotionStatistics`).
+
+    The dynamic phase is ``segment_static(log).dynamic``: the longest
+    stretch outside the static poses.
+
+    Parameters
+    ----------
+    log : ArrayLog
+    band : tuple of float, keyword-only — Hz (default: 20 Hz to the Nyquist
+        frequency of 62.5 Hz sampling)
+
+    Returns
+    -------
+    MotionStatistics
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from imuarray.datasets import mimu4444
+    >>> spinning = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=0)
+    >>> st = motion_statistics(spinning.simulate(mimu4444(corners=True), duration=60.0,
+    ...                                          seed=0))
+    >>> bool(st.rate[2] > np.deg2rad(2000)), bool(0.1 < st.saturated_share < 0.3)
+    (True, True)
+    """
+    from imuarray.datasets.segment import segment_static
+
+    start, stop = segment_static(log).dynamic
+    if stop - start < 16:
+        raise ValueError(f"the log's dynamic phase has {stop - start} samples; "
+                         f"motion_statistics needs at least 16")
+    part = slice(start, stop)
+    axis_valid = log.gyro_axis_valid
+    invalid = (~log.gyro_valid[part] if axis_valid is None
+               else ~axis_valid[part].all(axis=-1))
+    w = _mean_valid(log.gyro[part], log.gyro_valid[part])
+    dw = np.linalg.norm(np.diff(w, axis=0), axis=1) / np.diff(log.time[part])
+    sf = _mean_valid(log.accel[part], log.accel_valid[part])
+    x = np.nan_to_num(sf - np.nanmean(sf, axis=0))
+    power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
+    f = np.fft.rfftfreq(x.shape[0], 1.0 / log.rate)
+    inside = (f >= band[0]) & (f <= band[1])
+    return MotionStatistics(
+        duration=float(log.time[stop - 1] - log.time[start]),
+        saturated_share=float(invalid.any(axis=1).mean()),
+        rate=np.nanpercentile(np.linalg.norm(w, axis=1), [50, 90, 99]),
+        angular_accel=np.nanpercentile(dw, [50, 90, 99]),
+        accel_norm=np.nanpercentile(np.linalg.norm(sf, axis=1), [1, 50, 99]),
+        band_share=float(power[inside].sum() / power[1:].sum()), band=tuple(band))
