@@ -264,8 +264,8 @@ def sandwich_covariance(data, st, layout, acc, cov_white, seg_id, n_seg, *, full
     if not correct:
         return plain, (f"not leverage-corrected: its operator, 9 × {data.n} samples × "
                        f"{layout.size} parameters = {size:.3g} doubles, exceeds the budget of "
-                       f"{MAX_DOUBLES:.3g} (with many blocks the plain sum's bias is small; "
-                       "with few against the parameters it is low)"), plain
+                       f"{MAX_DOUBLES:.3g} (the plain sum is biased low when the blocks are "
+                       "few against the parameters)"), plain
     blocks = BlockInformations(data, st, layout, seg_id, n_seg, full=full)
     cov, lev = cluster_covariance(cov_white, acc.scores, blocks, power=1.0)
     return cov, (f"each block's score leverage-corrected (CR3, the linearised "

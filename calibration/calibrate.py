@@ -147,9 +147,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         up to about 39,000); beyond, the blocks are many, the plain sum is
         reported and ``sigma`` says so. ``metadata["uncorrected_sandwich_position_std_m"]``
         holds the plain sum's position σ. Error/σ RMS over seeded
-        simulations (``benchmarks/README.md``): within [0.9, 1.1] corrected
-        in every efficiency configuration (8 and 32 IMUs, 2 and 20 s,
-        both models), against up to 1.31 plain. The correction adds
+        simulations (``benchmarks/README.md``, 40 runs per efficiency
+        configuration: 8 and 32 IMUs, 2 and 20 s, both models): 0.93–1.07
+        corrected, 1.02–1.31 plain. The correction adds
         0.2–0.8 s to an 8-IMU full calibration (2–20 s of motion) and
         1.5–3 s to a 32-IMU one, one to two times its time.
     excitation_threshold : float
