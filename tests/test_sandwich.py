@@ -140,7 +140,7 @@ def test_default_sigma_is_honest_with_few_blocks(model):
     run are correlated across coordinates). The plain sandwich measured 1.06
     and 1.31 over the benchmark's seeds. A σ 20 % too small (statistic
     × 1.25) fails both by more than 3 spreads, a σ 20 % too large (× 0.83)
-    by 2 (positions) and 4 (full). About 30 s on 2 cores.
+    by 2 (positions) and 4 (full). 34 s (full) and 2 s (positions) at load 5.
     """
     z2 = _z2_per_run(model, range(100, 200))
     stat = float(np.sqrt(z2.mean()))
