@@ -37,6 +37,7 @@ from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import Data, Layout, Params, reduced_covariance
 from imuarray.calibration.result import MODELS, Calibration, CalibrationError
+from imuarray.calibration.timing import calibrate_with_timing, check_timing
 from imuarray.calibration import solvers
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion._threads import one_blas_thread
@@ -96,7 +97,7 @@ def _segments(n, rate, seconds, minimum=30):
 def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, initial=None,
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
-              excitation_threshold=1e-3, workers=None, trim=None):
+              excitation_threshold=1e-3, workers=None, trim=None, timing="auto"):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -162,6 +163,21 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         on data that fit the model ``trim=3`` leaves out about 1 % of the
         readings (the Gaussian tails) and moves the positions by about a
         quarter of σ.
+    timing : {"auto", "on", "off"} or bool
+        Per-chip read-out timing (:mod:`imuarray.calibration.timing`): each
+        chip's readings taken at its own instant, a sawtooth delay per chip
+        (phase and beat frequency) and one accelerometer-to-gyroscope lag
+        ``c``. ``"on"`` (True) estimates it: the readings are corrected at
+        first order with the fitted timing terms and calibrated again, three
+        times (``trim`` applies to the last pass); ``cal.timing`` reports every
+        chip's phase and beat and ``c`` with σ. ``"auto"`` (default) does so
+        when it is identifiable (one gyroscope per accelerometer, fast motion,
+        and the sawtooth explains at least a fifth of the gyroscope residual
+        beyond a null test) and otherwise returns the calibration without
+        timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
+        recordings it takes the run-to-run position scatter from 53 to 27 µm
+        (median per coordinate) at about 20–30× the time
+        (``benchmarks/RESULTS_timing.md``).
 
     Returns
     -------
@@ -185,13 +201,23 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     """
     # The work is many small products: threaded BLAS only adds contention
     # on these 2-core machines (measured: a real run 36 s → 22 s).
+    mode = check_timing(timing)
     with one_blas_thread():
-        return _calibrate(log_, model=model, method=method, reference=reference, initial=initial,
-                          accel_std=accel_std, gyro_std=gyro_std, max_iter=max_iter, tol=tol,
-                          progress=progress, gravity=gravity, covariance=covariance,
-                          segment_seconds=segment_seconds,
-                          excitation_threshold=excitation_threshold, workers=workers,
-                          trim=trim)
+        def run(lg, trim_):
+            return _calibrate(lg, model=model, method=method, reference=reference,
+                              initial=initial, accel_std=accel_std, gyro_std=gyro_std,
+                              max_iter=max_iter, tol=tol, progress=progress, gravity=gravity,
+                              covariance=covariance, segment_seconds=segment_seconds,
+                              excitation_threshold=excitation_threshold, workers=workers,
+                              trim=trim_)
+
+        if mode == "off":
+            return run(log_, trim)
+        # the first pass untrimmed when timing is on: trimming belongs to the
+        # last pass, after the timing terms are out of the residuals
+        first = run(log_, None)
+        out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim)
+        return run(log_, trim) if out is first and trim is not None else out
 
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,

@@ -21,6 +21,7 @@ from imuarray._atomic import atomic_write
 from imuarray._plain import plain
 from imuarray.calibration import schema
 from imuarray.calibration.schema import SCHEMA_VERSION
+from imuarray.calibration.timing import ReadoutTiming
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion.model import remove_intrinsics
 
@@ -201,6 +202,11 @@ class Calibration:
         Free-form: str keys; values str, numbers, bools, None, lists and
         dicts. Numpy arrays and scalars are turned into lists and Python
         numbers here, so that what is held is what a file gives back.
+    timing : ReadoutTiming, optional
+        Per-chip read-out timing (phase and beat frequency of each chip's
+        sawtooth, the accelerometer lag ``c``, with σ) when the calibration
+        estimated it (:func:`~imuarray.calibration.calibrate`, ``timing=``);
+        None otherwise.
 
     Raises
     ------
@@ -268,6 +274,7 @@ class Calibration:
     n_dynamic: int = 0
     n_poses: int = 0
     metadata: dict = field(default_factory=dict)
+    timing: ReadoutTiming | None = None
 
     # ------------------------------------------------------------ validation
     def __post_init__(self):
@@ -287,6 +294,9 @@ class Calibration:
         if not 0 <= self.reference < K:
             raise ValueError(f"reference={self.reference} is not an IMU index in 0..{K - 1}")
         set_(self, "reference", int(self.reference))
+        if self.timing is not None and not isinstance(self.timing, ReadoutTiming):
+            raise ValueError(f"timing must be a ReadoutTiming or None; got "
+                             f"{type(self.timing).__name__}")
         for name, shape in (("positions", (K, 3)), ("position_cov", (K, 3, 3)),
                             ("accel_std", (K,)), ("gyro_std", (G,)),
                             ("residual_rms_accel", (K,)), ("residual_rms_gyro", (G,))):
@@ -407,6 +417,16 @@ class Calibration:
         for g in range(self.n_gyro):
             rms = f"   rms {self.residual_rms_gyro[g] * deg:.4f} °/s"
             lines.append((rows[g] if rows else f"{g:>4}   (no intrinsics)") + rms)
+        tm = self.timing
+        if tm is not None:
+            lines += ["", f"read-out timing (sawtooth, period {tm.period * 1e3:.3g} ms): "
+                          f"accelerometers lag gyroscopes by c = {tm.lag * 1e3:.3f} "
+                          f"± {tm.lag_std * 1e3:.3f} ms; remainder RMS "
+                          f"{tm.remainder_rms * 1e3:.3f} ms",
+                      f"{'chip':>4} {'phase':>7} {'±σ':>6}   {'beat Hz':>8} {'±σ mHz':>7}"]
+            for k in range(tm.n_chips):
+                lines.append(f"{k:>4} {tm.phase[k]:7.4f} {tm.phase_std[k]:6.4f}   "
+                             f"{tm.beat[k]:8.4f} {tm.beat_std[k] * 1e3:7.2f}")
         return lines
 
     @staticmethod

@@ -6,7 +6,7 @@ File format (schema version :data:`SCHEMA_VERSION`)
 YAML (``.yaml``/``.yml``) or JSON (``.json``), chosen by the extension, with
 the same content::
 
-    schema_version: 1            # refuse to read a newer one
+    schema_version: 2            # refuse to read a newer one; 1 still reads
     library_version: 0.1.0       # the imuarray that wrote it
     frame: board                 # every vector is in the board frame
     reference: 0                 # the IMU at the origin of the positions
@@ -19,7 +19,13 @@ the same content::
          predicted_std, noise_std, residual_rms, gain, gain_std, bias, bias_std}
     gyros:                       # one entry per gyroscope triad g
       - {gyro: g, noise_std, residual_rms, gain, gain_std, bias, bias_std}
+    timing:                      # schema 2; null without read-out timing
+      {period, phase, phase_std, beat, beat_std, lag, lag_std, remainder_std,
+       remainder_rms, explained}
     metadata: {...}
+
+Version-1 files (no ``timing`` field, no ``units.timing``) load with
+``timing = None``.
 
 Floats are written with ``repr`` precision, so :meth:`Calibration.load`
 returns every array bit for bit. ``position_std`` is written for the reader
@@ -37,13 +43,14 @@ import yaml
 
 from imuarray import __version__
 from imuarray._plain import plain
+from imuarray.calibration.timing import ReadoutTiming
 from imuarray.errors import SchemaError
 
 __all__ = ["SCHEMA_VERSION", "UNITS", "to_dict", "dump", "format_of", "parse",
            "fields_from_dict"]
 
 #: Version of the calibration file schema this imuarray writes and reads.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 YAML_SUFFIXES = (".yaml", ".yml")
 JSON_SUFFIXES = (".json",)
@@ -57,7 +64,13 @@ UNITS = {
     "gyros": {"noise_std": "rad/s", "residual_rms": "rad/s", "gain": "1",
               "gain_std": "1", "bias": "rad/s", "bias_std": "rad/s"},
     "excitation": {"threshold": "m"},
+    "timing": {"period": "s", "phase": "cycles", "phase_std": "cycles", "beat": "Hz",
+               "beat_std": "Hz", "lag": "s", "lag_std": "s", "remainder_std": "s",
+               "remainder_rms": "s", "explained": "1"},
 }
+
+#: Unit groups that a file of schema 1 does not have.
+NEW_IN_2 = ("timing",)
 
 #: (name of the Calibration field, name of the entry field, shape per entry)
 IMU_ARRAYS = (
@@ -132,6 +145,7 @@ def to_dict(cal):
         "excitation": {"threshold": ex.threshold, "ok": ex.ok, "weak": list(ex.weak)},
         "imus": imus,
         "gyros": gyros,
+        "timing": None if cal.timing is None else cal.timing.to_dict(),
         "metadata": plain(cal.metadata, "metadata"),  # a copy
     }
 
@@ -228,6 +242,8 @@ def fields_from_dict(d, source):
         fail(f"field 'frame' = {d['frame']!r}; this imuarray reads board-frame files only")
     units = d["units"]
     for group, expected in UNITS.items():
+        if version < 2 and group in NEW_IN_2:
+            continue
         got = units.get(group) if isinstance(units, dict) else None
         for key, unit in expected.items():
             have = got.get(key) if isinstance(got, dict) else None
@@ -314,4 +330,20 @@ def fields_from_dict(d, source):
     if not isinstance(ex["weak"], list) or not all(isinstance(w, str) for w in ex["weak"]):
         fail(f"field 'excitation.weak' must be a list of strings; got {ex['weak']!r}")
     kw["excitation"] = (predicted, ex["weak"], float(ex["threshold"]), ex["ok"])
+    kw["timing"] = None
+    if version >= 2:
+        if "timing" not in d:
+            fail("missing field 'timing' (null when no read-out timing was estimated); "
+                 "re-create the file with Calibration.save")
+        tm = d["timing"]
+        if tm is not None:
+            keys = ("period", "phase", "phase_std", "beat", "beat_std", "lag", "lag_std",
+                    "remainder_std", "remainder_rms", "explained")
+            if not isinstance(tm, dict) or any(k not in tm for k in keys):
+                gone = [k for k in keys if not isinstance(tm, dict) or k not in tm]
+                fail(f"missing field(s) {', '.join('timing.' + k for k in gone)}")
+            try:
+                kw["timing"] = ReadoutTiming.from_dict(tm)
+            except (TypeError, ValueError) as exc:
+                fail(f"field 'timing' is not a read-out timing ({exc})")
     return {**kw, **imus, **gyros}

@@ -18,6 +18,11 @@ The intrinsic sensor model ``y = T u + b`` (gain/misalignment ``T``, bias
 :func:`apply_intrinsics` and :func:`remove_intrinsics`, which
 :class:`ArrayModel` uses when it is given gains and biases.
 
+Read-out timing (chips read at their own instants, first order in the
+delay): :func:`readout_delay` (a sawtooth per chip), :func:`accel_timed`
+and :func:`gyro_timed` with their Jacobians; with every delay zero they are
+Eq. 1 and ``g = ω``.
+
 This module imports numpy and nothing of the library.
 """
 
@@ -39,6 +44,11 @@ __all__ = [
     "apply_intrinsics",
     "remove_intrinsics",
     "gain_inverse",
+    "readout_delay",
+    "accel_timed",
+    "accel_timed_jacobian",
+    "gyro_timed",
+    "gyro_timed_jacobian",
     "ArrayModel",
     "MOTION_SLICES",
 ]
@@ -347,6 +357,174 @@ def accel_linearization(s, w, dw, positions):
     a += s
     C = np.ascontiguousarray(M[:, 18:].T)
     return a, J, C
+
+
+
+# ---------------------------------------------------------------------------
+# Read-out timing: every chip reads its sensors at its own instant
+# ---------------------------------------------------------------------------
+
+def readout_delay(time, phase, beat, *, period):
+    """Age of every chip's reading at every sample: a sawtooth.
+
+    A chip that updates its output register every ``period`` seconds, read
+    by a host at another rate, hands over a value whose age runs down (or
+    up) linearly and wraps every ``1 / |beat|`` seconds::
+
+        τ_k(i) = period · frac(phase_k + beat_k · t_i)
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — sample times, s
+    phase : array_like, shape (K,) — phase of each chip's sawtooth, cycles
+    beat : array_like, shape (K,) — beat frequency of each chip, Hz
+    period : float, keyword-only — register update period, s
+
+    Returns
+    -------
+    ndarray, shape (n, K) — read-out age in s, in ``[0, period)``
+
+    Examples
+    --------
+    A chip updating at 1 kHz, read at 62.5 Hz with a 0.5 Hz beat: its
+    reading is 0.25 ms old at t = 0 and 0.5 ms old half a second later.
+
+    >>> import numpy as np
+    >>> readout_delay([0.0, 0.5], [0.25], [0.5], period=1e-3) * 1e3
+    array([[0.25],
+           [0.5 ]])
+    """
+    t = np.asarray(time, dtype=float)
+    phase = np.asarray(phase, dtype=float)
+    beat = np.asarray(beat, dtype=float)
+    return float(period) * np.mod(phase[None, :] + beat[None, :] * t[:, None], 1.0)
+
+
+def accel_timed(s, w, dw, sdot, positions, delay):
+    """Eq. 1 read at each triad's own instant ``t_i − τ_k(i)``, to first
+    order in ``τ``::
+
+        a_k = s + ω×(ω×r_k) + ω̇×r_k − τ_k (ṡ + J_ω(ω, r_k) ω̇)
+
+    with ``J_ω(ω, r) = d(ω×(ω×r))/dω``; ``s, ω, ω̇`` refer to the instant
+    ``t_i`` and ``ṡ`` is the rate of change of the specific force at the
+    reference point (the rate of the ``ω̇×r_k`` term, which needs the third
+    derivative of the attitude, is left out). With ``delay`` zero this is
+    :func:`accel_physical`.
+
+    Parameters
+    ----------
+    s, w, dw : array_like, shape (n, 3) — m/s², rad/s, rad/s²
+    sdot : array_like, shape (n, 3) — m/s³
+    positions : array_like, shape (K, 3) — m, relative to the reference
+    delay : array_like, shape (n, K) — read-out age of every triad, s
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3) — m/s²
+
+    Examples
+    --------
+    A specific force rising at 1000 m/s³, read 1 ms late, reads 1 m/s² low:
+
+    >>> import numpy as np
+    >>> z = np.zeros((1, 3))
+    >>> accel_timed(z, z, z, [[1000.0, 0, 0]], np.zeros((1, 3)), [[1e-3]])[0, 0]
+    array([-1.,  0.,  0.])
+    """
+    w = np.atleast_2d(np.asarray(w, dtype=float))
+    dw = np.atleast_2d(np.asarray(dw, dtype=float))
+    tau = np.asarray(delay, dtype=float)
+    a = accel_physical(s, w, dw, positions)
+    Jw = accel_jacobian_motion(w, positions)[..., 3:6]  # (n, K, 3, 3)
+    rate = np.atleast_2d(np.asarray(sdot, float))[:, None, :] + (Jw @ dw[:, None, :, None])[..., 0]
+    return a - tau[..., None] * rate
+
+
+def accel_timed_jacobian(w, dw, sdot, positions, delay):
+    """Jacobians of :func:`accel_timed`.
+
+    Returns
+    -------
+    J_motion : ndarray, shape (n, K, 3, 12) — ``d a_k / d[s, ω, ω̇, ṡ]``
+    J_delay : ndarray, shape (n, K, 3) — ``d a_k / d τ_k``, m/s³
+    J_position : ndarray, shape (n, K, 3, 3) — ``d a_k / d r_k``, 1/s²
+    """
+    w = np.atleast_2d(np.asarray(w, dtype=float))
+    dw = np.atleast_2d(np.asarray(dw, dtype=float))
+    sdot = np.atleast_2d(np.asarray(sdot, dtype=float))
+    tau = np.asarray(delay, dtype=float)[..., None, None]
+    r = np.asarray(positions, dtype=float)
+    n, K = w.shape[0], r.shape[0]
+    Jm = accel_jacobian_motion(w, r)  # (n, K, 3, 9)
+    Jw = Jm[..., 3:6]
+    # J_ω(ω, r) ω̇ is bilinear and symmetric in (ω, ω̇): its ω-derivative is J_ω(ω̇, r)
+    Jd = accel_jacobian_motion(dw, r)[..., 3:6]
+    J = np.zeros((n, K, 3, 12))
+    J[..., 0:9] = Jm
+    J[..., 3:6] -= tau * Jd
+    J[..., 6:9] -= tau * Jw
+    J[..., 9:12] = -tau * np.eye(3)
+    J_delay = -(sdot[:, None, :] + (Jw @ dw[:, None, :, None])[..., 0])
+    # position: ω×(ω×r) + ω̇×r is C r; its ω-derivative applied to ω̇ is linear
+    # in r too: J_ω(ω, r) ω̇ = (ω̇·r) ω + (ω·r) ω̇ − 2 (ω·ω̇) r
+    C = centripetal_matrix(w, dw)  # (n, 3, 3)
+    D = (w[:, :, None] * dw[:, None, :] + dw[:, :, None] * w[:, None, :]
+         - 2.0 * np.einsum("ni,ni->n", w, dw)[:, None, None] * np.eye(3))
+    J_position = C[:, None] - tau * D[:, None]
+    return J, J_delay, J_position
+
+
+def gyro_timed(w, dw_gyro, delay, lag):
+    """Angular velocity read by every gyroscope at its own instant, to first
+    order: ``g_k = ω + (c − τ_k) ω̇_g``.
+
+    The sample's motion refers to the accelerometers' instant; a chip's
+    gyroscope reads ``c`` before its accelerometer (``c`` the lag of the
+    accelerometers behind the gyroscopes), both ``τ_k`` after the chip's
+    register update. ``ω̇_g`` is the angular acceleration at the gyroscopes'
+    instant (it differs from the accelerometers' ``ω̇`` when the motion has
+    content above the sampling rate).
+
+    Parameters
+    ----------
+    w, dw_gyro : array_like, shape (n, 3) — rad/s, rad/s²
+    delay : array_like, shape (n, G) — read-out age of every gyroscope, s
+    lag : float — accelerometer-to-gyroscope lag ``c``, s
+
+    Returns
+    -------
+    ndarray, shape (n, G, 3) — rad/s
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> gyro_timed([[0, 0, 1.0]], [[0, 0, 100.0]], [[0.0, 1e-3]], 1e-3)[0, :, 2]
+    array([1.1, 1. ])
+    """
+    w = np.atleast_2d(np.asarray(w, dtype=float))
+    dwg = np.atleast_2d(np.asarray(dw_gyro, dtype=float))
+    tau = np.asarray(delay, dtype=float)
+    return w[:, None, :] + (float(lag) - tau)[..., None] * dwg[:, None, :]
+
+
+def gyro_timed_jacobian(dw_gyro, delay, lag):
+    """Jacobians of :func:`gyro_timed`.
+
+    Returns
+    -------
+    J_motion : ndarray, shape (n, G, 3, 6) — ``d g_k / d[ω, ω̇_g]``
+    J_delay : ndarray, shape (n, G, 3) — ``d g_k / d τ_k``, rad/s²
+    J_lag : ndarray, shape (n, G, 3) — ``d g_k / d c``, rad/s²
+    """
+    dwg = np.atleast_2d(np.asarray(dw_gyro, dtype=float))
+    tau = np.asarray(delay, dtype=float)
+    n, G = tau.shape
+    J = np.zeros((n, G, 3, 6))
+    J[..., 0:3] = np.eye(3)
+    J[..., 3:6] = (float(lag) - tau)[..., None, None] * np.eye(3)
+    J_lag = np.broadcast_to(dwg[:, None, :], (n, G, 3)).copy()
+    return J, -J_lag, J_lag
 
 
 def apply_intrinsics(u, gain=None, bias=None):

@@ -129,7 +129,7 @@ def test_round_trip_any_finite_float(tmp_path_factory, bias, suffix):
 def test_file_states_schema_units_frame_reference_and_one_entry_per_imu(tmp_path):
     cal = make_calibration(5, K=5, G=4, reference=1)
     d = saved_dict(cal, tmp_path)
-    assert d["schema_version"] == SCHEMA_VERSION == 1
+    assert d["schema_version"] == SCHEMA_VERSION == 2
     assert isinstance(d["library_version"], str) and d["library_version"]
     assert d["frame"] == "board" and d["reference"] == 1
     assert d["units"]["imus"]["position"] == "m"
@@ -204,8 +204,8 @@ def test_schema_error_is_ours_and_a_value_error():
 
 def test_newer_schema_says_upgrade(tmp_path):
     d = saved_dict(make_calibration(0), tmp_path)
-    d["schema_version"] = 2
-    with pytest.raises(SchemaError, match=r"newer imuarray \(schema 2 > 1.*upgrade imuarray"):
+    d["schema_version"] = 3
+    with pytest.raises(SchemaError, match=r"newer imuarray \(schema 3 > 2.*upgrade imuarray"):
         Calibration.load(write_yaml(d, tmp_path))
 
 

@@ -1,0 +1,559 @@
+"""Per-chip read-out timing: estimation from the residuals of a calibration.
+
+The chips of an array are not read at the instant the host stamps a sample
+frame: each hands over the value its output register holds, and the register
+is updated on the chip's own clock. On the MIMU4444 (MPU-9150 chips updating
+at about 1 kHz, read at 62.5 Hz) the age of a chip's reading is a sawtooth
+over time, ``τ_k(i) = P·frac(φ_k + ν_k t_i)`` (:func:`~imuarray.fusion.model.readout_delay`),
+with a beat frequency ``ν_k`` that is a property of the chip, and the
+accelerometers lag the gyroscopes by one delay ``c``. At 2000 °/s and
+1500 rad/s² a millisecond is worth 26 °/s of gyroscope reading and several
+m/s² of accelerometer reading, far above the noise.
+
+The model (:func:`~imuarray.fusion.model.accel_timed`,
+:func:`~imuarray.fusion.model.gyro_timed`), first order in ``τ``, adds per
+sample the rate of change of the specific force ``ṡ`` and the angular
+acceleration at the gyroscopes' instant ``ω̇_g`` to the motion, and per
+sample and chip a remainder ``ε_k(i)`` of the sawtooth with a Gaussian prior
+(``remainder_std``)::
+
+    accel_k = T_k (s + ω×(ω×r_k) + ω̇×r_k − τ'_k (ṡ + J_ω ω̇)) + b_k
+    gyro_k  = T_k (ω + (c − τ'_k) ω̇_g) + b_k,      τ'_k = τ_k + ε_k
+
+Estimation (:func:`estimate_timing`), given a calibration:
+
+1. a delay per reading from the gyroscope residual, ``τ̂ = −(T ω̇)·e/|T ω̇|²``
+   (samples with |ω̇| above ``dw_min``); the beat and phase of each chip as
+   the peak of the weighted periodogram of ``exp(2πi τ̂/P)`` (a pure tone
+   at ``ν_k``); the common ω absorbs the mean of ``τ̂`` over chips, so the
+   model's mean is added back and the tones fitted again;
+2. per sample, ``[s, ω, ω̇, ṡ, ω̇_g]`` and ``ε`` by block coordinate
+   descent (the motion by Gauss–Newton with ``ε`` fixed, then ``ε`` in
+   closed form: the model is linear in it), so the cost never rises;
+3. ``c`` by a parabola through three values of the concentrated cost;
+   the tones fitted again to ``τ + ε``.
+
+A phase shift common to all chips with the same shift of ``c`` leaves the
+first-order model unchanged: only the wraps of the sawtooth (where the age
+jumps from ``P`` to 0) fix it, which is why ``τ`` is an age in ``[0, P)``
+and ``c`` is the lag at age 0.
+
+σ of the beats and phases: weighted least squares of the demodulated phase
+on ``[1, t]`` with a sandwich over time segments (``segment_seconds``); σ
+of ``c``: the sandwich of the concentrated cost over the same segments; the
+phases' σ holds that of ``c`` as a common part (the two trade).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from imuarray.fusion.model import (
+    accel_jacobian_motion,
+    accel_physical,
+    accel_timed,
+    accel_timed_jacobian,
+    gyro_timed,
+    readout_delay,
+)
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ReadoutTiming", "estimate_timing", "tone_periodogram", "gyro_delays",
+           "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
+           "timed_motion", "timing_corrections"]
+
+
+@dataclass(frozen=True, eq=False)
+class ReadoutTiming:
+    """Read-out timing of every chip of an array.
+
+    Attributes
+    ----------
+    period : float — register update period ``P``, s
+    phase, phase_std : ndarray, shape (K,) — sawtooth phase of each chip at
+        ``t = 0`` of the log, cycles in ``[0, 1)``, and its σ
+    beat, beat_std : ndarray, shape (K,) — beat frequency ``ν_k``, Hz, and
+        its σ relative to the other chips: a beat shift common to every chip
+        (the host clock's rate) moves every age alike, which only the
+        accelerometer lag's weak information sees (``lag_std``); the beats
+        of one chip in two runs agree within these σ plus a common shift
+    lag, lag_std : float — accelerometer lag behind the gyroscopes ``c``
+        at read-out age 0, s, and σ
+    remainder_std : float — prior σ of the per-sample remainder ``ε``, s
+    remainder_rms : float — RMS of the fitted remainder, s
+    explained : float — share of the gyroscope residual variance of the
+        calibration without timing (after a common ω offset per sample) that
+        the sawtooth explains, minus that of a null test (the sawtooth taken
+        40 samples away)
+    """
+
+    period: float
+    phase: np.ndarray
+    phase_std: np.ndarray
+    beat: np.ndarray
+    beat_std: np.ndarray
+    lag: float
+    lag_std: float
+    remainder_std: float
+    remainder_rms: float = float("nan")
+    explained: float = float("nan")
+
+    def __post_init__(self):
+        for name in ("phase", "phase_std", "beat", "beat_std"):
+            a = np.array(getattr(self, name), dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        K = self.phase.shape
+        if any(getattr(self, n).shape != K for n in ("phase_std", "beat", "beat_std")) \
+                or len(K) != 1:
+            raise ValueError("phase, phase_std, beat and beat_std must have one shape (K,)")
+        if not (np.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"period must be a positive number of seconds; got {self.period!r}")
+
+    @property
+    def n_chips(self):
+        return self.phase.shape[0]
+
+    def delay(self, time):
+        """Read-out age ``τ_k(i)``, shape (n, K), s, at the times ``time`` (n,)."""
+        return readout_delay(time, self.phase, self.beat, period=self.period)
+
+    def to_dict(self):
+        """Plain Python (the ``timing`` block of the calibration file)."""
+        return {"period": float(self.period), "phase": self.phase.tolist(),
+                "phase_std": self.phase_std.tolist(), "beat": self.beat.tolist(),
+                "beat_std": self.beat_std.tolist(), "lag": float(self.lag),
+                "lag_std": float(self.lag_std), "remainder_std": float(self.remainder_std),
+                "remainder_rms": float(self.remainder_rms), "explained": float(self.explained)}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(**{k: d[k] for k in ("period", "phase", "phase_std", "beat", "beat_std",
+                                         "lag", "lag_std", "remainder_std", "remainder_rms",
+                                         "explained")})
+
+    def __eq__(self, other):
+        if not isinstance(other, ReadoutTiming):
+            return NotImplemented
+        return all(np.array_equal(np.asarray(getattr(self, f)), np.asarray(getattr(other, f)),
+                                  equal_nan=True)
+                   for f in ("period", "phase", "phase_std", "beat", "beat_std", "lag",
+                             "lag_std", "remainder_std", "remainder_rms", "explained"))
+
+
+def tone_periodogram(time, tau, weight, beats, *, period):
+    """Weighted periodogram of ``exp(2πi τ/P)`` at the frequencies ``beats``.
+
+    Parameters
+    ----------
+    time : ndarray, shape (n,) — s
+    tau : ndarray, shape (n,) — delays, s
+    weight : ndarray, shape (n,) — ≥ 0
+    beats : ndarray, shape (m,) — Hz
+    period : float, keyword-only — s
+
+    Returns
+    -------
+    ndarray, shape (m,), complex — ``Σ w exp(2πi(τ/P − ν t)) / Σ w``: its
+    modulus is 1 for a perfect sawtooth at ``ν``, its angle ``2π φ``.
+    """
+    z = weight * np.exp(2j * np.pi * tau / period)
+    out = np.empty(len(beats), complex)
+    for a in range(0, len(beats), 256):
+        out[a:a + 256] = np.exp(-2j * np.pi * np.outer(beats[a:a + 256], time)) @ z
+    return out / max(weight.sum(), 1e-300)
+
+
+def _fit_tone(time, tau, weight, *, period, lo, hi, step):
+    nus = np.arange(lo, hi + step / 2, step)
+    p = np.abs(tone_periodogram(time, tau, weight, nus, period=period))
+    j = int(np.argmax(p))
+    fine = np.linspace(nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)], 201)
+    pf = tone_periodogram(time, tau, weight, fine, period=period)
+    k = int(np.argmax(np.abs(pf)))
+    return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
+
+
+def gyro_delays(gyro, w, dw, gyro_gain, gyro_bias, gyro_valid, *, dw_min):
+    """Delay of every gyroscope reading from its residual, ``e ≈ −τ T ω̇``.
+
+    Returns ``tau`` (n, G) s and ``weight`` (n, G) (1 where |ω̇| > dw_min and
+    the reading is valid, else 0), the residual ``e`` (n, G, 3) and ``T ω̇``.
+    """
+    pred = np.einsum("gij,nj->ngi", gyro_gain, w) + gyro_bias[None]
+    e = np.where(gyro_valid[..., None], gyro - pred, 0.0)
+    a = np.einsum("gij,nj->ngi", gyro_gain, dw)
+    aa = (a * a).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tau = -(a * e).sum(-1) / aa
+    ok = gyro_valid & np.isfinite(tau) & (np.linalg.norm(dw, axis=1)[:, None] > dw_min)
+    return np.where(ok, tau, 0.0), ok.astype(float), e, a
+
+
+def _explained(e, a, tau, gyro_gain, gyro_std, gyro_valid):
+    """Share of the gyroscope residual variance that ``e ≈ T δω − τ T ω̇_g``
+    (δω, ω̇_g free per sample) explains."""
+    n, G, _ = e.shape
+    wg = (gyro_valid / gyro_std[None])[..., None, None]
+    X = np.zeros((n, G, 3, 6))
+    X[..., 0:3] = gyro_gain
+    X[..., 3:6] = -tau[..., None, None] * gyro_gain
+    X = (X * wg).reshape(n, 3 * G, 6)
+    y = (e * wg[..., 0]).reshape(n, 3 * G)
+    XtX = np.swapaxes(X, 1, 2) @ X + 1e-12 * np.eye(6)
+    b = np.linalg.solve(XtX, np.swapaxes(X, 1, 2) @ y[..., None])[..., 0]
+    r = y - (X @ b[..., None])[..., 0]
+    X0 = X[..., 0:3]
+    b0 = np.linalg.solve(np.swapaxes(X0, 1, 2) @ X0 + 1e-12 * np.eye(3),
+                         np.swapaxes(X0, 1, 2) @ y[..., None])[..., 0]
+    r0 = y - (X0 @ b0[..., None])[..., 0]  # a common ω offset only
+    return 1.0 - float((r ** 2).sum() / max((r0 ** 2).sum(), 1e-300))
+
+
+@dataclass
+class _Problem:
+    """The moving samples a timing fit works on (raw readings, SI)."""
+
+    time: np.ndarray
+    accel: np.ndarray
+    gyro: np.ndarray
+    accel_valid: np.ndarray
+    gyro_valid: np.ndarray
+    Ta: np.ndarray
+    ba: np.ndarray
+    Tg: np.ndarray
+    bg: np.ndarray
+    r: np.ndarray
+    sa: np.ndarray
+    sg: np.ndarray
+
+
+def _residuals(pb, z, tau, lag, *, jac):
+    """Whitened residuals (n, 6K) of the timed model at the per-sample
+    unknowns z = [s, ω, ω̇, ṡ, ω̇_g] (n, 15) and delays τ' (n, K); with
+    ``jac``, the Jacobians d(model)/dz (n, 6K, 15) and d(model)/dτ' (n, 6K)
+    (per chip: its own 6 rows) and d(model)/dc (n, 6K)."""
+    n, K = tau.shape
+    s, w, dw, sd, dwg = z[:, 0:3], z[:, 3:6], z[:, 6:9], z[:, 9:12], z[:, 12:15]
+    wa = (pb.accel_valid / pb.sa[None])[..., None]
+    wg = (pb.gyro_valid / pb.sg[None])[..., None]
+    ua = accel_timed(s, w, dw, sd, pb.r, tau)
+    ug = gyro_timed(w, dwg, tau, lag)
+    ra = (pb.accel - (np.einsum("kij,nkj->nki", pb.Ta, ua) + pb.ba)) * wa
+    rg = (pb.gyro - (np.einsum("kij,nkj->nki", pb.Tg, ug) + pb.bg)) * wg
+    res = np.concatenate([ra.reshape(n, -1), rg.reshape(n, -1)], axis=1)
+    if not jac:
+        return res, None, None, None
+    Jm, Jt, _ = accel_timed_jacobian(w, dw, sd, pb.r, tau)
+    A = np.zeros((n, 2 * K, 3, 15))
+    A[:, :K, :, 0:12] = (pb.Ta[None] @ Jm) * wa[..., None]
+    A[:, K:, :, 3:6] = pb.Tg[None] * wg[..., None]
+    A[:, K:, :, 12:15] = pb.Tg[None] * ((lag - tau)[..., None, None] * wg[..., None])
+    Dt = np.zeros((n, 2 * K, 3))
+    Dt[:, :K] = np.einsum("kij,nkj->nki", pb.Ta, Jt) * wa
+    Dg = np.einsum("kij,nj->nki", pb.Tg, dwg) * wg
+    Dt[:, K:] = -Dg
+    Dc = np.zeros((n, 2 * K, 3))
+    Dc[:, K:] = Dg
+    return res, A.reshape(n, 6 * K, 15), Dt.reshape(n, 6 * K), Dc.reshape(n, 6 * K)
+
+
+def timed_motion(pb, z, eps, sawtooth, lag, remainder_std, *, period, iterations=4):
+    """Per-sample unknowns of the timed model by block coordinate descent.
+
+    Returns (z (n, 15), eps (n, K), cost): the cost (whitened residuals and
+    the remainder prior) never rises from the start."""
+    n, K = eps.shape
+    chip = np.repeat(np.tile(np.arange(K), 2), 3)  # chip of every residual row
+    onehot = (chip[:, None] == np.arange(K)[None]).astype(float)  # (6K, K)
+    for _ in range(iterations):
+        for _ in range(2):
+            r, A, _, _ = _residuals(pb, z, sawtooth + eps, lag, jac=True)
+            At = np.swapaxes(A, 1, 2)
+            H = At @ A
+            H += np.eye(15)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :]
+                                     + 1e-300)
+            z = z + np.linalg.solve(H, At @ r[..., None])[..., 0]
+        # ε: the model is linear in it, one scalar per chip and sample;
+        # near a wrap the age may be on either side of it (a reading taken
+        # just before or just after the register update): each of the
+        # branches τ − P, τ, τ + P there gets its own ε, the cheapest wins
+        r, _, Dt, _ = _residuals(pb, z, sawtooth + eps, lag, jac=True)
+        r0 = r + Dt * (eps @ onehot.T)  # residual at ε = 0 (no branch)
+        srr, sdr, sdd = (r0 * r0) @ onehot, (Dt * r0) @ onehot, (Dt * Dt) @ onehot
+        _, eps = _branch_cost(srr, sdr, sdd, sawtooth, remainder_std, period)
+    r, _, _, _ = _residuals(pb, z, sawtooth + eps, lag, jac=False)
+    return z, eps, float((r ** 2).sum() + ((_remainder(eps, period) / remainder_std) ** 2).sum())
+
+
+def _branch_cost(srr, sdr, sdd, saw, remainder_std, period):
+    """Per sample and chip: the least cost over ε and the wrap branch, and
+    that ε (see :func:`timed_motion`)."""
+    den = sdd + 1.0 / remainder_std ** 2
+    best_cost, best_eps = None, None
+    for b in (0.0, period, -period):
+        num = sdr - b * sdd
+        cost_b = srr - 2 * b * sdr + b * b * sdd - num ** 2 / den
+        if b > 0:
+            cost_b = np.where(saw < 0.25 * period, cost_b, np.inf)
+        elif b < 0:
+            cost_b = np.where(saw > 0.75 * period, cost_b, np.inf)
+        e_b = b + num / den
+        if best_cost is None:
+            best_cost, best_eps = cost_b, e_b
+        else:
+            take = cost_b < best_cost
+            best_cost = np.where(take, cost_b, best_cost)
+            best_eps = np.where(take, e_b, best_eps)
+    return best_cost, best_eps
+
+
+def _remainder(eps, period):
+    """ε without its wrap branch (a whole number of periods)."""
+    return eps - period * np.round(eps / period)
+
+
+def timing_corrections(pb, z, tau, lag):
+    """The timing terms of the readings: accelerometer (n, K, 3) and
+    gyroscope (n, G, 3) readings minus these are the readings at the
+    sample's instant (first order)."""
+    s, w, dw, sd, dwg = z[:, 0:3], z[:, 3:6], z[:, 6:9], z[:, 9:12], z[:, 12:15]
+    da = accel_timed(s, w, dw, sd, pb.r, tau) - accel_physical(s, w, dw, pb.r)
+    dg = gyro_timed(w, dwg, tau, lag) - w[:, None, :]
+    return (np.einsum("kij,nkj->nki", pb.Ta, da), np.einsum("kij,nkj->nki", pb.Tg, dg))
+
+
+def _segment_sums(seg, x):
+    ids, inv = np.unique(seg, return_inverse=True)
+    out = np.zeros((len(ids),) + x.shape[1:])
+    np.add.at(out, inv.reshape(-1), x)
+    return out
+
+
+def _tone_sigma(time, tau, weight, phase, beat, *, period, seg):
+    """σ of (phase, beat) of one chip: weighted LS of the demodulated phase
+    on [1, t − t̄] with a sandwich over the segments ``seg``."""
+    sel = weight > 0
+    t, w, sg = time[sel], weight[sel], seg[sel]
+    d = (tau[sel] / period - phase - beat * t + 0.5) % 1.0 - 0.5  # cycles
+    tm = np.average(t, weights=w)
+    X = np.stack([np.ones_like(t), t - tm], axis=1)
+    H = (X * w[:, None]).T @ X
+    sc = _segment_sums(sg, X * (w * d)[:, None])
+    Hi = np.linalg.inv(H)
+    cov = Hi @ (sc.T @ sc) @ Hi
+    # phase at t = 0 from the one at t̄: φ0 = φ(t̄) − ν t̄
+    Jt = np.array([[1.0, -tm], [0.0, 1.0]])
+    cov = Jt @ cov @ Jt.T
+    return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+
+
+def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
+                    dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
+                    rounds=3):
+    """Read-out timing of every chip from the moving samples ``pb`` given a
+    calibration (its intrinsics and positions are in ``pb``) and the ML
+    motion at it.
+
+    Parameters
+    ----------
+    pb : _Problem
+    motion : tuple (s, w, dw) of ndarrays (n, 3) — the ML motion without timing
+    period : float — s
+    remainder_std : float — prior σ of the per-sample remainder, s
+    initial : ReadoutTiming, optional — start (skips the periodogram search)
+    lag0 : float — starting ``c`` when ``initial`` is None, s
+
+    Returns
+    -------
+    timing : ReadoutTiming
+    z : ndarray, shape (n, 15) — per-sample [s, ω, ω̇, ṡ, ω̇_g]
+    tau : ndarray, shape (n, K) — fitted read-out age (sawtooth + remainder), s
+    """
+    s, w, dw = motion
+    t = pb.time
+    n, K = pb.accel_valid.shape
+    G = pb.gyro_valid.shape[1]
+    if G != K:
+        raise ValueError(f"read-out timing needs one gyroscope per accelerometer (a chip "
+                         f"each); the log has {K} accelerometer and {G} gyroscope triads")
+    tau_hat, wt, e, a = gyro_delays(pb.gyro, w, dw, pb.Tg, pb.bg, pb.gyro_valid, dw_min=dw_min)
+    gw = pb.gyro_valid / pb.sg[None] ** 2
+    if initial is None:
+        phase, beat = np.zeros(K), np.zeros(K)
+        mean_model = np.zeros(n)
+        for _ in range(rounds):
+            for k in range(K):
+                beat[k], phase[k] = _fit_tone(t, tau_hat[:, k] + mean_model, wt[:, k],
+                                              period=period, lo=beat_range[0], hi=beat_range[1],
+                                              step=2e-3)
+            saw = readout_delay(t, phase, beat, period=period)
+            mean_model = (saw * gw).sum(1) / np.maximum(gw.sum(1), 1e-300)
+        lag = float(lag0)
+    else:
+        phase, beat, lag = initial.phase.copy(), initial.beat.copy(), float(initial.lag)
+    saw = readout_delay(t, phase, beat, period=period)
+    explained = (_explained(e, a, saw, pb.Tg, pb.sg, pb.gyro_valid)
+                 - _explained(e, a, np.roll(saw, 40, axis=0), pb.Tg, pb.sg, pb.gyro_valid))
+    z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    z = np.where(np.isfinite(z), z, 0.0)
+    eps = np.zeros((n, K))
+    z, eps, J = timed_motion(pb, z, eps, saw, lag, remainder_std, period=period, iterations=4)
+    # c: a parabola through the concentrated cost at c − h, c, c + h
+    h = 0.05e-3
+    Js = [timed_motion(pb, z, eps, saw, c, remainder_std, period=period, iterations=2)[2]
+          for c in (lag - h, lag, lag + h)]
+    curv = (Js[2] + Js[0] - 2 * Js[1]) / h ** 2
+    if curv > 0:
+        lag = float(np.clip(lag - (Js[2] - Js[0]) / (2 * h) / curv, lag - 0.3e-3, lag + 0.3e-3))
+    # the tones again, to the sawtooth plus remainder
+    _, _, Dt, _ = _residuals(pb, z, saw + eps, lag, jac=True)
+    info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
+    total = saw + eps
+    new_phase, new_beat = phase.copy(), beat.copy()
+    for k in range(K):
+        new_beat[k], new_phase[k] = _fit_tone(t, total[:, k], info[:, k], period=period,
+                                              lo=beat[k] - 0.01, hi=beat[k] + 0.01, step=1e-4)
+    saw2 = readout_delay(t, new_phase, new_beat, period=period)
+    z2, eps2, J2 = timed_motion(pb, z, eps, saw2, lag, remainder_std, period=period,
+                                iterations=4)
+    if J2 < J:
+        phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
+    # σ: sandwich over time segments
+    seg = np.floor((t - t[0]) / segment_seconds).astype(int)
+    r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
+    info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
+    sig = np.array([_tone_sigma(t, saw[:, k] + eps[:, k], info[:, k], phase[k], beat[k],
+                                period=period, seg=seg) for k in range(K)])
+    score = -2.0 * (r * Dc).sum(1)  # dJ_i/dc at the per-sample optimum
+    sc = _segment_sums(seg, score[:, None])[:, 0]
+    sc = sc - sc.mean()  # about the estimating equation's root
+    lag_std = float(np.sqrt((sc ** 2).sum()) / curv) if curv > 0 else float("nan")
+    # a phase shift common to all chips trades with c (see the module's
+    # notes): the phases' σ holds c's σ as a common part
+    phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
+    beat_std = sig[:, 1]
+    timing = ReadoutTiming(period=period, phase=phase, phase_std=phase_std, beat=beat,
+                           beat_std=beat_std, lag=lag, lag_std=lag_std,
+                           remainder_std=remainder_std,
+                           remainder_rms=float(np.sqrt(np.mean(_remainder(eps, period) ** 2))), explained=explained)
+    log.info("read-out timing: c = %.3f ± %.3f ms, beats %s Hz, remainder RMS %.3f ms",
+             lag * 1e3, lag_std * 1e3, np.round(beat, 3).tolist(), timing.remainder_rms * 1e3)
+    return timing, z, saw + eps
+
+
+# ---------------------------------------------------------------------------
+# calibrate with read-out timing: correct the readings, calibrate again
+# ---------------------------------------------------------------------------
+
+#: What ``calibrate(timing=...)`` accepts.
+TIMING_MODES = ("auto", "on", "off")
+
+#: ``timing="auto"`` keeps the timing when the sawtooth explains at least this
+#: share of the gyroscope residual variance beyond the null test.
+EXPLAINED_MIN = 0.2
+
+
+def check_timing(timing):
+    """``timing`` as one of :data:`TIMING_MODES` (True → "on", False/None → "off")."""
+    if timing is True:
+        return "on"
+    if timing is False or timing is None:
+        return "off"
+    if timing not in TIMING_MODES:
+        raise ValueError(f"timing must be one of {TIMING_MODES} (or True/False); got {timing!r}")
+    return timing
+
+
+def _moving_problem(log_, cal, pose):
+    from imuarray.fusion.motion import estimate_motion
+
+    av, gv = np.asarray(log_.accel_valid, bool), np.asarray(log_.gyro_valid, bool)
+    ref = cal.reference
+    idx = np.flatnonzero((pose < 0) & gv.any(axis=1) & (av.sum(axis=1) >= 3) & av[:, ref])
+    K, G = log_.n_accel, log_.n_gyro
+    eye = np.broadcast_to(np.eye(3), (K, 3, 3))
+    Ta = eye if cal.accel_gain is None else cal.accel_gain
+    ba = np.zeros((K, 3)) if cal.accel_bias is None else cal.accel_bias
+    Tg = np.broadcast_to(np.eye(3), (G, 3, 3)) if cal.gyro_gain is None else cal.gyro_gain
+    bg = np.zeros((G, 3)) if cal.gyro_bias is None else cal.gyro_bias
+    ya = np.where(av[idx][..., None], np.asarray(log_.accel)[idx], 0.0)
+    yg = np.where(gv[idx][..., None], np.asarray(log_.gyro)[idx], 0.0)
+    pb = _Problem(np.asarray(log_.time)[idx], ya, yg, av[idx], gv[idx], np.asarray(Ta),
+                  np.asarray(ba), np.asarray(Tg), np.asarray(bg), cal.positions,
+                  cal.accel_std, cal.gyro_std)
+    m = estimate_motion(ya, yg, cal.positions, accel_std=cal.accel_std, gyro_std=cal.gyro_std,
+                        accel_valid=av[idx], gyro_valid=gv[idx], reference=ref,
+                        accel_gain=Ta, accel_bias=ba, gyro_gain=Tg, gyro_bias=bg)
+    return idx, pb, (m.s, m.w, m.dw)
+
+
+def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
+                          remainder_std=0.06e-3, iterations=3):
+    """The calibration ``first`` (without timing) refined with per-chip
+    read-out timing: estimate the timing from the moving samples, subtract
+    the timing terms from the readings (first order), calibrate again;
+    ``iterations`` times. ``recalibrate(log, trim)`` is the calibration
+    without timing of a log.
+
+    With ``mode="auto"`` the result is ``first`` itself, unchanged, when
+    the timing is not identifiable: the log has not one gyroscope per
+    accelerometer, fewer than 200 moving samples above 200 rad/s², or the
+    sawtooth explains less than :data:`EXPLAINED_MIN` of the gyroscope
+    residual variance beyond a null test (readings taken at one instant).
+    """
+    from dataclasses import replace
+
+    from imuarray.datasets import segment_static
+
+    K, G = log_.n_accel, log_.n_gyro
+    if K != G:
+        if mode == "on":
+            raise ValueError(f"read-out timing needs one gyroscope per accelerometer (a chip "
+                             f"each); the log has {K} and {G}: pass timing='off'")
+        return first
+    pose = log_.pose if log_.pose is not None else segment_static(log_).pose
+    pose = np.asarray(pose)
+    idx, pb, motion = _moving_problem(log_, first, pose)
+    fast = np.linalg.norm(motion[2], axis=1) > 200.0
+    if fast.sum() < 200:
+        if mode == "on":
+            raise ValueError(f"read-out timing needs fast motion: {int(fast.sum())} moving "
+                             f"samples above 200 rad/s² (200 needed); pass timing='off'")
+        return first
+    logged = log_ if log_.pose is not None else log_.with_pose(pose)
+    cal, tm = first, None
+    for it in range(iterations):
+        if it:
+            idx, pb, motion = _moving_problem(logged, cal, pose)
+        tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
+                                     initial=tm)
+        if it == 0 and mode == "auto" and not tm.explained >= EXPLAINED_MIN:
+            log.info("read-out timing not identifiable (explains %.2f of the gyroscope "
+                     "residual variance beyond the null test, %.2f needed): left out",
+                     tm.explained, EXPLAINED_MIN)
+            return first
+        da, dg = timing_corrections(pb, z, tau, tm.lag)
+        accel = np.array(log_.accel, dtype=float)
+        gyro = np.array(log_.gyro, dtype=float)
+        accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+        gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
+        corrected = _replace_readings(logged, accel, gyro)
+        cal = recalibrate(corrected, trim if it == iterations - 1 else None)
+    meta = dict(cal.metadata)
+    meta["timing"] = {"iterations": iterations, "period_s": period,
+                      "remainder_prior_s": remainder_std,
+                      "correction": "first order; readings corrected and calibrated again"}
+    return replace(cal, timing=tm, metadata=meta)
+
+
+def _replace_readings(log_, accel, gyro):
+    from imuarray.datasets import ArrayLog
+
+    return ArrayLog(log_.time, accel, gyro, board=log_.board, accel_valid=log_.accel_valid,
+                    gyro_valid=log_.gyro_valid, pose=log_.pose, truth=log_.truth,
+                    metadata=log_.metadata)

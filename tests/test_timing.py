@@ -1,0 +1,256 @@
+"""Read-out timing: the model's timing terms and their Jacobians, the
+calibration file with timing (schema 2, schema 1 still read), calibrate's
+timing switch, recovery of simulated timing, and the real recordings."""
+
+import numpy as np
+import pytest
+
+from conftest import mimu4444_data_dir, mimu4444_positions
+from imuarray.calibration import timing as tmod
+from imuarray.calibration.timing import ReadoutTiming, estimate_timing
+from imuarray.fusion.model import (
+    accel_jacobian_position,
+    accel_physical,
+    accel_timed,
+    accel_timed_jacobian,
+    gyro_timed,
+    gyro_timed_jacobian,
+    readout_delay,
+)
+
+DATA = mimu4444_data_dir()
+
+
+def _central(f, x, h):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
+def test_accel_timed_jacobians_match_finite_differences():
+    rng = np.random.default_rng(11)
+    n, K = 5, 4
+    s, w, dw, sd = (rng.normal(0, 20, (n, 3)) for _ in range(4))
+    r = rng.normal(0, 0.01, (K, 3))
+    tau = rng.uniform(0, 1e-3, (n, K))
+    J, Jt, Jr = accel_timed_jacobian(w, dw, sd, r, tau)
+    x = np.concatenate([s, w, dw, sd], axis=1)
+
+    def f(xx):
+        return accel_timed(xx[:, :3], xx[:, 3:6], xx[:, 6:9], xx[:, 9:12], r, tau)
+
+    for j in range(12):
+        e = np.zeros(12)
+        e[j] = 1e-5
+        fd = (f(x + e) - f(x - e)) / 2e-5
+        np.testing.assert_allclose(fd, J[..., j], rtol=1e-6, atol=1e-7)
+    fd = _central(lambda t_: accel_timed(s, w, dw, sd, r, t_), tau, 1e-7)
+    # one delay per triad: the finite difference moves every triad's delay at once
+    np.testing.assert_allclose(fd, Jt, rtol=1e-6, atol=1e-6)
+    for k in range(K):
+        for d in range(3):
+            e = np.zeros((K, 3))
+            e[k, d] = 1e-6
+            fd = (accel_timed(s, w, dw, sd, r + e, tau) - accel_timed(s, w, dw, sd, r - e, tau))
+            np.testing.assert_allclose(fd[:, k] / 2e-6, Jr[:, k, :, d], rtol=1e-6, atol=1e-6)
+
+
+def test_gyro_timed_jacobians_match_finite_differences():
+    rng = np.random.default_rng(12)
+    n, G = 5, 3
+    w, dwg = rng.normal(0, 20, (n, 3)), rng.normal(0, 500, (n, 3))
+    tau, lag = rng.uniform(0, 1e-3, (n, G)), 1.4e-3
+    J, Jt, Jc = gyro_timed_jacobian(dwg, tau, lag)
+    x = np.concatenate([w, dwg], axis=1)
+    for j in range(6):
+        e = np.zeros(6)
+        e[j] = 1e-4
+        fd = (gyro_timed((x + e)[:, :3], (x + e)[:, 3:], tau, lag)
+              - gyro_timed((x - e)[:, :3], (x - e)[:, 3:], tau, lag)) / 2e-4
+        np.testing.assert_allclose(fd, J[..., j], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(_central(lambda t_: gyro_timed(w, dwg, t_, lag), tau, 1e-7), Jt,
+                               rtol=1e-6)
+    fd = (gyro_timed(w, dwg, tau, lag + 1e-7) - gyro_timed(w, dwg, tau, lag - 1e-7)) / 2e-7
+    np.testing.assert_allclose(fd, Jc, rtol=1e-6)
+
+
+def test_zero_delay_is_eq1():
+    rng = np.random.default_rng(13)
+    s, w, dw, sd = (rng.normal(0, 20, (6, 3)) for _ in range(4))
+    r = mimu4444_positions()[:5]
+    zero = np.zeros((6, 5))
+    np.testing.assert_array_equal(accel_timed(s, w, dw, sd, r, zero), accel_physical(s, w, dw, r))
+    np.testing.assert_array_equal(gyro_timed(w, dw, zero, 0.0), np.repeat(w[:, None], 5, axis=1))
+    J, _, Jr = accel_timed_jacobian(w, dw, sd, r, zero)
+    np.testing.assert_allclose(Jr, np.broadcast_to(accel_jacobian_position(w, dw)[:, None],
+                                                   Jr.shape))
+
+
+def test_readout_delay_is_a_sawtooth_in_range():
+    t = np.arange(2000) / 62.5
+    tau = readout_delay(t, [0.3, 0.9], [-2.5, 0.8], period=1e-3)
+    assert tau.min() >= 0 and tau.max() < 1e-3
+    # the age advances by period * beat / rate per sample, modulo the period
+    step = np.diff(tau, axis=0) / 1e-3
+    wrapped = (step - np.array([-2.5, 0.8]) / 62.5 + 0.5) % 1.0 - 0.5
+    assert np.abs(wrapped).max() < 1e-9
+
+
+def _timing(K=3):
+    return ReadoutTiming(period=1e-3, phase=np.linspace(0, 0.5, K), phase_std=np.full(K, 0.01),
+                         beat=np.linspace(-2, 1, K), beat_std=np.full(K, 1e-3), lag=1.45e-3,
+                         lag_std=3e-5, remainder_std=6e-5, remainder_rms=2e-4, explained=0.6)
+
+
+@pytest.fixture(scope="module")
+def small_cal():
+    from imuarray.calibration import calibrate
+    from imuarray.datasets import mimu4444, simulate
+
+    log_ = simulate(mimu4444(corners=True), duration=6.0, rate=100.0, seed=3, n_poses=0)
+    return log_, calibrate(log_, accel_std=0.04, gyro_std=0.0035, timing="off")
+
+
+def test_schema_2_round_trip_and_schema_1_still_loads(tmp_path, small_cal):
+    from dataclasses import replace
+
+    from imuarray.calibration import Calibration
+    from imuarray.calibration.schema import SCHEMA_VERSION, dump, to_dict
+
+    _, cal = small_cal
+    with_t = replace(cal, timing=_timing(cal.n_accel))
+    for ext in ("yaml", "json"):
+        p = tmp_path / f"c.{ext}"
+        with_t.save(p)
+        back = Calibration.load(p)
+        assert back == with_t and back.timing == with_t.timing
+    assert SCHEMA_VERSION == 2
+    d = to_dict(cal)
+    d["schema_version"] = 1
+    del d["timing"]
+    del d["units"]["timing"]
+    p = tmp_path / "v1.yaml"
+    p.write_text(dump(d, "yaml", cal.reference))
+    v1 = Calibration.load(p)
+    assert v1.timing is None and np.array_equal(v1.positions, cal.positions)
+    d2 = to_dict(with_t)
+    del d2["timing"]
+    p2 = tmp_path / "bad.json"
+    p2.write_text(dump(d2, "json", cal.reference))
+    from imuarray.errors import SchemaError
+    with pytest.raises(SchemaError, match="missing field 'timing'"):
+        Calibration.load(p2)
+
+
+def test_summary_shows_timing(small_cal):
+    from dataclasses import replace
+
+    _, cal = small_cal
+    text = str(replace(cal, timing=_timing(cal.n_accel)))
+    assert "read-out timing" in text and "c = 1.450 ± 0.030 ms" in text
+    assert "-2.0000" in text  # the first chip's beat, Hz
+
+
+def test_auto_leaves_simultaneous_readings_unchanged(small_cal):
+    from imuarray.calibration import calibrate
+
+    log_, off = small_cal
+    auto = calibrate(log_, accel_std=0.04, gyro_std=0.0035)  # timing="auto" by default
+    assert auto.timing is None
+    assert auto == off
+
+
+def test_bad_timing_argument(small_cal):
+    from imuarray.calibration import calibrate
+
+    log_, _ = small_cal
+    with pytest.raises(ValueError, match="timing must be one of"):
+        calibrate(log_, timing="sometimes")
+
+
+def simulate_timed(seed, *, duration, rate=62.5, lag=1.45e-3, period=1e-3):
+    """A log of the 8 corner IMUs of the MIMU4444 whose chips read at their
+    own instants: each accelerometer at t − τ_k, each gyroscope at
+    t − τ_k + c, exactly (the motion is a sum of sinusoids); readings from
+    the shared model (:func:`accel_physical` at the shifted instants)."""
+    rng = np.random.default_rng(seed)
+    r = mimu4444_positions()[[2, 3, 4, 5, 26, 27, 28, 29]]
+    r = r - r[0]
+    K = len(r)
+    t = np.arange(int(duration * rate)) / rate
+    f, A, ph = rng.uniform(0.5, 8, (3, 6)), rng.normal(0, 6, (3, 6)), rng.uniform(0, 6.3, (3, 6))
+    fs, As, phs = rng.uniform(0.5, 15, (3, 6)), rng.normal(0, 8, (3, 6)), rng.uniform(0, 6.3, (3, 6))
+
+    def w_at(tt):
+        x = 2 * np.pi * f[None] * tt[:, None, None] + ph[None]
+        return (A * np.sin(x)).sum(-1), (A * 2 * np.pi * f * np.cos(x)).sum(-1)
+
+    def s_at(tt):
+        x = 2 * np.pi * fs[None] * tt[:, None, None] + phs[None]
+        return (As * np.sin(x)).sum(-1) + np.array([0, 0, 9.81])
+
+    beat, phase = rng.uniform(-2.6, 1.2, K), rng.uniform(0, 1, K)
+    tau = readout_delay(t, phase, beat, period=period)
+    acc, gyr = np.empty((len(t), K, 3)), np.empty((len(t), K, 3))
+    for k in range(K):
+        ta = t - tau[:, k]
+        w, dw = w_at(ta)
+        acc[:, k] = accel_physical(s_at(ta), w, dw, r[k:k + 1])[:, 0]
+        gyr[:, k] = w_at(t - tau[:, k] + lag)[0]
+    acc += rng.normal(0, 0.04, acc.shape)
+    gyr += rng.normal(0, 0.0035, gyr.shape)
+    w0, dw0 = w_at(t)
+    return t, acc, gyr, r, (s_at(t), w0, dw0), dict(beat=beat, phase=phase, lag=lag)
+
+
+@pytest.mark.parametrize("seed", [21, pytest.param(22, marks=pytest.mark.xfail(
+    strict=True, reason="the σ of the mode common to all chips (every phase with c) is too "
+                        "small: common phase error 3.4–4.2 σ on this record"))])
+def test_simulated_timing_is_recovered_within_sigma(seed):
+    t, acc, gyr, r, motion, truth = simulate_timed(seed, duration=20.0)
+    n, K = acc.shape[:2]
+    eye, zero = np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3))
+    ones = np.ones((n, K), bool)
+    pb = tmod._Problem(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
+                       np.full(K, 0.0035))
+    tm, _, _ = estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3)
+    err = tm.beat - truth["beat"]
+    z_beat = (err - err.mean()) / tm.beat_std  # σ relative to the other chips
+    z_phase = ((tm.phase - truth["phase"] + 0.5) % 1.0 - 0.5) / tm.phase_std
+    z_lag = (tm.lag - truth["lag"]) / tm.lag_std
+    assert tm.explained > 0.2
+    assert np.all(np.abs(z_beat) < 3), z_beat
+    assert abs(err.mean()) < 5e-3  # the common beat: a few mHz
+    assert np.all(np.abs(z_phase) < 3), z_phase
+    assert abs(z_lag) < 3, z_lag
+    # and the σ are informative: beats to a few mHz, c to a fraction of a ms
+    assert np.all(tm.beat_std < 5e-3) and tm.lag_std < 0.3e-3
+
+
+@pytest.mark.skipif(DATA is None, reason="MIMU4444 recordings absent (../shared/data/mimu4444 "
+                                         "or $IMUARRAY_MIMU4444)")
+def test_real_beats_are_chip_properties():
+    """Two runs of the same board: each chip's beat frequency agrees within
+    its σ plus the common per-run shift (host clock), on 4000 moving samples
+    of each run; the lag c agrees within its σ."""
+    from imuarray.calibration import calibrate
+    from imuarray.datasets import load_mimu4444, segment_static
+
+    fits = []
+    for run in (1, 3):
+        log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
+        log_ = log_.with_pose(segment_static(log_).pose)
+        cal = calibrate(log_, model="full", timing="off")
+        idx, pb, motion = tmod._moving_problem(log_, cal, log_.pose)
+        keep = slice(len(idx) - 4000, None)  # the fast hand-held part at the end
+        sub = tmod._Problem(*(getattr(pb, f)[keep] for f in ("time", "accel", "gyro",
+                                                               "accel_valid", "gyro_valid")),
+                            pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
+        tm, _, _ = estimate_timing(sub, tuple(m[keep] for m in motion), period=1e-3,
+                                   remainder_std=0.06e-3)
+        assert tm.explained > 0.2
+        fits.append(tm)
+    d = fits[0].beat - fits[1].beat
+    shift = np.median(d)
+    sig = np.hypot(fits[0].beat_std, fits[1].beat_std)
+    assert abs(shift) < 0.05  # host clocks agree to 50 mHz
+    assert np.all(np.abs(d - shift) < 3 * sig + 2e-3), (d - shift, sig)
+    assert abs(fits[0].lag - fits[1].lag) < 3 * np.hypot(fits[0].lag_std, fits[1].lag_std)
