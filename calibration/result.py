@@ -21,7 +21,7 @@ from imuarray._atomic import atomic_write
 from imuarray._plain import plain
 from imuarray.calibration import schema
 from imuarray.calibration.schema import SCHEMA_VERSION
-from imuarray.calibration.timing import ReadoutTiming
+from imuarray.calibration.timing import ReadoutTiming, timed_readings
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion.model import remove_intrinsics
 
@@ -541,7 +541,11 @@ class Calibration:
         Accelerometers: ``u = T⁻¹ (y − b)`` with ``accel_gain``/``accel_bias``
         (identity/zero where the calibration has none); gyroscopes the same
         with ``gyro_gain``/``gyro_bias``. Readings marked invalid are left as
-        they were (they may hold NaN) and stay marked invalid.
+        they were (they may hold NaN) and stay marked invalid. With read-out
+        timing (``timing`` not None) the raw readings are first brought to
+        each sample's instant (:func:`~imuarray.calibration.timing.timed_readings`:
+        the timing terms of the per-sample motion subtracted, first order);
+        the phases belong to the recording the timing was estimated on.
 
         The returned log's board keeps the input board's name, axis maps
         and gyroscope-to-IMU map; its ``positions`` are the calibrated ones
@@ -585,8 +589,11 @@ class Calibration:
         if self.board_name not in ("custom", log_.board.name):
             log.warning("applying a calibration of board %r to a log of board %r",
                         self.board_name, log_.board.name)
-        accel = _correct(log_.accel, log_.accel_valid, self.accel_gain, self.accel_bias)
-        gyro = _correct(log_.gyro, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
+        raw_a, raw_g = log_.accel, log_.gyro
+        if self.timing is not None:  # readings brought to each sample's instant first
+            raw_a, raw_g = timed_readings(log_, self)
+        accel = _correct(raw_a, log_.accel_valid, self.accel_gain, self.accel_bias)
+        gyro = _correct(raw_g, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
         b = log_.board
         origin = b.positions[self.reference]
         board = Board(b.name, self.positions + origin, b.C_board_accel, b.C_board_gyro,
@@ -603,6 +610,7 @@ class Calibration:
             "reference": self.reference,
             "accel_corrected": self.accel_gain is not None or self.accel_bias is not None,
             "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
+            "timing": None if self.timing is None else self.timing.to_dict(),
             "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
             "positions": "calibrated, board frame, shifted by the board's nominal position "
                          f"of the reference IMU {self.reference}",

@@ -64,6 +64,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["ReadoutTiming", "estimate_timing", "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
+           "timed_readings",
            "timed_motion", "timing_corrections"]
 
 
@@ -557,3 +558,45 @@ def _replace_readings(log_, accel, gyro):
     return ArrayLog(log_.time, accel, gyro, board=log_.board, accel_valid=log_.accel_valid,
                     gyro_valid=log_.gyro_valid, pose=log_.pose, truth=log_.truth,
                     metadata=log_.metadata)
+
+
+def timed_readings(log_, cal):
+    """The raw readings of ``log_`` brought to each sample's instant with
+    the read-out timing of ``cal`` (first order): the per-sample motion
+    with ``ṡ`` and ``ω̇_g`` estimated given ``cal`` and its sawtooth, and its
+    timing terms subtracted. Samples that do not determine the motion are
+    returned as they are.
+
+    The phases of ``cal.timing`` belong to the recording (and the time axis)
+    it was estimated on; on another recording of the same board the beats
+    still hold but the phases must be estimated again.
+
+    Returns
+    -------
+    accel : ndarray, shape (n, K, 3) — m/s²
+    gyro : ndarray, shape (n, G, 3) — rad/s
+    """
+    tm = cal.timing
+    accel = np.array(log_.accel, dtype=float)
+    gyro = np.array(log_.gyro, dtype=float)
+    if tm is None:
+        return accel, gyro
+    if tm.n_chips != log_.n_accel or log_.n_gyro != log_.n_accel:
+        raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
+                         f"{log_.n_accel} accelerometers and {log_.n_gyro} gyroscopes; apply it "
+                         f"to a log of the board it was estimated on")
+    idx, pb, motion = _moving_problem(log_, cal, np.full(log_.n_samples, -1))
+    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
+    idx = idx[ok]
+    pb = _Problem(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
+                                                 "gyro_valid")),
+                  pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
+    s, w, dw = (m[ok] for m in motion)
+    saw = tm.delay(pb.time)
+    z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    z, eps, _ = timed_motion(pb, z, np.zeros_like(saw), saw, tm.lag, tm.remainder_std,
+                             period=tm.period, iterations=3)
+    da, dg = timing_corrections(pb, z, saw + eps, tm.lag)
+    accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+    gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
+    return accel, gyro

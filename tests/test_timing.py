@@ -254,3 +254,33 @@ def test_real_beats_are_chip_properties():
     assert abs(shift) < 0.05  # host clocks agree to 50 mHz
     assert np.all(np.abs(d - shift) < 3 * sig + 2e-3), (d - shift, sig)
     assert abs(fits[0].lag - fits[1].lag) < 3 * np.hypot(fits[0].lag_std, fits[1].lag_std)
+
+
+def test_apply_brings_timed_readings_to_the_sample_instant():
+    """A calibration that knows the simulated timing: apply() removes the
+    timing terms, so the corrected gyroscopes read ω at the sample's
+    instant (closer to the truth than the raw readings by far)."""
+    from dataclasses import replace
+
+    from imuarray.datasets import ArrayLog, Board
+
+    t, acc, gyr, r, motion, truth = simulate_timed(23, duration=8.0)
+    n, K = acc.shape[:2]
+    board = Board.from_positions(r)
+    log_ = ArrayLog(t, acc, gyr, board=board)
+    from imuarray.calibration import calibrate
+
+    cal = calibrate(log_, accel_std=0.04, gyro_std=0.0035, timing="off",
+                    initial=r)
+    tm = ReadoutTiming(period=1e-3, phase=truth["phase"], phase_std=np.full(K, 1e-3),
+                       beat=truth["beat"], beat_std=np.full(K, 1e-4), lag=truth["lag"],
+                       lag_std=1e-5, remainder_std=6e-5)
+    cal_t = replace(cal, timing=tm, positions=r, accel_gain=None, accel_bias=None,
+                    gyro_gain=None, gyro_bias=None)
+    out = cal_t.apply(log_)
+    plain = replace(cal_t, timing=None).apply(log_)
+    w = motion[1]
+    err_t = np.sqrt(np.mean((out.gyro - w[:, None]) ** 2))
+    err_0 = np.sqrt(np.mean((plain.gyro - w[:, None]) ** 2))
+    assert err_t < 0.2 * err_0, (err_t, err_0)
+    assert out.metadata["calibration"]["timing"]["lag"] == truth["lag"]
