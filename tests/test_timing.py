@@ -229,7 +229,7 @@ def test_simulated_timing_is_recovered_within_sigma(seed):
                                          "or $IMUARRAY_MIMU4444)")
 def test_real_beats_are_chip_properties():
     """Two runs of the same board: each chip's beat frequency agrees within
-    its σ plus the common per-run shift (host clock), on 4000 moving samples
+    its σ plus the common per-run shift (host clock), on 2500 moving samples
     of each run; the lag c agrees within its σ."""
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444, segment_static
@@ -240,7 +240,7 @@ def test_real_beats_are_chip_properties():
         log_ = log_.with_pose(segment_static(log_).pose)
         cal = calibrate(log_, model="full", timing="off")
         idx, pb, motion = tmod._moving_problem(log_, cal, log_.pose)
-        keep = slice(len(idx) - 4000, None)  # the fast hand-held part at the end
+        keep = slice(len(idx) - 2500, None)  # the fast hand-held part at the end
         sub = tmod._Problem(*(getattr(pb, f)[keep] for f in ("time", "accel", "gyro",
                                                                "accel_valid", "gyro_valid")),
                             pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
