@@ -454,6 +454,12 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
 #: What ``calibrate(timing=...)`` accepts.
 TIMING_MODES = ("auto", "on", "off")
 
+#: ``timing="auto"`` looks for read-out timing only when the gyroscope
+#: residual RMS of the calibration without it is at least this many times
+#: the gyroscope noise (median over the triads; 40–50 on the MIMU4444 runs,
+#: about 1 on readings that are simultaneous).
+MISFIT_MIN = 2.0
+
 #: ``timing="auto"`` keeps the timing when the sawtooth explains at least this
 #: share of the gyroscope residual variance beyond the null test.
 EXPLAINED_MIN = 0.2
@@ -503,7 +509,9 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
 
     With ``mode="auto"`` the result is ``first`` itself, unchanged, when
     the timing is not identifiable: the log has not one gyroscope per
-    accelerometer, fewer than 200 moving samples above 200 rad/s², or the
+    accelerometer, the gyroscopes fit the simultaneous model (residual RMS
+    below :data:`MISFIT_MIN` × their noise), fewer than 200 moving samples
+    above 200 rad/s², or the
     sawtooth explains less than :data:`EXPLAINED_MIN` of the gyroscope
     residual variance beyond a null test (readings taken at one instant).
     """
@@ -517,6 +525,9 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
             raise ValueError(f"read-out timing needs one gyroscope per accelerometer (a chip "
                              f"each); the log has {K} and {G}: pass timing='off'")
         return first
+    misfit = float(np.median(first.residual_rms_gyro / first.gyro_std))
+    if mode == "auto" and misfit < MISFIT_MIN:
+        return first  # the gyroscopes fit simultaneous readings: nothing to explain
     pose = log_.pose if log_.pose is not None else segment_static(log_).pose
     pose = np.asarray(pose)
     idx, pb, motion = _moving_problem(log_, first, pose)

@@ -296,7 +296,7 @@ def calibration_yaml(moving, tmp_path_factory):
 
 @pytest.mark.parametrize("edit, pattern", [
     (lambda d: d.__setitem__("schema_version", 99),
-     r"newer imuarray \(schema 99 > 1.*upgrade imuarray"),
+     r"newer imuarray \(schema 99 > 2.*upgrade imuarray"),
     (lambda d: d["imus"][4].pop("position"),
      r"missing field\(s\) imus\[4\]\.position"),
 ])

@@ -225,12 +225,15 @@ def test_simulated_timing_is_recovered_within_sigma(seed):
     assert np.all(tm.beat_std < 5e-3) and tm.lag_std < 0.3e-3
 
 
-@pytest.mark.skipif(DATA is None, reason="MIMU4444 recordings absent (../shared/data/mimu4444 "
-                                         "or $IMUARRAY_MIMU4444)")
-def test_real_beats_are_chip_properties():
-    """Two runs of the same board: each chip's beat frequency agrees within
-    its σ plus the common per-run shift (host clock), on 2500 moving samples
-    of each run; the lag c agrees within its σ."""
+needs_data = pytest.mark.skipif(DATA is None, reason="MIMU4444 recordings absent "
+                                "(../shared/data/mimu4444 or $IMUARRAY_MIMU4444)")
+
+
+@pytest.fixture(scope="module")
+def real_fits():
+    """The timing of runs 1 and 3 of the same board, each fitted on its last
+    2500 moving samples (the fast hand-held part) given its calibration
+    without timing."""
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444, segment_static
 
@@ -240,20 +243,41 @@ def test_real_beats_are_chip_properties():
         log_ = log_.with_pose(segment_static(log_).pose)
         cal = calibrate(log_, model="full", timing="off")
         idx, pb, motion = tmod._moving_problem(log_, cal, log_.pose)
-        keep = slice(len(idx) - 2500, None)  # the fast hand-held part at the end
+        keep = slice(len(idx) - 2500, None)
         sub = tmod._Problem(*(getattr(pb, f)[keep] for f in ("time", "accel", "gyro",
                                                                "accel_valid", "gyro_valid")),
                             pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
         tm, _, _ = estimate_timing(sub, tuple(m[keep] for m in motion), period=1e-3,
                                    remainder_std=0.06e-3)
-        assert tm.explained > 0.2
         fits.append(tm)
-    d = fits[0].beat - fits[1].beat
+    return fits
+
+
+@needs_data
+def test_real_timing_explains_the_gyro_misfit_and_beats_repeat(real_fits):
+    """The sawtooth explains most of the gyroscope misfit; each chip's beat
+    repeats across the two runs to 5 mHz once the common shift (host clock,
+    under 50 mHz) is removed; the lag c agrees within its σ and lies near the
+    1.45 ms of the full runs."""
+    a, b = real_fits
+    assert a.explained > 0.4 and b.explained > 0.4
+    d = a.beat - b.beat
     shift = np.median(d)
-    sig = np.hypot(fits[0].beat_std, fits[1].beat_std)
-    assert abs(shift) < 0.05  # host clocks agree to 50 mHz
-    assert np.all(np.abs(d - shift) < 3 * sig + 2e-3), (d - shift, sig)
-    assert abs(fits[0].lag - fits[1].lag) < 3 * np.hypot(fits[0].lag_std, fits[1].lag_std)
+    assert abs(shift) < 0.05
+    assert np.all(np.abs(d - shift) < 5e-3), d - shift
+    assert abs(a.lag - b.lag) < 3 * np.hypot(a.lag_std, b.lag_std)
+    assert 1.0e-3 < a.lag < 2.0e-3
+
+
+@needs_data
+@pytest.mark.xfail(strict=True, reason="the beats' σ is too small: on the five full runs each "
+                                       "chip's beat repeats to 0.4-1.8 mHz against a σ of "
+                                       "0.07-0.19 mHz (benchmarks/RESULTS_timing.md)")
+def test_real_beats_agree_within_sigma_plus_common_shift(real_fits):
+    a, b = real_fits
+    d = a.beat - b.beat
+    sig = np.hypot(a.beat_std, b.beat_std)
+    assert np.all(np.abs(d - np.median(d)) < 3 * sig), (d - np.median(d), sig)
 
 
 def test_apply_brings_timed_readings_to_the_sample_instant():
