@@ -62,7 +62,8 @@ from imuarray.fusion.model import (
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ReadoutTiming", "estimate_timing", "tone_periodogram", "gyro_delays",
+__all__ = ["ReadoutTiming", "TimingData", "moving_timing_data", "estimate_timing",
+           "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
            "timed_motion", "timing_corrections"]
@@ -216,8 +217,12 @@ def _explained(e, a, tau, gyro_gain, gyro_std, gyro_valid):
 
 
 @dataclass
-class _Problem:
-    """The moving samples a timing fit works on (raw readings, SI)."""
+class TimingData:
+    """The samples a timing fit works on: ``time`` (n,) s; raw readings
+    ``accel`` (n, K, 3) m/s² and ``gyro`` (n, G, 3) rad/s with masks
+    ``accel_valid``, ``gyro_valid`` (n, K), (n, G); the calibration's
+    ``Ta``, ``ba``, ``Tg``, ``bg`` (gains, biases), positions ``r`` (K, 3) m
+    and noise ``sa`` (K,) m/s², ``sg`` (G,) rad/s."""
 
     time: np.ndarray
     accel: np.ndarray
@@ -362,7 +367,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
 
     Parameters
     ----------
-    pb : _Problem
+    pb : TimingData
     motion : tuple (s, w, dw) of ndarrays (n, 3) — the ML motion without timing
     period : float — s
     remainder_std : float — prior σ of the per-sample remainder, s
@@ -476,7 +481,10 @@ def check_timing(timing):
     return timing
 
 
-def _moving_problem(log_, cal, pose):
+def moving_timing_data(log_, cal, pose):
+    """The moving samples of ``log_`` (``pose < 0``) that the calibration
+    ``cal`` uses, as :class:`TimingData`, and their ML motion ``(s, w, dw)``
+    without timing; also their indices in the log."""
     from imuarray.fusion.motion import estimate_motion
 
     av, gv = np.asarray(log_.accel_valid, bool), np.asarray(log_.gyro_valid, bool)
@@ -490,7 +498,7 @@ def _moving_problem(log_, cal, pose):
     bg = np.zeros((G, 3)) if cal.gyro_bias is None else cal.gyro_bias
     ya = np.where(av[idx][..., None], np.asarray(log_.accel)[idx], 0.0)
     yg = np.where(gv[idx][..., None], np.asarray(log_.gyro)[idx], 0.0)
-    pb = _Problem(np.asarray(log_.time)[idx], ya, yg, av[idx], gv[idx], np.asarray(Ta),
+    pb = TimingData(np.asarray(log_.time)[idx], ya, yg, av[idx], gv[idx], np.asarray(Ta),
                   np.asarray(ba), np.asarray(Tg), np.asarray(bg), cal.positions,
                   cal.accel_std, cal.gyro_std)
     m = estimate_motion(ya, yg, cal.positions, accel_std=cal.accel_std, gyro_std=cal.gyro_std,
@@ -530,7 +538,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
         return first  # the gyroscopes fit simultaneous readings: nothing to explain
     pose = log_.pose if log_.pose is not None else segment_static(log_).pose
     pose = np.asarray(pose)
-    idx, pb, motion = _moving_problem(log_, first, pose)
+    idx, pb, motion = moving_timing_data(log_, first, pose)
     fast = np.linalg.norm(motion[2], axis=1) > 200.0
     if fast.sum() < 200:
         if mode == "on":
@@ -541,7 +549,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     cal, tm = first, None
     for it in range(iterations):
         if it:
-            idx, pb, motion = _moving_problem(logged, cal, pose)
+            idx, pb, motion = moving_timing_data(logged, cal, pose)
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
                                      initial=tm)
         if it == 0 and mode == "auto" and not tm.explained >= EXPLAINED_MIN:
@@ -596,10 +604,10 @@ def timed_readings(log_, cal):
         raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
                          f"{log_.n_accel} accelerometers and {log_.n_gyro} gyroscopes; apply it "
                          f"to a log of the board it was estimated on")
-    idx, pb, motion = _moving_problem(log_, cal, np.full(log_.n_samples, -1))
+    idx, pb, motion = moving_timing_data(log_, cal, np.full(log_.n_samples, -1))
     ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
     idx = idx[ok]
-    pb = _Problem(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
+    pb = TimingData(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
                                                  "gyro_valid")),
                   pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
     s, w, dw = (m[ok] for m in motion)

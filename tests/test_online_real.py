@@ -29,7 +29,8 @@ def real_slice():
                   pose=seg.pose[idx])
     f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro)
     res = f.run(sl)
-    return sl, f, res, calibrate(sl, model="full")
+    # the online filter models simultaneous readings: compare with the batch of that model
+    return sl, f, res, calibrate(sl, model="full", timing="off")
 
 
 @needs_data

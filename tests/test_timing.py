@@ -209,7 +209,7 @@ def test_simulated_timing_is_recovered_within_sigma(seed):
     n, K = acc.shape[:2]
     eye, zero = np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3))
     ones = np.ones((n, K), bool)
-    pb = tmod._Problem(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
+    pb = tmod.TimingData(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
                        np.full(K, 0.0035))
     tm, _, _ = estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3)
     err = tm.beat - truth["beat"]
@@ -242,9 +242,9 @@ def real_fits():
         log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
         log_ = log_.with_pose(segment_static(log_).pose)
         cal = calibrate(log_, model="full", timing="off")
-        idx, pb, motion = tmod._moving_problem(log_, cal, log_.pose)
+        idx, pb, motion = tmod.moving_timing_data(log_, cal, log_.pose)
         keep = slice(len(idx) - 2500, None)
-        sub = tmod._Problem(*(getattr(pb, f)[keep] for f in ("time", "accel", "gyro",
+        sub = tmod.TimingData(*(getattr(pb, f)[keep] for f in ("time", "accel", "gyro",
                                                                "accel_valid", "gyro_valid")),
                             pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
         tm, _, _ = estimate_timing(sub, tuple(m[keep] for m in motion), period=1e-3,
