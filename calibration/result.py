@@ -21,6 +21,7 @@ from imuarray._atomic import atomic_write
 from imuarray._plain import plain
 from imuarray.calibration import schema
 from imuarray.calibration.schema import SCHEMA_VERSION
+from imuarray.calibration.timing import ReadoutTiming, timed_readings
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import remove_intrinsics
@@ -194,6 +195,11 @@ class Calibration:
         Free-form: str keys; values str, numbers, bools, None, lists and
         dicts. Numpy arrays and scalars are turned into lists and Python
         numbers here, so that what is held is what a file gives back.
+    timing : ReadoutTiming, optional
+        Per-chip read-out timing (phase and beat frequency of each chip's
+        sawtooth, the accelerometer lag ``c``, with σ) when the calibration
+        estimated it (:func:`~imuarray.calibration.calibrate`, ``timing=``);
+        None otherwise.
 
     Raises
     ------
@@ -261,6 +267,7 @@ class Calibration:
     n_dynamic: int = 0
     n_poses: int = 0
     metadata: dict = field(default_factory=dict)
+    timing: ReadoutTiming | None = None
 
     # ------------------------------------------------------------ validation
     def __post_init__(self):
@@ -280,6 +287,9 @@ class Calibration:
         if not 0 <= self.reference < K:
             raise ValueError(f"reference={self.reference} is not an IMU index in 0..{K - 1}")
         set_(self, "reference", int(self.reference))
+        if self.timing is not None and not isinstance(self.timing, ReadoutTiming):
+            raise ValueError(f"timing must be a ReadoutTiming or None; got "
+                             f"{type(self.timing).__name__}")
         for name, shape in (("positions", (K, 3)), ("position_cov", (K, 3, 3)),
                             ("accel_std", (K,)), ("gyro_std", (G,)),
                             ("residual_rms_accel", (K,)), ("residual_rms_gyro", (G,))):
@@ -400,6 +410,16 @@ class Calibration:
         for g in range(self.n_gyro):
             rms = f"   rms {self.residual_rms_gyro[g] * deg:.4f} °/s"
             lines.append((rows[g] if rows else f"{g:>4}   (no intrinsics)") + rms)
+        tm = self.timing
+        if tm is not None:
+            lines += ["", f"read-out timing (sawtooth, period {tm.period * 1e3:.3g} ms): "
+                          f"accelerometers lag gyroscopes by c = {tm.lag * 1e3:.3f} "
+                          f"± {tm.lag_std * 1e3:.3f} ms; remainder RMS "
+                          f"{tm.remainder_rms * 1e3:.3f} ms",
+                      f"{'chip':>4} {'phase':>7} {'±σ':>6}   {'beat Hz':>8} {'±σ mHz':>7}"]
+            for k in range(tm.n_chips):
+                lines.append(f"{k:>4} {tm.phase[k]:7.4f} {tm.phase_std[k]:6.4f}   "
+                             f"{tm.beat[k]:8.4f} {tm.beat_std[k] * 1e3:7.2f}")
         return lines
 
     @staticmethod
@@ -514,7 +534,11 @@ class Calibration:
         Accelerometers: ``u = T⁻¹ (y − b)`` with ``accel_gain``/``accel_bias``
         (identity/zero where the calibration has none); gyroscopes the same
         with ``gyro_gain``/``gyro_bias``. Readings marked invalid are left as
-        they were (they may hold NaN) and stay marked invalid.
+        they were (they may hold NaN) and stay marked invalid. With read-out
+        timing (``timing`` not None) the raw readings are first brought to
+        each sample's instant (:func:`~imuarray.calibration.timing.timed_readings`:
+        the timing terms of the per-sample motion subtracted, first order);
+        the phases belong to the recording the timing was estimated on.
 
         The returned log's board keeps the input board's name, axis maps
         and gyroscope-to-IMU map; its ``positions`` are the calibrated ones
@@ -558,8 +582,11 @@ class Calibration:
         if self.board_name not in ("custom", log_.board.name):
             log.warning("applying a calibration of board %r to a log of board %r",
                         self.board_name, log_.board.name)
-        accel = _correct(log_.accel, log_.accel_valid, self.accel_gain, self.accel_bias)
-        gyro = _correct(log_.gyro, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
+        raw_a, raw_g = log_.accel, log_.gyro
+        if self.timing is not None:  # readings brought to each sample's instant first
+            raw_a, raw_g = timed_readings(log_, self)
+        accel = _correct(raw_a, log_.accel_valid, self.accel_gain, self.accel_bias)
+        gyro = _correct(raw_g, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
         b = log_.board
         origin = b.positions[self.reference]
         board = Board(b.name, self.positions + origin, b.C_board_accel, b.C_board_gyro,
@@ -576,6 +603,7 @@ class Calibration:
             "reference": self.reference,
             "accel_corrected": self.accel_gain is not None or self.accel_bias is not None,
             "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
+            "timing": None if self.timing is None else self.timing.to_dict(),
             "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
             "positions": "calibrated, board frame, shifted by the board's nominal position "
                          f"of the reference IMU {self.reference}",
