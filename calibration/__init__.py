@@ -8,9 +8,9 @@ from imuarray.calibration.result import Calibration, CalibrationError, Excitatio
 from imuarray.calibration.executors import SerialExecutor
 from imuarray.calibration.fleet import BoardResult, calibrate_many
 from imuarray.calibration.montecarlo import AccuracyTrial, TrialResult, monte_carlo
-from imuarray.calibration.timing import ReadoutTiming
+from imuarray.calibration.timing import TimingEstimate
 
 __all__ = ["calibrate", "Calibration", "CalibrationError", "Excitation", "SchemaError",
            "position_crb", "position_information", "excitation_report", "monte_carlo",
            "calibrate_many", "BoardResult", "AccuracyTrial", "TrialResult", "SerialExecutor",
-           "fuse", "ReadoutTiming"]
+           "fuse", "TimingEstimate"]

@@ -21,7 +21,7 @@ from imuarray._atomic import atomic_write
 from imuarray._plain import plain
 from imuarray.calibration import schema
 from imuarray.calibration.schema import SCHEMA_VERSION
-from imuarray.calibration.timing import ReadoutTiming, timed_readings
+from imuarray.calibration.timing import TimingEstimate, timed_readings
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import remove_intrinsics
@@ -195,7 +195,7 @@ class Calibration:
         Free-form: str keys; values str, numbers, bools, None, lists and
         dicts. Numpy arrays and scalars are turned into lists and Python
         numbers here, so that what is held is what a file gives back.
-    timing : ReadoutTiming, optional
+    timing : TimingEstimate, optional
         Per-chip read-out timing (phase and beat frequency of each chip's
         sawtooth, the accelerometer lag ``c``, with σ) when the calibration
         estimated it (:func:`~imuarray.calibration.calibrate`, ``timing=``);
@@ -267,7 +267,7 @@ class Calibration:
     n_dynamic: int = 0
     n_poses: int = 0
     metadata: dict = field(default_factory=dict)
-    timing: ReadoutTiming | None = None
+    timing: TimingEstimate | None = None
 
     # ------------------------------------------------------------ validation
     def __post_init__(self):
@@ -287,8 +287,8 @@ class Calibration:
         if not 0 <= self.reference < K:
             raise ValueError(f"reference={self.reference} is not an IMU index in 0..{K - 1}")
         set_(self, "reference", int(self.reference))
-        if self.timing is not None and not isinstance(self.timing, ReadoutTiming):
-            raise ValueError(f"timing must be a ReadoutTiming or None; got "
+        if self.timing is not None and not isinstance(self.timing, TimingEstimate):
+            raise ValueError(f"timing must be a TimingEstimate or None; got "
                              f"{type(self.timing).__name__}")
         for name, shape in (("positions", (K, 3)), ("position_cov", (K, 3, 3)),
                             ("accel_std", (K,)), ("gyro_std", (G,)),

@@ -43,7 +43,7 @@ import yaml
 
 from imuarray import __version__
 from imuarray._plain import plain
-from imuarray.calibration.timing import ReadoutTiming
+from imuarray.calibration.timing import TimingEstimate
 from imuarray.errors import SchemaError
 
 __all__ = ["SCHEMA_VERSION", "UNITS", "to_dict", "dump", "format_of", "parse",
@@ -343,7 +343,7 @@ def fields_from_dict(d, source):
                 gone = [k for k in keys if not isinstance(tm, dict) or k not in tm]
                 fail(f"missing field(s) {', '.join('timing.' + k for k in gone)}")
             try:
-                kw["timing"] = ReadoutTiming.from_dict(tm)
+                kw["timing"] = TimingEstimate.from_dict(tm)
             except (TypeError, ValueError) as exc:
                 fail(f"field 'timing' is not a read-out timing ({exc})")
     return {**kw, **imus, **gyros}

@@ -62,7 +62,7 @@ from imuarray.fusion.model import (
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ReadoutTiming", "TimingData", "moving_timing_data", "estimate_timing",
+__all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "estimate_timing",
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
@@ -70,8 +70,16 @@ __all__ = ["ReadoutTiming", "TimingData", "moving_timing_data", "estimate_timing
 
 
 @dataclass(frozen=True, eq=False)
-class ReadoutTiming:
-    """Read-out timing of every chip of an array.
+class TimingEstimate:
+    """Read-out timing of every chip of an array, as estimated by :func:`calibrate`.
+
+    Convention: the *age* of a reading. Chip k's gyroscope reading of frame i
+    was taken at ``t_i − τ_k(i)`` and its accelerometer reading at
+    ``t_i − τ_k(i) − c``, ``τ_k(i) = P·frac(φ_k + ν_k t_i)``. The simulator's
+    :class:`imuarray.datasets.simulator.ReadoutTiming` describes the same
+    physics as a delay after the frame (``t_i + τ``): its beat frequencies
+    and phases map to these as ``ν ↦ −ν``, ``φ ↦ −φ`` (up to a shift common
+    to every chip, which no reading can see), with the same ``c``.
 
     Attributes
     ----------
@@ -139,7 +147,7 @@ class ReadoutTiming:
                                          "explained")})
 
     def __eq__(self, other):
-        if not isinstance(other, ReadoutTiming):
+        if not isinstance(other, TimingEstimate):
             return NotImplemented
         return all(np.array_equal(np.asarray(getattr(self, f)), np.asarray(getattr(other, f)),
                                   equal_nan=True)
@@ -371,12 +379,12 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     motion : tuple (s, w, dw) of ndarrays (n, 3) — the ML motion without timing
     period : float — s
     remainder_std : float — prior σ of the per-sample remainder, s
-    initial : ReadoutTiming, optional — start (skips the periodogram search)
+    initial : TimingEstimate, optional — start (skips the periodogram search)
     lag0 : float — starting ``c`` when ``initial`` is None, s
 
     Returns
     -------
-    timing : ReadoutTiming
+    timing : TimingEstimate
     z : ndarray, shape (n, 15) — per-sample [s, ω, ω̇, ṡ, ω̇_g]
     tau : ndarray, shape (n, K) — fitted read-out age (sawtooth + remainder), s
     """
@@ -443,7 +451,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     # notes): the phases' σ holds c's σ as a common part
     phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
     beat_std = sig[:, 1]
-    timing = ReadoutTiming(period=period, phase=phase, phase_std=phase_std, beat=beat,
+    timing = TimingEstimate(period=period, phase=phase, phase_std=phase_std, beat=beat,
                            beat_std=beat_std, lag=lag, lag_std=lag_std,
                            remainder_std=remainder_std,
                            remainder_rms=float(np.sqrt(np.mean(_remainder(eps, period) ** 2))), explained=explained)

@@ -428,6 +428,10 @@ class ReadoutTiming:
     """Per-chip read-out timing of an array whose chips update their output
     registers on free-running clocks and are read in turn by the host.
 
+    The estimate of a calibration (:class:`imuarray.calibration.TimingEstimate`)
+    uses the *age* of a reading instead (``t_i − τ``): ``ν ↦ −ν``, ``φ ↦ −φ``,
+    the same accelerometer delay ``c``.
+
     Chip ``k``'s gyroscope reads the motion at ``t_i + τ_k(i)`` and its
     accelerometer at ``t_i + τ_k(i) − accel_delay``, with::
 

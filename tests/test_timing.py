@@ -7,7 +7,7 @@ import pytest
 
 from conftest import mimu4444_data_dir, mimu4444_positions
 from imuarray.calibration import timing as tmod
-from imuarray.calibration.timing import ReadoutTiming, estimate_timing
+from imuarray.calibration.timing import TimingEstimate, estimate_timing
 from imuarray.fusion.model import (
     accel_jacobian_position,
     accel_physical,
@@ -95,7 +95,7 @@ def test_readout_delay_is_a_sawtooth_in_range():
 
 
 def _timing(K=3):
-    return ReadoutTiming(period=1e-3, phase=np.linspace(0, 0.5, K), phase_std=np.full(K, 0.01),
+    return TimingEstimate(period=1e-3, phase=np.linspace(0, 0.5, K), phase_std=np.full(K, 0.01),
                          beat=np.linspace(-2, 1, K), beat_std=np.full(K, 1e-3), lag=1.45e-3,
                          lag_std=3e-5, remainder_std=6e-5, remainder_rms=2e-4, explained=0.6)
 
@@ -296,7 +296,7 @@ def test_apply_brings_timed_readings_to_the_sample_instant():
 
     cal = calibrate(log_, accel_std=0.04, gyro_std=0.0035, timing="off",
                     initial=r)
-    tm = ReadoutTiming(period=1e-3, phase=truth["phase"], phase_std=np.full(K, 1e-3),
+    tm = TimingEstimate(period=1e-3, phase=truth["phase"], phase_std=np.full(K, 1e-3),
                        beat=truth["beat"], beat_std=np.full(K, 1e-4), lag=truth["lag"],
                        lag_std=1e-5, remainder_std=6e-5)
     cal_t = replace(cal, timing=tm, positions=r, accel_gain=None, accel_bias=None,
