@@ -53,11 +53,41 @@ things apart:
   calibration). Without it, on the real runs, the first hundred samples of
   slow motion claim a millimetre-level σ and drag the positions by
   centimetres;
-* **reported covariance**: the sandwich ``Λ⁻¹ M Λ⁻¹``, ``M`` summed from
-  the posterior scores over time segments of ``segment_seconds`` (errors
-  correlated within a segment are counted as such) and over the static
-  poses, as the batch calibrator's ``covariance="sandwich"`` does. On the
-  five runs it comes out at 0.71–1.06 times the batch σ (median 0.90–0.97).
+* **reported covariance**: built from score blocks, as the batch
+  calibrator's ``covariance="sandwich"``: time segments of
+  ``segment_seconds`` (errors correlated within a segment are counted as
+  such) and the static poses. Block ``g`` keeps its information ``S_g`` and
+  the part ``a_g`` of ``η`` it added, so that its score at the current
+  estimate is ``u_g = a_g − S_g θ`` (the segments beyond the last
+  ``_SEGMENT_DOUBLES / n²`` keep only their scores at the time they
+  left). A short record has few blocks for many parameters (60 s of the
+  simulator's hand-held regime: about 80 blocks, and the data determine
+  ``Σ_g tr(S_g Λ⁻¹)`` ≈ 205 of the 210 parameters), and the plain sandwich
+  ``Λ⁻¹ (Σ_g u_g u_gᵀ) Λ⁻¹`` is then wrong twice: each ``u_g`` is shrunk by
+  its own leverage (``E[u_g u_gᵀ] = S_g − S_g Λ⁻¹ S_g`` when the model
+  holds), and its position block, a sum of few outer products, is so poorly
+  conditioned that its inverse (the NEES) explodes along the directions
+  that few blocks inform. Three steps, none tuned:
+
+  1. every block's score is taken at the estimate that leaves the block
+     out, ``u*_g = Λ (Λ − S_g)⁻¹ u_g`` (CR3: the linearised delete-one-block
+     jackknife);
+  2. the design effect ``c`` (how much the data's information overstates
+     them: correlation over time and misfit), measured in the metric of the
+     model's position covariance ``C_p`` (the ``Λ⁻¹`` block) as the plain
+     scores' ``Σ_g ‖L⁻¹ X_pᵀ u_g‖²`` over what the model expects of it,
+     ``Σ_g tr(Yᵀ (S_g − S_g Λ⁻¹ S_g) Y)`` (``C_p = L Lᵀ``,
+     ``X_p = Λ⁻¹ E_p``, ``Y = X_p L⁻ᵀ``): unbiased when the model holds
+     up to its scale, leverages included;
+  3. the reported covariance is ``(1 − λ) Σ_sandwich + λ T`` with target
+     ``T = Λ⁻¹ (c S + Λ_prior) Λ⁻¹`` (the model covariance with the data's
+     information divided by ``c``, the priors' kept) and ``λ`` the
+     Ledoit–Wolf weight (O. Ledoit, M. Wolf, "A well-conditioned estimator
+     for large-dimensional covariance matrices", Journal of Multivariate
+     Analysis 88(2), 2004): the sampling variance of the blocks' sum of
+     ``z_g z_gᵀ`` (``z_g = L⁻¹ X_pᵀ u*_g``) over its squared distance from
+     the target, both in the whitened position metric; ``λ`` tends to zero
+     as the blocks multiply.
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -126,6 +156,9 @@ __all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
 log = logging.getLogger(__name__)
 
 _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static poses
+#: doubles kept for the sandwich segments' informations (n² each, 64 MB):
+#: 181 segments (90 s) for 8 + 8 triads with every intrinsic online
+_SEGMENT_DOUBLES = 2 ** 23
 
 
 class OnlineCalibrator:
@@ -293,9 +326,14 @@ class OnlineCalibrator:
         self._dof_sum = 0
         self.misfit_scale = self._kappa0
         self.local_misfit = self._kappa0
-        # sandwich meat: time segments of posterior scores, static pose blocks
-        self._M = np.zeros((n, n))
-        self._seg = np.zeros(n)
+        # sandwich: every time segment's information S_g and the part a_g
+        # of η_w it added (its score at θ is a_g − S_g θ), kept for the last
+        # segments; of older ones, their corrected score when they left
+        self._frozen = []  # (corrected, plain) scores, units of Λ, of the segments let go
+        self._S_gone = np.zeros((n, n))  # their information, white scale
+        self._segs = []  # closed segments (a_g, S_g), white scale
+        self._seg_start = (np.zeros(n), np.zeros((n, n)))  # η_w, Λ_w when the open one began
+        self._max_segs = max(8, _SEGMENT_DOUBLES // (n * n))
         self._seg_t0 = None
         self._n_seg = 0
         # excitation from the gyroscopes' motion (ω and its difference
@@ -554,6 +592,15 @@ class OnlineCalibrator:
         dg = HuW.T @ e - Xs.T @ gm
         chi = float(e @ (Wt * e) - gm @ np.linalg.solve(Nm, gm))
         dof = nr - 9
+        # a new sandwich segment begins every segment_seconds
+        t = float(time)
+        if self._seg_t0 is None:
+            self._seg_t0 = t
+        elif t - self._seg_t0 >= self.segment_seconds or t < self._seg_t0:
+            self._close_segment()
+            self._seg_t0 = t
+            if self._pose_data and self._n_seg % _RELINEARISE_EVERY == 0:
+                self._relinearise_static()
         th_lin = self._th.copy()
         self._Lw[np.ix_(used, used)] += dL
         self._eta_w[used] += dL @ th_lin[used] + dg
@@ -577,19 +624,6 @@ class OnlineCalibrator:
             else:
                 self.local_misfit += self._alpha * (min(chi / dof, 25.0 * self.local_misfit)
                                                     - self.local_misfit)
-        # posterior score into the current sandwich segment
-        t = float(time)
-        if self._seg_t0 is None:
-            self._seg_t0 = t
-        elif t - self._seg_t0 >= self.segment_seconds or t < self._seg_t0:
-            self._M += np.outer(self._seg, self._seg)
-            self._seg[:] = 0.0
-            self._seg_t0 = t
-            self._n_seg += 1
-            if self._pose_data and self._n_seg % _RELINEARISE_EVERY == 0:
-                self._relinearise_static()
-
-        self._seg[used] += dg - dL @ dth
         self.n_used += 1
         self._n_triads += hw.size
         self._n_down += int(np.sum(hw < 1.0))
@@ -603,16 +637,94 @@ class OnlineCalibrator:
         return OnlineUpdate(True, m, nis, dof, aw, gw)
 
     # ----------------------------------------------------- covariance --
-    def _meat(self):
-        """``M``: the closed segments, the open one, the static poses'
-        scores at the current θ (white scale, over κ̄²) and the priors."""
+    def _close_segment(self):
+        """End the open sandwich segment: keep its ``(a_g, S_g)``; beyond
+        ``_max_segs`` kept, keep only the oldest one's scores (at this θ)
+        and add its information to ``_S_gone``."""
+        eta0, L0 = self._seg_start
+        self._segs.append((self._eta_w - eta0, self._Lw - L0))
+        self._seg_start = (self._eta_w.copy(), self._Lw.copy())
+        self._n_seg += 1
+        if len(self._segs) > self._max_segs:
+            a, S = self._segs.pop(0)
+            Lam = self._information()[0]
+            u = a - S @ self._th
+            self._frozen.append((self._corrected_score(Lam, u, S), u / self.misfit_scale))
+            self._S_gone += S
+
+    def _corrected_score(self, Lam, u, S):
+        """One block's score at θ with its leverage removed, in units of
+        ``Λ``: ``Λ (Λ − S/κ̄)⁻¹ u/κ̄`` (``u``, ``S`` white scale), the score
+        the block has at the estimate that leaves it out (CR3)."""
+        k = self.misfit_scale
+        u = u / k
+        try:
+            w = cho_solve(cho_factor(Lam - S / k, lower=True, check_finite=False), u,
+                          check_finite=False)
+        except np.linalg.LinAlgError:  # the block alone determines a direction
+            return u
+        return u + S @ w / k
+
+    def _blocks(self):
+        """Every score block at the current θ, white scale: ``(u, S)`` of the
+        kept and the open segment and of the static poses."""
+        th = self._th
         n = self._lay.n
-        M = self._M + np.outer(self._seg, self._seg)
+        eta0, L0 = self._seg_start
+        out = [(a - S @ th, S) for a, S in self._segs + [(self._eta_w - eta0, self._Lw - L0)]]
         for cols, dL, dg, th_lin in self._poses:
-            s = np.zeros(n)
-            s[cols] = dg - dL @ (self._th[cols] - th_lin)
-            M += np.outer(s, s)
-        return M / (self.misfit_scale) ** 2 + self._Lh
+            S = np.zeros((n, n))
+            S[np.ix_(cols, cols)] = dL
+            u = np.zeros(n)
+            u[cols] = dg - dL @ (th[cols] - th_lin)
+            out.append((u, S))
+        return out
+
+    def _sandwich_parts(self):
+        """What the reported covariance is built from (see the module).
+
+        Returns
+        -------
+        U : ndarray, shape (n, B) — every block's leverage-corrected score,
+            units of ``Λ`` (the segments let go at the time they left)
+        lam : float — shrinkage weight towards the scaled model covariance
+        c : float — design effect: the misfit of the data's information
+            measured by the uncorrected scores against what the model
+            expects of them in the position metric
+        """
+        Lam = self._information()[0]
+        k = self.misfit_scale
+        nr, n = self._lay.n_r, self._lay.n
+        E = np.zeros((n, nr))
+        E[np.arange(nr), np.arange(nr)] = 1.0
+        Xp = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E
+        Lc = np.linalg.cholesky(0.5 * (Xp[:nr] + Xp[:nr].T))
+        Y = np.linalg.solve(Lc, Xp.T).T  # (n, nr): Yᵀ u is a score in the whitened position metric
+        U = [f[0] for f in self._frozen]
+        num = sum(float(np.sum((Y.T @ f[1]) ** 2)) for f in self._frozen)
+        den = float(np.sum(Y * (self._S_gone @ Y))) / k
+        for u, S in self._blocks():
+            U.append(self._corrected_score(Lam, u, S))
+            num += float(np.sum((Y.T @ u) ** 2)) / k ** 2
+            Q = S @ Y / k
+            den += float(np.sum(Y * Q)) - float(np.sum(Q * cho_solve(self._cf, Q,
+                                                                    check_finite=False)))
+        U = np.stack(U, axis=1)
+        B = U.shape[1]
+        if B < 2 or den <= 0:
+            return U, 0.0, 1.0
+        c = num / den
+        Z = Y.T @ U
+        P = Y.T @ self._Lh @ Y
+        Sz = Z @ Z.T + P
+        Tz = c * np.eye(nr) - (c - 1.0) * P
+        # Ledoit–Wolf weight: the sampling variance of Σ z zᵀ over its
+        # squared distance to the target
+        mean = Z @ Z.T / B
+        b2 = sum(float(np.sum((np.outer(z, z) - mean) ** 2)) for z in Z.T)
+        d2 = float(np.sum((Sz - Tz) ** 2))
+        lam = 1.0 if d2 <= 0 else min(b2, d2) / d2
+        return U, lam, c
 
     def covariance(self, columns=None):
         """Sandwich covariance ``Λ⁻¹ M Λ⁻¹`` of ``θ`` (or of the given
@@ -631,7 +743,10 @@ class OnlineCalibrator:
         E = np.zeros((n, cols.size))
         E[cols, np.arange(cols.size)] = 1.0
         X = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E, (n, c)
-        C = X.T @ self._meat() @ X
+        U, lam, c = self._sandwich_parts()
+        V = X.T @ U
+        P = X.T @ self._Lh @ X
+        C = (1.0 - lam) * (V @ V.T + P) + lam * (c * X[cols] - (c - 1.0) * P)
         return 0.5 * (C + C.T)
 
     @property
@@ -687,7 +802,7 @@ class OnlineCalibrator:
         E = np.zeros((n, nr))
         E[np.arange(nr), np.arange(nr)] = 1.0
         X = cho_solve(self._cf, E, check_finite=False)
-        var = np.einsum("ij,ik,kj->j", X, self._meat(), X)
+        var = np.diag(self.covariance(np.arange(nr)))
         data = np.einsum("ij,ik,kj->j", X, (self._Lw + self._Ls) / self.misfit_scale, X)
         xd = X[np.arange(nr), np.arange(nr)]
         share = data / np.maximum(xd, 1e-300)
