@@ -699,7 +699,7 @@ class OnlineCalibrator:
         E[np.arange(nr), np.arange(nr)] = 1.0
         Xp = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E
         Lc = np.linalg.cholesky(0.5 * (Xp[:nr] + Xp[:nr].T))
-        Y = np.linalg.solve(Lc, Xp.T).T  # (n, nr): Yᵀ u is a score in the whitened position metric
+        Y = np.linalg.solve(Lc, Xp.T).T  # (n, nr): Yᵀ u, a score whitened by C_p
         U = [f[0] for f in self._frozen]
         num = sum(float(np.sum((Y.T @ f[1]) ** 2)) for f in self._frozen)
         den = float(np.sum(Y * (self._S_gone @ Y))) / k
