@@ -30,7 +30,7 @@ complement. The sample adds its reduced information ``ΔΛ`` and score
 estimate), and ``θ = Λ⁻¹ η``. With the motion free, the filter is the
 streaming form of the batch maximum-likelihood problem
 (``calibrate(log, model="full")``): on the five MIMU4444 runs its positions
-end 6.7–14.3 µm RMS from the batch's (``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
+end 6.8–14.3 µm RMS from the batch's (``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
 62.5 Hz a hand-held board's ω̇ changes by thousands of rad/s² from one
 sample to the next (no white-jerk model predicts it) and eight
 accelerometers and gyroscopes determine the motion of each sample by
@@ -87,7 +87,19 @@ things apart:
      Analysis 88(2), 2004): the sampling variance of the blocks' sum of
      ``z_g z_gᵀ`` (``z_g = L⁻¹ X_pᵀ u*_g``) over its squared distance from
      the target, both in the whitened position metric; ``λ`` tends to zero
-     as the blocks multiply.
+     as the blocks multiply (unless the target is the truth).
+
+  Measured, ``OPENBLAS_NUM_THREADS=1 nice -n 10 python
+  benchmarks/bench_ekf_real.py`` (the project's 2-core VM, load 7):
+  on the five runs the σ is 0.72–1.26 times the batch σ from the nominal
+  layout (median 0.95–1.03) and 0.50–0.87 from another run's calibration;
+  positions, NIS and down-weighting as without the correction. On the
+  simulator's ``mimu4444-handheld`` regime (60 s records, 12 poses, seeds
+  0–5, NEES of the 21 positions every 2 s of motion once every coordinate
+  is excited) 85 of 91 checkpoints lie in the 95 % χ²(21) band (93.4 %;
+  median NEES 17–20); the plain sandwich gives a median of 79–80 and the
+  CR3 scores alone 102 (its position block, a sum of 80 outer products,
+  is too poorly conditioned to invert).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -108,7 +120,7 @@ variant                                                     RMS vs batch    NIS/
 ``ArrayEKF`` from the batch, white-jerk motion model, gate  1–2.3 mm        4.7–22.6
 motion free, white weights, no misfit scale (run 1)         1.2 mm          1.7
 … intrinsics known, misfit scale κ̄ (run 1)                 1.8 µm          2.4
-… every intrinsic online, κ̄, NIS against κ_t, Huber        6.7–14.3 µm     1.09–1.21
+… every intrinsic online, κ̄, NIS against κ_t, Huber        6.8–14.3 µm     1.09–1.21
 positions only with the static poses' intrinsics (batch)    73–94 µm        —
 positions only with another run's intrinsics (batch)        31–65 µm        —
 ==========================================================  ==============  =========
@@ -118,17 +130,20 @@ phase moves the accelerometer gains by up to 1 % and the gyroscope gains by
 2–2.5 % from what the static poses say, and another run's gains differ by
 0.4–0.95 %. From another run's calibration (its positions and σ blocks as
 the prior, its intrinsics as the start) the positions end 31–53 µm from this
-run's batch with σ 0.49–0.80 times this run's batch σ: the estimate holds two
+run's batch with σ 0.50–0.87 times this run's batch σ: the estimate holds two
 runs' information.
 
-Limits, measured: on the simulator's ``mimu4444-handheld`` regime (read-out
-timing that drifts slowly) with 60 s records the position NEES is about 2.5
-times its dof (σ too small by about 1.6×): the sandwich of a short record
-has too few segments. On short white-noise simulations in which the
-dynamic phase determines the gyroscopes' common misalignment, the single
-pass ends 1–2 white-noise σ from the batch optimum along that direction
+Limits, measured: on the simulator's ``mimu4444-handheld`` regime the
+NEES is in the band at 87–100 % of the checkpoints seed by seed (two seeds
+at a time); the first checkpoints after the hand-held motion begins carry
+position errors of 0.4–0.9 mm, which only the shrunk covariance covers.
+On short white-noise simulations in which the dynamic phase determines
+the gyroscopes' common misalignment, the single pass ends 1–2 white-noise σ from the batch optimum along that direction
 (the first samples are linearised at the nominal layout). ``update`` costs
-about 2 ms per sample for 8 + 8 triads with every intrinsic online (numpy).
+about 2 ms per sample for 8 + 8 triads with every intrinsic online (numpy);
+the covariance costs one Cholesky factorisation of ``n × n`` per block
+(up to ``_SEGMENT_DOUBLES / n²`` segments and the poses; 0.1 s for 60 s of
+the hand-held regime) each time it is read.
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
