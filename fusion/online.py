@@ -138,12 +138,13 @@ NEES is in the band at 87–100 % of the checkpoints seed by seed (two seeds
 at a time); the first checkpoints after the hand-held motion begins carry
 position errors of 0.4–0.9 mm, which only the shrunk covariance covers.
 On short white-noise simulations in which the dynamic phase determines
-the gyroscopes' common misalignment, the single pass ends 1–2 white-noise σ from the batch optimum along that direction
-(the first samples are linearised at the nominal layout). ``update`` costs
-about 2 ms per sample for 8 + 8 triads with every intrinsic online (numpy);
-the covariance costs one Cholesky factorisation of ``n × n`` per block
-(up to ``_SEGMENT_DOUBLES / n²`` segments and the poses; 0.1 s for 60 s of
-the hand-held regime) each time it is read.
+the gyroscopes' common misalignment, the single pass ends 1–2 white-noise
+σ from the batch optimum along that direction (the first samples are
+linearised at the nominal layout). ``update`` costs about 2 ms per sample
+for 8 + 8 triads with every intrinsic online (numpy); the covariance costs
+one Cholesky factorisation of ``n × n`` per block (up to
+``_SEGMENT_DOUBLES / n²`` segments and the poses; 0.1 s for 60 s of the
+hand-held regime) each time it is read.
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
@@ -344,7 +345,7 @@ class OnlineCalibrator:
         # sandwich: every time segment's information S_g and the part a_g
         # of η_w it added (its score at θ is a_g − S_g θ), kept for the last
         # segments; of older ones, their corrected score when they left
-        self._frozen = []  # (corrected, plain) scores, units of Λ, of the segments let go
+        self._frozen = []  # (corrected in units of Λ, plain white) scores of the segments let go
         self._S_gone = np.zeros((n, n))  # their information, white scale
         self._segs = []  # closed segments (a_g, S_g), white scale
         self._seg_start = (np.zeros(n), np.zeros((n, n)))  # η_w, Λ_w when the open one began
@@ -664,7 +665,7 @@ class OnlineCalibrator:
             a, S = self._segs.pop(0)
             Lam = self._information()[0]
             u = a - S @ self._th
-            self._frozen.append((self._corrected_score(Lam, u, S), u / self.misfit_scale))
+            self._frozen.append((self._corrected_score(Lam, u, S), u))
             self._S_gone += S
 
     def _corrected_score(self, Lam, u, S):
@@ -716,7 +717,8 @@ class OnlineCalibrator:
         Lc = np.linalg.cholesky(0.5 * (Xp[:nr] + Xp[:nr].T))
         Y = np.linalg.solve(Lc, Xp.T).T  # (n, nr): Yᵀ u, a score whitened by C_p
         U = [f[0] for f in self._frozen]
-        num = sum(float(np.sum((Y.T @ f[1]) ** 2)) for f in self._frozen)
+        # the segments let go: their leverage, small by then, left out of den
+        num = sum(float(np.sum((Y.T @ f[1]) ** 2)) for f in self._frozen) / k ** 2
         den = float(np.sum(Y * (self._S_gone @ Y))) / k
         for u, S in self._blocks():
             U.append(self._corrected_score(Lam, u, S))
@@ -742,8 +744,10 @@ class OnlineCalibrator:
         return U, lam, c
 
     def covariance(self, columns=None):
-        """Sandwich covariance ``Λ⁻¹ M Λ⁻¹`` of ``θ`` (or of the given
-        columns of ``θ``), exact at the current state.
+        """Covariance of ``θ`` (or of the given columns of ``θ``) at the
+        current state: the sandwich of the leverage-corrected block scores,
+        shrunk towards the model covariance scaled by the design effect
+        (see the module, "reported covariance").
 
         Parameters
         ----------

@@ -194,3 +194,43 @@ def test_position_nees_in_the_95_band_on_the_realistic_regime():
     assert nees.size >= 40
     inside = (nees > lo) & (nees < hi)
     assert np.mean(inside) >= 0.9, (np.mean(inside), np.round(nees, 1))
+
+
+@pytest.fixture(scope="module")
+def white_fixed():
+    """The filter with known intrinsics on 20 s of white-noise motion (the
+    model holds): 40 sandwich segments."""
+    log = _log(7, duration=20.0, n_poses=0, intrinsics=False)
+    f = OnlineCalibrator(log.board.positions, accel_std=0.0308, gyro_std=6.9e-4,
+                         n_gyro=log.n_gyro, intrinsics="fixed", initial_misfit=1.0)
+    for i in range(log.n_samples):
+        f.update(log.accel[i], log.gyro[i], time=log.time[i], accel_valid=log.accel_valid[i],
+                 gyro_valid=log.gyro_valid[i])
+    return log, f
+
+
+def test_corrected_block_score_is_the_leave_one_out_change(white_fixed):
+    """A block's corrected score moves θ as leaving the block out does
+    (the linearised delete-one-block jackknife, CR3)."""
+    log, f = white_fixed
+    Lam, eta = f._information()
+    k = f.misfit_scale
+    th = np.linalg.solve(Lam, eta)
+    for a, S in f._segs[:3]:
+        th_out = np.linalg.solve(Lam - S / k, eta - a / k)
+        u = f._corrected_score(Lam, a - S @ th, S)
+        np.testing.assert_allclose(np.linalg.solve(Lam, u), th - th_out, rtol=1e-7,
+                                   atol=1e-9 * np.abs(th - th_out).max())
+
+
+def test_design_effect_is_one_when_the_model_holds(white_fixed):
+    """On white noise the plain scores, against what the model expects of
+    them (leverages counted), give a design effect of one, and the reported
+    position σ is the model's."""
+    log, f = white_fixed
+    U, lam, c = f._sandwich_parts()
+    assert U.shape[1] == len(f._segs) + 1 and 0.0 <= lam <= 1.0
+    assert 0.85 < c < 1.15, c  # measured 1.09 (σ 20 % off: 0.69 or 1.44)
+    model = np.sqrt(np.diag(np.linalg.inv(f._information()[0]))[:21])
+    ratio = np.sqrt(np.diag(f.position_cov.reshape(21, 21))) / model
+    assert 0.85 < np.median(ratio) < 1.15, np.round(ratio, 2)  # measured 1.04
