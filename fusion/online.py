@@ -90,9 +90,9 @@ things apart:
      as the blocks multiply (unless the target is the truth).
 
   Measured, ``OPENBLAS_NUM_THREADS=1 nice -n 10 python
-  benchmarks/bench_ekf_real.py`` (the project's 2-core VM, load 7):
+  benchmarks/bench_ekf_real.py`` (the project's 2-core VM, load 2–3):
   on the five runs the σ is 0.72–1.26 times the batch σ from the nominal
-  layout (median 0.95–1.03) and 0.50–0.87 from another run's calibration;
+  layout (median 0.96–1.03) and 0.50–0.87 from another run's calibration;
   positions, NIS and down-weighting as without the correction. On the
   simulator's ``mimu4444-handheld`` regime (60 s records, 12 poses, seeds
   0–5, NEES of the 21 positions every 2 s of motion once every coordinate
