@@ -53,53 +53,17 @@ things apart:
   calibration). Without it, on the real runs, the first hundred samples of
   slow motion claim a millimetre-level σ and drag the positions by
   centimetres;
-* **reported covariance**: built from score blocks, as the batch
-  calibrator's ``covariance="sandwich"``: time segments of
-  ``segment_seconds`` (errors correlated within a segment are counted as
-  such) and the static poses. Block ``g`` keeps its information ``S_g`` and
-  the part ``a_g`` of ``η`` it added, so that its score at the current
-  estimate is ``u_g = a_g − S_g θ`` (the segments beyond the last
-  ``_SEGMENT_DOUBLES / n²`` keep only their scores at the time they
-  left). A short record has few blocks for many parameters (60 s of the
-  simulator's hand-held regime: about 80 blocks, and the data determine
-  ``Σ_g tr(S_g Λ⁻¹)`` ≈ 205 of the 210 parameters), and the plain sandwich
-  ``Λ⁻¹ (Σ_g u_g u_gᵀ) Λ⁻¹`` is then wrong twice: each ``u_g`` is shrunk by
-  its own leverage (``E[u_g u_gᵀ] = S_g − S_g Λ⁻¹ S_g`` when the model
-  holds), and its position block, a sum of few outer products, is so poorly
-  conditioned that its inverse (the NEES) explodes along the directions
-  that few blocks inform. Three steps, none tuned:
-
-  1. every block's score is taken at the estimate that leaves the block
-     out, ``u*_g = Λ (Λ − S_g)⁻¹ u_g`` (CR3: the linearised delete-one-block
-     jackknife);
-  2. the design effect ``c`` (how much the data's information overstates
-     them: correlation over time and misfit), measured in the metric of the
-     model's position covariance ``C_p`` (the ``Λ⁻¹`` block) as the plain
-     scores' ``Σ_g ‖L⁻¹ X_pᵀ u_g‖²`` over what the model expects of it,
-     ``Σ_g tr(Yᵀ (S_g − S_g Λ⁻¹ S_g) Y)`` (``C_p = L Lᵀ``,
-     ``X_p = Λ⁻¹ E_p``, ``Y = X_p L⁻ᵀ``): unbiased when the model holds
-     up to its scale, leverages included;
-  3. the reported covariance is ``(1 − λ) Σ_sandwich + λ T`` with target
-     ``T = Λ⁻¹ (c S + Λ_prior) Λ⁻¹`` (the model covariance with the data's
-     information divided by ``c``, the priors' kept) and ``λ`` the
-     Ledoit–Wolf weight (O. Ledoit, M. Wolf, "A well-conditioned estimator
-     for large-dimensional covariance matrices", Journal of Multivariate
-     Analysis 88(2), 2004): the sampling variance of the blocks' sum of
-     ``z_g z_gᵀ`` (``z_g = L⁻¹ X_pᵀ u*_g``) over its squared distance from
-     the target, both in the whitened position metric; ``λ`` tends to zero
-     as the blocks multiply (unless the target is the truth).
-
-  Measured, ``OPENBLAS_NUM_THREADS=1 nice -n 10 python
-  benchmarks/bench_ekf_real.py`` (the project's 2-core VM, load 2–3):
-  on the five runs the σ is 0.72–1.26 times the batch σ from the nominal
-  layout (median 0.96–1.03) and 0.50–0.87 from another run's calibration;
-  positions, NIS and down-weighting as without the correction. On the
-  simulator's ``mimu4444-handheld`` regime (60 s records, 12 poses, seeds
-  0–5, NEES of the 21 positions every 2 s of motion once every coordinate
-  is excited) 85 of 91 checkpoints lie in the 95 % χ²(21) band (93.4 %;
-  median NEES 17–20); the plain sandwich gives a median of 79–80 and the
-  CR3 scores alone 102 (its position block, a sum of 80 outer products,
-  is too poorly conditioned to invert).
+* **reported covariance**: a sandwich over score blocks (0.5 s time
+  segments and the static poses), as the batch calibrator's; a short record
+  has few blocks for many parameters, so each block's score is taken at the
+  estimate that leaves it out (CR3) and the sandwich is shrunk towards the
+  model covariance scaled by the measured design effect, with the
+  Ledoit–Wolf weight (:mod:`imuarray.fusion._online_sandwich`; derivation
+  and measurements in ``docs/online_filter.md``). On the five runs σ is
+  0.72–1.26 times the batch σ from the nominal layout and 0.50–0.87 from
+  another run's calibration; on the simulator's ``mimu4444-handheld``
+  regime 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
+  plain sandwich: median NEES 79–80 for 21).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -133,18 +97,7 @@ the prior, its intrinsics as the start) the positions end 31–53 µm from this
 run's batch with σ 0.50–0.87 times this run's batch σ: the estimate holds two
 runs' information.
 
-Limits, measured: on the simulator's ``mimu4444-handheld`` regime the
-NEES is in the band at 87–100 % of the checkpoints seed by seed (two seeds
-at a time); the first checkpoints after the hand-held motion begins carry
-position errors of 0.4–0.9 mm, which only the shrunk covariance covers.
-On short white-noise simulations in which the dynamic phase determines
-the gyroscopes' common misalignment, the single pass ends 1–2 white-noise
-σ from the batch optimum along that direction (the first samples are
-linearised at the nominal layout). ``update`` costs about 2 ms per sample
-for 8 + 8 triads with every intrinsic online (numpy); the covariance costs
-one Cholesky factorisation of ``n × n`` per block (up to
-``_SEGMENT_DOUBLES / n²`` segments and the poses; 0.1 s for 60 s of the
-hand-held regime) each time it is read.
+Limits, measured: ``docs/online_filter.md``.
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
@@ -163,7 +116,7 @@ from scipy.linalg import cho_factor, cho_solve
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
-from imuarray.fusion._threads import one_blas_thread
+from imuarray.fusion._online_sandwich import SegmentSandwich
 from imuarray.fusion.model import GRAVITY, accel_linearization, centripetal_matrix
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
@@ -177,7 +130,7 @@ _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static p
 _SEGMENT_DOUBLES = 2 ** 23
 
 
-class OnlineCalibrator:
+class OnlineCalibrator(SegmentSandwich):
     """Streaming self-calibration of an inertial sensor array (see the module).
 
     Parameters
@@ -651,122 +604,6 @@ class OnlineCalibrator:
         gw = np.zeros(G)
         gw[ig] = hw[ia.size:]
         return OnlineUpdate(True, m, nis, dof, aw, gw)
-
-    # ----------------------------------------------------- covariance --
-    def _close_segment(self):
-        """End the open sandwich segment: keep its ``(a_g, S_g)``; beyond
-        ``_max_segs`` kept, keep only the oldest one's scores (at this θ)
-        and add its information to ``_S_gone``."""
-        eta0, L0 = self._seg_start
-        self._segs.append((self._eta_w - eta0, self._Lw - L0))
-        self._seg_start = (self._eta_w.copy(), self._Lw.copy())
-        self._n_seg += 1
-        if len(self._segs) > self._max_segs:
-            a, S = self._segs.pop(0)
-            Lam = self._information()[0]
-            u = a - S @ self._th
-            self._frozen.append((self._corrected_score(Lam, u, S), u))
-            self._S_gone += S
-
-    def _corrected_score(self, Lam, u, S):
-        """One block's score at θ with its leverage removed, in units of
-        ``Λ``: ``Λ (Λ − S/κ̄)⁻¹ u/κ̄`` (``u``, ``S`` white scale), the score
-        the block has at the estimate that leaves it out (CR3)."""
-        k = self.misfit_scale
-        u = u / k
-        try:
-            w = cho_solve(cho_factor(Lam - S / k, lower=True, check_finite=False), u,
-                          check_finite=False)
-        except np.linalg.LinAlgError:  # the block alone determines a direction
-            return u
-        return u + S @ w / k
-
-    def _blocks(self):
-        """Every score block at the current θ, white scale: ``(u, S)`` of the
-        kept and the open segment and of the static poses."""
-        th = self._th
-        n = self._lay.n
-        eta0, L0 = self._seg_start
-        out = [(a - S @ th, S) for a, S in self._segs + [(self._eta_w - eta0, self._Lw - L0)]]
-        for cols, dL, dg, th_lin in self._poses:
-            S = np.zeros((n, n))
-            S[np.ix_(cols, cols)] = dL
-            u = np.zeros(n)
-            u[cols] = dg - dL @ (th[cols] - th_lin)
-            out.append((u, S))
-        return out
-
-    def _sandwich_parts(self):
-        """What the reported covariance is built from (see the module).
-
-        Returns
-        -------
-        U : ndarray, shape (n, B) — every block's leverage-corrected score,
-            units of ``Λ`` (the segments let go at the time they left)
-        lam : float — shrinkage weight towards the scaled model covariance
-        c : float — design effect: the misfit of the data's information
-            measured by the uncorrected scores against what the model
-            expects of them in the position metric
-        """
-        Lam = self._information()[0]
-        k = self.misfit_scale
-        nr, n = self._lay.n_r, self._lay.n
-        E = np.zeros((n, nr))
-        E[np.arange(nr), np.arange(nr)] = 1.0
-        Xp = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E
-        Lc = np.linalg.cholesky(0.5 * (Xp[:nr] + Xp[:nr].T))
-        Y = np.linalg.solve(Lc, Xp.T).T  # (n, nr): Yᵀ u, a score whitened by C_p
-        U = [f[0] for f in self._frozen]
-        # the segments let go: their leverage, small by then, left out of den
-        num = sum(float(np.sum((Y.T @ f[1]) ** 2)) for f in self._frozen) / k ** 2
-        den = float(np.sum(Y * (self._S_gone @ Y))) / k
-        for u, S in self._blocks():
-            U.append(self._corrected_score(Lam, u, S))
-            num += float(np.sum((Y.T @ u) ** 2)) / k ** 2
-            Q = S @ Y / k
-            den += float(np.sum(Y * Q)) - float(np.sum(Q * cho_solve(self._cf, Q,
-                                                                    check_finite=False)))
-        U = np.stack(U, axis=1)
-        B = U.shape[1]
-        if B < 2 or den <= 0:
-            return U, 0.0, 1.0
-        c = num / den
-        Z = Y.T @ U
-        P = Y.T @ self._Lh @ Y
-        Sz = Z @ Z.T + P
-        Tz = c * np.eye(nr) - (c - 1.0) * P
-        # Ledoit–Wolf weight: the sampling variance of Σ z zᵀ over its
-        # squared distance to the target
-        mean = Z @ Z.T / B
-        b2 = sum(float(np.sum((np.outer(z, z) - mean) ** 2)) for z in Z.T)
-        d2 = float(np.sum((Sz - Tz) ** 2))
-        lam = 1.0 if d2 <= 0 else min(b2, d2) / d2
-        return U, lam, c
-
-    def covariance(self, columns=None):
-        """Covariance of ``θ`` (or of the given columns of ``θ``) at the
-        current state: the sandwich of the leverage-corrected block scores,
-        shrunk towards the model covariance scaled by the design effect
-        (see the module, "reported covariance").
-
-        Parameters
-        ----------
-        columns : array_like of int, optional — default all of ``θ``
-
-        Returns
-        -------
-        ndarray, shape (c, c)
-        """
-        n = self._lay.n
-        cols = np.arange(n) if columns is None else np.asarray(columns, np.int64)
-        E = np.zeros((n, cols.size))
-        E[cols, np.arange(cols.size)] = 1.0
-        X = cho_solve(self._cf, E, check_finite=False)  # Λ⁻¹ E, (n, c)
-        U, lam, c = self._sandwich_parts()
-        V = X.T @ U
-        P = X.T @ self._Lh @ X
-        C = (1.0 - lam) * (V @ V.T + P) + lam * (c * X[cols] - (c - 1.0) * P)
-        return 0.5 * (C + C.T)
 
     @property
     def position_cov(self):
