@@ -75,6 +75,20 @@ def _segment_sums(segment, v, ea, eg, y, cid, n_combos):
                                        axis=0).reshape(m, *sh.shape[2:])
     return ids, sa.reshape(m, -1), sg.reshape(m, -1), sh.reshape(m, n_combos, -1)
 
+def _patterns(triad_valid, axis_valid):
+    """Mask patterns of the samples: ``(patterns, pattern_of, patterns3)``,
+    per triad (patterns (p, T)) without axis masks, per axis (patterns
+    (p, 3T)) with them; ``patterns3`` (p, T, 3) bool either way."""
+    from imuarray.fusion._batched import mask_patterns
+
+    if axis_valid is None:
+        pat, of = mask_patterns(triad_valid)
+        return pat, of, np.repeat(pat[..., None], 3, axis=2)
+    n, T, _ = axis_valid.shape
+    pat, of = mask_patterns(axis_valid.reshape(n, 3 * T))
+    return pat, of, pat.reshape(-1, T, 3)
+
+
 class StructuredFull:
     """Reduced normal equations of the full model's dynamic samples, exact
     (the same S, rhs, cost and reduced scores as :class:`._schur.Accumulator` on
@@ -83,12 +97,17 @@ class StructuredFull:
     :func:`pose_blocks`). Interface as :class:`StructuredPositions`."""
 
     def __init__(self, data, layout):
-        from imuarray.fusion._batched import mask_patterns
         from imuarray.fusion.motion import jacobian_basis
 
         self.data, self.layout = data, layout
-        self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
-        self.gpatterns, self.gpattern_of = mask_patterns(data.gyro_valid)
+        # mask patterns per triad, or per axis where the data have axis masks:
+        # ``*patterns3`` (n_p, K, 3) says which axes of each triad a pattern fits
+        self.patterns, self.pattern_of, self.patterns3 = _patterns(data.accel_valid,
+                                                                   data.accel_axis_valid)
+        self.gpatterns, self.gpattern_of, self.gpatterns3 = _patterns(data.gyro_valid,
+                                                                      data.gyro_axis_valid)
+        self._axis_a = data.accel_axis_valid is not None
+        self._axis_g = data.gyro_axis_valid is not None
         combo = self.pattern_of * len(self.gpatterns) + self.gpattern_of
         self.combos, self.combo_of = np.unique(combo, return_inverse=True)
         self.combo_of = self.combo_of.reshape(-1)
@@ -130,27 +149,46 @@ class StructuredFull:
         rho = np.concatenate([np.ones((K, 1)), prm.r], axis=1)
         Na = np.swapaxes(prm.Ta, 1, 2) @ prm.Ta  # T_kᵀT_k
         Ng = np.swapaxes(prm.Tg, 1, 2) @ prm.Tg
-        aw = self.patterns * self.wk2  # (n_p, K)
-        Mom = np.einsum("pk,ka,kb,kij->paibj", aw, rho, rho, Na).reshape(-1, 12, 12)
+        if self._axis_a:  # Σ_k ρ_kρ_kᵀ ⊗ T_kᵀ D_k T_k, D_k the valid axes' weights
+            NaD = np.einsum("pki,kia,kib->pkab", self.patterns3 * self.wk2[None, :, None],
+                            prm.Ta, prm.Ta)
+            Mom = np.einsum("ka,kb,pkij->paibj", rho, rho, NaD).reshape(-1, 12, 12)
+        else:
+            aw = self.patterns * self.wk2  # (n_p, K)
+            Mom = np.einsum("pk,ka,kb,kij->paibj", aw, rho, rho, Na).reshape(-1, 12, 12)
         Umap = np.einsum("ixm,pxy,jyn->pijmn", self._L, Mom, self._L).reshape(-1, 16, 81)
         Cinv = sd_inverse(Umap)
         Ga = self._Ga(prm)
         # Π per combination of accel and gyro pattern: (n_c, 240, P)
         # (4, 3, 16, K, 15): ρ_kα (T_kᵀ G_k[l])[a, p]
-        Pa = np.einsum("kz,kia,klip->zalkp", rho, prm.Ta, Ga)
-        Pa = Pa.reshape(12 * _NV, K, 15)
-        Pg = np.einsum("jim,lip->mljp", prm.Tg, self._Gg).reshape(3 * _NV, G, 12)
         n_g = len(self.gpatterns)
         Pis = np.zeros((len(self.combos), _NR * _NV, L.size))
+        if not self._axis_a:
+            Pa = np.einsum("kz,kia,klip->zalkp", rho, prm.Ta, Ga).reshape(12 * _NV, K, 15)
+        if not self._axis_g:
+            Pg = np.einsum("jim,lip->mljp", prm.Tg, self._Gg).reshape(3 * _NV, G, 12)
         for c, combo in enumerate(self.combos):
-            wa = self.patterns[combo // n_g] * self.wk2
-            wg = self.gpatterns[combo % n_g] * self.gw2
-            Pis[c, :12 * _NV, :15 * K] = (Pa * wa[None, :, None]).reshape(12 * _NV, -1)
-            Pis[c, 12 * _NV:, 15 * K:] = (Pg * wg[None, :, None]).reshape(3 * _NV, -1)
+            pa, pg = combo // n_g, combo % n_g
+            if self._axis_a:  # the valid axes' weights inside the sum over axes
+                wa3 = self.patterns3[pa] * self.wk2[:, None]
+                Pis[c, :12 * _NV, :15 * K] = np.einsum("kz,kia,ki,klip->zalkp", rho, prm.Ta, wa3,
+                                                       Ga).reshape(12 * _NV, -1)
+            else:
+                wa = self.patterns[pa] * self.wk2
+                Pis[c, :12 * _NV, :15 * K] = (Pa * wa[None, :, None]).reshape(12 * _NV, -1)
+            if self._axis_g:
+                wg3 = self.gpatterns3[pg] * self.gw2[:, None]
+                Pis[c, 12 * _NV:, 15 * K:] = np.einsum("jim,ji,lip->mljp", prm.Tg, wg3,
+                                                       self._Gg).reshape(3 * _NV, -1)
+            else:
+                wg = self.gpatterns[pg] * self.gw2
+                Pis[c, 12 * _NV:, 15 * K:] = (Pg * wg[None, :, None]).reshape(3 * _NV, -1)
         # Φ[(k, i), (β, b)] = ρ_kβ T_k[i, b]: readings T_k u_k = (Φ v[:12])_k, and
         # Φᵀ gathers Σ_k ρ_kα T_kᵀ e_k; the gyroscopes' T_j stacked likewise
         Phi = np.einsum("kz,kib->kizb", rho, prm.Ta).reshape(3 * K, 12)
-        return dict(rho=rho, Ng=Ng.reshape(G, 9), Umap=Umap, Cinv=Cinv, Ga=Ga, Pis=Pis,
+        # per gyroscope axis: T_j[i]ᵀ T_j[i] (its term of T_jᵀ D_j T_j)
+        Ng3 = np.einsum("jia,jib->jiab", prm.Tg, prm.Tg).reshape(3 * G, 9)
+        return dict(rho=rho, Ng=Ng.reshape(G, 9), Ng3=Ng3, Umap=Umap, Cinv=Cinv, Ga=Ga, Pis=Pis,
                     Phi=Phi, Phig=prm.Tg.reshape(3 * G, 3), ba=prm.ba.reshape(-1),
                     bg=prm.bg.reshape(-1))
 
@@ -169,20 +207,24 @@ class StructuredFull:
         ya, yg = d.accel[rows], d.gyro[rows]
         if self._accel_all_valid:
             aw3 = np.repeat(self.wk2[:, None], 3, axis=1)  # (K, 3)
+        elif self._axis_a:
+            av = d.accel_axis_valid[rows]
+            ya = np.where(av, ya, 0.0)
+            aw3 = av * self.wk2[None, :, None]
         else:
             av = d.accel_valid[rows]
             ya = np.where(av[..., None], ya, 0.0)
             aw3 = np.repeat((av * self.wk2)[..., None], 3, axis=2)
-        gv = d.gyro_valid[rows]
-        gw = gv * self.gw2[None]
+        gv = d.gyro_axes(rows)
+        gw = gv * self.gw2[None, :, None]  # (c, G, 3)
         if not self._gyro_all_valid:
-            yg = np.where(gv[..., None], yg, 0.0)
+            yg = np.where(gv, yg, 0.0)
         # readings T_k (s + Ā r_k) + b_k of all triads as one product with v
         Phi, Phig = pre["Phi"], pre["Phig"]
         E = ya - (v[:, :12] @ Phi.T + pre["ba"]).reshape(c, K, 3)
         awE = E * aw3
         Eg = yg - (w @ Phig.T + pre["bg"]).reshape(c, -1, 3)
-        gwE = Eg * gw[..., None]
+        gwE = Eg * gw
         ones = np.ones(c)
         cost = ((ones @ (awE * E).reshape(c, -1)).reshape(K, 3).sum(axis=1),
                 (ones @ (gwE * Eg).reshape(c, -1)).reshape(-1, 3).sum(axis=1))
@@ -194,7 +236,10 @@ class StructuredFull:
         gx[:, 3:6] += gwE.reshape(c, -1) @ Phig
         # information: quadratic form in ω̃ per pattern, the gyroscopes' T_jᵀT_j on ω
         U = pattern_information(wt, pre["Umap"], self.pattern_of[rows]).reshape(c, 9, 9)
-        U[:, 3:6, 3:6] += (gw @ pre["Ng"]).reshape(c, 3, 3)
+        if self._axis_g:
+            U[:, 3:6, 3:6] += (gw.reshape(c, -1) @ pre["Ng3"]).reshape(c, 3, 3)
+        else:
+            U[:, 3:6, 3:6] += (gw[..., 0] @ pre["Ng"]).reshape(c, 3, 3)
         JpT = np.zeros((c, 9, _NR))
         JpT[:, :, :12] = np.swapaxes(Jh, 1, 2)
         JpT[:, 3:6, 12:15] = np.eye(3)
@@ -260,14 +305,27 @@ class StructuredFull:
         X, h, Q, (cost_a, cost_g) = tot["X"], tot["h"], tot["Q"], tot["cost"]
         Ga = pre["Ga"]
         # BᵀB per triad: Σ_i w v_l v_m G[l]ᵀ G[m]
-        Qa = np.zeros((K, _NV, _NV))
-        Qg = np.zeros((G, _NV, _NV))
+        # (per axis where the data have axis masks: Σ_i w_ki G[l, i]ᵀ G[m, i])
+        Qa = np.zeros((K, 3, _NV, _NV) if self._axis_a else (K, _NV, _NV))
+        Qg = np.zeros((G, 3, _NV, _NV) if self._axis_g else (G, _NV, _NV))
         for c, Qc in Q.items():
             combo, Qf = self.combos[c], _unpack_sym(Qc, _NV)
-            Qa += (self.patterns[combo // n_g] * self.wk2)[:, None, None] * Qf
-            Qg += (self.gpatterns[combo % n_g] * self.gw2)[:, None, None] * Qf
-        Va = np.einsum("klm,klip,kmiq->kpq", Qa, Ga, Ga)
-        Vg = np.einsum("jlm,lip,miq->jpq", Qg, self._Gg, self._Gg)
+            if self._axis_a:
+                Qa += (self.patterns3[combo // n_g] * self.wk2[:, None])[..., None, None] * Qf
+            else:
+                Qa += (self.patterns[combo // n_g] * self.wk2)[:, None, None] * Qf
+            if self._axis_g:
+                Qg += (self.gpatterns3[combo % n_g] * self.gw2[:, None])[..., None, None] * Qf
+            else:
+                Qg += (self.gpatterns[combo % n_g] * self.gw2)[:, None, None] * Qf
+        if self._axis_a:
+            Va = np.einsum("kilm,klip,kmiq->kpq", Qa, Ga, Ga)
+        else:
+            Va = np.einsum("klm,klip,kmiq->kpq", Qa, Ga, Ga)
+        if self._axis_g:
+            Vg = np.einsum("jilm,lip,miq->jpq", Qg, self._Gg, self._Gg)
+        else:
+            Vg = np.einsum("jlm,lip,miq->jpq", Qg, self._Gg, self._Gg)
         S = np.zeros((P, P))
         for k in range(K):
             S[15 * k:15 * k + 15, 15 * k:15 * k + 15] = Va[k]

@@ -46,6 +46,12 @@ class StructuredPositions:
         from imuarray.fusion._batched import mask_patterns
 
         self.data, self.layout = data, layout
+        if data.accel_axis_valid is not None and not np.array_equal(
+                data.accel_axis_valid, np.broadcast_to(data.accel_valid[..., None],
+                                                       data.accel_axis_valid.shape)):
+            raise ValueError("the positions model takes accelerometer masks per triad: give "
+                             "accel_axis_valid=None (a partly valid triad is then left out "
+                             "whole) or use the full model")
         self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
         self.wk2 = 1.0 / data.accel_std ** 2
         self.gw2 = 1.0 / data.gyro_std ** 2
@@ -100,23 +106,23 @@ class StructuredPositions:
             v = d.accel_valid[rows]
             ya = np.where(v[..., None], ya, 0.0)
             aw3 = np.repeat((v * self.wk2)[..., None], 3, axis=2)  # (c, K, 3)
-        gv = d.gyro_valid[rows]
-        gw = gv * self.gw2[None]
+        gv = d.gyro_axes(rows)  # (c, G, 3)
+        gw = gv * self.gw2[None, :, None]  # gyroscope weights per axis
         if not self._gyro_all_valid:
-            yg = np.where(gv[..., None], yg, 0.0)
+            yg = np.where(gv, yg, 0.0)
         rho = self._rho(prm)
         # Eq. 1, u_k = s + Ā r_k (accel_physical), as one product with ρ_k = [1, r_k]
         u = rho[None] @ np.concatenate([x[:, None, 0:3], np.swapaxes(Abar, 1, 2)], axis=1)
         E = ya - u  # (c, K, 3)
         awE = E * aw3
         Eg = yg - w[:, None]  # (c, G, 3)
-        gwE = Eg * np.repeat(gw[..., None], 3, axis=2)
+        gwE = Eg * gw
         ones = np.ones(c)
         cost = ((ones @ (awE * E).reshape(c, -1)).reshape(K, 3).sum(axis=1),
                 (ones @ (gwE * Eg).reshape(c, -1)).reshape(-1, 3).sum(axis=1))
         wt = np.concatenate([np.ones((c, 1)), w], axis=1)  # ω̃ = [1, ω]
         U = pattern_information(wt, Umap, self.pattern_of[rows])
-        U[:, [30, 40, 50]] += gw.sum(axis=1)[:, None]  # gyroscopes: λ I on ω
+        U[:, [30, 40, 50]] += gw.sum(axis=1)  # gyroscopes: diag(Σ_j w_j) on ω
         U = U.reshape(c, 9, 9)
         Qe = rho.T[None] @ awE  # (c, 4, 3): Σ_k aw ρ_kα E_k
         gx = (wt[:, None, :] @ (Qe.reshape(c, 12) @ self._Lcat).reshape(c, 4, 9))[:, 0]  # Ĵᵀ Qe
@@ -221,9 +227,9 @@ class StructuredPositions:
     def _cost(self, prm, x, rows):
         d = self.data
         v = d.accel_valid[rows]
-        gv = d.gyro_valid[rows]
+        gv = d.gyro_axes(rows)
         u = accel_physical(x[:, 0:3], x[:, 3:6], x[:, 6:9], prm.r)
         E = np.where(v[..., None], d.accel[rows] - u, 0.0)
-        Eg = np.where(gv[..., None], d.gyro[rows] - x[:, None, 3:6], 0.0)
+        Eg = np.where(gv, d.gyro[rows] - x[:, None, 3:6], 0.0)
         return float(((v * self.wk2)[..., None] * E * E).sum()
-                     + ((gv * self.gw2)[..., None] * Eg * Eg).sum())
+                     + ((gv * self.gw2[None, :, None]) * Eg * Eg).sum())

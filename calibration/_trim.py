@@ -59,10 +59,11 @@ def trim_accel(data, st, trim, reference, seg_id, *, chunk=20000):
         ea = ea * data.accel_std[None, :, None]  # whitened → m/s² (0 where invalid)
         dev[rows] = np.abs(ea).max(axis=2)
         ss += (ea ** 2).sum(axis=(0, 2))
-    rms = np.sqrt(ss / (3 * np.maximum(data.accel_valid.sum(axis=0), 1)))
-    bad = data.accel_valid & (dev > trim * rms[None])
+    axes = data.accel_axes()
+    rms = np.sqrt(ss / np.maximum(axes.sum(axis=(0, 2)), 3))
+    bad = axes.any(axis=2) & (dev > trim * rms[None])
     av = data.accel_valid & ~bad
-    keep = av[:, reference] & (av.sum(axis=1) >= 3) & data.gyro_valid.any(axis=1)
+    keep = av[:, reference] & (av.sum(axis=1) >= 3) & data.gyro_axes().any(axis=(1, 2))
     counts = {"trim": trim, "trimmed_accel_readings": int(bad.sum()),
               "trimmed_samples": int(n - keep.sum())}
     log.info("trim=%g: %d of %d moving accelerometer readings above the threshold, %d of %d "
@@ -77,6 +78,8 @@ def trim_accel(data, st, trim, reference, seg_id, *, chunk=20000):
         raise CalibrationError(
             f"trim={trim:g} leaves accelerometer(s) {', '.join(f'index {k}' for k in dead)} "
             "without a valid moving reading; give a larger trim (2 or 3) or none")
+    avx = None if data.accel_axis_valid is None else (data.accel_axis_valid & ~bad[..., None])[keep]
+    gvx = None if data.gyro_axis_valid is None else data.gyro_axis_valid[keep]
     new = replace(data, accel=data.accel[keep], gyro=data.gyro[keep], accel_valid=av[keep],
-                  gyro_valid=data.gyro_valid[keep])
+                  gyro_valid=data.gyro_valid[keep], accel_axis_valid=avx, gyro_axis_valid=gvx)
     return new, solvers.State(st.prm, st.x[keep], st.g), seg_id[keep], counts

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.calibration._motion_blocks import motion_from_partial_gyros
 from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.crb import advice, excitation_report, position_information
@@ -99,7 +100,8 @@ def _segments(n, rate, seconds, minimum=30):
 def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, initial=None,
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
-              excitation_threshold=1e-3, workers=None, trim=None, timing="auto"):
+              excitation_threshold=1e-3, workers=None, trim=None, timing="auto",
+              axis_masks=True):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -198,6 +200,17 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         recordings it takes the run-to-run position scatter from 53 to 27 µm
         (median per coordinate) at about 20–30× the time
         (``benchmarks/RESULTS_timing.md``).
+    axis_masks : bool
+        Fit the valid axes of a partly valid triad (``log.gyro_axis_valid``,
+        ``log.accel_axis_valid``: one axis at the rail, say) instead of
+        leaving the triad out whole; a sample with no fully valid gyroscope
+        is then kept when its valid axes and the accelerometers determine its
+        motion (:func:`imuarray.calibration._motion_blocks.motion_from_partial_gyros`).
+        Gyroscope axes in both models, accelerometer axes in the full model
+        (the positions model takes accelerometer masks per triad);
+        Gauss–Newton only (the alternating scheme takes triad masks).
+        ``metadata["partial_gyro_samples"]`` counts the samples kept that
+        have no fully valid gyroscope. No effect on a log without axis masks.
 
     Returns
     -------
@@ -229,7 +242,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               max_iter=max_iter, tol=tol, progress=progress, gravity=gravity,
                               covariance=covariance, segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
-                              trim=trim_)
+                              trim=trim_, axis_masks=axis_masks)
 
         if mode == "off":
             return run(log_, trim)
@@ -242,7 +255,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
-               trim=None):
+               trim=None, axis_masks=True):
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -251,7 +264,8 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     K, G = log_.n_accel, log_.n_gyro
     nominal_r = getattr(getattr(log_, "board", None), "positions", None)
     # 1. static poses and motion
-    split = _split_poses(log_, reference, full=full)
+    split = _split_poses(log_, reference, full=full,
+                         axis_masks=bool(axis_masks) and method == "gauss-newton")
     # 2. noise levels
     a_std, g_std, from_residuals = _noise_levels(log_, split, accel_std, gyro_std)
     data, t_dyn = _problem_data(log_, split, a_std, g_std, gravity=gravity, full=full)
@@ -326,19 +340,33 @@ def _check_arguments(log_, *, model, method, covariance, reference, max_iter, wo
 class _Split:
     """A log cut into static poses and motion: ``pose`` (n,) the pose of every
     sample (−1: moving), ``n_poses``, the validity masks ``av`` (n, K) and
-    ``gv`` (n, G) as bool, and ``usable`` (n,) the moving samples the
-    problem fits."""
+    ``gv`` (n, G) as bool, ``usable`` (n,) the moving samples the problem
+    fits, and the per-axis masks ``avx`` (n, K, 3), ``gvx`` (n, G, 3) the
+    problem fits, or None (triad masks)."""
 
     pose: np.ndarray
     n_poses: int
     av: np.ndarray
     gv: np.ndarray
     usable: np.ndarray
+    avx: np.ndarray | None = None
+    gvx: np.ndarray | None = None
 
 
-def _split_poses(log_, reference, *, full):
+def _partial(axis_valid, triad_valid):
+    """The per-axis mask as bool if some triad is partly valid, else None."""
+    if axis_valid is None:
+        return None
+    axis_valid = np.asarray(axis_valid, bool)
+    return axis_valid if np.any(axis_valid.any(axis=-1) & ~triad_valid) else None
+
+
+def _split_poses(log_, reference, *, full, axis_masks=False):
     """Step 1: static poses (``log.pose``, else :func:`imuarray.datasets.segment_static`)
-    and the usable moving samples; refuses a log without enough of either."""
+    and the usable moving samples; refuses a log without enough of either.
+    ``axis_masks``: fit the valid axes of partly valid triads (gyroscopes;
+    accelerometers in the full model), and keep a sample whose only valid
+    gyroscope readings are such axes."""
     K, n = log_.n_accel, log_.n_samples
     pose = log_.pose
     if pose is None:
@@ -365,7 +393,10 @@ def _split_poses(log_, reference, *, full):
             f"accelerometer(s) {', '.join(f'index {k}' for k in dead)} have no valid reading in "
             "the motion (all masked): their positions cannot be estimated; leave them out with "
             "log.select_imus([...]) or check their data")
-    usable = moving & gv.any(axis=1) & (av.sum(axis=1) >= 3) & av[:, reference]
+    avx = _partial(getattr(log_, "accel_axis_valid", None), av) if axis_masks and full else None
+    gvx = _partial(getattr(log_, "gyro_axis_valid", None), gv) if axis_masks else None
+    any_gyro = gv.any(axis=1) if gvx is None else gvx.any(axis=(1, 2))
+    usable = moving & any_gyro & (av.sum(axis=1) >= 3) & av[:, reference]
     log.info("calibrate: %d samples, %d static poses, %d moving samples usable", n, n_poses,
              int(usable.sum()))
     if usable.sum() < 10:
@@ -376,7 +407,7 @@ def _split_poses(log_, reference, *, full):
         raise CalibrationError(
             f"the full model needs static poses (at least 4 orientations; 20 as in the "
             f"published protocol) before the motion; found {n_poses}")
-    return _Split(pose, n_poses, av, gv, usable)
+    return _Split(pose, n_poses, av, gv, usable, avx, gvx)
 
 
 def _noise_levels(log_, split, accel_std, gyro_std):
@@ -410,7 +441,9 @@ def _problem_data(log_, split, a_std, g_std, *, gravity, full):
     av, gv, pose, n_poses = split.av, split.gv, split.pose, split.n_poses
     idx = np.flatnonzero(split.usable)
     data = Data(np.asarray(log_.accel)[idx], np.asarray(log_.gyro)[idx], av[idx], gv[idx],
-                a_std, g_std, gravity=float(gravity))
+                a_std, g_std, gravity=float(gravity),
+                accel_axis_valid=None if split.avx is None else split.avx[idx],
+                gyro_axis_valid=None if split.gvx is None else split.gvx[idx])
     t_dyn = np.asarray(log_.time)[idx]
     if full:
         data.pose_accel, data.pose_accel_n, ca = _pose_means(log_.accel, av, pose, n_poses, a_std)
@@ -495,21 +528,21 @@ def _solve_passes(data, prm, g, layout, *, method, full, reference, max_iter, to
 
     trimmed = None
     try:
-        st, rep = _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callback,
-                         segments=(seg_id, n_seg), workers=workers)
+        st, rep, seg_id = _solve(data, prm, g, layout, method, full, reference, max_iter, tol,
+                                 callback, segments=(seg_id, n_seg), workers=workers)
         if from_residuals:
             # re-estimate the noise levels from the residuals, solve again
             a_std, g_std = _residual_std(data, st, layout, rep.accumulation)
             data.accel_std, data.gyro_std = a_std, g_std
             log.info("noise levels from the residuals: accel %.4g m/s², gyro %.4g rad/s (median)",
                      np.median(a_std), np.median(g_std))
-            st, rep2 = again(data, st, seg_id)
+            st, rep2, seg_id = again(data, st, seg_id)
             _continue_report(rep, rep2)
         if trim is not None:
             log.info("%s, first pass: %d iterations, converged=%s (%s)", method, rep.iterations,
                      rep.converged, rep.reason)
             data, st, seg_id, trimmed = trim_accel(data, st, trim, reference, seg_id)
-            st, rep2 = again(data, st, seg_id)
+            st, rep2, seg_id = again(data, st, seg_id)
             _continue_report(rep, rep2)
     finally:
         if bar is not None:
@@ -585,7 +618,9 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
         n_dynamic=int(data.n), n_poses=int(data.n_poses),
         metadata={"solver": rep.reason, "white_position_std_m": white_std.tolist(),
                   "noise_from": "residuals" if from_residuals else
-                  ("given/static poses"), **extra_meta, **(trimmed or {})},
+                  ("given/static poses"), **extra_meta, **(trimmed or {}),
+                  "partial_gyro_samples": int((~data.gyro_valid.any(axis=1)
+                                               & data.gyro_axes().any(axis=(1, 2))).sum())},
         **extra)
 
 
@@ -610,28 +645,41 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
     _, x0 = solvers.motion_given_params(data, prm, None if x is None else x[:, 3:6],
                                         workers=workers)
     bad = ~np.all(np.isfinite(x0), axis=1)
+    if bad.any() and data.gyro_axis_valid is not None:
+        # no fully valid gyroscope (the estimator above takes triads): the
+        # valid axes and the accelerometers may still determine the motion
+        part = np.flatnonzero(bad & data.gyro_axis_valid.any(axis=(1, 2)))
+        if part.size:
+            xp, det = motion_from_partial_gyros(data, prm, part)
+            x0[part[det]] = xp[det]
+            bad[part[det]] = False
+            log.info("%d samples without a fully valid gyroscope: motion from their valid "
+                     "axes, %d determined", part.size, int(det.sum()))
+    seg_id = segments[0]
     if bad.any():
         # a sample the motion estimator cannot determine is left out
         log.info("%d samples leave the motion undetermined; left out", int(bad.sum()))
-        data.accel_valid[bad] = False
-        data.gyro_valid[bad] = False
-        x0[bad] = 0.0
+        data.keep_samples(~bad)
+        x0 = x0[~bad]
+        seg_id = None if seg_id is None else seg_id[~bad]
     solvers.forget_structured(data)  # masks or noise levels may have changed
     st = solvers.State(prm, x0, g)
     if method == "gauss-newton":
-        return solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
-                                    callback=callback, score_segment=segments[0],
-                                    n_segments=segments[1], workers=workers)
+        st, rep = solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
+                                       callback=callback, score_segment=seg_id,
+                                       n_segments=segments[1], workers=workers)
+        return st, rep, seg_id
     scheme = solvers.alternating_full if full else solvers.alternating
-    return scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
-                  callback=callback, workers=workers)
+    st, rep = scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,
+                     callback=callback, workers=workers)
+    return st, rep, seg_id
 
 
 def _residual_rms(data, st, acc=None):
     """RMS residual per accelerometer (K,) and gyroscope triad (G,), from
     the whitened cost per triad of an accumulation at ``st`` if it has one."""
-    na = np.maximum(data.accel_valid.sum(axis=0), 1)
-    ng = np.maximum(data.gyro_valid.sum(axis=0), 1)
+    na = np.maximum(data.accel_axes().sum(axis=(0, 2)) / 3, 1)  # triad readings (axes / 3)
+    ng = np.maximum(data.gyro_axes().sum(axis=(0, 2)) / 3, 1)
     if getattr(acc, "triad_cost", None) is not None:
         ca, cg = acc.triad_cost
         return (np.sqrt(ca * data.accel_std ** 2 / (3 * na)),
@@ -648,7 +696,7 @@ def _residual_std(data, st, layout, acc=None):
     the fit used (9 per sample and the sensor parameters); ``acc``: an
     accumulation at ``st``, if at hand."""
     ra, rg = _residual_rms(data, st, acc)
-    n_obs = 3 * (data.accel_valid.sum() + data.gyro_valid.sum())
+    n_obs = data.accel_axes().sum() + data.gyro_axes().sum()
     dof = n_obs - 9 * data.n - layout.free_index.size
     factor = np.sqrt(n_obs / max(dof, 1))
     return np.maximum(ra * factor, 1e-12), np.maximum(rg * factor, 1e-12)

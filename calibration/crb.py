@@ -24,7 +24,7 @@ _AXES = "xyz"
 
 
 def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0,
-                         accel_valid=None, gyro_valid=None, workers=None):
+                         accel_valid=None, gyro_valid=None, gyro_axis_valid=None, workers=None):
     """Fisher information of the positions with the motion as nuisance.
 
     Parameters
@@ -35,6 +35,9 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     n_gyro : int — G
     reference : int, keyword-only
     accel_valid, gyro_valid : optional masks (n, K), (n, G)
+    gyro_axis_valid : optional mask (n, G, 3) — per gyroscope axis (a
+        partly valid triad fits its valid axes); ``gyro_valid`` is then its
+        ``all(axis=-1)`` and need not be given
     workers : int, optional — threads for the accumulation (the result does
         not depend on it; default as :func:`imuarray.calibration.calibrate`)
 
@@ -49,10 +52,20 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     w = np.atleast_2d(np.asarray(w, float))
     dw = np.atleast_2d(np.asarray(dw, float))
     n, K, G = w.shape[0], r.shape[0], int(n_gyro)
+    gvx = None
+    if gyro_axis_valid is not None:
+        gvx = np.asarray(gyro_axis_valid, bool)
+        if gvx.shape != (n, G, 3):
+            raise ValueError(f"gyro_axis_valid must have shape ({n}, {G}, 3); got {gvx.shape}")
+        if gyro_valid is not None:  # a triad masked whole (as ArrayLog combines them)
+            gvx = gvx & (np.asarray(gyro_valid, bool) | ~gvx.all(axis=-1))[..., None]
+        gv = gvx.all(axis=-1)
+    else:
+        gv = np.ones((n, G), bool) if gyro_valid is None else np.asarray(gyro_valid, bool)
     data = Data(np.zeros((n, K, 3)), np.zeros((n, G, 3)),
                 np.ones((n, K), bool) if accel_valid is None else np.asarray(accel_valid, bool),
-                np.ones((n, G), bool) if gyro_valid is None else np.asarray(gyro_valid, bool),
-                noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, G, "gyro_std"))
+                gv, noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, G, "gyro_std"),
+                gyro_axis_valid=gvx)
     layout = Layout(K, G, full=False, reference=reference)
     x = np.concatenate([np.zeros((n, 3)), w, dw], axis=1)
     acc = accumulate(data, State(Params.identity(r, G), x, None), layout, full=False,
@@ -64,7 +77,8 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     return S
 
 
-def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, full=False):
+def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, full=False,
+                 accel_valid=None, gyro_valid=None, gyro_axis_valid=None):
     """Cramér–Rao bound of the accelerometer positions for a given motion.
 
     The position block of the inverse Fisher information of the joint
@@ -82,6 +96,8 @@ def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, 
     reference : int, keyword-only
     full : bool, keyword-only
         False: the (K, 3, 3) diagonal blocks; True: the whole (3K, 3K) matrix.
+    accel_valid, gyro_valid, gyro_axis_valid : optional masks
+        As :func:`position_information`: the readings a calibration fits.
 
     Returns
     -------
@@ -105,7 +121,8 @@ def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, 
     """
     K = np.asarray(positions).shape[0]
     S = position_information(w, dw, positions, accel_std=accel_std, gyro_std=gyro_std,
-                             n_gyro=n_gyro, reference=reference)
+                             n_gyro=n_gyro, reference=reference, accel_valid=accel_valid,
+                             gyro_valid=gyro_valid, gyro_axis_valid=gyro_axis_valid)
     layout = Layout(K, int(n_gyro), full=False, reference=reference)
     C = reduced_covariance(S, layout)
     if full:

@@ -130,7 +130,13 @@ class Data:
     """What the problem fits, in SI units and the board frame.
 
     Dynamic samples: ``accel`` (n, K, 3), ``gyro`` (n, G, 3), masks
-    ``accel_valid`` (n, K), ``gyro_valid`` (n, G). Static poses (full model):
+    ``accel_valid`` (n, K), ``gyro_valid`` (n, G): True where every axis of
+    the triad is valid. Per-axis masks ``accel_axis_valid`` (n, K, 3) and
+    ``gyro_axis_valid`` (n, G, 3), when given, say which axes of a partly
+    valid triad (one axis at the rail, say) are fitted; None: the triad
+    masks on every axis. The triad masks are then their ``all(axis=-1)``,
+    and code that only reads the triad masks leaves a partly valid triad
+    out whole. Static poses (full model):
     mean readings ``pose_accel`` (P, K, 3) over ``pose_accel_n`` (P, K)
     valid samples, ``pose_gyro`` (P, G, 3) over ``pose_gyro_n`` (P, G), and
     ``pose_const`` the whitened within-pose scatter (a constant of the cost).
@@ -149,6 +155,25 @@ class Data:
     pose_gyro_n: np.ndarray | None = None
     pose_const: float = 0.0
     gravity: float = GRAVITY
+    accel_axis_valid: np.ndarray | None = None
+    gyro_axis_valid: np.ndarray | None = None
+
+    def accel_axes(self, rows=slice(None)):
+        """Validity per axis of the accelerometer readings ``rows``, (c, K, 3) bool."""
+        return _axes(self.accel_axis_valid, self.accel_valid, rows)
+
+    def gyro_axes(self, rows=slice(None)):
+        """Validity per axis of the gyroscope readings ``rows``, (c, G, 3) bool."""
+        return _axes(self.gyro_axis_valid, self.gyro_valid, rows)
+
+    def keep_samples(self, keep):
+        """Keep only the dynamic samples ``keep`` (n,) bool, in place (the
+        poses stay)."""
+        for name in ("accel", "gyro", "accel_valid", "gyro_valid", "accel_axis_valid",
+                     "gyro_axis_valid"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value[keep])
 
     @property
     def n(self):
@@ -157,6 +182,13 @@ class Data:
     @property
     def n_poses(self):
         return 0 if self.pose_accel is None else self.pose_accel.shape[0]
+
+
+def _axes(axis_valid, triad_valid, rows):
+    if axis_valid is None:
+        v = triad_valid[rows]
+        return np.broadcast_to(v[..., None], v.shape + (3,))
+    return axis_valid[rows]
 
 
 def tangent_basis(g):
@@ -209,41 +241,46 @@ def dynamic_residuals(prm, x, data, rows):
     """Whitened residuals of dynamic samples ``rows`` at motion ``x`` (c, 9):
     accel (c, K, 3), gyro (c, G, 3)."""
     ya, yg = data.accel[rows], data.gyro[rows]
-    wa = data.accel_valid[rows] / data.accel_std[None, :]
-    wg = data.gyro_valid[rows] / data.gyro_std[None, :]
+    wa, wg = _weights(data, rows)
     u = accel_physical(x[:, 0:3], x[:, 3:6], x[:, 6:9], prm.r)
     pred = apply_intrinsics(u, *intrinsics_or_none(prm.Ta, prm.ba))
-    ea = np.where(wa[..., None] > 0, ya - pred, 0.0) * wa[..., None]
+    ea = np.where(wa > 0, ya - pred, 0.0) * wa
     predg = apply_intrinsics(np.broadcast_to(x[:, None, 3:6], yg.shape),
                              *intrinsics_or_none(prm.Tg, prm.bg))
-    eg = np.where(wg[..., None] > 0, yg - predg, 0.0) * wg[..., None]
+    eg = np.where(wg > 0, yg - predg, 0.0) * wg
     return ea, eg, u
+
+
+def _weights(data, rows):
+    """Whitening weights per reading axis of the samples ``rows``: 1/σ where
+    the axis is valid, 0 where masked; (c, K, 3) and (c, G, 3)."""
+    return (data.accel_axes(rows) / data.accel_std[None, :, None],
+            data.gyro_axes(rows) / data.gyro_std[None, :, None])
 
 
 def dynamic_blocks(prm, x, data, rows, *, full):
     """Residuals and Jacobians of the dynamic samples ``rows`` (motion
     ``x`` (c, 9)), whitened and with masked readings zeroed."""
     ea, eg, u = dynamic_residuals(prm, x, data, rows)
-    wa = data.accel_valid[rows] / data.accel_std[None, :]
-    wg = data.gyro_valid[rows] / data.gyro_std[None, :]
+    wa, wg = _weights(data, rows)  # (c, K, 3), (c, G, 3)
     w, dw = x[:, 3:6], x[:, 6:9]
     c, K, G = x.shape[0], prm.r.shape[0], prm.Tg.shape[0]
     Jm = accel_jacobian_motion(w, prm.r)  # (c, K, 3, 9)
-    Aa = (prm.Ta[None] @ Jm) * wa[..., None, None]
+    Aa = (prm.Ta[None] @ Jm) * wa[..., None]
     Abar = accel_jacobian_position(w, dw)  # (c, 3, 3)
     Br = prm.Ta[None] @ Abar[:, None]  # (c, K, 3, 3)
     if full:
         Ba = np.concatenate([Br, _kron_rows(u), np.broadcast_to(np.eye(3), (c, K, 3, 3))], axis=-1)
     else:
         Ba = Br
-    Ba = Ba * wa[..., None, None]
+    Ba = Ba * wa[..., None]
     Ag = np.zeros((c, G, 3, 9))
-    Ag[..., 3:6] = prm.Tg[None] * wg[..., None, None]
+    Ag[..., 3:6] = prm.Tg[None] * wg[..., None]
     Bg = None
     if full:
         Bg = np.concatenate([_kron_rows(np.broadcast_to(w[:, None], (c, G, 3))),
                              np.broadcast_to(np.eye(3), (c, G, 3, 3))], axis=-1)
-        Bg = Bg * wg[..., None, None]
+        Bg = Bg * wg[..., None]
     return Blocks(ea, Aa, Ba, eg, Ag, Bg)
 
 
