@@ -101,7 +101,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
               excitation_threshold=1e-3, workers=None, trim=None, timing="auto",
-              axis_masks=True):
+              axis_masks=False):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -201,16 +201,30 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         (median per coordinate) at about 20–30× the time
         (``benchmarks/RESULTS_timing.md``).
     axis_masks : bool
-        Fit the valid axes of a partly valid triad (``log.gyro_axis_valid``,
-        ``log.accel_axis_valid``: one axis at the rail, say) instead of
-        leaving the triad out whole; a sample with no fully valid gyroscope
-        is then kept when its valid axes and the accelerometers determine its
-        motion (:func:`imuarray.calibration._motion_blocks.motion_from_partial_gyros`).
-        Gyroscope axes in both models, accelerometer axes in the full model
-        (the positions model takes accelerometer masks per triad);
-        Gauss–Newton only (the alternating scheme takes triad masks).
+        Off by default (a triad with one axis at the rail is left out
+        whole, and a sample without a fully valid gyroscope dropped). True
+        fits the valid axes of a partly valid triad (``log.gyro_axis_valid``,
+        ``log.accel_axis_valid``); a sample with no fully valid gyroscope is
+        then kept when its valid axes and the accelerometers determine its
+        motion (:func:`imuarray.calibration._motion_blocks.motion_from_partial_gyros`:
+        the rail value starts the clipped component, the sample's 9 × 9
+        information must be well conditioned and the fit must lie beyond
+        the clipped readings). Gyroscope axes in both models, accelerometer
+        axes in the full model (the positions model takes accelerometer
+        masks per triad); Gauss–Newton only (the alternating scheme takes
+        triad masks); with ``timing`` the first pass only (the timing passes
+        refit readings with triad masks).
         ``metadata["partial_gyro_samples"]`` counts the samples kept that
-        have no fully valid gyroscope. No effect on a log without axis masks.
+        have no fully valid gyroscope. On simulated hand-held motion
+        (MIMU4444 rails) it keeps 10–15 % more samples and lowers the
+        position RMSE by about 9 %, at the bound computed with the same
+        masks. On the five real MIMU4444 runs (``timing="off"``) it keeps
+        99.6 % of the samples without a whole gyroscope but leaves the
+        run-to-run scatter where it is (51 against 53 µm median, 61 against
+        60 µm RMS) and moves every run's positions by a common ~55 µm: those
+        samples spin at ~43 rad/s, where the model without read-out timing
+        fits worst (``benchmarks/RESULTS_axis_masks.md``). No effect on a
+        log without axis masks.
 
     Returns
     -------

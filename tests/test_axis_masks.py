@@ -190,7 +190,8 @@ def test_calibration_uses_the_partial_gyroscopes_and_stays_efficient():
     for seed in range(24):
         lg = handheld(300 + seed)
         t = lg.truth
-        cal = calibrate(lg, accel_std=t.accel_std, gyro_std=t.gyro_std, timing="off")
+        cal = calibrate(lg, accel_std=t.accel_std, gyro_std=t.gyro_std, timing="off",
+                        axis_masks=True)
         assert cal.converged
         use = lg.accel_valid[:, 0] & (lg.accel_valid.sum(axis=1) >= 3)
         ax = use & lg.gyro_axis_valid.any(axis=(1, 2))
@@ -210,3 +211,35 @@ def test_calibration_uses_the_partial_gyroscopes_and_stays_efficient():
     assert np.mean(crb2) < 0.9 * np.mean(crb2_triad)  # the partial readings inform
     ratio = np.sqrt(np.mean(err2) / np.mean(crb2))
     assert 0.85 < ratio < 1.10
+
+
+def test_full_model_with_axis_masks_recovers_the_truth_and_default_is_by_triad():
+    # Full model on the hand-held regime with static poses and sensor
+    # errors: partly saturated triads of both kinds fitted; the positions
+    # within their σ of the truth (in the calibration's gauge). Default:
+    # triads whole, the samples without a whole gyroscope dropped.
+    from imuarray.calibration.solvers import truth_in_gauge
+
+    from imuarray.datasets import ArrayLog
+
+    lg = handheld(46, duration=20.0, n_poses=20, perfect=False)
+    t = lg.truth
+    rng = np.random.default_rng(46)
+    ax = lg.accel_axis_valid & ~((rng.random(lg.accel.shape) < 0.03) & (lg.pose < 0)[:, None, None])
+    ax[:, 0] = lg.accel_axis_valid[:, 0]  # partly valid accelerometers too, not the reference
+    lg = ArrayLog(lg.time, lg.accel, lg.gyro, board=lg.board, accel_axis_valid=ax,
+                  gyro_axis_valid=lg.gyro_axis_valid, pose=lg.pose, truth=t)
+    kw = dict(model="full", accel_std=t.accel_std, gyro_std=t.gyro_std, timing="off")
+    cal = calibrate(lg, axis_masks=True, **kw)
+    triad = calibrate(lg, **kw)
+    assert cal.converged and triad.converged
+    assert triad.metadata["partial_gyro_samples"] == 0
+    assert cal.metadata["partial_gyro_samples"] > 50
+    assert cal.n_dynamic == triad.n_dynamic + cal.metadata["partial_gyro_samples"]
+    ref = truth_in_gauge(t.positions, t.accel_gain, t.accel_bias, t.gyro_gain, t.gyro_bias)
+    z = ((cal.positions - ref.r) / np.where(cal.position_std > 0, cal.position_std, 1))[1:]
+    assert np.sqrt(np.mean(z ** 2)) < 2.0
+    # more readings, more information: the white-noise σ falls everywhere
+    ratio = (np.array(cal.metadata["white_position_std_m"])[1:]
+             / np.array(triad.metadata["white_position_std_m"])[1:])
+    assert np.all(ratio < 1.01) and np.mean(ratio) < 0.97
