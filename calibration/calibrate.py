@@ -216,9 +216,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         refit readings with triad masks).
         ``metadata["partial_gyro_samples"]`` counts the samples kept that
         have no fully valid gyroscope. On simulated hand-held motion
-        (MIMU4444 rails) it keeps 10–15 % more samples and lowers the
-        position RMSE by about 9 %, at the bound computed with the same
-        masks. On the five real MIMU4444 runs (``timing="off"``) it keeps
+        (MIMU4444 rails, no read-out timing) it fits 13–25 % more samples
+        and lowers the position RMSE by 9 % (1.58 against 1.73 µm over 40
+        seeded runs), at the bound computed with the same masks. On the five real MIMU4444 runs (``timing="off"``) it keeps
         99.6 % of the samples without a whole gyroscope but leaves the
         run-to-run scatter where it is (51 against 53 µm median, 61 against
         60 µm RMS) and moves every run's positions by a common ~55 µm: those
