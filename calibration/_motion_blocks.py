@@ -176,7 +176,7 @@ def motion_from_partial_gyros(data, prm, rows, *, max_iter=30, tol=1e-10, bound_
     beyond = np.sign(yg) * (pred - yg) >= -margin
     bounded = np.all(gv | ~finite | beyond, axis=(1, 2))
     log.debug("motion from partial gyroscopes: %d samples, %d ill-conditioned or unconverged, "
-              "%d beyond no rail bound", m, int((~det).sum()), int((det & ~bounded).sum()))
+              "%d short of a clipped reading", m, int((~det).sum()), int((det & ~bounded).sum()))
     return x, det & bounded
 
 

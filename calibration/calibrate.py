@@ -201,30 +201,19 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         (median per coordinate) at about 20–30× the time
         (``benchmarks/RESULTS_timing.md``).
     axis_masks : bool
-        Off by default (a triad with one axis at the rail is left out
-        whole, and a sample without a fully valid gyroscope dropped). True
-        fits the valid axes of a partly valid triad (``log.gyro_axis_valid``,
-        ``log.accel_axis_valid``); a sample with no fully valid gyroscope is
-        then kept when its valid axes and the accelerometers determine its
-        motion (:func:`imuarray.calibration._motion_blocks.motion_from_partial_gyros`:
-        the rail value starts the clipped component, the sample's 9 × 9
-        information must be well conditioned and the fit must lie beyond
-        the clipped readings). Gyroscope axes in both models, accelerometer
-        axes in the full model (the positions model takes accelerometer
-        masks per triad); Gauss–Newton only (the alternating scheme takes
-        triad masks); with ``timing`` the first pass only (the timing passes
-        refit readings with triad masks).
-        ``metadata["partial_gyro_samples"]`` counts the samples kept that
-        have no fully valid gyroscope. On simulated hand-held motion
-        (MIMU4444 rails, no read-out timing) it fits 13–25 % more samples
-        and lowers the position RMSE by 9 % (1.58 against 1.73 µm over 40
-        seeded runs), at the bound computed with the same masks. On the five real MIMU4444 runs (``timing="off"``) it keeps
-        99.6 % of the samples without a whole gyroscope but leaves the
-        run-to-run scatter where it is (51 against 53 µm median, 61 against
-        60 µm RMS) and moves every run's positions by a common ~55 µm: those
-        samples spin at ~43 rad/s, where the model without read-out timing
-        fits worst (``benchmarks/RESULTS_axis_masks.md``). No effect on a
-        log without axis masks.
+        Off by default: a triad with one axis at the rail is left out whole,
+        a sample without a fully valid gyroscope dropped. True fits the valid
+        axes of partly valid triads (``log.gyro_axis_valid``; accelerometer
+        axes in the full model only) and keeps a sample without a fully valid
+        gyroscope when its motion is determined
+        (:func:`imuarray.calibration._motion_blocks.motion_from_partial_gyros`);
+        Gauss–Newton only; with ``timing``, the first pass only.
+        ``metadata["partial_gyro_samples"]`` counts those samples. Simulated
+        hand-held motion with the MIMU4444 rails: 13–25 % more samples, position
+        RMSE 9 % lower, at the bound with the same masks. The five real runs
+        (``timing="off"``): scatter unchanged (51 against 53 µm median), every
+        run's positions moved by a common ~55 µm, as fast samples move them
+        under a model without read-out timing (``benchmarks/RESULTS_axis_masks.md``).
 
     Returns
     -------
