@@ -66,6 +66,17 @@ CASES = {
     "timing_bars": lambda: plots.timing_bars({"ours": 0.1, "scipy": 1.0}),
     "accuracy_bars": lambda: plots.accuracy_bars({"ours": 1.0, "scipy": 1.1},
                                                  ylabel="RMS error [µm]", reference=0.9),
+    "residual_over_time": lambda: plots.residual_over_time(
+        np.arange(10.0), {"timing off": RNG.normal(size=10), "timing on": RNG.normal(size=10)}),
+    "readout_delays": lambda: plots.readout_delays(
+        np.arange(10.0), RNG.uniform(0, 1e-3, 10), sawtooth=np.mod(np.arange(10.0) * 3e-4, 1e-3),
+        weight=np.ones(10), period=1e-3),
+    "beat_frequencies": lambda: plots.beat_frequencies(
+        RNG.normal(size=(R, K)), np.full((R, K), 1e-3), relative=True),
+    "position_ellipses": lambda: plots.position_ellipses(
+        {"timing off": (RNG.normal(size=(R, K, 3)) * 1e-5, np.tile(np.eye(3) * 1e-10, (R, K, 1, 1))),
+         "timing on": (RNG.normal(size=(R, K, 3)) * 1e-5, np.tile(np.eye(3) * 1e-11, (R, K, 1, 1)))},
+        imu=1, centre=np.zeros(3)),
 }
 
 

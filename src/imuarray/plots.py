@@ -28,7 +28,8 @@ __all__ = ["new_axes", "rmse_vs_rate", "residual_vs_rate", "position_iterates",
            "rms_over_time", "nees",
            "positions_vs_nominal", "scatter_vs_sigma", "residual_histograms",
            "cross_validation", "cost_history", "timing_bars", "accuracy_bars",
-           "time_vs_size"]
+           "time_vs_size", "residual_over_time", "readout_delays", "beat_frequencies",
+           "position_ellipses"]
 
 _COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9")
 
@@ -357,16 +358,21 @@ def scatter_vs_sigma(scatter, sigmas, *, ax=None, title=None, scale=1e6, unit="�
     return _finish(ax, f"run-to-run standard deviation [{unit}]", f"reported σ [{unit}]", title)
 
 
-def residual_histograms(residuals, *, bins=200, ax=None, title=None, limit=None):
-    """Histograms of residuals (m/s²), log counts.
+def residual_histograms(residuals, *, bins=200, ax=None, title=None, limit=None,
+                        quantity="accelerometer residual", unit="m/s²", scale=1.0):
+    """Histograms of residuals, log counts.
 
     Parameters
     ----------
-    residuals : dict of label -> array_like — residuals, m/s² (any shape;
-        NaN ignored); the legend gives each one's RMS
+    residuals : dict of label -> array_like — residuals in SI units (m/s²,
+        or rad/s for a gyroscope; any shape; NaN ignored); the legend gives
+        each one's RMS in the display unit
+    limit : float, optional — half-width of the histogram, display unit
+    quantity, unit : str — the axis label ``quantity [unit]``
+    scale : float — SI to display unit (``180 / π`` for rad/s shown in °/s)
     """
     ax = _axes(ax)
-    vals = {k: np.asarray(v, float).ravel() for k, v in residuals.items()}
+    vals = {k: np.asarray(v, float).ravel() * scale for k, v in residuals.items()}
     vals = {k: v[np.isfinite(v)] for k, v in vals.items()}
     if limit is None:
         limit = max(float(np.percentile(np.abs(v), 99.9)) for v in vals.values())
@@ -374,9 +380,140 @@ def residual_histograms(residuals, *, bins=200, ax=None, title=None, limit=None)
     for i, (label, v) in enumerate(vals.items()):
         rms = float(np.sqrt(np.mean(v ** 2)))
         ax.hist(v, bins=edges, histtype="step", lw=1.3, color=_COLORS[i % 10],
-                label=f"{label} (RMS {rms:.3g} m/s²)")
+                label=f"{label} (RMS {rms:.3g} {unit})")
     ax.set_yscale("log")
-    return _finish(ax, "accelerometer residual [m/s²]", "count [samples·axes]", title)
+    return _finish(ax, f"{quantity} [{unit}]", "count [samples·axes]", title)
+
+
+def residual_over_time(time, curves, *, ax=None, title=None, quantity="accelerometer residual",
+                       unit="m/s²", scale=1.0):
+    """Residuals against time, one line per label (e.g. one model each).
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — s
+    curves : dict of label -> array_like, shape (n,) — residual in SI units
+        (m/s² or rad/s; NaN: not drawn); the legend gives each one's RMS in
+        the display unit
+    quantity, unit : str — the y label ``quantity [unit]``
+    scale : float — SI to display unit (``180 / π`` for rad/s shown in °/s)
+    """
+    ax = _axes(ax)
+    t = np.asarray(time, float)
+    for i, (label, y) in enumerate(curves.items()):
+        y = np.asarray(y, float) * scale
+        rms = float(np.sqrt(np.nanmean(y ** 2)))
+        ax.plot(t, y, lw=0.9, color=_COLORS[i % 10], label=f"{label} (RMS {rms:.3g} {unit})")
+    return _finish(ax, "time [s]", f"{quantity} [{unit}]", title)
+
+
+def readout_delays(time, delays, *, sawtooth=None, weight=None, ax=None, title=None,
+                   label="from the gyroscope residual", fit_label="fitted sawtooth",
+                   period=None):
+    """Read-out age of one chip's readings against time: per-reading
+    estimates as dots, the fitted sawtooth as a line over them.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — s
+    delays : array_like, shape (n,) — per-reading age estimates, s (shown in ms)
+    sawtooth : array_like, shape (n,), optional — the fitted age at ``time``, s;
+        drawn as a line broken at its wraps
+    weight : array_like, shape (n,), optional — readings with weight 0 (no
+        estimate) are left out
+    period : float, optional — the sawtooth's period, s: the y axis is then
+        limited to a quarter period either side of ``[0, period]``
+    """
+    ax = _axes(ax)
+    t = np.asarray(time, float)
+    d = np.asarray(delays, float)
+    keep = np.isfinite(d) if weight is None else (np.asarray(weight, float) > 0) & np.isfinite(d)
+    ax.plot(t[keep], d[keep] * 1e3, ".", ms=2, color="C0", alpha=0.6, label=label)
+    if sawtooth is not None:
+        s = np.asarray(sawtooth, float) * 1e3
+        jumps = np.flatnonzero(np.abs(np.diff(s)) > 0.5 * (np.nanmax(s) - np.nanmin(s)))
+        ts, ss = np.insert(t, jumps + 1, np.nan), np.insert(s, jumps + 1, np.nan)
+        ax.plot(ts, ss, "-", color="C3", lw=1.3, label=fit_label)
+    if period is not None:
+        ax.set_ylim(-0.25 * period * 1e3, 1.25 * period * 1e3)
+    return _finish(ax, "time [s]", "read-out age τ [ms]", title, fontsize="x-small")
+
+
+def beat_frequencies(beat, beat_std, *, labels=None, names=None, relative=False, ax=None,
+                     title=None):
+    """Beat frequency of every chip's read-out sawtooth in every run, ±σ.
+
+    Parameters
+    ----------
+    beat, beat_std : array_like, shape (R, K) — Hz, R runs, K chips
+    labels : list of str, optional — run names (one colour each)
+    names : list of str, optional — chip names (x ticks)
+    relative : bool — show each chip's beat minus its mean over the runs,
+        in mHz (the run-to-run agreement), instead of the beats in Hz
+    """
+    ax = _axes(ax)
+    b = np.asarray(beat, float)
+    sd = np.asarray(beat_std, float)
+    R, K = b.shape
+    scale, unit = (1e3, "mHz") if relative else (1.0, "Hz")
+    y = (b - b.mean(axis=0, keepdims=True)) if relative else b
+    x = np.arange(K)
+    w = 0.6 / max(R, 1)
+    for r in range(R):
+        ax.errorbar(x + (r - (R - 1) / 2) * w, y[r] * scale, yerr=sd[r] * scale, fmt="o", ms=4,
+                    capsize=2, color=_COLORS[r % 10],
+                    label=(labels[r] if labels else f"run {r + 1}"))
+    ax.set_xticks(x, names if names else [f"IMU {k}" for k in range(K)])
+    if relative:
+        ax.axhline(0.0, color="k", lw=0.6)
+    what = "beat ν − its mean over the runs" if relative else "beat frequency ν"
+    return _finish(ax, "chip [-]", f"{what} [{unit}]", title, fontsize="x-small")
+
+
+def position_ellipses(models, *, imu, centre, n_sigma=(1.0, 2.0), labels=None, ax=None,
+                      title=None, scale=1e6, unit="µm", plane="xy"):
+    """One IMU's position in a coordinate plane from several runs and
+    several models: a marker per run and model, its σ ellipses, every model
+    in its own colour.
+
+    Parameters
+    ----------
+    models : dict of label -> (positions, covs) — positions (R, K, 3), m,
+        and their covariances (R, K, 3, 3), m², of R runs
+    imu : int — the IMU shown
+    centre : array_like, shape (3,) — subtracted from the positions, m
+        (e.g. the mean over the runs of one model)
+    n_sigma : tuple of float — the ellipses drawn (solid, then dashed)
+    labels : list of str, optional — run names (markers)
+    plane : {"xy", "xz", "yz"} — the two board axes shown
+    """
+    ax = _axes(ax)
+    i, j = ("xyz".index(plane[0]), "xyz".index(plane[1]))
+    c0 = np.asarray(centre, float)[[i, j]]
+    markers = "osD^vP*X"
+    styles = ("-", "--", ":")
+    R = 0
+    for m, (label, (P, C)) in enumerate(models.items()):
+        col = _COLORS[m % 10]
+        p = (np.asarray(P, float)[:, imu, [i, j]] - c0) * scale
+        c = np.asarray(C, float)[:, imu][:, [i, j]][:, :, [i, j]] * scale ** 2
+        R = max(R, p.shape[0])
+        for r in range(p.shape[0]):
+            ax.plot(p[r, 0], p[r, 1], markers[r % len(markers)], color=col, ms=5,
+                    mfc=col if r == 0 else "none")
+            for q, ns in enumerate(n_sigma):
+                _ellipse_xy(ax, p[r], c[r], ns, color=col, lw=0.8, alpha=0.7,
+                            ls=styles[q % len(styles)])
+        ax.plot([], [], "s", color=col, label=label)
+    for r in range(R):
+        ax.plot([], [], markers[r % len(markers)], color="gray", mfc="gray" if r == 0 else "none",
+                label=(labels[r] if labels else f"run {r + 1}"))
+    for q, ns in enumerate(n_sigma):
+        ax.plot([], [], styles[q % len(styles)], color="gray", lw=0.8, label=f"{ns:g}σ ellipse")
+    ax.set_aspect("equal", adjustable="datalim")
+    a, b = plane[0], plane[1]
+    return _finish(ax, f"{a} − centre [{unit}]", f"{b} − centre [{unit}]", title,
+                   fontsize="x-small")
 
 
 def cross_validation(matrix, *, row_labels, col_labels, baseline=None,
