@@ -38,10 +38,15 @@ first-order model unchanged: only the wraps of the sawtooth (where the age
 jumps from ``P`` to 0) fix it, which is why ``τ`` is an age in ``[0, P)``
 and ``c`` is the lag at age 0.
 
-σ of the beats and phases: weighted least squares of the demodulated phase
-on ``[1, t]`` with a sandwich over time segments (``segment_seconds``); σ
-of ``c``: the sandwich of the concentrated cost over the same segments; the
-phases' σ holds that of ``c`` as a common part (the two trade).
+σ of the beats and phases: the weighted least-squares line of the
+demodulated phase on ``[1, t]``, its residual modelled per 1 s bin as white
+within the bin, a nugget per bin and a random walk of the phase across bins
+(each chip's clock drifts: ±50 µs within a MIMU4444 run), fitted to the
+residual's semivariogram at short lags; the beats relative to the other
+chips' mean, plus the between-run instability of a chip's beat
+(``BEAT_INSTABILITY``). σ of ``c``: the sandwich of the concentrated cost
+over time segments (``segment_seconds``, at least 20 of them); the phases'
+σ holds that of ``c`` as a common part (the two trade).
 """
 
 from __future__ import annotations
@@ -78,19 +83,24 @@ class TimingEstimate:
     ``t_i − τ_k(i) − c``, ``τ_k(i) = P·frac(φ_k + ν_k t_i)``. The simulator's
     :class:`imuarray.datasets.simulator.ReadoutTiming` describes the same
     physics as a delay after the frame (``t_i + τ``): its beat frequencies
-    and phases map to these as ``ν ↦ −ν``, ``φ ↦ −φ`` (up to a shift common
-    to every chip, which no reading can see), with the same ``c``.
+    and phases map to these exactly as ``ν ↦ −ν``, ``φ ↦ −φ`` (mod 1), with
+    the same ``c`` (a delay ``P·frac(θ)`` is the age ``P·frac(−θ)`` less one
+    period, a shift of every reading alike, which the sample's motion
+    absorbs; the wraps stay where they are).
 
     Attributes
     ----------
     period : float — register update period ``P``, s
     phase, phase_std : ndarray, shape (K,) — sawtooth phase of each chip at
         ``t = 0`` of the log, cycles in ``[0, 1)``, and its σ
-    beat, beat_std : ndarray, shape (K,) — beat frequency ``ν_k``, Hz, and
-        its σ relative to the other chips: a beat shift common to every chip
-        (the host clock's rate) moves every age alike, which only the
-        accelerometer lag's weak information sees (``lag_std``); the beats
-        of one chip in two runs agree within these σ plus a common shift
+    beat, beat_std : ndarray, shape (K,) — beat frequency ``ν_k``, Hz (the
+        mean over the record), and its σ relative to the other chips, as a
+        property of the chip: the fit's (with the drift of the chip's phase)
+        and the chip's change between runs (``BEAT_INSTABILITY``). A beat
+        shift common to every chip (the host clock's rate) moves every age
+        alike, which only the accelerometer lag's weak information sees
+        (``lag_std``); the beats of one chip in two runs agree within these
+        σ plus a common shift
     lag, lag_std : float — accelerometer lag behind the gyroscopes ``c``
         at read-out age 0, s, and σ
     remainder_std : float — prior σ of the per-sample remainder ``ε``, s
@@ -348,27 +358,126 @@ def _segment_sums(seg, x):
     return out
 
 
-def _tone_sigma(time, tau, weight, phase, beat, *, period, seg):
-    """σ of (phase, beat) of one chip: weighted LS of the demodulated phase
-    on [1, t − t̄] with a sandwich over the segments ``seg``."""
+#: Length of the time bins of the tones' drift model, s: the phase of a chip
+#: is taken as constant within one, and bins are merged (lengths doubled)
+#: until there are at most :data:`_MAX_BINS`.
+DRIFT_BIN = 1.0
+_MAX_BINS = 400
+
+#: The drift model is fitted to pairs of bins at most a ``1/DRIFT_LAGS`` of the span apart.
+DRIFT_LAGS = 6
+
+
+#: How much a chip's beat moves between runs beyond what one run can show,
+#: Hz: on the MIMU4444 (MPU-9150 chips) each chip's beat changes from run to
+#: run by about a part per million of its 1 kHz clock, while its phase stays
+#: steady within a run; this is the value that brings the five shared runs'
+#: beats to a χ² of its degrees of freedom (1.05–1.24 mHz leaving out any one
+#: run), given each run's own σ.
+BEAT_INSTABILITY = 1.1e-3
+
+
+def _drift_bins(time):
+    """Bin label (n,) of every sample for :func:`_tone_sigma`."""
+    length = DRIFT_BIN
+    while True:
+        lab = np.floor((time - time[0]) / length).astype(np.int64)
+        if len(np.unique(lab)) <= _MAX_BINS:
+            return lab
+        length *= 2
+
+
+def _drift_fit(tb, rb, vb, Xb, M):
+    """Nugget ``v0`` (cycles²) and random-walk rate ``q`` (cycles²/s) of the
+    bin means ``rb`` (B,) of a line's residual, by the method of moments: the
+    semivariogram of every pair of bins against its exact expectation under
+    ``v0 I + q min(t_a, t_b) + diag(vb)`` after the line's removal (``M``,
+    (B, B)), non-negative least squares over the pairs."""
+    from scipy.optimize import nnls
+
+    a, b = np.triu_indices(len(tb), 1)
+    # short lags only: at lags near the span a walk that went one way looks
+    # like a beat, and the fit would call the record quiet exactly when the
+    # slope is off most
+    near = np.abs(tb[b] - tb[a]) <= max((tb.max() - tb.min()) / DRIFT_LAGS, 2.5 * DRIFT_BIN)
+    a, b = a[near], b[near]
+
+    def semi(S):
+        return 0.5 * (S[a, a] + S[b, b] - 2.0 * S[a, b])
+
+    g = 0.5 * (rb[a] - rb[b]) ** 2 - semi((M * vb) @ M.T)
+    t0 = tb - tb.min()  # the line removes a constant: any origin
+    A = np.stack([semi(M @ M.T), semi(M @ np.minimum.outer(t0, t0) @ M.T)], axis=1)
+    scale = np.maximum(np.abs(A).max(axis=0), 1e-300)
+    coef, _ = nnls(A / scale, g)
+    return coef / scale
+
+
+def _demodulated(time, tau, phase, beat, *, period):
+    """Residual phase (cycles, in [−½, ½)) of the ages ``tau`` about the
+    sawtooth ``phase + beat·t``; shapes broadcast."""
+    return (tau / period - phase - beat * time + 0.5) % 1.0 - 0.5
+
+
+def _tone_sigma(time, tau, weight, phase, beat, *, period, bins, common=None):
+    """σ of (phase, beat) of one chip: the weighted LS line of the demodulated
+    phase on [1, t − t̄], with a residual that is white within each time bin
+    (``bins``, (n,) labels; its variance from the bin's own scatter), plus a
+    nugget per bin and a random walk of the phase across bins (the slow
+    drift of a chip's clock), fitted to the residual's semivariogram
+    (:func:`_drift_fit`). The beat's σ is that of the line's slope; the
+    phase's is that of the line at ``t = 0`` against the chip's phase there.
+    With ``common`` (n,) cycles, that residual of the other chips is taken
+    off first: the σ relative to them."""
     sel = weight > 0
-    t, w, sg = time[sel], weight[sel], seg[sel]
-    d = (tau[sel] / period - phase - beat * t + 0.5) % 1.0 - 0.5  # cycles
+    t, w, lab = time[sel], weight[sel], bins[sel]
+    d = _demodulated(t, tau[sel], phase, beat, period=period)
+    if common is not None:
+        d = d - common[sel]
     tm = np.average(t, weights=w)
     X = np.stack([np.ones_like(t), t - tm], axis=1)
     H = (X * w[:, None]).T @ X
-    sc = _segment_sums(sg, X * (w * d)[:, None])
+    r = d - X @ np.linalg.solve(H, (X * w[:, None]).T @ d)
+    _, inv = np.unique(lab, return_inverse=True)
+    inv = inv.reshape(-1)
+    Wb = np.bincount(inv, w)
+    tb = np.bincount(inv, w * t) / Wb
+    rb = np.bincount(inv, w * r) / Wb
+    nb = np.bincount(inv)
+    vb = np.bincount(inv, (w * (r - rb[inv])) ** 2) / Wb ** 2 * nb / np.maximum(nb - 1, 1)
+    Xb = np.stack([np.ones_like(tb), tb - tm], axis=1)
+    Gb = Xb * Wb[:, None]  # Σ over a bin of w X
     Hi = np.linalg.inv(H)
-    cov = Hi @ (sc.T @ sc) @ Hi
+    M = np.eye(len(tb)) - Xb @ Hi @ Gb.T  # bin means of the residual from those of d
+    v0, q = _drift_fit(tb, rb, vb, Xb, M) if len(tb) > 3 else (0.0, 0.0)
+    # the random walk anchored at t = 0: its value there is the chip's phase
+    S = q * np.minimum.outer(tb, tb)
+    S[np.diag_indices_from(S)] += v0 + vb
+    L = Hi @ Gb.T
+    cov = L @ S @ L.T
     # phase at t = 0 from the one at t̄: φ0 = φ(t̄) − ν t̄
     Jt = np.array([[1.0, -tm], [0.0, 1.0]])
     cov = Jt @ cov @ Jt.T
     return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
 
 
+def _tones_sigma(time, tau, info, phase, beat, *, period):
+    """σ (K, 2) of every chip's phase (cycles, absolute) and beat (Hz,
+    relative to the other chips' mean) from the ages ``tau`` (n, K) and their
+    information ``info`` (n, K) (:func:`_tone_sigma`)."""
+    bins = _drift_bins(time)
+    dm = np.where(info > 0, _demodulated(time[:, None], tau, phase, beat, period=period), 0.0)
+    iw = np.where(info > 0, info, 0.0)
+    others = (((dm * iw).sum(1)[:, None] - dm * iw)
+              / np.maximum(iw.sum(1)[:, None] - iw, 1e-300))
+    return np.array([[_tone_sigma(time, tau[:, k], info[:, k], phase[k], beat[k], period=period,
+                                  bins=bins, common=c)[j]
+                      for j, c in ((0, None), (1, others[:, k]))] for k in range(tau.shape[1])])
+
+
 def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
                     dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
-                    rounds=3):
+                    rounds=3, beat_instability=BEAT_INSTABILITY):
     """Read-out timing of every chip from the moving samples ``pb`` given a
     calibration (its intrinsics and positions are in ``pb``) and the ML
     motion at it.
@@ -381,6 +490,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     remainder_std : float — prior σ of the per-sample remainder, s
     initial : TimingEstimate, optional — start (skips the periodogram search)
     lag0 : float — starting ``c`` when ``initial`` is None, s
+    beat_instability : float — σ of a chip's beat between runs beyond what
+        one run shows, Hz; added to every beat's σ (:data:`BEAT_INSTABILITY`)
 
     Returns
     -------
@@ -398,6 +509,12 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     tau_hat, wt, e, a = gyro_delays(pb.gyro, w, dw, pb.Tg, pb.bg, pb.gyro_valid, dw_min=dw_min)
     gw = pb.gyro_valid / pb.sg[None] ** 2
     if initial is None:
+        # only the delays relative to the chips' mean are known from the
+        # residual (a common delay is a shift of the sample's instant, which
+        # the ML motion absorbs and a motion at the frame instant does not):
+        # remove the mean, then add back the model's
+        cw = gw * wt
+        tau_hat = tau_hat - ((tau_hat * cw).sum(1) / np.maximum(cw.sum(1), 1e-300))[:, None]
         phase, beat = np.zeros(K), np.zeros(K)
         mean_model = np.zeros(n)
         for _ in range(rounds):
@@ -406,7 +523,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                               period=period, lo=beat_range[0], hi=beat_range[1],
                                               step=2e-3)
             saw = readout_delay(t, phase, beat, period=period)
-            mean_model = (saw * gw).sum(1) / np.maximum(gw.sum(1), 1e-300)
+            mean_model = (saw * cw).sum(1) / np.maximum(cw.sum(1), 1e-300)
         lag = float(lag0)
     else:
         phase, beat, lag = initial.phase.copy(), initial.beat.copy(), float(initial.lag)
@@ -437,12 +554,13 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                 iterations=4)
     if J2 < J:
         phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
-    # σ: sandwich over time segments
-    seg = np.floor((t - t[0]) / segment_seconds).astype(int)
+    # σ: the tones' from their residual's drift model over short bins; c's
+    # a sandwich over time segments, at least 20 of them
+    span = float(t[-1] - t[0]) if n else 0.0
+    seg = np.floor((t - t[0]) / min(segment_seconds, max(span / 20, DRIFT_BIN))).astype(int)
     r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
     info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
-    sig = np.array([_tone_sigma(t, saw[:, k] + eps[:, k], info[:, k], phase[k], beat[k],
-                                period=period, seg=seg) for k in range(K)])
+    sig = _tones_sigma(t, saw + eps, info, phase, beat, period=period)
     score = -2.0 * (r * Dc).sum(1)  # dJ_i/dc at the per-sample optimum
     sc = _segment_sums(seg, score[:, None])[:, 0]
     sc = sc - sc.mean()  # about the estimating equation's root
@@ -450,7 +568,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     # a phase shift common to all chips trades with c (see the module's
     # notes): the phases' σ holds c's σ as a common part
     phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
-    beat_std = sig[:, 1]
+    beat_std = np.hypot(sig[:, 1], beat_instability)
     timing = TimingEstimate(period=period, phase=phase, phase_std=phase_std, beat=beat,
                            beat_std=beat_std, lag=lag, lag_std=lag_std,
                            remainder_std=remainder_std,

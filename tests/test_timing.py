@@ -166,6 +166,40 @@ def test_bad_timing_argument(small_cal):
         calibrate(log_, timing="sometimes")
 
 
+def _drifting_tone(rng, *, walk, white, duration=60.0, rate=62.5):
+    """Ages of one chip whose phase wanders as a random walk (``walk``
+    cycles²/s, from t = 0) plus white noise of std ``white`` cycles at unit
+    information; the information per sample is exponential. Returns the
+    arrays for :func:`tmod._tone_sigma` and the line's error (phase at t = 0,
+    cycles; beat, Hz) against the truth."""
+    t = np.arange(int(duration * rate)) / rate + 5.0
+    w = rng.exponential(1.0, t.size)
+    x = np.sqrt(walk * t[0]) * rng.normal() + np.cumsum(rng.normal(0, np.sqrt(walk / rate), t.size))
+    tau = 1e-3 * ((0.3 - 1.2 * t + x + rng.normal(0, white, t.size) / np.sqrt(w)) % 1.0)
+    d = (tau / 1e-3 - 0.3 + 1.2 * t + 0.5) % 1.0 - 0.5
+    X = np.stack([np.ones_like(t), t], axis=1)
+    err = np.linalg.solve((X * w[:, None]).T @ X, (X * w[:, None]).T @ d)
+    return t, tau, w, err
+
+
+@pytest.mark.parametrize("walk, white", [(0.0, 0.03), (5e-5, 0.03), (2e-4, 0.005)])
+def test_tone_sigma_follows_a_drifting_phase(walk, white):
+    """The σ of a chip's beat and phase when its phase drifts (a random walk,
+    as the MIMU4444's chips do by ±50 µs within a run) or not: over 300
+    seeded records the error/σ RMS lies within [0.8, 1.25] (the same
+    moment fit over all lags, where a walk that went one way looks like a
+    beat, gives 2.5 with the walk)."""
+    rng = np.random.default_rng(31)
+    z = []
+    for _ in range(300):
+        t, tau, w, err = _drifting_tone(rng, walk=walk, white=white)
+        sp, sb = tmod._tone_sigma(t, tau, w, 0.3, -1.2, period=1e-3,
+                                  bins=tmod._drift_bins(t))
+        z.append(err / [sp, sb])
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((rms > 0.8) & (rms < 1.25)), rms
+
+
 def simulate_timed(seed, *, duration, rate=62.5, lag=1.45e-3, period=1e-3):
     """A log of the 8 corner IMUs of the MIMU4444 whose chips read at their
     own instants: each accelerometer at t − τ_k, each gyroscope at
@@ -201,9 +235,7 @@ def simulate_timed(seed, *, duration, rate=62.5, lag=1.45e-3, period=1e-3):
     return t, acc, gyr, r, (s_at(t), w0, dw0), dict(beat=beat, phase=phase, lag=lag)
 
 
-@pytest.mark.parametrize("seed", [21, pytest.param(22, marks=pytest.mark.xfail(
-    strict=True, reason="the σ of the mode common to all chips (every phase with c) is too "
-                        "small: common phase error 3.4–4.2 σ on this record"))])
+@pytest.mark.parametrize("seed", [21, 22])
 def test_simulated_timing_is_recovered_within_sigma(seed):
     t, acc, gyr, r, motion, truth = simulate_timed(seed, duration=20.0)
     n, K = acc.shape[:2]
@@ -211,12 +243,19 @@ def test_simulated_timing_is_recovered_within_sigma(seed):
     ones = np.ones((n, K), bool)
     pb = tmod.TimingData(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
                        np.full(K, 0.0035))
-    tm, _, _ = estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3)
+    # the simulated beats are steady: no allowance for a change between runs
+    tm, _, _ = estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3,
+                               beat_instability=0.0)
     err = tm.beat - truth["beat"]
     z_beat = (err - err.mean()) / tm.beat_std  # σ relative to the other chips
-    z_phase = ((tm.phase - truth["phase"] + 0.5) % 1.0 - 0.5) / tm.phase_std
+    dphase = (tm.phase - truth["phase"] + 0.5) % 1.0 - 0.5
+    z_phase = dphase / tm.phase_std
     z_lag = (tm.lag - truth["lag"]) / tm.lag_std
     assert tm.explained > 0.2
+    # the phases to 30 µs, half the remainder's prior: the motion handed in
+    # is at the frame's instant (the chips' mean delay not absorbed), which
+    # must not shift every phase alike
+    assert np.all(np.abs(dphase) < 0.03), dphase
     assert np.all(np.abs(z_beat) < 3), z_beat
     assert abs(err.mean()) < 5e-3  # the common beat: a few mHz
     assert np.all(np.abs(z_phase) < 3), z_phase
@@ -225,20 +264,66 @@ def test_simulated_timing_is_recovered_within_sigma(seed):
     assert np.all(tm.beat_std < 5e-3) and tm.lag_std < 0.3e-3
 
 
+def _record_line(time, age, beat_guess, *, period):
+    """Beat and phase of the best line through each chip's true ages (n, K)."""
+    fits = [tmod._fit_tone(time, age[:, k], np.ones(time.size), period=period,
+                           lo=beat_guess[k] - 0.01, hi=beat_guess[k] + 0.01, step=1e-4)
+            for k in range(age.shape[1])]
+    return np.array([f[0] for f in fits]), np.array([f[1] for f in fits])
+
+
+def test_simulator_handheld_timing_is_recovered_within_sigma():
+    """The simulator's MIMU4444 hand-held regime (its read-out timing in the
+    delay convention: beats −ν, phases −φ here, the same c), given the true
+    intrinsics and motion: every chip's beat (relative to the others) and
+    phase, and c, within 3 σ of the truth, the phase with no common offset.
+    The truth is the best line through the chips' true ages (their beats
+    drift slightly within the record)."""
+    from imuarray.datasets import mimu4444
+    from imuarray.datasets.simulator import Regime
+
+    log_ = Regime.preset("mimu4444-handheld").simulate(mimu4444(corners=True), duration=20.0,
+                                                       seed=3)
+    tr = log_.truth
+    moving = tr.pose < 0
+    av = np.asarray(log_.accel_valid, bool) & moving[:, None]
+    gv = np.asarray(log_.gyro_valid, bool) & moving[:, None]
+    pb = tmod.TimingData(log_.time, np.where(av[..., None], log_.accel, 0.0),
+                         np.where(gv[..., None], log_.gyro, 0.0), av, gv, tr.accel_gain,
+                         tr.accel_bias, tr.gyro_gain, tr.gyro_bias,
+                         tr.positions - tr.positions[0], tr.accel_std, tr.gyro_std)
+    tm, _, _ = estimate_timing(pb, (tr.s, tr.w, tr.dw), period=tr.readout_period,
+                               remainder_std=0.06e-3, beat_instability=0.0)
+    beat, phase = _record_line(log_.time[moving], (-tr.readout_offset[moving]) % tr.readout_period,
+                               -tr.beat_frequency, period=tr.readout_period)
+    err = tm.beat - beat
+    z_beat = (err - err.mean()) / tm.beat_std
+    z_phase = ((tm.phase - phase + 0.5) % 1.0 - 0.5) / tm.phase_std
+    z_lag = (tm.lag - tr.accel_delay) / tm.lag_std
+    assert tm.explained > 0.2
+    assert np.all(np.abs(z_beat) < 3), z_beat
+    assert np.all(np.abs(z_phase) < 3), z_phase
+    assert abs(z_lag) < 3, z_lag
+    # informative: c to a tenth of a millisecond, the phases to a fifth of a
+    # cycle (an offset of half a cycle common to the chips fails this)
+    assert tm.lag_std < 0.15e-3
+    assert np.all(np.abs((tm.phase - phase + 0.5) % 1.0 - 0.5) < 0.2)
+
+
 needs_data = pytest.mark.skipif(DATA is None, reason="MIMU4444 recordings absent "
                                 "(../shared/data/mimu4444 or $IMUARRAY_MIMU4444)")
 
 
 @pytest.fixture(scope="module")
 def real_fits():
-    """The timing of runs 1 and 3 of the same board, each fitted on its last
-    2500 moving samples (the fast hand-held part) given its calibration
+    """The timing of runs 1, 3 and 5 of the same board, each fitted on its
+    last 2500 moving samples (the fast hand-held part) given its calibration
     without timing."""
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444, segment_static
 
     fits = []
-    for run in (1, 3):
+    for run in (1, 3, 5):
         log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
         log_ = log_.with_pose(segment_static(log_).pose)
         cal = calibrate(log_, model="full", timing="off")
@@ -259,7 +344,7 @@ def test_real_timing_explains_the_gyro_misfit_and_beats_repeat(real_fits):
     repeats across the two runs to 5 mHz once the common shift (host clock,
     under 50 mHz) is removed; the lag c agrees within its σ and lies near the
     1.45 ms of the full runs."""
-    a, b = real_fits
+    a, b = real_fits[:2]
     assert a.explained > 0.4 and b.explained > 0.4
     d = a.beat - b.beat
     shift = np.median(d)
@@ -269,15 +354,37 @@ def test_real_timing_explains_the_gyro_misfit_and_beats_repeat(real_fits):
     assert 1.0e-3 < a.lag < 2.0e-3
 
 
+def _beats_chi2(beats, var, *, iterations=200):
+    """χ² of beats (R runs, K chips) about a beat per chip plus a shift per
+    run (mean zero), weighted by ``var``; and its degrees of freedom."""
+    w = 1 / var
+    R, K = beats.shape
+    nu, shift = np.average(beats, axis=0, weights=w), np.zeros(R)
+    for _ in range(iterations):  # alternating weighted means: exact at convergence
+        shift = np.average(beats - nu, axis=1, weights=w)
+        shift -= shift.mean()
+        nu = np.average(beats - shift[:, None], axis=0, weights=w)
+    return float(((beats - nu - shift[:, None]) ** 2 * w).sum()), R * K - K - (R - 1)
+
+
 @needs_data
-@pytest.mark.xfail(strict=True, reason="the beats' σ is too small: on the five full runs each "
-                                       "chip's beat repeats to 0.4-1.8 mHz against a σ of "
-                                       "0.07-0.19 mHz (benchmarks/RESULTS_timing.md)")
 def test_real_beats_agree_within_sigma_plus_common_shift(real_fits):
-    a, b = real_fits
-    d = a.beat - b.beat
-    sig = np.hypot(a.beat_std, b.beat_std)
-    assert np.all(np.abs(d - np.median(d)) < 3 * sig), (d - np.median(d), sig)
+    """Each chip's beat agrees across three runs within its σ once a shift
+    common to the chips in each run (the host clock's rate) is removed: the
+    χ² (14 degrees of freedom) lies between its 0.1 % and 99.9 % points.
+    What this can see: the σ of one run's fit alone (without the
+    between-run instability :data:`BEAT_INSTABILITY`) gives χ² ≈ 80 and
+    fails; a σ 20 % too small moves χ² from about 17 to 26, past the 95 %
+    point (24) but not the 99.9 % (36): three runs detect a σ off by 1.5×,
+    not by 20 %."""
+    from scipy.stats import chi2
+
+    beats = np.array([f.beat for f in real_fits])
+    var = np.array([f.beat_std for f in real_fits]) ** 2
+    stat, dof = _beats_chi2(beats, var)
+    assert chi2.ppf(0.001, dof) < stat < chi2.ppf(0.999, dof), (stat, dof)
+    alone, _ = _beats_chi2(beats, var - tmod.BEAT_INSTABILITY ** 2)
+    assert alone > chi2.ppf(0.999, dof), alone  # the test has the power it claims
 
 
 def test_apply_brings_timed_readings_to_the_sample_instant():
