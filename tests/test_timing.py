@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import mimu4444_data_dir, mimu4444_positions
+from imuarray.calibration import _timing_sigma as tsig
 from imuarray.calibration import timing as tmod
 from imuarray.calibration.timing import TimingEstimate, estimate_timing
 from imuarray.fusion.model import (
@@ -170,7 +171,7 @@ def _drifting_tone(rng, *, walk, white, duration=60.0, rate=62.5):
     """Ages of one chip whose phase wanders as a random walk (``walk``
     cycles²/s, from t = 0) plus white noise of std ``white`` cycles at unit
     information; the information per sample is exponential. Returns the
-    arrays for :func:`tmod._tone_sigma` and the line's error (phase at t = 0,
+    arrays for :func:`imuarray.calibration._timing_sigma.tone_sigma` and the line's error (phase at t = 0,
     cycles; beat, Hz) against the truth."""
     t = np.arange(int(duration * rate)) / rate + 5.0
     w = rng.exponential(1.0, t.size)
@@ -193,8 +194,7 @@ def test_tone_sigma_follows_a_drifting_phase(walk, white):
     z = []
     for _ in range(300):
         t, tau, w, err = _drifting_tone(rng, walk=walk, white=white)
-        sp, sb = tmod._tone_sigma(t, tau, w, 0.3, -1.2, period=1e-3,
-                                  bins=tmod._drift_bins(t))
+        sp, sb = tsig.tone_sigma(t, tau, w, 0.3, -1.2, period=1e-3, bins=tsig.drift_bins(t))
         z.append(err / [sp, sb])
     rms = np.sqrt(np.mean(np.square(z), axis=0))
     assert np.all((rms > 0.8) & (rms < 1.25)), rms
