@@ -39,8 +39,10 @@ def drift_bins(time):
 
 def drift_fit(tb, rb, vb, M):
     """Nugget ``v0`` (cycles²) and random-walk rate ``q`` (cycles²/s) of the
-    bin means ``rb`` (B,) of a line's residual, by the method of moments: the
-    semivariogram of every pair of bins against its exact expectation under
+    bin means ``rb`` (B,) cycles, at times ``tb`` (B,) s with within-bin
+    variances ``vb`` (B,) cycles², of a line's residual, by the method of
+    moments: the semivariogram of every pair of bins at most a
+    ``1/DRIFT_LAGS`` of the span apart against its exact expectation under
     ``v0 I + q min(t_a, t_b) + diag(vb)`` after the line's removal (``M``,
     (B, B)), non-negative least squares over the pairs."""
     from scipy.optimize import nnls
