@@ -38,10 +38,15 @@ first-order model unchanged: only the wraps of the sawtooth (where the age
 jumps from ``P`` to 0) fix it, which is why ``τ`` is an age in ``[0, P)``
 and ``c`` is the lag at age 0.
 
-σ of the beats and phases: weighted least squares of the demodulated phase
-on ``[1, t]`` with a sandwich over time segments (``segment_seconds``); σ
-of ``c``: the sandwich of the concentrated cost over the same segments; the
-phases' σ holds that of ``c`` as a common part (the two trade).
+σ of the beats and phases: the weighted least-squares line of the
+demodulated phase on ``[1, t]``, its residual modelled per 1 s bin as white
+within the bin, a nugget per bin and a random walk of the phase across bins
+(each chip's clock drifts: ±50 µs within a MIMU4444 run), fitted to the
+residual's semivariogram at short lags; the beats relative to the other
+chips' mean, plus the between-run instability of a chip's beat
+(``BEAT_INSTABILITY``). σ of ``c``: the sandwich of the concentrated cost
+over time segments (``segment_seconds``, at least 20 of them); the phases'
+σ holds that of ``c`` as a common part (the two trade).
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imuarray.calibration._timing_sigma import DRIFT_BIN, tones_sigma
 from imuarray.fusion.model import (
     accel_jacobian_motion,
     accel_physical,
@@ -66,7 +72,7 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "estimate_timin
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
-           "timed_motion", "timing_corrections"]
+           "timed_motion", "timing_corrections", "BEAT_INSTABILITY"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,19 +84,24 @@ class TimingEstimate:
     ``t_i − τ_k(i) − c``, ``τ_k(i) = P·frac(φ_k + ν_k t_i)``. The simulator's
     :class:`imuarray.datasets.simulator.ReadoutTiming` describes the same
     physics as a delay after the frame (``t_i + τ``): its beat frequencies
-    and phases map to these as ``ν ↦ −ν``, ``φ ↦ −φ`` (up to a shift common
-    to every chip, which no reading can see), with the same ``c``.
+    and phases map to these exactly as ``ν ↦ −ν``, ``φ ↦ −φ`` (mod 1), with
+    the same ``c`` (a delay ``P·frac(θ)`` is the age ``P·frac(−θ)`` less one
+    period, a shift of every reading alike, which the sample's motion
+    absorbs; the wraps stay where they are).
 
     Attributes
     ----------
     period : float — register update period ``P``, s
     phase, phase_std : ndarray, shape (K,) — sawtooth phase of each chip at
         ``t = 0`` of the log, cycles in ``[0, 1)``, and its σ
-    beat, beat_std : ndarray, shape (K,) — beat frequency ``ν_k``, Hz, and
-        its σ relative to the other chips: a beat shift common to every chip
-        (the host clock's rate) moves every age alike, which only the
-        accelerometer lag's weak information sees (``lag_std``); the beats
-        of one chip in two runs agree within these σ plus a common shift
+    beat, beat_std : ndarray, shape (K,) — beat frequency ``ν_k``, Hz (the
+        mean over the record), and its σ relative to the other chips, as a
+        property of the chip: the fit's (with the drift of the chip's phase)
+        and the chip's change between runs (``BEAT_INSTABILITY``). A beat
+        shift common to every chip (the host clock's rate) moves every age
+        alike, which only the accelerometer lag's weak information sees
+        (``lag_std``); the beats of one chip in two runs agree within these
+        σ plus a common shift
     lag, lag_std : float — accelerometer lag behind the gyroscopes ``c``
         at read-out age 0, s, and σ
     remainder_std : float — prior σ of the per-sample remainder ``ε``, s
@@ -348,27 +359,19 @@ def _segment_sums(seg, x):
     return out
 
 
-def _tone_sigma(time, tau, weight, phase, beat, *, period, seg):
-    """σ of (phase, beat) of one chip: weighted LS of the demodulated phase
-    on [1, t − t̄] with a sandwich over the segments ``seg``."""
-    sel = weight > 0
-    t, w, sg = time[sel], weight[sel], seg[sel]
-    d = (tau[sel] / period - phase - beat * t + 0.5) % 1.0 - 0.5  # cycles
-    tm = np.average(t, weights=w)
-    X = np.stack([np.ones_like(t), t - tm], axis=1)
-    H = (X * w[:, None]).T @ X
-    sc = _segment_sums(sg, X * (w * d)[:, None])
-    Hi = np.linalg.inv(H)
-    cov = Hi @ (sc.T @ sc) @ Hi
-    # phase at t = 0 from the one at t̄: φ0 = φ(t̄) − ν t̄
-    Jt = np.array([[1.0, -tm], [0.0, 1.0]])
-    cov = Jt @ cov @ Jt.T
-    return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+#: How much a chip's beat moves between runs beyond what one run can show,
+#: Hz: on the MIMU4444 (MPU-9150 chips) each chip's beat changes from run to
+#: run by about a part per million of its 1 kHz clock, more than the drift of
+#: its phase within a run accounts for; this is the value that brings the
+#: five shared runs' beats to a χ² of its degrees of freedom (1.05–1.24 mHz
+#: leaving out any one run), given each run's own σ. Pass 0 for a board whose
+#: chips share one clock, or a record whose beats are steady (simulated).
+BEAT_INSTABILITY = 1.1e-3
 
 
 def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
                     dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
-                    rounds=3):
+                    rounds=3, beat_instability=BEAT_INSTABILITY):
     """Read-out timing of every chip from the moving samples ``pb`` given a
     calibration (its intrinsics and positions are in ``pb``) and the ML
     motion at it.
@@ -381,6 +384,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     remainder_std : float — prior σ of the per-sample remainder, s
     initial : TimingEstimate, optional — start (skips the periodogram search)
     lag0 : float — starting ``c`` when ``initial`` is None, s
+    beat_instability : float — σ of a chip's beat between runs beyond what
+        one run shows, Hz; added to every beat's σ (:data:`BEAT_INSTABILITY`)
 
     Returns
     -------
@@ -398,6 +403,12 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     tau_hat, wt, e, a = gyro_delays(pb.gyro, w, dw, pb.Tg, pb.bg, pb.gyro_valid, dw_min=dw_min)
     gw = pb.gyro_valid / pb.sg[None] ** 2
     if initial is None:
+        # only the delays relative to the chips' mean are known from the
+        # residual (a common delay is a shift of the sample's instant, which
+        # the ML motion absorbs and a motion at the frame instant does not):
+        # remove the mean, then add back the model's
+        cw = gw * wt
+        tau_hat = tau_hat - ((tau_hat * cw).sum(1) / np.maximum(cw.sum(1), 1e-300))[:, None]
         phase, beat = np.zeros(K), np.zeros(K)
         mean_model = np.zeros(n)
         for _ in range(rounds):
@@ -406,7 +417,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                               period=period, lo=beat_range[0], hi=beat_range[1],
                                               step=2e-3)
             saw = readout_delay(t, phase, beat, period=period)
-            mean_model = (saw * gw).sum(1) / np.maximum(gw.sum(1), 1e-300)
+            mean_model = (saw * cw).sum(1) / np.maximum(cw.sum(1), 1e-300)
         lag = float(lag0)
     else:
         phase, beat, lag = initial.phase.copy(), initial.beat.copy(), float(initial.lag)
@@ -437,12 +448,13 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                 iterations=4)
     if J2 < J:
         phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
-    # σ: sandwich over time segments
-    seg = np.floor((t - t[0]) / segment_seconds).astype(int)
+    # σ: the tones' from their residual's drift model over short bins; c's
+    # a sandwich over time segments, at least 20 of them
+    span = float(t[-1] - t[0]) if n else 0.0
+    seg = np.floor((t - t[0]) / min(segment_seconds, max(span / 20, DRIFT_BIN))).astype(int)
     r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
     info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
-    sig = np.array([_tone_sigma(t, saw[:, k] + eps[:, k], info[:, k], phase[k], beat[k],
-                                period=period, seg=seg) for k in range(K)])
+    sig = tones_sigma(t, saw + eps, info, phase, beat, period=period)
     score = -2.0 * (r * Dc).sum(1)  # dJ_i/dc at the per-sample optimum
     sc = _segment_sums(seg, score[:, None])[:, 0]
     sc = sc - sc.mean()  # about the estimating equation's root
@@ -450,7 +462,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     # a phase shift common to all chips trades with c (see the module's
     # notes): the phases' σ holds c's σ as a common part
     phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
-    beat_std = sig[:, 1]
+    beat_std = np.hypot(sig[:, 1], beat_instability)
     timing = TimingEstimate(period=period, phase=phase, phase_std=phase_std, beat=beat,
                            beat_std=beat_std, lag=lag, lag_std=lag_std,
                            remainder_std=remainder_std,
