@@ -29,13 +29,14 @@ from numba.extending import get_cython_function_address
 # LAPACK through scipy's Cython table (the same library scipy.linalg calls),
 # registered as named symbols so that compiled code calls it directly and
 # numba can still cache that code on disk (a ctypes pointer it cannot)
-for _name in ("dpotrf", "dtrtrs"):
+for _name in ("dpotrf", "dtrtrs", "dtrtri"):
     llvm.add_symbol(f"imuarray_{_name}",
                     get_cython_function_address("scipy.linalg.cython_lapack", _name))
 _vp = types.voidptr
 _dpotrf = types.ExternalFunction("imuarray_dpotrf", types.void(_vp, _vp, _vp, _vp, _vp))
 _dtrtrs = types.ExternalFunction("imuarray_dtrtrs",
                                  types.void(_vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp))
+_dtrtri = types.ExternalFunction("imuarray_dtrtri", types.void(_vp, _vp, _vp, _vp, _vp, _vp))
 _ORD_L, _ORD_N, _ORD_T = ord("L"), ord("N"), ord("T")
 
 
@@ -394,3 +395,47 @@ def solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar, use_
         for i in range(n):
             Pm[c, i] = R[9 - c, n - 1 - i]
     return chi - gdx, dof, 0
+
+
+@njit(cache=True, nogil=True)
+def own_blocks_from_factor(Lr, own_c, W, Pown):
+    """The covariance block of every triad's own states, from the factor of
+    an update, without the whole covariance.
+
+    ``Lr`` is the factor as :func:`solve_update` leaves it (the lower
+    factor ``L`` of the reversed information matrix, column-major in the
+    C-order buffer). With ``P_rev = L⁻ᵀ L⁻¹`` one triangular inversion
+    (LAPACK ``dtrtri``, into the workspace ``W``, n × n) and a dot product
+    of two columns of ``L⁻¹`` per entry give the blocks: about half the
+    work of the whole inverse (``dpotri``). ``own_c`` (K, m) holds each
+    triad's own state indices, present ones first, -1 where absent; the
+    result goes to ``Pown`` (K, m, m), zero where a triad has fewer states.
+    Returns LAPACK's ``info`` (0: the factor is non-singular).
+    """
+    n = Lr.shape[0]
+    W[:, :] = Lr
+    nn = np.array([n], np.int32)
+    info = np.zeros(1, np.int32)
+    ch_l = np.array([_ORD_L], np.uint8)
+    ch_n = np.array([_ORD_N], np.uint8)
+    _dtrtri(ch_l.ctypes, ch_n.ctypes, nn.ctypes, W.ctypes, nn.ctypes, info.ctypes)
+    if info[0] != 0:
+        return info[0]
+    # column-major: L⁻¹[k, p] = W[p, k] for k >= p, so
+    # P_rev[p, q] = sum over k >= max(p, q) of W[p, k] W[q, k]
+    m = own_c.shape[1]
+    for t in range(own_c.shape[0]):
+        for a in range(m):
+            oa = own_c[t, a]
+            for b in range(a + 1):
+                ob = own_c[t, b]
+                v = 0.0
+                if oa >= 0 and ob >= 0:
+                    p = n - 1 - oa
+                    q = n - 1 - ob
+                    k0 = p if p > q else q
+                    for k in range(k0, n):
+                        v += W[p, k] * W[q, k]
+                Pown[t, a, b] = v
+                Pown[t, b, a] = v
+    return 0

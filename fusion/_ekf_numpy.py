@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.linalg.lapack import dpotrf
+from scipy.linalg.lapack import dpotrf, dtrtri
 
 from imuarray.fusion._batched import quadratic3
 
 __all__ = ["triad_stats", "prior_stats", "add_information", "predict_motion",
-           "solve_update"]
+           "solve_update", "own_blocks_from_factor"]
 
 _EYE3 = np.eye(3)
 
@@ -185,3 +185,18 @@ def solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar, use_
     dx[:] = sol[::-1, 0]
     Pm[:] = sol[::-1, 9:0:-1].T
     return chi - float(g @ dx), dof, 0
+
+
+def own_blocks_from_factor(Lr, own_c, W, Pown):
+    """Every triad's own-state covariance block from the factor of an
+    update, as :func:`imuarray.fusion._ekf_kernels.own_blocks_from_factor`
+    (``W`` is not used). Returns LAPACK's ``info``."""
+    n = Lr.shape[0]
+    Linv, info = dtrtri(Lr.T, lower=1)
+    if info != 0:
+        return int(info)
+    valid = own_c >= 0
+    cols = n - 1 - np.where(valid, own_c, 0)  # reversed order, (K, m)
+    X = np.tril(Linv)[:, cols] * valid  # columns of L⁻¹, (n, K, m)
+    Pown[:] = np.einsum("kta,ktb->tab", X, X)
+    return 0

@@ -245,6 +245,7 @@ class InformationState:
         self._P_pending = P
         self._lam = None
         self._P_cache = None
+        self._factor = self._factor_blocks = None
 
     def _ensure_information(self):
         P = self._P_pending

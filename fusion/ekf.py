@@ -94,6 +94,8 @@ _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
 # updates between two recoveries of the own-state covariance blocks that the
 # per-triad gate uses (see the module docstring)
 _OWN_REFRESH = 16
+# sample intervals whose process noise is kept (see ArrayEKF._noise_factors)
+_NOISE_CACHE = 64
 
 
 #: Values of ``ArrayEKF(kernels=...)``.
@@ -256,7 +258,12 @@ class ArrayEKF(InformationState):
             P[b:, b:] = np.eye(3 * K) * float(accel_bias_std) ** 2
         # workspace of the update's triangular solves (see _ekf_kernels)
         self._rhs = np.zeros((10, n))
-        self._noise_cache = None
+        self._work_nn = np.empty((n, n))
+        # the Cholesky factor of the last update while the state has not
+        # moved since (see position_var), and blocks computed from it
+        self._factor = None
+        self._factor_blocks = None
+        self._noise_cache = {}  # dt -> (Lq, Q), see _noise_factors
         self._all_true = {}
         self._x = x
         self._set_pending(P)
@@ -372,14 +379,22 @@ class ArrayEKF(InformationState):
 
     def _noise_factors(self, dt):
         """``Lq`` (lower triangular, ``Q = Lq Lqᵀ``) and ``Q`` of the motion
-        block over ``dt`` (closed form of the Van Loan integral), cached for
-        the last ``dt``."""
-        cached = self._noise_cache
-        if cached is not None and cached[0] == dt:
-            return cached[1], cached[2]
-        Lq, Q = motion_noise(self.jerk_density, self.specific_force_density, dt)
-        self._noise_cache = (dt, Lq, Q)
-        return Lq, Q
+        block over ``dt`` (closed form of the Van Loan integral), cached by
+        the exact value of ``dt``.
+
+        Differences of timestamps ``i / rate`` take a handful of values that
+        differ in their last bits (8 at 1 kHz), so a cache of the last
+        ``dt`` alone misses at every other step; the cache keeps up to
+        ``_NOISE_CACHE`` values and starts afresh when full (a log with
+        jitter)."""
+        cache = self._noise_cache
+        hit = cache.get(dt)
+        if hit is not None:
+            return hit
+        if len(cache) >= _NOISE_CACHE:
+            cache.clear()
+        hit = cache[dt] = motion_noise(self.jerk_density, self.specific_force_density, dt)
+        return hit
 
     def predict(self, dt):
         """Propagate the state and its information over ``dt`` seconds.
@@ -416,6 +431,7 @@ class ArrayEKF(InformationState):
         Lq, Q = self._noise_factors(dt)
         self._kernels().predict_motion(self._lam, self._Pm, self._x, dt, Lq, Q)
         self._P_cache = None
+        self._factor = self._factor_blocks = None
 
     # --------------------------------------------------------------- update --
     def _all_valid(self, count):
@@ -482,6 +498,21 @@ class ArrayEKF(InformationState):
         G = gyro.shape[0]
         av = self._all_valid(K) if accel_valid is None else _mask(accel_valid, K, "accel_valid")
         gv = self._all_valid(G) if gyro_valid is None else _mask(gyro_valid, G, "gyro_valid")
+        out = update_buffers(K, G)
+        nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
+        nis_total, dof = self._update_core(accel, gyro, av, gv, out)
+        return UpdateResult(
+            accel_innovation=nu, gyro_innovation=nu_g, accel_innovation_cov=S,
+            accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
+            accel_gated=gated, gyro_gated=gated_g, nis=nis_total, dof=dof)
+
+    def _update_core(self, accel, gyro, av, gv, out):
+        """The update of :meth:`update` on checked float arrays and bool
+        masks, into the caller's buffers ``out`` (as made by
+        :func:`update_buffers`; :func:`imuarray.fusion.ekf_run.run_filter`
+        reuses one set for a whole run). Returns ``(nis, dof)``."""
+        nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
+        K, G = nu.shape[0], nu_g.shape[0]
         if self._has_intrinsics:
             accel, gyro = self._correct(accel, gyro)
         gvar = self._gyro_variances(G)
@@ -492,10 +523,6 @@ class ArrayEKF(InformationState):
         # innovations, per-triad NIS against the prior, the first stage of
         # the gate (invalid or non-finite readings: zeros, not used)
         gate = self._gate
-        nu, S, nis = np.empty((K, 3)), np.empty((K, 3, 3)), np.empty(K)
-        keep, gated = np.empty(K, bool), np.empty(K, bool)
-        nu_g, nis_g = np.empty((G, 3)), np.empty(G)
-        use_g, gated_g = np.empty(G, bool), np.empty(G, bool)
         n_valid, n_keep = kern.prior_stats(
             accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
             self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
@@ -531,16 +558,40 @@ class ArrayEKF(InformationState):
         self._x = self._x + sol.dx
         self._lam, self._Pm = sol.lam, sol.Pm
         self._P_cache = None
+        self._factor = sol.L if sol.dof else None
+        self._factor_blocks = None
         if sol.dof:
             self._since_refresh += 1
             if self._since_refresh >= _OWN_REFRESH:
-                self._P_cache = spd_inverse_from_factor(sol.L, reversed_order=True)
-                self._refresh_blocks(self._P_cache)
+                self._Pown = self._factor_blocks = self._blocks_from_factor(sol.L)
+                self._since_refresh = 0
 
-        return UpdateResult(
-            accel_innovation=nu, gyro_innovation=nu_g, accel_innovation_cov=S,
-            accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
-            accel_gated=gated, gyro_gated=gated_g, nis=sol.nis, dof=sol.dof)
+        return sol.nis, sol.dof
+
+    def _blocks_from_factor(self, L):
+        """The own-state covariance blocks of every triad (as
+        ``_own_blocks``), from the factor ``L`` of an update's information
+        matrix (reversed order) without recovering the whole covariance."""
+        out = np.empty(self._Pown.shape)
+        info = self._kernels().own_blocks_from_factor(L.T, self._own_c, self._work_nn, out)
+        if info != 0:
+            raise FilterDivergence(f"covariance recovery failed (LAPACK info {info})")
+        return out
+
+    @property
+    def position_var(self):
+        """Variance of every position coordinate, shape (K, 3), m² (zero for
+        the reference): the diagonals of :attr:`position_cov`. Right after
+        an update it comes from that update's Cholesky factor, at about a
+        third of the cost of :attr:`position_cov`."""
+        if self._factor is None:
+            return np.diagonal(self.position_cov, axis1=1, axis2=2)
+        blocks = self._factor_blocks
+        if blocks is None:
+            blocks = self._factor_blocks = self._blocks_from_factor(self._factor)
+        out = np.zeros((self.n_accel, 3))
+        out[self._nonref] = np.diagonal(blocks[self._nonref, :3, :3], axis1=1, axis2=2)
+        return out
 
     def _total_gate(self, dof):
         """χ²(dof) bound of the whole update's NIS at the gate probability."""
@@ -651,6 +702,16 @@ class ArrayEKF(InformationState):
         return observability(self.positions, w, dw, reference=self.reference,
                              reference_free=reference_free, n_gyro=n_gyro,
                              estimate_accel_bias=self.estimate_accel_bias)
+
+
+def update_buffers(K, G):
+    """The output arrays of one update, uninitialised: innovations (K, 3)
+    and (G, 3), prior innovation covariances (K, 3, 3), NIS (K,) and (G,),
+    and the bool masks used/gated of accel (K,) and gyro (G,) triads, in the
+    order ``(nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g)``."""
+    return (np.empty((K, 3)), np.empty((G, 3)), np.empty((K, 3, 3)), np.empty(K),
+            np.empty(G), np.empty(K, bool), np.empty(G, bool), np.empty(K, bool),
+            np.empty(G, bool))
 
 
 def _mask(valid, count, name):
