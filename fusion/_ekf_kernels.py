@@ -320,13 +320,17 @@ def predict_motion(Lam, Pm, x, dt, Lq, q_diag):
             for k in range(r):
                 v -= Lm[r, k] * B[k, i]
             B[r, i] = v / Lm[r, r]
-    # Lam −= Bᵀ B; entries (i, j) and (j, i) see the same products in the
-    # same order, so Lam stays exactly symmetric
+    # Lam −= Bᵀ B on the lower triangle, then mirrored: entries (i, j) and
+    # (j, i) would see the same products in the same order, so the mirror
+    # is what computing both gives, at half the work
     for i in range(n):
         for k in range(9):
             bki = B[k, i]
-            for j in range(n):
+            for j in range(i + 1):
                 Lam[i, j] -= bki * B[k, j]
+    for i in range(n):
+        for j in range(i):
+            Lam[j, i] = Lam[i, j]
 
 
 @njit(cache=True, nogil=True)

@@ -49,7 +49,7 @@ def chi2_ppf(p, dof):
 
 
 def information_update(kern, lam_prior, Pm_prior, J, C, nu, var, keep, own, own_kind,
-                       nu_g, gvar, use_g, rhs):
+                       nu_g, gvar, use_g, rhs, out=None):
     """The information update with the kept accel triads and the used gyro
     triads: ``Λ⁺ = Λ + Hᵀ R⁻¹ H``, one Cholesky factorisation ``Λ⁺ = L Lᵀ``
     (reversed order), and triangular solves for the state change
@@ -69,6 +69,9 @@ def information_update(kern, lam_prior, Pm_prior, J, C, nu, var, keep, own, own_
     own, own_kind : the filter's state layout (see the loops' module)
     nu_g, gvar, use_g : gyro innovations (G, 3), variances (G, 3), mask (G,)
     rhs : ndarray, shape (10, n) — workspace
+    out : tuple of ndarray, optional — ``(lam, Lr, dx, Pm)`` of shapes
+        (n, n), (n, n), (n,), (9, n) to write the result into (none of them
+        ``lam_prior``); new arrays when omitted
 
     Returns
     -------
@@ -80,7 +83,9 @@ def information_update(kern, lam_prior, Pm_prior, J, C, nu, var, keep, own, own_
         If ``Λ⁺`` is not positive definite.
     """
     n = lam_prior.shape[0]
-    lam, Lr, dx, Pm = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n))
+    if out is None:
+        out = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n))
+    lam, Lr, dx, Pm = out
     nis, dof, info = kern.solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g,
                                        gvar, use_g, _W_START, lam, Lr, rhs, dx, Pm)
     if dof == 0:

@@ -259,6 +259,11 @@ class ArrayEKF(InformationState):
         # workspace of the update's triangular solves (see _ekf_kernels)
         self._rhs = np.zeros((10, n))
         self._work_nn = np.empty((n, n))
+        # an update writes its information matrix, factor, state change and
+        # covariance rows into the set of these that does not hold the prior
+        self._solution_buffers = tuple(
+            (np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n)))
+            for _ in range(2))
         # the Cholesky factor of the last update while the state has not
         # moved since (see position_var), and blocks computed from it
         self._factor = None
@@ -603,9 +608,13 @@ class ArrayEKF(InformationState):
     def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
         """:func:`~imuarray.fusion._ekf_update.information_update` with this
         filter's information, layout and workspace."""
+        # two sets of result buffers in turn: the one the prior is not in
+        out = self._solution_buffers[0]
+        if out[0] is self._lam:
+            out = self._solution_buffers[1]
         return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
                                   self._accel_var, keep, self._own, self._own_kind, nu_g,
-                                  gvar, use_g, self._rhs)
+                                  gvar, use_g, self._rhs, out)
 
     def _leave_one_out(self, sol, J, C, keep, nu):
         """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
