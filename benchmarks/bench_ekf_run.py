@@ -121,8 +121,9 @@ def main(argv=None):
     warm = make_log(8, 1000.0, 30)
     bare(warm), run(warm)  # compile the filter's loops (cached on disk after the first time)
     print("| triads | bare wall µs/sample | run() wall µs/sample | run/bare wall | "
-          "bare CPU µs/sample | run() CPU µs/sample | run/bare CPU | repeats, CPU bare / run |")
-    print("|---|---:|---:|---:|---:|---:|---:|---|")
+          "bare CPU µs/sample | run() CPU µs/sample | run/bare CPU | repeats, CPU bare / run | "
+          "least CPU bare / run |")
+    print("|---|---:|---:|---:|---:|---:|---:|---|---|")
     for K in (8, 32):
         log = make_log(K, 1000.0, a.samples)
         # identical results: the same states and covariance at the end
@@ -137,7 +138,8 @@ def main(argv=None):
         tb, tr = np.array(tb) * 1e6, np.array(tr) * 1e6
         mb, mr = np.median(tb, axis=0), np.median(tr, axis=0)
         print(f"| {K} + {K} | {mb[0]:.1f} | {mr[0]:.1f} | {mr[0] / mb[0]:.2f} | {mb[1]:.1f} | "
-              f"{mr[1]:.1f} | {mr[1] / mb[1]:.2f} | {', '.join(f'{x:.0f}/{y:.0f}' for x, y in zip(tb[:, 1], tr[:, 1]))} |"
+              f"{mr[1]:.1f} | {mr[1] / mb[1]:.2f} | {', '.join(f'{x:.0f}/{y:.0f}' for x, y in zip(tb[:, 1], tr[:, 1]))} | "
+              f"{tb[:, 1].min():.1f} / {tr[:, 1].min():.1f} |"
               f"{'' if same else ' final state differs from the bare loop!'}", flush=True)
     load1 = os.getloadavg()
     print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")

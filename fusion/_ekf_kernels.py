@@ -402,6 +402,22 @@ def solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar, use_
 
 
 @njit(cache=True, nogil=True)
+def prior_and_solve(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
+                    gyro, w, gvalid, gvar, gate,
+                    nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g,
+                    lam_prior, w0, lam, Lr, R, dx, Pm_out):
+    """:func:`prior_stats` then :func:`solve_update` with the triads it
+    kept, in one call (the common step, where the whole update passes its
+    bound). Returns ``(n_valid, n_keep, nis, dof, info)``."""
+    n_valid, n_keep = prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
+                                  gyro, w, gvalid, gvar, gate,
+                                  nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g)
+    chi, dof, info = solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar,
+                                  use_g, w0, lam, Lr, R, dx, Pm_out)
+    return n_valid, n_keep, chi, dof, info
+
+
+@njit(cache=True, nogil=True)
 def own_blocks_from_factor(Lr, own_c, W, Pown):
     """The covariance block of every triad's own states, from the factor of
     an update, without the whole covariance.

@@ -20,7 +20,7 @@ from scipy.linalg.lapack import dpotrf, dtrtri
 from imuarray.fusion._batched import quadratic3
 
 __all__ = ["triad_stats", "prior_stats", "add_information", "predict_motion",
-           "solve_update", "own_blocks_from_factor"]
+           "solve_update", "prior_and_solve", "own_blocks_from_factor"]
 
 _EYE3 = np.eye(3)
 
@@ -185,6 +185,21 @@ def solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar, use_
     dx[:] = sol[::-1, 0]
     Pm[:] = sol[::-1, 9:0:-1].T
     return chi - float(g @ dx), dof, 0
+
+
+def prior_and_solve(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
+                    gyro, w, gvalid, gvar, gate,
+                    nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g,
+                    lam_prior, w0, lam, Lr, R, dx, Pm_out):
+    """:func:`prior_stats` then :func:`solve_update`, as
+    :func:`imuarray.fusion._ekf_kernels.prior_and_solve`. Returns
+    ``(n_valid, n_keep, nis, dof, info)``."""
+    n_valid, n_keep = prior_stats(accel, a_pred, valid, J, C, var, Pm, Pown, own, own_kind,
+                                  gyro, w, gvalid, gvar, gate,
+                                  nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g)
+    chi, dof, info = solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g, gvar,
+                                  use_g, w0, lam, Lr, R, dx, Pm_out)
+    return n_valid, n_keep, chi, dof, info
 
 
 def own_blocks_from_factor(Lr, own_c, W, Pown):

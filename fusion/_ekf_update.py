@@ -16,7 +16,7 @@ from imuarray.errors import FilterDivergence
 from imuarray.fusion._batched import quadratic3
 from imuarray.fusion.model import MOTION_SLICES
 
-__all__ = ["Solution", "chi2_ppf", "information_update", "leave_one_out"]
+__all__ = ["Solution", "chi2_ppf", "information_update", "leave_one_out", "solution"]
 
 _W_START = MOTION_SLICES["w"].start
 _I3 = np.arange(3)
@@ -88,6 +88,19 @@ def information_update(kern, lam_prior, Pm_prior, J, C, nu, var, keep, own, own_
     lam, Lr, dx, Pm = out
     nis, dof, info = kern.solve_update(lam_prior, J, C, nu, var, keep, own, own_kind, nu_g,
                                        gvar, use_g, _W_START, lam, Lr, rhs, dx, Pm)
+    return solution(lam, Lr, dx, Pm, Pm_prior, nis, dof, info)
+
+
+def solution(lam, Lr, dx, Pm, Pm_prior, nis, dof, info):
+    """The :class:`Solution` of what ``kern.solve_update`` (or
+    ``kern.prior_and_solve``) wrote into ``lam, Lr, dx, Pm`` and returned
+    (``nis, dof, info``); ``Pm_prior`` (copied) when nothing entered.
+
+    Raises
+    ------
+    FilterDivergence
+        If ``info`` says the new information matrix is not positive definite.
+    """
     if dof == 0:
         return Solution((lam, None, dx, Pm_prior.copy(), 0.0, 0))
     if info != 0:

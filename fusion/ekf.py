@@ -77,7 +77,8 @@ from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import positions_array
 from imuarray.fusion._ekf_state import InformationState, spd_inverse_from_factor
-from imuarray.fusion._ekf_update import chi2_ppf, information_update, leave_one_out
+from imuarray.fusion._ekf_update import (chi2_ppf, information_update, leave_one_out,
+                                         solution)
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
                                    gain_inverse, remove_intrinsics)
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
@@ -433,7 +434,8 @@ class ArrayEKF(InformationState):
                 P[i, i] += self.accel_bias_density * dt
             self._set_pending(P)
             self._ensure_information()
-        Lq, Q = self._noise_factors(dt)
+        noise = self._noise_cache.get(dt)
+        Lq, Q = self._noise_factors(dt) if noise is None else noise
         self._kernels().predict_motion(self._lam, self._Pm, self._x, dt, Lq, Q)
         self._P_cache = None
         self._factor = self._factor_blocks = None
@@ -527,11 +529,15 @@ class ArrayEKF(InformationState):
         a_pred, J, C = self.linearize()
         # innovations, per-triad NIS against the prior, the first stage of
         # the gate (invalid or non-finite readings: zeros, not used)
+        # and the update with the triads kept, in one call
         gate = self._gate
-        n_valid, n_keep = kern.prior_stats(
+        buf = self._solution_out()
+        lam, Lr, dx, Pm = buf
+        n_valid, n_keep, nis_all, dof, info = kern.prior_and_solve(
             accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
             self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
-            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g)
+            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g,
+            self._lam, _W.start, lam, Lr, self._rhs, dx, Pm)
         if n_valid and not n_keep:
             self._rejected_streak += 1
             if self._rejected_streak >= 100:
@@ -542,7 +548,7 @@ class ArrayEKF(InformationState):
         else:
             self._rejected_streak = 0
 
-        sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
+        sol = solution(lam, Lr, dx, Pm, self._Pm, nis_all, dof, info)
         if gate is not None and sol.dof and sol.nis > self._total_gate(sol.dof):
             # something does not fit: leave out the worst triad (if it is
             # bad by itself) and redo, at most K // 2 times
@@ -608,13 +614,15 @@ class ArrayEKF(InformationState):
     def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
         """:func:`~imuarray.fusion._ekf_update.information_update` with this
         filter's information, layout and workspace."""
-        # two sets of result buffers in turn: the one the prior is not in
-        out = self._solution_buffers[0]
-        if out[0] is self._lam:
-            out = self._solution_buffers[1]
         return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
                                   self._accel_var, keep, self._own, self._own_kind, nu_g,
-                                  gvar, use_g, self._rhs, out)
+                                  gvar, use_g, self._rhs, self._solution_out())
+
+    def _solution_out(self):
+        """Of the two sets of result buffers of an update, the one the prior
+        information matrix is not in."""
+        out = self._solution_buffers[0]
+        return self._solution_buffers[1] if out[0] is self._lam else out
 
     def _leave_one_out(self, sol, J, C, keep, nu):
         """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
