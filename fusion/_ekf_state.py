@@ -87,8 +87,6 @@ class InformationState:
         self._pos = slice(_N_MOTION, _N_MOTION + self._n_pos)
         self._bias = slice(_N_MOTION + self._n_pos, n) if estimate_accel_bias else None
         self._r_t = np.zeros((K, 3))  # positions in triad order (reference 0)
-        # its non-reference rows as one view where they are contiguous
-        self._r_nonref = self._r_t[1:] if reference == 0 else None
         # the own states of every triad (triad order) for the compiled
         # loops: columns [position (3), bias (3)], -1 where absent (the
         # reference's position)
@@ -205,8 +203,8 @@ class InformationState:
         J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
         """
         x = self._x
-        if self._r_nonref is not None:
-            self._r_nonref[:] = x[self._pos].reshape(-1, 3)
+        if self.reference == 0:  # the non-reference rows are one slice
+            self._r_t[1:] = x[self._pos].reshape(-1, 3)
         else:
             self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
         a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
