@@ -15,8 +15,10 @@ rows of ``P⁺`` cost one triangular solve. The prediction is exact in
 information form: ``Λ ← F⁻ᵀ Λ F⁻¹`` (row and column axpys, ``F = I + A
 dt``), then the process noise by the Woodbury identity, a rank-9 downdate
 ``Λ − Bᵀ B`` computed so that ``Λ`` stays exactly symmetric. ``P`` itself is
-recovered only when asked for (:attr:`ArrayEKF.P`, ``position_cov``, the σ
-kept by :meth:`ArrayEKF.run`), with ``dpotri``. The information form is the
+recovered only when asked for (:attr:`ArrayEKF.P`, ``position_cov``), with
+``dpotri``; the blocks of it that the gate reads, and the position σ that
+:meth:`ArrayEKF.run` keeps, come from the Cholesky factor of an update with
+one triangular inversion (``dtrtri``). The information form is the
 same filter as the covariance form in exact arithmetic (the tests hold it
 to filterpy's ``ExtendedKalmanFilter.update`` to 1e-9 in units of σ); it
 replaces the Joseph form: ``Λ + Hᵀ R⁻¹ H`` is a sum of positive

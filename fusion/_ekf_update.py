@@ -1,24 +1,34 @@
 """The information update of the streaming filter and the statistics of
-its gate, as functions over arrays (:class:`imuarray.fusion.ekf.ArrayEKF`
-holds the arrays and calls them). ``kern`` is the module of per-step loops
-in use (:mod:`imuarray.fusion._ekf_kernels` or its numpy reference
-:mod:`imuarray.fusion._ekf_numpy`, same signatures).
+its gate: functions over arrays, and :class:`GatedUpdate`, the part of
+:class:`imuarray.fusion.ekf.ArrayEKF` that runs them on the filter's state
+(the gate's two stages, the own-state blocks it reads, kept from the
+update's factor, and the position variances taken from that factor). ``kern``
+is the module of per-step loops in use (:mod:`imuarray.fusion._ekf_kernels`
+or its numpy reference :mod:`imuarray.fusion._ekf_numpy`, same signatures).
 
 Internal API of :mod:`imuarray.fusion`.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import gammaincinv
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._batched import quadratic3
+from imuarray.fusion._ekf_state import spd_inverse_from_factor
 from imuarray.fusion.model import MOTION_SLICES
 
-__all__ = ["Solution", "chi2_ppf", "information_update", "leave_one_out", "solution"]
+__all__ = ["GatedUpdate", "Solution", "chi2_ppf", "information_update", "leave_one_out",
+           "solution"]
 
-_W_START = MOTION_SLICES["w"].start
+_W = MOTION_SLICES["w"]
+_W_START = _W.start
+# updates between two recoveries of the own-state covariance blocks that the
+# per-triad gate uses (see imuarray.fusion.ekf)
+OWN_REFRESH = 16
 _I3 = np.arange(3)
 
 
@@ -146,3 +156,132 @@ def leave_one_out(kern, P_new, P_own, dx_motion, dr, db, J, C, keep, nu, var, ow
     out = np.zeros(K)
     out[keep] = quadratic3(D, eps[keep])
     return out
+
+
+class GatedUpdate:
+    """The measurement update of :class:`imuarray.fusion.ekf.ArrayEKF` on
+    its state (the arrays of :class:`imuarray.fusion._ekf_state.InformationState`
+    and the filter's noise, gate and kernels): a base class of the filter,
+    holding no state of its own."""
+
+    def _update_core(self, accel, gyro, av, gv, out):
+        """The update of :meth:`update` on checked float arrays and bool
+        masks, into the caller's buffers ``out`` (as made by
+        :func:`update_buffers`; :func:`imuarray.fusion.ekf_run.run_filter`
+        reuses one set for a whole run). Returns ``(nis, dof)``."""
+        nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
+        K, G = nu.shape[0], nu_g.shape[0]
+        if self._has_intrinsics:
+            accel, gyro = self._correct(accel, gyro)
+        gvar = self._gyro_variances(G)
+        self._ensure_information()
+        kern = self._kernels()
+
+        a_pred, J, C = self.linearize()
+        # innovations, per-triad NIS against the prior, the first stage of
+        # the gate (invalid or non-finite readings: zeros, not used)
+        # and the update with the triads kept, in one call
+        gate = self._gate
+        buf = self._solution_out()
+        lam, Lr, dx, Pm = buf
+        n_valid, n_keep, nis_all, dof, info = kern.prior_and_solve(
+            accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
+            self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
+            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g,
+            self._lam, _W.start, lam, Lr, self._rhs, dx, Pm)
+        if n_valid and not n_keep:
+            self._rejected_streak += 1
+            if self._rejected_streak >= 100:
+                raise FilterDivergence(
+                    "every valid accelerometer triad was rejected by the gate for 100 "
+                    "updates in a row: the filter lost the motion; re-initialise it, or "
+                    "raise jerk_density / gate_probability")
+        else:
+            self._rejected_streak = 0
+
+        sol = solution(lam, Lr, dx, Pm, self._Pm, nis_all, dof, info)
+        if gate is not None and sol.dof and sol.nis > self._total_gate(sol.dof):
+            # something does not fit: leave out the worst triad (if it is
+            # bad by itself) and redo, at most K // 2 times
+            for _ in range(K // 2):
+                loo = self._leave_one_out(sol, J, C, keep, nu)
+                worst = int(np.argmax(loo))
+                if loo[worst] <= gate:
+                    break
+                keep[worst] = False
+                gated[worst] = True
+                sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
+                if not keep.any() or sol.nis <= self._total_gate(sol.dof):
+                    break
+        # a non-finite δx makes the NIS non-finite too (0 · NaN is NaN)
+        if not math.isfinite(sol.nis):
+            raise FilterDivergence(
+                "the state became non-finite; check the readings' units and noise levels")
+        self._x = self._x + sol.dx
+        self._lam, self._Pm = sol.lam, sol.Pm
+        self._P_cache = None
+        self._factor = sol.L if sol.dof else None
+        self._factor_blocks = None
+        if sol.dof:
+            self._since_refresh += 1
+            if self._since_refresh >= OWN_REFRESH:
+                self._Pown = self._factor_blocks = self._blocks_from_factor(sol.L)
+                self._since_refresh = 0
+
+        return sol.nis, sol.dof
+
+    def _blocks_from_factor(self, L):
+        """The own-state covariance blocks of every triad (as
+        ``_own_blocks``), from the factor ``L`` of an update's information
+        matrix (reversed order) without recovering the whole covariance."""
+        out = np.empty(self._Pown.shape)
+        info = self._kernels().own_blocks_from_factor(L.T, self._own_c, self._work_nn, out)
+        if info != 0:
+            raise FilterDivergence(f"covariance recovery failed (LAPACK info {info})")
+        return out
+
+    @property
+    def position_var(self):
+        """Variance of every position coordinate, shape (K, 3), m² (zero for
+        the reference): the diagonals of :attr:`position_cov`. Right after
+        an update it comes from that update's Cholesky factor, at about a
+        third of the cost of :attr:`position_cov`."""
+        if self._factor is None:
+            return np.diagonal(self.position_cov, axis1=1, axis2=2)
+        blocks = self._factor_blocks
+        if blocks is None:
+            blocks = self._factor_blocks = self._blocks_from_factor(self._factor)
+        out = np.zeros((self.n_accel, 3))
+        out[self._nonref] = np.diagonal(blocks[self._nonref, :3, :3], axis1=1, axis2=2)
+        return out
+
+    def _total_gate(self, dof):
+        """χ²(dof) bound of the whole update's NIS at the gate probability."""
+        bound = self._total_gates.get(dof)
+        if bound is None:
+            bound = self._total_gates[dof] = chi2_ppf(self.gate_probability, dof)
+        return bound
+
+    def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
+        """:func:`~imuarray.fusion._ekf_update.information_update` with this
+        filter's information, layout and workspace."""
+        return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
+                                  self._accel_var, keep, self._own, self._own_kind, nu_g,
+                                  gvar, use_g, self._rhs, self._solution_out())
+
+    def _solution_out(self):
+        """Of the two sets of result buffers of an update, the one the prior
+        information matrix is not in."""
+        out = self._solution_buffers[0]
+        return self._solution_buffers[1] if out[0] is self._lam else out
+
+    def _leave_one_out(self, sol, J, C, keep, nu):
+        """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
+        accel triads (zero for the others)."""
+        P_new = spd_inverse_from_factor(sol.L, reversed_order=True)
+        dx = sol.dx
+        dr = np.zeros((self.n_accel, 3))
+        dr[self._nonref] = dx[self._pos].reshape(-1, 3)
+        db = None if self._bias is None else dx[self._own[:, 3:6]]
+        return leave_one_out(self._kernels(), P_new, self._own_blocks(P_new), dx[:9], dr, db,
+                             J, C, keep, nu, self._accel_var, self._own, self._own_kind)

@@ -55,7 +55,9 @@ when the prior of ``s`` is too vague for the first stage to see it. The
 first stage's ``S_k = H_k P H_kᵀ + R_k`` uses the exact motion rows of ``P``
 (kept up to date at every step) and the covariance blocks of the triad's own
 position and bias as recovered at most 16 updates before (recovering them at
-every step would double its cost). With constant positions (and biases)
+every step, from the update's Cholesky factor, would add half a step at
+32 + 32 triads: 73 µs against a 140 µs step, ``benchmarks/RESULTS_ekf.md``).
+With constant positions (and biases)
 those blocks only shrink with time, so ``S_k`` is then the exact one or
 slightly larger: the gate errs towards keeping a reading, never towards
 rejecting a good one. With a position or bias random walk the blocks are
@@ -73,12 +75,10 @@ import math
 
 import numpy as np
 
-from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import positions_array
-from imuarray.fusion._ekf_state import InformationState, spd_inverse_from_factor
-from imuarray.fusion._ekf_update import (chi2_ppf, information_update, leave_one_out,
-                                         solution)
+from imuarray.fusion._ekf_state import InformationState
+from imuarray.fusion._ekf_update import GatedUpdate, chi2_ppf
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
                                    gain_inverse, remove_intrinsics)
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
@@ -92,9 +92,6 @@ log = logging.getLogger(__name__)
 
 _N_MOTION = 9
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
-# updates between two recoveries of the own-state covariance blocks that the
-# per-triad gate uses (see the module docstring)
-_OWN_REFRESH = 16
 # sample intervals whose process noise is kept (see ArrayEKF._noise_factors)
 _NOISE_CACHE = 64
 
@@ -135,7 +132,7 @@ def _per_triad_var(std, count, name):
 
 # ------------------------------------------------------------------ filter --
 
-class ArrayEKF(InformationState):
+class ArrayEKF(InformationState, GatedUpdate):
     """Streaming EKF of the motion and the accelerometer positions.
 
     Parameters
@@ -513,128 +510,6 @@ class ArrayEKF(InformationState):
             accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
             accel_gated=gated, gyro_gated=gated_g, nis=nis_total, dof=dof)
 
-    def _update_core(self, accel, gyro, av, gv, out):
-        """The update of :meth:`update` on checked float arrays and bool
-        masks, into the caller's buffers ``out`` (as made by
-        :func:`update_buffers`; :func:`imuarray.fusion.ekf_run.run_filter`
-        reuses one set for a whole run). Returns ``(nis, dof)``."""
-        nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
-        K, G = nu.shape[0], nu_g.shape[0]
-        if self._has_intrinsics:
-            accel, gyro = self._correct(accel, gyro)
-        gvar = self._gyro_variances(G)
-        self._ensure_information()
-        kern = self._kernels()
-
-        a_pred, J, C = self.linearize()
-        # innovations, per-triad NIS against the prior, the first stage of
-        # the gate (invalid or non-finite readings: zeros, not used)
-        # and the update with the triads kept, in one call
-        gate = self._gate
-        buf = self._solution_out()
-        lam, Lr, dx, Pm = buf
-        n_valid, n_keep, nis_all, dof, info = kern.prior_and_solve(
-            accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
-            self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
-            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g,
-            self._lam, _W.start, lam, Lr, self._rhs, dx, Pm)
-        if n_valid and not n_keep:
-            self._rejected_streak += 1
-            if self._rejected_streak >= 100:
-                raise FilterDivergence(
-                    "every valid accelerometer triad was rejected by the gate for 100 "
-                    "updates in a row: the filter lost the motion; re-initialise it, or "
-                    "raise jerk_density / gate_probability")
-        else:
-            self._rejected_streak = 0
-
-        sol = solution(lam, Lr, dx, Pm, self._Pm, nis_all, dof, info)
-        if gate is not None and sol.dof and sol.nis > self._total_gate(sol.dof):
-            # something does not fit: leave out the worst triad (if it is
-            # bad by itself) and redo, at most K // 2 times
-            for _ in range(K // 2):
-                loo = self._leave_one_out(sol, J, C, keep, nu)
-                worst = int(np.argmax(loo))
-                if loo[worst] <= gate:
-                    break
-                keep[worst] = False
-                gated[worst] = True
-                sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
-                if not keep.any() or sol.nis <= self._total_gate(sol.dof):
-                    break
-        # a non-finite δx makes the NIS non-finite too (0 · NaN is NaN)
-        if not math.isfinite(sol.nis):
-            raise FilterDivergence(
-                "the state became non-finite; check the readings' units and noise levels")
-        self._x = self._x + sol.dx
-        self._lam, self._Pm = sol.lam, sol.Pm
-        self._P_cache = None
-        self._factor = sol.L if sol.dof else None
-        self._factor_blocks = None
-        if sol.dof:
-            self._since_refresh += 1
-            if self._since_refresh >= _OWN_REFRESH:
-                self._Pown = self._factor_blocks = self._blocks_from_factor(sol.L)
-                self._since_refresh = 0
-
-        return sol.nis, sol.dof
-
-    def _blocks_from_factor(self, L):
-        """The own-state covariance blocks of every triad (as
-        ``_own_blocks``), from the factor ``L`` of an update's information
-        matrix (reversed order) without recovering the whole covariance."""
-        out = np.empty(self._Pown.shape)
-        info = self._kernels().own_blocks_from_factor(L.T, self._own_c, self._work_nn, out)
-        if info != 0:
-            raise FilterDivergence(f"covariance recovery failed (LAPACK info {info})")
-        return out
-
-    @property
-    def position_var(self):
-        """Variance of every position coordinate, shape (K, 3), m² (zero for
-        the reference): the diagonals of :attr:`position_cov`. Right after
-        an update it comes from that update's Cholesky factor, at about a
-        third of the cost of :attr:`position_cov`."""
-        if self._factor is None:
-            return np.diagonal(self.position_cov, axis1=1, axis2=2)
-        blocks = self._factor_blocks
-        if blocks is None:
-            blocks = self._factor_blocks = self._blocks_from_factor(self._factor)
-        out = np.zeros((self.n_accel, 3))
-        out[self._nonref] = np.diagonal(blocks[self._nonref, :3, :3], axis1=1, axis2=2)
-        return out
-
-    def _total_gate(self, dof):
-        """χ²(dof) bound of the whole update's NIS at the gate probability."""
-        bound = self._total_gates.get(dof)
-        if bound is None:
-            bound = self._total_gates[dof] = chi2_ppf(self.gate_probability, dof)
-        return bound
-
-    def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
-        """:func:`~imuarray.fusion._ekf_update.information_update` with this
-        filter's information, layout and workspace."""
-        return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
-                                  self._accel_var, keep, self._own, self._own_kind, nu_g,
-                                  gvar, use_g, self._rhs, self._solution_out())
-
-    def _solution_out(self):
-        """Of the two sets of result buffers of an update, the one the prior
-        information matrix is not in."""
-        out = self._solution_buffers[0]
-        return self._solution_buffers[1] if out[0] is self._lam else out
-
-    def _leave_one_out(self, sol, J, C, keep, nu):
-        """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
-        accel triads (zero for the others)."""
-        P_new = spd_inverse_from_factor(sol.L, reversed_order=True)
-        dx = sol.dx
-        dr = np.zeros((self.n_accel, 3))
-        dr[self._nonref] = dx[self._pos].reshape(-1, 3)
-        db = None if self._bias is None else dx[self._own[:, 3:6]]
-        return leave_one_out(self._kernels(), P_new, self._own_blocks(P_new), dx[:9], dr, db,
-                             J, C, keep, nu, self._accel_var, self._own, self._own_kind)
-
     # ------------------------------------------------------------------ run --
     def run(self, source, *, progress=False, decimate=1, initialize=True, std_every=100):
         """Filter a whole recording, keeping every ``decimate``-th state.
@@ -656,9 +531,11 @@ class ArrayEKF(InformationState):
             the prior covariance. Default True.
         std_every : int, keyword-only
             Recover the position σ at one kept state in ``std_every`` (the
-            first one always) and hold it in between: recovering the
-            covariance from the information matrix costs 2–3 steps, so at
-            every sample it would make ``run`` 3–4× slower than the step.
+            first one always) and hold it in between. The σ comes from the
+            update's Cholesky factor (one triangular inversion, without the
+            whole covariance) and changes nothing in the filter; at every
+            sample it makes ``run`` about 1.7× slower at 32 + 32 triads and
+            1.25× at 8 + 8 (``benchmarks/RESULTS_ekf.md``).
             ``final_position_cov`` is always exact. Default 100; 1 recovers
             it at every kept state.
 

@@ -482,8 +482,8 @@ def test_run_recovers_sigma_at_decimated_states_and_the_final_covariance_exactly
                                                                    std_every=1)
     held = ArrayEKF(r, accel_std=ACCEL_STD, gyro_std=GYRO_STD).run(samples(t, accel, gyro),
                                                                   std_every=50)
-    # the same filter: the states identical, the final covariance to rounding
-    # (a recovery refreshes the cached blocks the gate reads)
+    # the same filter: reading σ changes nothing in it, so the states are
+    # identical and the final covariance equal to rounding
     np.testing.assert_array_equal(held.positions, every.positions)
     np.testing.assert_allclose(held.final_position_cov, every.final_position_cov, rtol=1e-12)
     # σ recovered at states 0, 50, 100 and held in between
