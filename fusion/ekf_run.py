@@ -1,5 +1,12 @@
 """A whole recording through the streaming filter: the loop of
-:meth:`imuarray.fusion.ekf.ArrayEKF.run`, over the filter's public methods.
+:meth:`imuarray.fusion.ekf.ArrayEKF.run`.
+
+A source that holds its samples as arrays (an ``ArrayLog``) is checked once
+and its rows go to the filter's unchecked update
+(``GatedUpdate._update_core``, :mod:`imuarray.fusion._ekf_update`) with one
+set of result buffers for the whole run; any other iterable of samples goes
+through the public :meth:`~imuarray.fusion.ekf.ArrayEKF.update`, sample by
+sample. Both give the same filter, bit for bit (``tests/test_ekf_run.py``).
 """
 
 from __future__ import annotations
@@ -10,7 +17,7 @@ import numpy as np
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._threads import one_blas_thread
-from imuarray.fusion.ekf import update_buffers as _update_buffers
+from imuarray.fusion.ekf import update_buffers
 from imuarray.fusion.results import FilterResult
 
 __all__ = ["run_filter"]
@@ -53,7 +60,7 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_
         rows = zip(time_.tolist(), accel, gyro, accel_valid, gyro_valid)
         if progress:
             rows = tqdm(rows, total=time_.size, file=sys.stderr, unit="sample", desc="filter")
-        out = _update_buffers(K, gyro.shape[1])
+        out = update_buffers(K, gyro.shape[1])
         gated_step_a, gated_step_g = out[7], out[8]
         core = ekf._update_core
     else:
