@@ -15,8 +15,10 @@ rows of ``P⁺`` cost one triangular solve. The prediction is exact in
 information form: ``Λ ← F⁻ᵀ Λ F⁻¹`` (row and column axpys, ``F = I + A
 dt``), then the process noise by the Woodbury identity, a rank-9 downdate
 ``Λ − Bᵀ B`` computed so that ``Λ`` stays exactly symmetric. ``P`` itself is
-recovered only when asked for (:attr:`ArrayEKF.P`, ``position_cov``, the σ
-kept by :meth:`ArrayEKF.run`), with ``dpotri``. The information form is the
+recovered only when asked for (:attr:`ArrayEKF.P`, ``position_cov``), with
+``dpotri``; the blocks of it that the gate reads, and the position σ that
+:meth:`ArrayEKF.run` keeps, come from the Cholesky factor of an update with
+one triangular inversion (``dtrtri``). The information form is the
 same filter as the covariance form in exact arithmetic (the tests hold it
 to filterpy's ``ExtendedKalmanFilter.update`` to 1e-9 in units of σ); it
 replaces the Joseph form: ``Λ + Hᵀ R⁻¹ H`` is a sum of positive
@@ -203,7 +205,10 @@ class InformationState:
         J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
         """
         x = self._x
-        self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
+        if self.reference == 0:  # the non-reference rows are one slice
+            self._r_t[1:] = x[self._pos].reshape(-1, 3)
+        else:
+            self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
         a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
         if self._bias is not None:
             a_pred += x[self._own[:, 3:6]]
@@ -245,6 +250,7 @@ class InformationState:
         self._P_pending = P
         self._lam = None
         self._P_cache = None
+        self._factor = self._factor_blocks = None
 
     def _ensure_information(self):
         P = self._P_pending
