@@ -4,14 +4,24 @@ the batch full-model calibration of each run: the acceptance figures of
 recording's static poses, no other argument) and from the next run's
 calibration (``--init``).
 
+The batch is the default, timing-aware ``calibrate(log, model="full")``
+(per-chip read-out timing estimated); the RMS to the timing-free batch
+(``timing="off"``) is printed alongside. The batch with timing takes about a
+minute of CPU per run: ``--cache DIR`` keeps each run's two calibrations
+there (YAML, outside the repository) and reuses them.
+
 Usage::
 
     python benchmarks/bench_ekf_real.py [--data ../shared/data/mimu4444] [--runs 1 2 3 4 5]
+        [--cache DIR] [--timing auto|off]
 
 Per run and start: RMS and max distance of the 21 non-reference position
 coordinates to the batch, reported σ over the batch σ (median, min, max),
 mean NIS/dof, the share of triad updates down-weighted and down-weighted to
-nothing (weight < 0.01), the misfit scale κ and the CPU time per moving sample.
+nothing (weight < 0.01), the misfit scale κ, the CPU time per moving sample
+(the whole run's, acquisition and replay included), whether the read-out
+timing locked, the RMS of the online beats' differences to the batch's (their
+common shift removed) and the lag ``c``.
 """
 
 from __future__ import annotations
@@ -24,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imuarray.calibration import calibrate
+from imuarray.calibration import Calibration, calibrate
 from imuarray.datasets import load_mimu4444, segment_static
 from imuarray.fusion.online import OnlineCalibrator
 
@@ -35,38 +45,61 @@ def main(argv=None):
     ap.add_argument("--data", default=os.environ.get("IMUARRAY_MIMU4444",
                                                      here.parent / "shared" / "data" / "mimu4444"))
     ap.add_argument("--runs", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--cache", default=None, help="directory for the batch calibrations")
+    ap.add_argument("--timing", default="auto", choices=["auto", "off"],
+                    help="the online filter's timing (default auto)")
     a = ap.parse_args(argv)
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, {platform.python_version()}; "
           f"load average {os.getloadavg()[0]:.2f}")
-    logs, cals = {}, {}
+    logs, cals, offs = {}, {}, {}
     for n in a.runs:
         lg = load_mimu4444(Path(a.data) / f"exp_{n}" / "data.bin")
         logs[n] = lg.with_pose(segment_static(lg).pose)
-        cals[n] = calibrate(logs[n], model="full")
-    print("| run | start | RMS vs batch (µm) | max (µm) | σ / batch σ median [min, max] | "
-          "NIS/dof | down-weighted | to nothing | κ | ms per moving sample (CPU) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+        for timing, store in (("auto", cals), ("off", offs)):
+            path = None if a.cache is None else Path(a.cache) / f"exp_{n}_{timing}.yaml"
+            if path is not None and path.exists():
+                store[n] = Calibration.load(path)
+            else:
+                store[n] = calibrate(logs[n], model="full", timing=timing)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    store[n].save(path)
+    print("| run | start | RMS vs batch (µm) | max (µm) | RMS vs timing-off batch (µm) | "
+          "σ / batch σ median [min, max] | NIS/dof | down-weighted | to nothing | κ | "
+          "ms per moving sample (CPU) | locked | beats vs batch RMS (Hz) | c (ms) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for i, n in enumerate(a.runs):
         other = a.runs[(i + 1) % len(a.runs)]
         for label, init in (("nominal", None), (f"init exp_{other}", other)):
             lg, cal = logs[n], cals[n]
             if init is None:
-                f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro)
+                f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=a.timing)
             else:
                 c = cals[init]
+                tm = c.timing
                 f = OnlineCalibrator(c.positions, n_gyro=lg.n_gyro, position_std=c.position_cov,
                                      accel_gain=c.accel_gain, accel_bias=c.accel_bias,
-                                     gyro_gain=c.gyro_gain, gyro_bias=c.gyro_bias)
+                                     gyro_gain=c.gyro_gain, gyro_bias=c.gyro_bias, timing=a.timing,
+                                     timing_beat=None if tm is None else tm.beat,
+                                     timing_lag=None if tm is None else tm.lag)
             t0 = time.process_time()
             res = f.run(lg)
             cpu = time.process_time() - t0
             d = (res.final_positions - cal.positions)[1:].ravel() * 1e6
+            d_off = (res.final_positions - offs[n].positions)[1:].ravel() * 1e6
             sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
             r = sd / np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
+            beats, lag = "—", "—"
+            if f.timing_locked and cal.timing is not None:
+                db = f.readout_beat - cal.timing.beat
+                beats = f"{np.sqrt(np.mean((db - db.mean()) ** 2)):.4f} (shift {db.mean():+.4f})"
+                lag = f"{1e3 * f.lag:.3f} (batch {1e3 * cal.timing.lag:.3f})"
             print(f"| {n} | {label} | {np.sqrt(np.mean(d ** 2)):.1f} | {np.abs(d).max():.0f} | "
+                  f"{np.sqrt(np.mean(d_off ** 2)):.1f} | "
                   f"{np.median(r):.2f} [{r.min():.2f}, {r.max():.2f}] | {res.mean_nis_dof:.2f} | "
                   f"{100 * res.downweighted_share:.2f} % | {100 * res.nothing_share:.2f} % | "
-                  f"{res.misfit_scale:.0f} | {1e3 * cpu / max(res.n_used, 1):.2f} |", flush=True)
+                  f"{res.misfit_scale:.0f} | {1e3 * cpu / max(res.n_used, 1):.2f} | "
+                  f"{'yes' if f.timing_locked else 'no'} | {beats} | {lag} |", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 

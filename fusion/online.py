@@ -118,6 +118,7 @@ from imuarray.fusion._checks import noise_std
 from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
+from imuarray.fusion._online_timed import OnlineTiming
 from imuarray.fusion.model import GRAVITY, accel_linearization
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
@@ -131,7 +132,7 @@ _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static p
 _SEGMENT_DOUBLES = 2 ** 23
 
 
-class OnlineCalibrator(SegmentSandwich, OnlineReport):
+class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
     """Streaming self-calibration of an inertial sensor array (see the module).
 
     Parameters
@@ -195,7 +196,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
                  gyro_gain=None, gyro_bias=None, gyro_gain_std=0.05, bias_std=1.0,
                  huber=5.0, misfit_time_constant=2.0, initial_misfit=1000.0,
                  segment_seconds=0.5, motion_iterations=3, gravity=GRAVITY,
-                 gauge_weight=1e12, min_rate=0.0):
+                 gauge_weight=1e12, min_rate=0.0, timing="auto", timing_beat=None,
+                 timing_lag=None, timing_lag_std=5e-3, timing_period=1e-3,
+                 timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3):
         r = np.asarray(positions, dtype=float)
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
@@ -322,6 +325,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         self._nis_sum = 0.0
         self._nis_dof = 0
         self._solve()
+        self._timing_setup(timing, beat=timing_beat, lag=timing_lag, lag_std=timing_lag_std,
+                           period=timing_period, beat_range=timing_beat_range,
+                           remainder_std=timing_remainder_std)
 
     # ------------------------------------------------------------ state --
     def _params(self):
@@ -432,6 +438,7 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         if ya.shape != (K, 3) or na.shape != (K,) or yg.shape != (G, 3) or ng.shape != (G,):
             raise ValueError(f"a static pose needs accel_mean ({K}, 3), accel_count ({K},), "
                              f"gyro_mean ({G}, 3), gyro_count ({G},)")
+        self._timing_pose((ya, na, yg, ng, accel_scatter, gyro_scatter))
         if accel_scatter is not None:
             self._pose_ss += np.asarray(accel_scatter, float)
             self._pose_dof += 3 * np.maximum(na - 1, 0)
@@ -490,8 +497,26 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
                              f"{ya.shape}, {yg.shape}")
         av = np.ones(K, bool) if accel_valid is None else np.array(accel_valid, bool)
         gv = np.ones(G, bool) if gyro_valid is None else np.array(gyro_valid, bool)
-        av &= np.isfinite(ya).all(axis=1)
-        gv &= np.isfinite(yg).all(axis=1)
+        return self._timing_update(ya, yg, float(time), av, gv)
+
+    def _motion_start(self, ya, yg, av, gv, r, Ta, ba, Tg, bg):
+        """A sample's motion ``[s, ω, ω̇]`` (9,) to start Gauss–Newton from:
+        ω the gyroscopes' mean, ``[s, ω̇]`` linear least squares given it."""
+        ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
+        wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
+        w = wg.mean(axis=0)
+        ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
+        _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
+        X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
+        Y = (ua - r[ia] @ A0.T).ravel()
+        sol = np.linalg.lstsq(X, Y, rcond=None)[0]
+        return np.concatenate([sol[:3], w, sol[3:]])
+
+    def _update(self, ya, yg, time, av, gv):
+        """The update of :meth:`update` on readings at the sample's instant."""
+        K, G = self.n_accel, self.n_gyro
+        av = av & np.isfinite(ya).all(axis=1)
+        gv = gv & np.isfinite(yg).all(axis=1)
         ref = self.reference
         if not (gv.any() and av[ref] and av.sum() >= 3):
             return OnlineUpdate(False, np.full(9, np.nan), 0.0, 0, np.zeros(K), np.zeros(G))
@@ -501,16 +526,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
         # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
         # squares, then Gauss–Newton on all nine (iterated to the sample)
-        wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
-        w = wg.mean(axis=0)
-        self._excitation(float(time), w, ia)
-        ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
-        _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
-        X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
-        Y = (ua - r[ia] @ A0.T).ravel()
-        sol = np.linalg.lstsq(X, Y, rcond=None)[0]
-        m = np.r_[sol[:3], w, sol[3:]]
-        W0 = np.r_[np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)]
+        m = self._motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        self._excitation(float(time), m[3:6], ia)
+        W0 = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
         Hg_m = np.zeros((3 * ig.size, 9))
         Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
@@ -518,12 +536,12 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
             u, J, A = accel_linearization(m[0:3], m[3:6], m[6:9], r[ia])
             ea = ya[ia] - np.einsum("kij,kj->ki", Ta[ia], u) - ba[ia]
             eg = yg[ig] - np.einsum("gij,j->gi", Tg[ig], m[3:6]) - bg[ig]
-            e = np.r_[ea.ravel(), eg.ravel()]
+            e = np.concatenate([ea.ravel(), eg.ravel()])
             if self.huber is not None:
                 z = np.sqrt((e * e * W0).reshape(-1, 3).sum(axis=1) / (3 * self.local_misfit))
                 hw = np.minimum(1.0, self.huber / np.maximum(z, 1e-300))
             Wt = W0 * np.repeat(hw, 3)
-            Hm = np.r_[np.einsum("kij,kjc->kic", Ta[ia], J).reshape(-1, 9), Hg_m]
+            Hm = np.concatenate([np.einsum("kij,kjc->kic", Ta[ia], J).reshape(-1, 9), Hg_m])
             HmW = Hm * Wt[:, None]
             Nm = HmW.T @ Hm
             gm = HmW.T @ e
