@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["INTRINSICS", "Layout", "pose_information", "tangent", "ROW9", "COL9"]
+from imuarray.fusion.model import accel_linearization
+
+__all__ = ["INTRINSICS", "Layout", "pose_information", "motion_start", "tangent", "ROW9",
+           "COL9"]
 
 #: The choices of ``intrinsics``: known (``"fixed"``), accelerometer biases
 #: estimated, or every gain and bias estimated.
@@ -155,3 +158,25 @@ def pose_information(lay, r, Ta, ba, Tg, bg, accel_var, gyro_var, ya, na, yg, ng
     dL = Hw.T @ H - B @ X
     dg = Hw.T @ ev - X.T @ (Hnw.T @ ev)
     return cols_all, dL, dg
+
+
+def motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg):
+    """A sample's motion ``[s, ω, ω̇]`` (9,) to start Gauss–Newton from: ω
+    the valid gyroscopes' mean, ``[s, ω̇]`` linear least squares given it.
+
+    Parameters
+    ----------
+    ya, yg : ndarray, shapes (K, 3), (G, 3) — raw readings, m/s², rad/s
+    av, gv : ndarray of bool, shapes (K,), (G,) — valid triads
+    r : ndarray, shape (K, 3) — positions, m
+    Ta, ba, Tg, bg : ndarray — intrinsics, shapes (K, 3, 3), (K, 3), (G, 3, 3), (G, 3)
+    """
+    ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
+    wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
+    w = wg.mean(axis=0)
+    ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
+    _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
+    X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
+    Y = (ua - r[ia] @ A0.T).ravel()
+    sol = np.linalg.lstsq(X, Y, rcond=None)[0]
+    return np.concatenate([sol[:3], w, sol[3:]])

@@ -43,6 +43,7 @@ import logging
 
 import numpy as np
 
+from imuarray.fusion._online_parts import motion_start
 from imuarray.fusion._readout_tracker import (
     DW_MIN,
     EXPLAINED_MIN,
@@ -187,6 +188,21 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     return da, dg, z, tau_meas, sdd, h_c, s_c
 
 
+def timing_dof(av, gv):
+    """Unknowns the timed fit of one sample adds to its motion's nine, which
+    the corrected readings' residual no longer has: ``ṡ``, ``ω̇_g`` and the
+    age remainder of every chip with a valid triad. Without them the misfit
+    scale, and so every σ, comes out low by the ratio of the two counts
+    (25 / 39 for 8 chips); on the simulator's hand-held regime the position
+    NEES was then 1.5–2 times its degrees of freedom.
+
+    Parameters
+    ----------
+    av, gv : ndarray of bool, shape (K,) — valid accelerometer and gyroscope triads
+    """
+    return 6 + int(np.sum(np.asarray(av) | np.asarray(gv)))
+
+
 def common_level(tau_meas, saw, weight):
     """Measured ages with their mean over the chips replaced by the
     sawtooth's (no wrap branches): the fit's common ω and ``ṡ`` absorb
@@ -276,7 +292,8 @@ class OnlineTiming:
         if self._t_state == "off":
             return self._update(ya, yg, t, av, gv)
         if self._t_state == "on":
-            return self._update(*self._correct(ya, yg, t, av, gv), t, av, gv)
+            ya_c, yg_c, extra = self._correct(ya, yg, t, av, gv)
+            return self._update(ya_c, yg_c, t, av, gv, extra)
         if not self._t_buf:
             self._t_snap = self._state_copy()
         self._t_buf.append(("move", ya, yg, t, av, gv))
@@ -289,6 +306,23 @@ class OnlineTiming:
                 return self._replay()
             self._t_buf, self._t_snap = [], None
         return res
+
+    def settle_timing(self):
+        """Decide on the read-out timing with the samples buffered so far (the
+        end of a recording shorter than the acquisition needs): with at
+        least 200 fast samples and a sawtooth there, the buffer is taken
+        again with the timing. :meth:`run` calls this at the end.
+
+        Returns
+        -------
+        OnlineUpdate or None — of the last buffered sample when replayed
+        """
+        if self._t_state != "acquire" or not self._t_buf:
+            return None
+        if self._acquire():
+            return self._replay()
+        self._t_buf, self._t_snap = [], None
+        return None
 
     def _timing_pose(self, args):
         """A static pose arrives: buffered while acquiring (after the first moving sample)."""
@@ -409,7 +443,7 @@ class OnlineTiming:
             if not (gv.any() and av[self.reference] and av.sum() >= 3):
                 out.append(None)
                 continue
-            m = self._motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+            m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
             saw = sawtooth(np.array([t]), phase, beat, self._t_period)[0]
             ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
             da, dg, _, _, _, h, sc = timed_fit(ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg),
@@ -445,9 +479,10 @@ class OnlineTiming:
                     self.update_static(*ev[1:5], accel_scatter=ev[5], gyro_scatter=ev[6])
                 else:
                     _, ya, yg, t, av, gv = ev
+                    extra = 0
                     if cr is not None:
-                        ya, yg = ya - cr[0], yg - cr[1]
-                    res = self._update(ya, yg, t, av, gv)
+                        ya, yg, extra = ya - cr[0], yg - cr[1], timing_dof(av, gv)
+                    res = self._update(ya, yg, t, av, gv, extra)
             self._t_h, self._t_eta = H, H * acq["lag"] + S
             self._t_buf = buf
         self._t_buf = []
@@ -465,10 +500,10 @@ class OnlineTiming:
         av = av & np.isfinite(ya).all(1)
         gv = gv & np.isfinite(yg).all(1)
         if not (gv.any() and av[self.reference] and av.sum() >= 3):
-            return ya, yg
+            return ya, yg, 0
         va, vg = self._noise()
         r, Ta, ba, Tg, bg = self._params()
-        m = self._motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
         saw = self._tracker.predict(t)
         c = self._lag_now()
         ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
@@ -476,11 +511,12 @@ class OnlineTiming:
             ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, c,
             period=self._t_period, remainder_std=self._t_eps_std)
         if not (np.isfinite(da).all() and np.isfinite(dg).all()):
-            return ya, yg
+            return ya, yg, 0
         if np.linalg.norm(z[6:9]) > DW_MIN:
             ok = gv & (info > 0)
             self._tracker.update(common_level(tau_meas, saw, ok / vg), ok)
         self._t_h += h_c
         self._t_eta += h_c * c + s_c
         self.lag = self._lag_now()
-        return (np.where(av[:, None], ya - da, ya), np.where(gv[:, None], yg - dg, yg))
+        return (np.where(av[:, None], ya - da, ya), np.where(gv[:, None], yg - dg, yg),
+                timing_dof(av, gv))

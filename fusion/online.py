@@ -76,28 +76,19 @@ down-weighted by the Huber weight ``huber/z`` instead of being thrown away
 the χ² gate of :class:`~imuarray.fusion.ekf.ArrayEKF` rejects 83–95 % of
 them on the same runs.
 
-What was measured to decide (the five runs, against the batch):
+What was measured to decide, against the timing-free batch
+(``timing="off"``): ``docs/online_filter.md``.
 
-==========================================================  ==============  =========
-variant                                                     RMS vs batch    NIS/dof
-==========================================================  ==============  =========
-``ArrayEKF`` from the batch, white-jerk motion model, gate  1–2.3 mm        4.7–22.6
-motion free, white weights, no misfit scale (run 1)         1.2 mm          1.7
-… intrinsics known, misfit scale κ̄ (run 1)                 1.8 µm          2.4
-… every intrinsic online, κ̄, NIS against κ_t, Huber        6.8–14.3 µm     1.09–1.21
-positions only with the static poses' intrinsics (batch)    73–94 µm        —
-positions only with another run's intrinsics (batch)        31–65 µm        —
-==========================================================  ==============  =========
-
-The last two rows are why the gains are states: the full model's dynamic
-phase moves the accelerometer gains by up to 1 % and the gyroscope gains by
-2–2.5 % from what the static poses say, and another run's gains differ by
-0.4–0.95 %. From another run's calibration (its positions and σ blocks as
-the prior, its intrinsics as the start) the positions end 31–53 µm from this
-run's batch with σ 0.50–0.87 times this run's batch σ: the estimate holds two
-runs' information.
-
-Limits, measured: ``docs/online_filter.md``.
+Read-out timing (``timing="auto"``, the default): every chip of a real
+board hands over its reading at its own instant, a sawtooth age
+``τ_k(t) = P·frac(φ_k + ν_k t)`` behind the sample, and the accelerometers
+lag the gyroscopes by ``c``. The filter acquires every chip's sawtooth from
+the gyroscope residuals of the first fast samples, then tracks it, and
+corrects each sample's readings to the sample's instant with the
+first-order timed model before they update ``θ``
+(:mod:`imuarray.fusion._online_timed`, :mod:`imuarray.fusion._readout_tracker`);
+readings taken at one instant leave it off and the result unchanged.
+Figures and limits: ``docs/online_filter.md``.
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
@@ -115,7 +106,8 @@ from scipy.linalg import cho_factor, cho_solve
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
-from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
+from imuarray.fusion._online_parts import (
+    COL9, INTRINSICS, ROW9, Layout, motion_start, pose_information)
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
 from imuarray.fusion._online_timed import OnlineTiming
@@ -173,6 +165,19 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
     motion_iterations : int — Gauss–Newton iterations of each sample's motion (3)
     gravity : float — m/s², magnitude of gravity in the static poses
     gauge_weight : float — weight of the gyroscope scale pseudo-measurement
+    timing : {"auto", "on", "off"}
+        Per-chip read-out timing: looked for in the first fast samples and
+        used where the gyroscopes show it (default), always, or never.
+        Needs one gyroscope per accelerometer.
+    timing_beat : array_like, shape (K,), optional
+        Every chip's beat frequency, Hz, e.g. from another recording's
+        calibration (``cal.timing.beat``): searched within ±0.3 Hz of it
+        instead of ``timing_beat_range``; the phases are acquired again.
+    timing_lag, timing_lag_std : float — prior of the accelerometer lag c, s
+        (default 0 ± 5 ms; ``cal.timing.lag`` from a calibration)
+    timing_period : float — register update period P, s (default 1 ms)
+    timing_beat_range : (float, float) — beats searched without ``timing_beat``, Hz
+    timing_remainder_std : float — prior σ of each age's per-sample remainder, s
 
     Examples
     --------
@@ -499,21 +504,10 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
         gv = np.ones(G, bool) if gyro_valid is None else np.array(gyro_valid, bool)
         return self._timing_update(ya, yg, float(time), av, gv)
 
-    def _motion_start(self, ya, yg, av, gv, r, Ta, ba, Tg, bg):
-        """A sample's motion ``[s, ω, ω̇]`` (9,) to start Gauss–Newton from:
-        ω the gyroscopes' mean, ``[s, ω̇]`` linear least squares given it."""
-        ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
-        wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
-        w = wg.mean(axis=0)
-        ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
-        _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
-        X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
-        Y = (ua - r[ia] @ A0.T).ravel()
-        sol = np.linalg.lstsq(X, Y, rcond=None)[0]
-        return np.concatenate([sol[:3], w, sol[3:]])
-
-    def _update(self, ya, yg, time, av, gv):
-        """The update of :meth:`update` on readings at the sample's instant."""
+    def _update(self, ya, yg, time, av, gv, extra_dof=0):
+        """The update of :meth:`update` on readings at the sample's instant;
+        ``extra_dof``: unknowns the readings' timing correction fitted to them
+        (the residual has that many degrees of freedom fewer)."""
         K, G = self.n_accel, self.n_gyro
         av = av & np.isfinite(ya).all(axis=1)
         gv = gv & np.isfinite(yg).all(axis=1)
@@ -526,7 +520,7 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
         ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
         # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
         # squares, then Gauss–Newton on all nine (iterated to the sample)
-        m = self._motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
         self._excitation(float(time), m[3:6], ia)
         W0 = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
@@ -579,7 +573,7 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
         dL = HuW.T @ Hu - Ntm @ Xs
         dg = HuW.T @ e - Xs.T @ gm
         chi = float(e @ (Wt * e) - gm @ np.linalg.solve(Nm, gm))
-        dof = nr - 9
+        dof = nr - 9 - int(extra_dof)
         # a new sandwich segment begins every segment_seconds
         t = float(time)
         if self._seg_t0 is None:

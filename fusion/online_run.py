@@ -85,6 +85,7 @@ def run_online(f, log_, *, decimate=62, cov_every=10, progress=False, excitation
             if bar is not None:
                 bar.update(1)
             i += 1
+        f.settle_timing()  # a recording shorter than the acquisition: decided at its end
     if bar is not None:
         bar.close()
     if n_waiting:

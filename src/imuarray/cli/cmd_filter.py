@@ -122,11 +122,14 @@ def _run_online(args, log_, cal, UserError):
     else:
         cov = np.array(cal.position_cov, float)
         cov[cal.reference] = np.eye(3) * 1e-6  # the gauge: not a state
+        tm = cal.timing  # its beats hold for the board; its phases are re-acquired
         f = OnlineCalibrator(cal.positions, n_gyro=log_.n_gyro, reference=cal.reference,
                              position_std=cov + 1e-14 * np.eye(3), intrinsics=intrinsics,
                              accel_gain=cal.accel_gain, accel_bias=cal.accel_bias,
                              gyro_gain=cal.gyro_gain, gyro_bias=cal.gyro_bias,
-                             accel_std=accel_std, gyro_std=gyro_std)
+                             accel_std=accel_std, gyro_std=gyro_std,
+                             timing_beat=None if tm is None else tm.beat,
+                             timing_lag=None if tm is None else tm.lag)
     start = f.positions
     res = f.run(log_, decimate=args.decimate, progress=not args.no_progress)
     return res, f, start
@@ -160,6 +163,12 @@ def _print_online_summary(res, f, start):
           f"{f.intrinsics}; mean NIS/dof {res.mean_nis_dof:.2f}; misfit {np.sqrt(res.misfit_scale):.1f}× "
           f"the static-pose noise; down-weighted {100 * res.downweighted_share:.2f} % of the "
           f"triads ({100 * res.nothing_share:.2f} % to nothing)")
+    if f.timing_locked:
+        print(f"read-out timing: beats {np.array2string(f.readout_beat, precision=3)} Hz, "
+              f"accelerometer lag c = {1e3 * f.lag:.3f} ms (readings corrected to each "
+              f"sample's instant)")
+    elif f.timing != "off":
+        print("read-out timing: none found (the readings fit simultaneous sampling)")
     weak = f.not_excited() if res.n_used else [f"r{k}" for k in range(K) if k != f.reference]
     if weak:
         print(f"not yet excited: {', '.join(weak)} — the readings alone do not determine them "
