@@ -27,10 +27,17 @@ def real_slice():
     sl = ArrayLog(log_.time[idx], log_.accel[idx], log_.gyro[idx], board=log_.board,
                   accel_valid=log_.accel_valid[idx], gyro_valid=log_.gyro_valid[idx],
                   pose=seg.pose[idx])
-    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro)
+    # without the read-out timing: compare with the batch of that model
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro, timing="off")
     res = f.run(sl)
-    # the online filter models simultaneous readings: compare with the batch of that model
     return sl, f, res, calibrate(sl, model="full", timing="off")
+
+
+@pytest.fixture(scope="module")
+def real_slice_timed(real_slice):
+    sl = real_slice[0]
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro)  # timing="auto"
+    return f, f.run(sl)
 
 
 @needs_data
@@ -45,3 +52,21 @@ def test_online_from_nominal_meets_the_batch(real_slice):
     assert res.nothing_share < 0.02 and res.downweighted_share < 0.02
     # the misfit, not the static scatter, sets the scale: residuals ~40x the noise
     assert 300 < res.misfit_scale < 5000
+
+
+@needs_data
+def test_online_timing_locks_and_explains_the_misfit(real_slice, real_slice_timed):
+    """With the default timing="auto" the filter finds every chip's sawtooth
+    in the slice, the beats lie in the MIMU4444 chips' band (−2.6 to
+    +1.1 Hz, ±0.2), the lag c is 1.45–1.52 ms ± 0.15 ms, and the corrected
+    readings' misfit scale falls by more than 3× (the batch: accelerometer
+    residual 1.2–1.5 → 0.44–0.54 m/s²) while NIS and the down-weighting stay
+    in their bands."""
+    _, _, res_off, _ = real_slice
+    f, res = real_slice_timed
+    assert f.timing_locked
+    assert np.all((f.readout_beat > -2.8) & (f.readout_beat < 1.3)), f.readout_beat
+    assert 1.3e-3 < f.lag < 1.67e-3, f.lag
+    assert res.misfit_scale < res_off.misfit_scale / 3, (res.misfit_scale, res_off.misfit_scale)
+    assert 0.7 <= res.mean_nis_dof <= 1.5
+    assert res.nothing_share < 0.02 and res.downweighted_share < 0.02
