@@ -30,7 +30,9 @@ complement. The sample adds its reduced information ``ΔΛ`` and score
 estimate), and ``θ = Λ⁻¹ η``. With the motion free, the filter is the
 streaming form of the batch maximum-likelihood problem
 (``calibrate(log, model="full")``): on the five MIMU4444 runs its positions
-end 6.8–14.3 µm RMS from the batch's (``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
+end 14.2–26.1 µm RMS from the default batch's with the read-out timing on
+both sides, 6.8–14.3 µm from ``timing="off"``'s with it off on both
+(``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
 62.5 Hz a hand-held board's ω̇ changes by thousands of rad/s² from one
 sample to the next (no white-jerk model predicts it) and eight
 accelerometers and gyroscopes determine the motion of each sample by
@@ -60,10 +62,12 @@ things apart:
   model covariance scaled by the measured design effect, with the
   Ledoit–Wolf weight (:mod:`imuarray.fusion._online_sandwich`; derivation
   and measurements in ``docs/online_filter.md``). On the five runs σ is
-  0.72–1.26 times the batch σ from the nominal layout and 0.50–0.87 from
-  another run's calibration; on the simulator's ``mimu4444-handheld``
-  regime 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
-  plain sandwich: median NEES 79–80 for 21).
+  0.81–1.30 times the batch σ from the nominal layout and 0.60–1.01 from
+  another run's calibration (with timing; without: 0.72–1.26 and
+  0.50–0.87); on the simulator's ``mimu4444-handheld`` regime, without the
+  timing, 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
+  plain sandwich: median NEES 79–80 for 21); with the timing σ is too small
+  there (``docs/online_filter.md``, Limits).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -99,7 +103,6 @@ This module imports numpy and scipy.
 
 from __future__ import annotations
 
-import logging
 import math
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -107,16 +110,15 @@ from scipy.linalg import cho_factor, cho_solve
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion._online_parts import (
-    COL9, INTRINSICS, ROW9, Layout, motion_start, pose_information)
+    COL9, INTRINSICS, ROW9, Layout, motion_start)
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
+from imuarray.fusion._online_static import StaticPoses
 from imuarray.fusion._online_timed import OnlineTiming
 from imuarray.fusion.model import GRAVITY, accel_linearization
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
 __all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
-
-log = logging.getLogger(__name__)
 
 _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static poses
 #: doubles kept for the sandwich segments' informations (n² each, 64 MB):
@@ -124,7 +126,7 @@ _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static p
 _SEGMENT_DOUBLES = 2 ** 23
 
 
-class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
+class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming):
     """Streaming self-calibration of an inertial sensor array (see the module).
 
     Parameters
@@ -396,88 +398,6 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport, OnlineTiming):
     def n_states(self):
         """Length of ``θ``."""
         return self._lay.n
-
-    # ---------------------------------------------------------- noise --
-    def _noise(self):
-        if self._accel_var is None:
-            if not (self._pose_dof > 0).all():
-                raise ValueError(
-                    "no noise level: pass accel_std= and gyro_std= (m/s², rad/s per sample), "
-                    "or give static poses first (update_static, or a log with pose labels)")
-            self._accel_var = self._pose_ss / self._pose_dof
-            log.info("accel noise from the static poses: median %.3g m/s²",
-                     float(np.sqrt(np.median(self._accel_var))))
-        if self._gyro_var is None:
-            if not (self._pose_dof_g > 0).all():
-                raise ValueError(
-                    "no gyroscope noise level: pass gyro_std= (rad/s per sample) or give "
-                    "static poses first")
-            self._gyro_var = self._pose_ss_g / self._pose_dof_g
-        return self._accel_var, self._gyro_var
-
-    # ---------------------------------------------------- static poses --
-    def update_static(self, accel_mean, accel_count, gyro_mean, gyro_count, *,
-                      accel_scatter=None, gyro_scatter=None):
-        """Add one static pose: the mean readings over the pose.
-
-        ``ȳ_k = T_k g + b_k`` for every accelerometer (``g`` the pose's
-        gravity, of magnitude ``gravity``, a nuisance eliminated here) and
-        ``ȳ_j = b_j`` for every gyroscope, each weighted by its count over
-        the white-noise variance.
-
-        Parameters
-        ----------
-        accel_mean : array_like, shape (K, 3) — m/s²
-        accel_count : array_like, shape (K,) — valid samples behind each mean
-        gyro_mean : array_like, shape (G, 3) — rad/s
-        gyro_count : array_like, shape (G,)
-        accel_scatter, gyro_scatter : array_like, shape (K,) / (G,), optional
-            Sum of squared deviations from the mean over the pose (all three
-            axes): pooled into the noise levels when those are not given.
-        """
-        K, G = self.n_accel, self.n_gyro
-        ya = np.asarray(accel_mean, float)
-        na = np.asarray(accel_count, float)
-        yg = np.asarray(gyro_mean, float)
-        ng = np.asarray(gyro_count, float)
-        if ya.shape != (K, 3) or na.shape != (K,) or yg.shape != (G, 3) or ng.shape != (G,):
-            raise ValueError(f"a static pose needs accel_mean ({K}, 3), accel_count ({K},), "
-                             f"gyro_mean ({G}, 3), gyro_count ({G},)")
-        self._timing_pose((ya, na, yg, ng, accel_scatter, gyro_scatter))
-        if accel_scatter is not None:
-            self._pose_ss += np.asarray(accel_scatter, float)
-            self._pose_dof += 3 * np.maximum(na - 1, 0)
-            if not self._noise_given[0]:
-                self._accel_var = None  # pooled again over the poses so far
-        if gyro_scatter is not None:
-            self._pose_ss_g += np.asarray(gyro_scatter, float)
-            self._pose_dof_g += 3 * np.maximum(ng - 1, 0)
-            if not self._noise_given[1]:
-                self._gyro_var = None
-        if self.intrinsics == "fixed" or not (na > 0).any():
-            return
-        self._pose_data.append((ya, na, yg, ng))
-        # the static part is small: relinearise every pose at the current θ
-        # (Gauss–Newton over the poses so far), so that the first poses,
-        # linearised at T = I, b = 0, do not bias the gains
-        for _ in range(3):
-            self._relinearise_static()
-            self._solve()
-
-    def _relinearise_static(self):
-        """Recompute the static poses' information and scores at the current θ."""
-        n = self._lay.n
-        self._Ls = np.zeros((n, n))
-        self._eta_s = np.zeros(n)
-        self._poses = []
-        for ya, na, yg, ng in self._pose_data:
-            va, vg = self._noise()
-            cols, dL, dg = pose_information(self._lay, *self._params(), va, vg, ya, na, yg, ng,
-                                            self.gravity)
-            th_lin = self._th[cols].copy()
-            self._Ls[np.ix_(cols, cols)] += dL
-            self._eta_s[cols] += dL @ th_lin + dg
-            self._poses.append((cols, dL, dg, th_lin))
 
     # --------------------------------------------------------- moving --
     def update(self, accel, gyro, *, time, accel_valid=None, gyro_valid=None):
