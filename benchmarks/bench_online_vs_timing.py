@@ -1,10 +1,13 @@
-"""The online self-calibration (no read-out timing in its model) against the
-batch full-model calibration of the same real run, with the read-out timing
-estimated (the default, ``timing="auto"``) and without it (``timing="off"``).
+"""The online self-calibration, with its read-out timing off and on (its
+default, ``timing="auto"``), against the batch full-model calibration of the
+same real run, with the read-out timing estimated (the default,
+``timing="auto"``) and without it (``timing="off"``).
 
 Usage: ``python benchmarks/bench_online_vs_timing.py [RUN ...]`` (default
 runs 1 and 3), data in ``../shared/data/mimu4444`` or ``$IMUARRAY_MIMU4444``.
-Prints, per run, the RMS distance over the non-reference coordinates.
+Prints, per run and filter, the RMS distance over the non-reference
+coordinates. ``benchmarks/bench_ekf_real.py`` has the full acceptance
+figures (and caches the batch).
 """
 
 import os
@@ -36,12 +39,14 @@ def main(argv=None):
         on = calibrate(lg, model="full")
         t_on = time.process_time() - t
         off = calibrate(lg, model="full", timing="off")
-        res = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro).run(lg)
-        p = res.final_positions
-        print(f"exp_{n}: batch timing {'on' if on.timing is not None else 'off'} ({t_on:.0f} s CPU); "
-              f"online vs default batch {_rms_um(p, on.positions):.1f} µm RMS, vs timing-off batch "
-              f"{_rms_um(p, off.positions):.1f} µm; the two batches {_rms_um(on.positions, off.positions):.1f} µm",
-              flush=True)
+        for timing in ("off", "auto"):
+            res = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=timing).run(lg)
+            p = res.final_positions
+            print(f"exp_{n}: batch timing {'on' if on.timing is not None else 'off'} "
+                  f"({t_on:.0f} s CPU); online timing {timing}: vs default batch "
+                  f"{_rms_um(p, on.positions):.1f} µm RMS, vs timing-off batch "
+                  f"{_rms_um(p, off.positions):.1f} µm; the two batches "
+                  f"{_rms_um(on.positions, off.positions):.1f} µm", flush=True)
 
 
 if __name__ == "__main__":
