@@ -190,10 +190,9 @@ def test_position_nees_in_the_95_band_on_the_realistic_regime():
 
     The filter runs without the read-out timing here. With it (the default,
     ``timing="auto"``, which locks on this regime's sawtooth) the same
-    checkpoints gave 28 of 60 in the band (47 %), NEES 39–48 after the lock,
-    before the timing correction's unknowns were counted out of the
-    residual's degrees of freedom; with them counted, seed 0 ends at NEES 54
-    for 21: the timing-aware σ is too small on this regime
+    checkpoints give 30 of 60 in the band (50 %, median NEES 34.8): seed 1
+    stays in it, seeds 0, 2 and 3 leave it at the lock (NEES 42–131 there,
+    39–70 at the end): the timing-aware σ is too small on this regime
     (``docs/online_filter.md``, Limits), an open defect."""
     from scipy.stats import chi2
 
