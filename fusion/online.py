@@ -30,7 +30,9 @@ complement. The sample adds its reduced information ``ΔΛ`` and score
 estimate), and ``θ = Λ⁻¹ η``. With the motion free, the filter is the
 streaming form of the batch maximum-likelihood problem
 (``calibrate(log, model="full")``): on the five MIMU4444 runs its positions
-end 6.8–14.3 µm RMS from the batch's (``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
+end 14.2–26.1 µm RMS from the default batch's with the read-out timing on
+both sides, 6.8–14.3 µm from ``timing="off"``'s with it off on both
+(``benchmarks/bench_ekf_real.py``). A motion model does not help here: at
 62.5 Hz a hand-held board's ω̇ changes by thousands of rad/s² from one
 sample to the next (no white-jerk model predicts it) and eight
 accelerometers and gyroscopes determine the motion of each sample by
@@ -60,10 +62,12 @@ things apart:
   model covariance scaled by the measured design effect, with the
   Ledoit–Wolf weight (:mod:`imuarray.fusion._online_sandwich`; derivation
   and measurements in ``docs/online_filter.md``). On the five runs σ is
-  0.72–1.26 times the batch σ from the nominal layout and 0.50–0.87 from
-  another run's calibration; on the simulator's ``mimu4444-handheld``
-  regime 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
-  plain sandwich: median NEES 79–80 for 21).
+  0.81–1.30 times the batch σ from the nominal layout and 0.60–1.01 from
+  another run's calibration (with timing; without: 0.72–1.26 and
+  0.50–0.87); on the simulator's ``mimu4444-handheld`` regime, without the
+  timing, 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
+  plain sandwich: median NEES 79–80 for 21); with the timing σ is too small
+  there (``docs/online_filter.md``, Limits).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -76,28 +80,19 @@ down-weighted by the Huber weight ``huber/z`` instead of being thrown away
 the χ² gate of :class:`~imuarray.fusion.ekf.ArrayEKF` rejects 83–95 % of
 them on the same runs.
 
-What was measured to decide (the five runs, against the batch):
+What was measured to decide, against the timing-free batch
+(``timing="off"``): ``docs/online_filter.md``.
 
-==========================================================  ==============  =========
-variant                                                     RMS vs batch    NIS/dof
-==========================================================  ==============  =========
-``ArrayEKF`` from the batch, white-jerk motion model, gate  1–2.3 mm        4.7–22.6
-motion free, white weights, no misfit scale (run 1)         1.2 mm          1.7
-… intrinsics known, misfit scale κ̄ (run 1)                 1.8 µm          2.4
-… every intrinsic online, κ̄, NIS against κ_t, Huber        6.8–14.3 µm     1.09–1.21
-positions only with the static poses' intrinsics (batch)    73–94 µm        —
-positions only with another run's intrinsics (batch)        31–65 µm        —
-==========================================================  ==============  =========
-
-The last two rows are why the gains are states: the full model's dynamic
-phase moves the accelerometer gains by up to 1 % and the gyroscope gains by
-2–2.5 % from what the static poses say, and another run's gains differ by
-0.4–0.95 %. From another run's calibration (its positions and σ blocks as
-the prior, its intrinsics as the start) the positions end 31–53 µm from this
-run's batch with σ 0.50–0.87 times this run's batch σ: the estimate holds two
-runs' information.
-
-Limits, measured: ``docs/online_filter.md``.
+Read-out timing (``timing="auto"``, the default): every chip of a real
+board hands over its reading at its own instant, a sawtooth age
+``τ_k(t) = P·frac(φ_k + ν_k t)`` behind the sample, and the accelerometers
+lag the gyroscopes by ``c``. The filter acquires every chip's sawtooth from
+the gyroscope residuals of the first fast samples, then tracks it, and
+corrects each sample's readings to the sample's instant with the
+first-order timed model before they update ``θ``
+(:mod:`imuarray.fusion._online_timed`, :mod:`imuarray.fusion._readout_tracker`);
+readings taken at one instant leave it off and the result unchanged.
+Figures and limits: ``docs/online_filter.md``.
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
@@ -108,22 +103,22 @@ This module imports numpy and scipy.
 
 from __future__ import annotations
 
-import logging
 import math
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
-from imuarray.fusion._online_parts import COL9, INTRINSICS, ROW9, Layout, pose_information
+from imuarray.fusion._online_parts import (
+    COL9, INTRINSICS, ROW9, Layout, motion_start)
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
+from imuarray.fusion._online_static import StaticPoses
+from imuarray.fusion._online_timed import OnlineTiming
 from imuarray.fusion.model import GRAVITY, accel_linearization
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
 __all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
-
-log = logging.getLogger(__name__)
 
 _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static poses
 #: doubles kept for the sandwich segments' informations (n² each, 64 MB):
@@ -131,7 +126,7 @@ _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static p
 _SEGMENT_DOUBLES = 2 ** 23
 
 
-class OnlineCalibrator(SegmentSandwich, OnlineReport):
+class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming):
     """Streaming self-calibration of an inertial sensor array (see the module).
 
     Parameters
@@ -172,6 +167,19 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
     motion_iterations : int — Gauss–Newton iterations of each sample's motion (3)
     gravity : float — m/s², magnitude of gravity in the static poses
     gauge_weight : float — weight of the gyroscope scale pseudo-measurement
+    timing : {"auto", "on", "off"}
+        Per-chip read-out timing: looked for in the first fast samples and
+        used where the gyroscopes show it (default), always, or never.
+        Needs one gyroscope per accelerometer.
+    timing_beat : array_like, shape (K,), optional
+        Every chip's beat frequency, Hz, e.g. from another recording's
+        calibration (``cal.timing.beat``): searched within ±0.3 Hz of it
+        instead of ``timing_beat_range``; the phases are acquired again.
+    timing_lag, timing_lag_std : float — prior of the accelerometer lag c, s
+        (default 0 ± 5 ms; ``cal.timing.lag`` from a calibration)
+    timing_period : float — register update period P, s (default 1 ms)
+    timing_beat_range : (float, float) — beats searched without ``timing_beat``, Hz
+    timing_remainder_std : float — prior σ of each age's per-sample remainder, s
 
     Examples
     --------
@@ -195,7 +203,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
                  gyro_gain=None, gyro_bias=None, gyro_gain_std=0.05, bias_std=1.0,
                  huber=5.0, misfit_time_constant=2.0, initial_misfit=1000.0,
                  segment_seconds=0.5, motion_iterations=3, gravity=GRAVITY,
-                 gauge_weight=1e12, min_rate=0.0):
+                 gauge_weight=1e12, min_rate=0.0, timing="auto", timing_beat=None,
+                 timing_lag=None, timing_lag_std=5e-3, timing_period=1e-3,
+                 timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3):
         r = np.asarray(positions, dtype=float)
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
@@ -322,6 +332,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         self._nis_sum = 0.0
         self._nis_dof = 0
         self._solve()
+        self._timing_setup(timing, beat=timing_beat, lag=timing_lag, lag_std=timing_lag_std,
+                           period=timing_period, beat_range=timing_beat_range,
+                           remainder_std=timing_remainder_std)
 
     # ------------------------------------------------------------ state --
     def _params(self):
@@ -386,87 +399,6 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         """Length of ``θ``."""
         return self._lay.n
 
-    # ---------------------------------------------------------- noise --
-    def _noise(self):
-        if self._accel_var is None:
-            if not (self._pose_dof > 0).all():
-                raise ValueError(
-                    "no noise level: pass accel_std= and gyro_std= (m/s², rad/s per sample), "
-                    "or give static poses first (update_static, or a log with pose labels)")
-            self._accel_var = self._pose_ss / self._pose_dof
-            log.info("accel noise from the static poses: median %.3g m/s²",
-                     float(np.sqrt(np.median(self._accel_var))))
-        if self._gyro_var is None:
-            if not (self._pose_dof_g > 0).all():
-                raise ValueError(
-                    "no gyroscope noise level: pass gyro_std= (rad/s per sample) or give "
-                    "static poses first")
-            self._gyro_var = self._pose_ss_g / self._pose_dof_g
-        return self._accel_var, self._gyro_var
-
-    # ---------------------------------------------------- static poses --
-    def update_static(self, accel_mean, accel_count, gyro_mean, gyro_count, *,
-                      accel_scatter=None, gyro_scatter=None):
-        """Add one static pose: the mean readings over the pose.
-
-        ``ȳ_k = T_k g + b_k`` for every accelerometer (``g`` the pose's
-        gravity, of magnitude ``gravity``, a nuisance eliminated here) and
-        ``ȳ_j = b_j`` for every gyroscope, each weighted by its count over
-        the white-noise variance.
-
-        Parameters
-        ----------
-        accel_mean : array_like, shape (K, 3) — m/s²
-        accel_count : array_like, shape (K,) — valid samples behind each mean
-        gyro_mean : array_like, shape (G, 3) — rad/s
-        gyro_count : array_like, shape (G,)
-        accel_scatter, gyro_scatter : array_like, shape (K,) / (G,), optional
-            Sum of squared deviations from the mean over the pose (all three
-            axes): pooled into the noise levels when those are not given.
-        """
-        K, G = self.n_accel, self.n_gyro
-        ya = np.asarray(accel_mean, float)
-        na = np.asarray(accel_count, float)
-        yg = np.asarray(gyro_mean, float)
-        ng = np.asarray(gyro_count, float)
-        if ya.shape != (K, 3) or na.shape != (K,) or yg.shape != (G, 3) or ng.shape != (G,):
-            raise ValueError(f"a static pose needs accel_mean ({K}, 3), accel_count ({K},), "
-                             f"gyro_mean ({G}, 3), gyro_count ({G},)")
-        if accel_scatter is not None:
-            self._pose_ss += np.asarray(accel_scatter, float)
-            self._pose_dof += 3 * np.maximum(na - 1, 0)
-            if not self._noise_given[0]:
-                self._accel_var = None  # pooled again over the poses so far
-        if gyro_scatter is not None:
-            self._pose_ss_g += np.asarray(gyro_scatter, float)
-            self._pose_dof_g += 3 * np.maximum(ng - 1, 0)
-            if not self._noise_given[1]:
-                self._gyro_var = None
-        if self.intrinsics == "fixed" or not (na > 0).any():
-            return
-        self._pose_data.append((ya, na, yg, ng))
-        # the static part is small: relinearise every pose at the current θ
-        # (Gauss–Newton over the poses so far), so that the first poses,
-        # linearised at T = I, b = 0, do not bias the gains
-        for _ in range(3):
-            self._relinearise_static()
-            self._solve()
-
-    def _relinearise_static(self):
-        """Recompute the static poses' information and scores at the current θ."""
-        n = self._lay.n
-        self._Ls = np.zeros((n, n))
-        self._eta_s = np.zeros(n)
-        self._poses = []
-        for ya, na, yg, ng in self._pose_data:
-            va, vg = self._noise()
-            cols, dL, dg = pose_information(self._lay, *self._params(), va, vg, ya, na, yg, ng,
-                                            self.gravity)
-            th_lin = self._th[cols].copy()
-            self._Ls[np.ix_(cols, cols)] += dL
-            self._eta_s[cols] += dL @ th_lin + dg
-            self._poses.append((cols, dL, dg, th_lin))
-
     # --------------------------------------------------------- moving --
     def update(self, accel, gyro, *, time, accel_valid=None, gyro_valid=None):
         """Add one moving sample.
@@ -490,8 +422,15 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
                              f"{ya.shape}, {yg.shape}")
         av = np.ones(K, bool) if accel_valid is None else np.array(accel_valid, bool)
         gv = np.ones(G, bool) if gyro_valid is None else np.array(gyro_valid, bool)
-        av &= np.isfinite(ya).all(axis=1)
-        gv &= np.isfinite(yg).all(axis=1)
+        return self._timing_update(ya, yg, float(time), av, gv)
+
+    def _update(self, ya, yg, time, av, gv, extra_dof=0):
+        """The update of :meth:`update` on readings at the sample's instant;
+        ``extra_dof``: unknowns the readings' timing correction fitted to them
+        (the residual has that many degrees of freedom fewer)."""
+        K, G = self.n_accel, self.n_gyro
+        av = av & np.isfinite(ya).all(axis=1)
+        gv = gv & np.isfinite(yg).all(axis=1)
         ref = self.reference
         if not (gv.any() and av[ref] and av.sum() >= 3):
             return OnlineUpdate(False, np.full(9, np.nan), 0.0, 0, np.zeros(K), np.zeros(G))
@@ -501,16 +440,9 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
         # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
         # squares, then Gauss–Newton on all nine (iterated to the sample)
-        wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
-        w = wg.mean(axis=0)
-        self._excitation(float(time), w, ia)
-        ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
-        _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
-        X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
-        Y = (ua - r[ia] @ A0.T).ravel()
-        sol = np.linalg.lstsq(X, Y, rcond=None)[0]
-        m = np.r_[sol[:3], w, sol[3:]]
-        W0 = np.r_[np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)]
+        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        self._excitation(float(time), m[3:6], ia)
+        W0 = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
         Hg_m = np.zeros((3 * ig.size, 9))
         Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
@@ -518,12 +450,12 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
             u, J, A = accel_linearization(m[0:3], m[3:6], m[6:9], r[ia])
             ea = ya[ia] - np.einsum("kij,kj->ki", Ta[ia], u) - ba[ia]
             eg = yg[ig] - np.einsum("gij,j->gi", Tg[ig], m[3:6]) - bg[ig]
-            e = np.r_[ea.ravel(), eg.ravel()]
+            e = np.concatenate([ea.ravel(), eg.ravel()])
             if self.huber is not None:
                 z = np.sqrt((e * e * W0).reshape(-1, 3).sum(axis=1) / (3 * self.local_misfit))
                 hw = np.minimum(1.0, self.huber / np.maximum(z, 1e-300))
             Wt = W0 * np.repeat(hw, 3)
-            Hm = np.r_[np.einsum("kij,kjc->kic", Ta[ia], J).reshape(-1, 9), Hg_m]
+            Hm = np.concatenate([np.einsum("kij,kjc->kic", Ta[ia], J).reshape(-1, 9), Hg_m])
             HmW = Hm * Wt[:, None]
             Nm = HmW.T @ Hm
             gm = HmW.T @ e
@@ -561,7 +493,7 @@ class OnlineCalibrator(SegmentSandwich, OnlineReport):
         dL = HuW.T @ Hu - Ntm @ Xs
         dg = HuW.T @ e - Xs.T @ gm
         chi = float(e @ (Wt * e) - gm @ np.linalg.solve(Nm, gm))
-        dof = nr - 9
+        dof = nr - 9 - int(extra_dof)
         # a new sandwich segment begins every segment_seconds
         t = float(time)
         if self._seg_t0 is None:
