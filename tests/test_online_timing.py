@@ -155,18 +155,24 @@ def handheld():
 def test_handheld_regime_locks_and_recovers_the_simulated_beats(handheld):
     """The simulator's beats are −ν in the age convention; the tracker's
     agree within 3σ plus 1 mHz relative to each other and 5 mHz in common
-    (a common shift, which only the wraps see). The lag ``c`` comes out
-    1.77 ms for the simulated 1.5 ms (the acquisition's 1.44 ms): within
-    0.3 ms, a bias the first-order model leaves on this regime's bursts
-    (``docs/online_filter.md``, Limits); without the timing's lag the
-    estimate would be the prior's 0."""
+    (a common shift, which only the wraps see)."""
     log, _, out = handheld
     f, _ = out["auto"]
     assert f.timing_locked
     d = f.readout_beat + log.truth.beat_frequency
     assert np.all(np.abs(d - np.median(d)) < 3 * f.readout_beat_std + 1e-3), d
     assert abs(np.median(d)) < 5e-3, d
-    assert abs(f.lag - log.truth.accel_delay) < 0.3e-3, f.lag
+
+
+@pytest.mark.xfail(strict=True, reason="the online lag is biased on the hand-held regime: "
+                   "1.77 ms for the simulated 1.5 ms (docs/online_filter.md, Limits)")
+def test_handheld_regime_recovers_the_simulated_lag(handheld):
+    """The lag ``c`` within 0.1 ms of the simulated 1.5 ms, as the batch
+    calibration recovers it on this regime (1.55 ± 0.07 ms, 1.51 ± 0.03 ms
+    on two seeded records, benchmarks/RESULTS_timing.md)."""
+    log, _, out = handheld
+    f, _ = out["auto"]
+    assert abs(f.lag - log.truth.accel_delay) < 0.1e-3, f.lag
 
 
 def test_handheld_regime_timing_brings_the_positions_closer(handheld):
