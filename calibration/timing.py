@@ -51,14 +51,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imuarray.fusion.model import (
-    accel_jacobian_motion,
-    accel_physical,
-    accel_timed,
-    accel_timed_jacobian,
-    gyro_timed,
-    readout_delay,
-)
+from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
+from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
+from imuarray.fusion.timed_motion import timed_motion as _timed_motion
 
 log = logging.getLogger(__name__)
 
@@ -246,89 +241,40 @@ class TimingData:
     sg: np.ndarray
 
 
+def _timed_args(pb):
+    """The keyword arguments of :mod:`imuarray.fusion.timed_motion`'s
+    functions for the samples ``pb``."""
+    return dict(ops=timed_operators(pb.r, pb.Ta, pb.sa, pb.Tg, pb.sg),
+                accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid, accel_bias=pb.ba,
+                gyro_bias=pb.bg, accel_std=pb.sa, gyro_std=pb.sg)
+
+
 def _residuals(pb, z, tau, lag, *, jac):
     """Whitened residuals (n, 6K) of the timed model at the per-sample
     unknowns z = [s, ω, ω̇, ṡ, ω̇_g] (n, 15) and delays τ' (n, K); with
-    ``jac``, the Jacobians d(model)/dz (n, 6K, 15) and d(model)/dτ' (n, 6K)
-    (per chip: its own 6 rows) and d(model)/dc (n, 6K)."""
-    n, K = tau.shape
-    s, w, dw, sd, dwg = z[:, 0:3], z[:, 3:6], z[:, 6:9], z[:, 9:12], z[:, 12:15]
-    wa = (pb.accel_valid / pb.sa[None])[..., None]
-    wg = (pb.gyro_valid / pb.sg[None])[..., None]
-    ua = accel_timed(s, w, dw, sd, pb.r, tau)
-    ug = gyro_timed(w, dwg, tau, lag)
-    ra = (pb.accel - (np.einsum("kij,nkj->nki", pb.Ta, ua) + pb.ba)) * wa
-    rg = (pb.gyro - (np.einsum("kij,nkj->nki", pb.Tg, ug) + pb.bg)) * wg
-    res = np.concatenate([ra.reshape(n, -1), rg.reshape(n, -1)], axis=1)
-    if not jac:
-        return res, None, None, None
-    Jm, Jt, _ = accel_timed_jacobian(w, dw, sd, pb.r, tau)
-    A = np.zeros((n, 2 * K, 3, 15))
-    A[:, :K, :, 0:12] = (pb.Ta[None] @ Jm) * wa[..., None]
-    A[:, K:, :, 3:6] = pb.Tg[None] * wg[..., None]
-    A[:, K:, :, 12:15] = pb.Tg[None] * ((lag - tau)[..., None, None] * wg[..., None])
-    Dt = np.zeros((n, 2 * K, 3))
-    Dt[:, :K] = np.einsum("kij,nkj->nki", pb.Ta, Jt) * wa
-    Dg = np.einsum("kij,nj->nki", pb.Tg, dwg) * wg
-    Dt[:, K:] = -Dg
-    Dc = np.zeros((n, 2 * K, 3))
-    Dc[:, K:] = Dg
-    return res, A.reshape(n, 6 * K, 15), Dt.reshape(n, 6 * K), Dc.reshape(n, 6 * K)
+    ``jac``, d(model)/dτ' (n, 6K) (per chip: its own 6 rows) and d(model)/dc
+    (n, 6K) (:func:`imuarray.fusion.timed_motion.timed_residuals`); the
+    second value is None."""
+    res, Dt, Dc = timed_residuals(pb.accel, pb.gyro, z=z, delay=tau, lag=lag, jac=jac,
+                                  **_timed_args(pb))
+    return res, None, Dt, Dc
 
 
 def timed_motion(pb, z, eps, sawtooth, lag, remainder_std, *, period, iterations=4):
-    """Per-sample unknowns of the timed model by block coordinate descent.
+    """Per-sample unknowns of the timed model by block coordinate descent
+    (:func:`imuarray.fusion.timed_motion.timed_motion` on the samples ``pb``).
 
     Returns (z (n, 15), eps (n, K), cost): the cost (whitened residuals and
     the remainder prior) never rises from the start."""
-    n, K = eps.shape
-    chip = np.repeat(np.tile(np.arange(K), 2), 3)  # chip of every residual row
-    onehot = (chip[:, None] == np.arange(K)[None]).astype(float)  # (6K, K)
-    for _ in range(iterations):
-        for _ in range(2):
-            r, A, _, _ = _residuals(pb, z, sawtooth + eps, lag, jac=True)
-            At = np.swapaxes(A, 1, 2)
-            H = At @ A
-            H += np.eye(15)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :]
-                                     + 1e-300)
-            z = z + np.linalg.solve(H, At @ r[..., None])[..., 0]
-        # ε: the model is linear in it, one scalar per chip and sample;
-        # near a wrap the age may be on either side of it (a reading taken
-        # just before or just after the register update): each of the
-        # branches τ − P, τ, τ + P there gets its own ε, the cheapest wins
-        r, _, Dt, _ = _residuals(pb, z, sawtooth + eps, lag, jac=True)
-        r0 = r + Dt * (eps @ onehot.T)  # residual at ε = 0 (no branch)
-        srr, sdr, sdd = (r0 * r0) @ onehot, (Dt * r0) @ onehot, (Dt * Dt) @ onehot
-        _, eps = _branch_cost(srr, sdr, sdd, sawtooth, remainder_std, period)
-    r, _, _, _ = _residuals(pb, z, sawtooth + eps, lag, jac=False)
-    return z, eps, float((r ** 2).sum() + ((_remainder(eps, period) / remainder_std) ** 2).sum())
-
-
-def _branch_cost(srr, sdr, sdd, saw, remainder_std, period):
-    """Per sample and chip: the least cost over ε and the wrap branch, and
-    that ε (see :func:`timed_motion`)."""
-    den = sdd + 1.0 / remainder_std ** 2
-    best_cost, best_eps = None, None
-    for b in (0.0, period, -period):
-        num = sdr - b * sdd
-        cost_b = srr - 2 * b * sdr + b * b * sdd - num ** 2 / den
-        if b > 0:
-            cost_b = np.where(saw < 0.25 * period, cost_b, np.inf)
-        elif b < 0:
-            cost_b = np.where(saw > 0.75 * period, cost_b, np.inf)
-        e_b = b + num / den
-        if best_cost is None:
-            best_cost, best_eps = cost_b, e_b
-        else:
-            take = cost_b < best_cost
-            best_cost = np.where(take, cost_b, best_cost)
-            best_eps = np.where(take, e_b, best_eps)
-    return best_cost, best_eps
+    out = _timed_motion(pb.accel, pb.gyro, z=z, eps=eps, sawtooth=sawtooth, lag=lag,
+                        remainder_std=remainder_std, period=period, iterations=iterations,
+                        **_timed_args(pb))
+    return out.z, out.eps, out.cost
 
 
 def _remainder(eps, period):
     """ε without its wrap branch (a whole number of periods)."""
-    return eps - period * np.round(eps / period)
+    return remainder(eps, period)
 
 
 def timing_corrections(pb, z, tau, lag):

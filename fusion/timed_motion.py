@@ -1,0 +1,359 @@
+"""Per-sample motion when every chip reads at its own instant (first order
+in the read-out age).
+
+The model is :func:`imuarray.fusion.model.accel_timed` and
+:func:`imuarray.fusion.model.gyro_timed`: per sample the unknowns are
+``z = [s, ω, ω̇, ṡ, ω̇_g]`` (15 numbers; ``ṡ`` the rate of the specific
+force, ``ω̇_g`` the angular acceleration at the gyroscopes' instant), and per
+sample and chip a remainder ``ε_k`` of the read-out age with a Gaussian prior
+(σ ``remainder_std``)::
+
+    accel_k = T_k (s − τ'_k ṡ + (C − τ'_k D) r_k) + b_k
+    gyro_k  = T_k (ω + (c − τ'_k) ω̇_g) + b_k,        τ'_k = τ_k + ε_k
+
+with ``C = [ω]×² + [ω̇]×`` (so ``C r = ω×(ω×r) + ω̇×r``) and
+``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` (so ``D r = J_ω(ω, r) ω̇``, the rate of the
+centripetal term). :func:`timed_motion` minimises the whitened residuals and
+the prior by block coordinate descent (Gauss–Newton in ``z`` with ``ε``
+fixed, then ``ε`` in closed form), so the cost never rises.
+
+How it is fast: every chip's prediction is ``u_k = Ū ρ_k`` with the
+per-sample matrix ``Ū = [s, C, −ṡ, −D]`` (3 × 8) and the per-chip vector
+``ρ_k = [1, r_k, τ'_k, τ'_k r_k]``. The whitened predictions of all chips
+are therefore a few matrix products of ``Ū`` with operators fixed by the
+positions and gains, and the Gauss–Newton matrix over the chips is
+``Gᵀ 𝕄 G`` with ``G = dŪ/dz`` and ``𝕄 = Σ_k ρ_k ρ_kᵀ ⊗ T_kᵀT_k/σ_k²``,
+whose blocks are products of the (n, K) ages and their squares with
+constants: the cost per sample of the normal equations does not grow with
+the number of chips.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from imuarray.fusion._batched import CHUNK
+from imuarray.fusion.model import skew
+
+__all__ = ["TimedMotion", "TimedOperators", "timed_operators", "timed_motion",
+           "timed_residuals", "remainder", "N_TIMED"]
+
+#: Unknowns per sample: ``[s, ω, ω̇, ṡ, ω̇_g]``.
+N_TIMED = 15
+
+
+@dataclass(frozen=True)
+class TimedOperators:
+    """What :func:`timed_motion` needs of the array, fixed by its positions,
+    gains, biases and noise (build it with :func:`timed_operators`).
+
+    Attributes
+    ----------
+    Qs : ndarray, shape (3, 3K) — ``x @ Qs`` = every chip's whitened ``L_k x``,
+        ``L_k = T_k / σ_k`` (accelerometers)
+    Qc : ndarray, shape (9, 3K) — ``vec(C) @ Qc`` = every chip's ``L_k C r_k``
+    Qg : ndarray, shape (3, 3K) — ``x @ Qg`` = every gyroscope's ``T_k x / σ_k``
+    R0 : ndarray, shape (3K, 12) — ``e @ R0`` = ``[Σ_k ρ0_ka L_kᵀ e_k]_a``,
+        ``ρ0_k = [1, r_k]``
+    F : ndarray, shape (K, 144) — ``ρ0_k ρ0_kᵀ ⊗ L_kᵀL_k`` per chip
+    Fg : ndarray, shape (K, 9) — ``T_kᵀT_k / σ_k²`` per gyroscope
+    onehot : ndarray, shape (6K, K) — the chip of every residual row
+    """
+
+    Qs: np.ndarray
+    Qc: np.ndarray
+    Qg: np.ndarray
+    R0: np.ndarray
+    F: np.ndarray
+    Fg: np.ndarray
+    onehot: np.ndarray
+
+
+def timed_operators(positions, accel_gain, accel_std, gyro_gain, gyro_std):
+    """:class:`TimedOperators` of an array with one gyroscope per chip.
+
+    Parameters
+    ----------
+    positions : array_like, shape (K, 3) — m, relative to the reference
+    accel_gain, gyro_gain : array_like, shape (K, 3, 3)
+    accel_std, gyro_std : array_like, shape (K,) — m/s², rad/s per axis
+
+    Returns
+    -------
+    TimedOperators
+    """
+    r = np.asarray(positions, float)
+    K = r.shape[0]
+    La = np.asarray(accel_gain, float) / np.asarray(accel_std, float)[:, None, None]
+    Lg = np.asarray(gyro_gain, float) / np.asarray(gyro_std, float)[:, None, None]
+    Qs = La.transpose(2, 0, 1).reshape(3, 3 * K)  # [i, (k, m)] = L_k[m, i]
+    Qc = np.einsum("kmi,kj->ijkm", La, r).reshape(9, 3 * K)
+    Qg = Lg.transpose(2, 0, 1).reshape(3, 3 * K)
+    rho0 = np.concatenate([np.ones((K, 1)), r], axis=1)  # (K, 4)
+    R0 = np.einsum("ka,kmi->kmai", rho0, La).reshape(3 * K, 12)
+    W = np.einsum("kmi,kmj->kij", La, La)
+    F = np.einsum("ka,kb,kij->kaibj", rho0, rho0, W).reshape(K, 144)
+    Fg = np.einsum("kmi,kmj->kij", Lg, Lg).reshape(K, 9)
+    chip = np.repeat(np.tile(np.arange(K), 2), 3)
+    onehot = (chip[:, None] == np.arange(K)[None]).astype(float)
+    return TimedOperators(Qs, Qc, Qg, R0, F, Fg, onehot)
+
+
+@dataclass(frozen=True)
+class TimedMotion:
+    """Result of :func:`timed_motion`.
+
+    Attributes
+    ----------
+    z : ndarray, shape (n, 15) — ``[s, ω, ω̇, ṡ, ω̇_g]`` per sample, SI
+    eps : ndarray, shape (n, K) — remainder of the read-out age, s (on the
+        wrap branch it was fitted on: ``τ + ε`` is the fitted age)
+    cost : float — whitened squared residuals plus the remainder prior
+    """
+
+    z: np.ndarray
+    eps: np.ndarray
+    cost: float
+
+
+def remainder(eps, period):
+    """ε without its wrap branch (a whole number of periods), s."""
+    return eps - period * np.round(eps / period)
+
+
+def _e_basis(v, j):
+    """``E(v, e_j) = v e_jᵀ + v_j I − 2 e_j vᵀ`` (n, 3, 3): the derivative of
+    ``ω×(ω×r)`` in ω at ``ω = v``, for ``r = e_j``."""
+    E = np.zeros((v.shape[0], 3, 3))
+    E[:, :, j] = v
+    E += v[:, j, None, None] * np.eye(3)
+    E[:, j, :] -= 2.0 * v
+    return E
+
+
+def _cd(z):
+    """``vec(C)`` and ``vec(D)`` (n, 9) of every sample (row-major)."""
+    w, dw = z[:, 3:6], z[:, 6:9]
+    ww = np.einsum("ni,nj->nij", w, w)
+    C = ww - (w * w).sum(1)[:, None, None] * np.eye(3) + skew(dw)
+    D = (np.einsum("ni,nj->nij", w, dw) + np.einsum("ni,nj->nij", dw, w)
+         - 2.0 * (w * dw).sum(1)[:, None, None] * np.eye(3))
+    n = z.shape[0]
+    return C.reshape(n, 9), D.reshape(n, 9)
+
+
+class _Piece:
+    """One piece of samples: whitened readings, masks, and the products of
+    the motion with the operators (see :func:`timed_residuals`)."""
+
+    def __init__(self, ops, ya, yg, va, vg):
+        self.ops = ops
+        self.ya, self.yg = ya, yg  # (n, 3K) whitened readings, bias removed, masked
+        self.va, self.vg = va, vg  # (n, K) float masks
+        self.va3 = np.repeat(va, 3, axis=1)
+        self.vg3 = np.repeat(vg, 3, axis=1)
+
+    def residuals(self, z, tau, lag, *, jac):
+        """Whitened residuals ``(n, 6K)`` ``[accel chips, gyro chips]`` and,
+        with ``jac``, ``d(model)/dτ'`` and ``d(model)/dc`` (n, 6K), and the
+        per-sample products kept for the Gauss–Newton matrix."""
+        o = self.ops
+        Cv, Dv = _cd(z)
+        s, sd, dwg, w = z[:, 0:3], z[:, 9:12], z[:, 12:15], z[:, 3:6]
+        p = s @ o.Qs + Cv @ o.Qc  # L_k (s + C r_k)
+        v = sd @ o.Qs + Dv @ o.Qc  # L_k (ṡ + D r_k)
+        tau3 = np.repeat(tau, 3, axis=1)
+        gdw = dwg @ o.Qg  # L_gk ω̇_g
+        ra = self.va3 * (self.ya - p + tau3 * v)
+        rg = self.vg3 * (self.yg - w @ o.Qg - (lag - tau3) * gdw)
+        res = np.concatenate([ra, rg], axis=1)
+        if not jac:
+            return res, None, None
+        Dt = np.concatenate([-self.va3 * v, -self.vg3 * gdw], axis=1)
+        Dc = np.concatenate([np.zeros_like(ra), self.vg3 * gdw], axis=1)
+        return res, Dt, Dc
+
+    def normal(self, z, tau, lag, res):
+        """Gauss–Newton matrix (n, 15, 15) and ``Aᵀ r`` (n, 15) at ``z``."""
+        o = self.ops
+        n, K = tau.shape
+        w, dw = z[:, 3:6], z[:, 6:9]
+        # G = dŪ/d[s, ω, ω̇, ṡ], Ū = [s, C, −ṡ, −D], rows (a, i)
+        G = np.zeros((n, 8, 3, 12))
+        eye = np.eye(3)
+        G[:, 0, :, 0:3] = eye
+        G[:, 4, :, 9:12] = -eye
+        for j in range(3):
+            G[:, 1 + j, :, 3:6] = _e_basis(w, j)  # d(C e_j)/dω
+            G[:, 1 + j, :, 6:9] = -skew(eye[j])  # d(C e_j)/dω̇
+            G[:, 5 + j, :, 3:6] = -_e_basis(dw, j)  # d(−D e_j)/dω
+            G[:, 5 + j, :, 6:9] = -_e_basis(w, j)  # d(−D e_j)/dω̇
+        G = G.reshape(n, 24, 12)
+        # 𝕄 = [[M0, M1], [M1, M2]], M_p = Σ_k v_k τ_k^p ρ0ρ0ᵀ ⊗ W_k
+        va = self.va
+        M = np.empty((n, 2, 12, 2, 12))
+        M0 = (va @ o.F).reshape(n, 12, 12)
+        M1 = ((va * tau) @ o.F).reshape(n, 12, 12)
+        M2 = ((va * tau * tau) @ o.F).reshape(n, 12, 12)
+        M[:, 0, :, 0], M[:, 0, :, 1], M[:, 1, :, 0], M[:, 1, :, 1] = M0, M1, M1, M2
+        M = M.reshape(n, 24, 24)
+        H = np.zeros((n, N_TIMED, N_TIMED))
+        MG = M @ G
+        H[:, 0:12, 0:12] = np.swapaxes(G, 1, 2) @ MG
+        # gyroscopes: [ω, ω̇_g] with weights 1 and γ = c − τ
+        gam = self.vg * (lag - tau)
+        L0 = (self.vg @ o.Fg).reshape(n, 3, 3)
+        L1 = (gam @ o.Fg).reshape(n, 3, 3)
+        L2 = ((gam * (lag - tau)) @ o.Fg).reshape(n, 3, 3)
+        H[:, 3:6, 3:6] += L0
+        H[:, 3:6, 12:15] += L1
+        H[:, 12:15, 3:6] += L1
+        H[:, 12:15, 12:15] += L2
+        # Aᵀ r: accelerometers Σ_a G_aᵀ Σ_k ρ_ka L_kᵀ r_k, gyroscopes likewise
+        ra, rg = res[:, :3 * K], res[:, 3 * K:]
+        tau3 = np.repeat(tau, 3, axis=1)
+        B = np.concatenate([ra @ o.R0, (tau3 * ra) @ o.R0], axis=1)  # (n, 24)
+        g = np.zeros((n, N_TIMED))
+        g[:, 0:12] = (np.swapaxes(G, 1, 2) @ B[..., None])[..., 0]
+        QgT = o.Qg.T
+        g[:, 3:6] += rg @ QgT
+        g[:, 12:15] += (np.repeat(lag - tau, 3, axis=1) * rg) @ QgT
+        return H, g
+
+
+def _branch_eps(srr, sdr, sdd, saw, remainder_std, period):
+    """Per sample and chip: the least cost over ε and the wrap branch, and
+    that ε. Near a wrap the age may be on either side of it (a reading taken
+    just before or just after the register update): each of the branches
+    τ − P, τ, τ + P there gets its own ε, the cheapest wins."""
+    den = sdd + 1.0 / remainder_std ** 2
+    best_cost, best_eps = None, None
+    for b in (0.0, period, -period):
+        num = sdr - b * sdd
+        cost_b = srr - 2 * b * sdr + b * b * sdd - num ** 2 / den
+        if b > 0:
+            cost_b = np.where(saw < 0.25 * period, cost_b, np.inf)
+        elif b < 0:
+            cost_b = np.where(saw > 0.75 * period, cost_b, np.inf)
+        e_b = b + num / den
+        if best_cost is None:
+            best_cost, best_eps = cost_b, e_b
+        else:
+            take = cost_b < best_cost
+            best_cost = np.where(take, cost_b, best_cost)
+            best_eps = np.where(take, e_b, best_eps)
+    return best_cost, best_eps
+
+
+def _piece_of(ops, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
+              gyro_std):
+    n, K, _ = accel.shape
+    va = np.asarray(accel_valid, bool)
+    vg = np.asarray(gyro_valid, bool)
+    ya = np.where(va[..., None], (accel - accel_bias[None]) / accel_std[None, :, None], 0.0)
+    yg = np.where(vg[..., None], (gyro - gyro_bias[None]) / gyro_std[None, :, None], 0.0)
+    return _Piece(ops, ya.reshape(n, 3 * K), yg.reshape(n, 3 * K), va.astype(float),
+                  vg.astype(float))
+
+
+def _pieces(n):
+    return [slice(a, min(a + CHUNK, n)) for a in range(0, max(n, 1), CHUNK)]
+
+
+def timed_residuals(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                    accel_std, gyro_std, z, delay, lag, jac=True):
+    """Whitened residuals of the timed model and their derivatives in the
+    age and the lag.
+
+    Parameters
+    ----------
+    accel, gyro : ndarray, shape (n, K, 3) — raw readings, m/s², rad/s
+    ops : TimedOperators
+    accel_valid, gyro_valid : ndarray, shape (n, K) bool
+    accel_bias, gyro_bias : ndarray, shape (K, 3)
+    accel_std, gyro_std : ndarray, shape (K,)
+    z : ndarray, shape (n, 15) — ``[s, ω, ω̇, ṡ, ω̇_g]``
+    delay : ndarray, shape (n, K) — read-out age ``τ'`` of every chip, s
+    lag : float — accelerometer lag behind the gyroscopes ``c``, s
+    jac : bool
+
+    Returns
+    -------
+    res : ndarray, shape (n, 6K) — ``(y − model)/σ`` for the accelerometers
+        (chip-major, 3 axes each) then the gyroscopes; 0 where masked
+    d_delay, d_lag : ndarray, shape (n, 6K) or None — ``d(model)/dτ'_k``
+        (each chip's own rows) and ``d(model)/dc``, whitened
+    """
+    n = accel.shape[0]
+    out = []
+    for sl in _pieces(n):
+        pc = _piece_of(ops, accel[sl], gyro[sl], accel_valid[sl], gyro_valid[sl], accel_bias,
+                       gyro_bias, accel_std, gyro_std)
+        out.append(pc.residuals(z[sl], delay[sl], lag, jac=jac))
+    res = np.concatenate([o[0] for o in out])
+    if not jac:
+        return res, None, None
+    return res, np.concatenate([o[1] for o in out]), np.concatenate([o[2] for o in out])
+
+
+def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                 accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
+                 iterations=4, gauss_newton_steps=2):
+    """Per-sample unknowns of the timed model by block coordinate descent.
+
+    Each of ``iterations`` rounds takes ``gauss_newton_steps`` Gauss–Newton
+    steps in ``z`` with ``ε`` fixed, then ``ε`` in closed form (the model is
+    linear in it; the cheapest of the wrap branches τ − P, τ, τ + P near a
+    wrap). The samples are independent: the work goes in pieces of
+    :data:`imuarray.fusion._batched.CHUNK` samples.
+
+    Parameters
+    ----------
+    accel, gyro : ndarray, shape (n, K, 3) — raw readings, m/s², rad/s
+    ops : TimedOperators — of the positions, gains and noise
+    accel_valid, gyro_valid : ndarray, shape (n, K) bool
+    accel_bias, gyro_bias : ndarray, shape (K, 3)
+    accel_std, gyro_std : ndarray, shape (K,) — per axis
+    z : ndarray, shape (n, 15) — start ``[s, ω, ω̇, ṡ, ω̇_g]`` (finite)
+    eps : ndarray, shape (n, K) — start of the remainder, s
+    sawtooth : ndarray, shape (n, K) — modelled read-out age τ, s
+    lag : float — ``c``, s
+    remainder_std : float — prior σ of ε, s
+    period : float — register update period ``P``, s
+    iterations, gauss_newton_steps : int
+
+    Returns
+    -------
+    TimedMotion — the cost never rises from the start
+    """
+    n, K = eps.shape
+    zs, es, cost = [], [], 0.0
+    for sl in _pieces(n):
+        pc = _piece_of(ops, accel[sl], gyro[sl], accel_valid[sl], gyro_valid[sl], accel_bias,
+                       gyro_bias, accel_std, gyro_std)
+        zz, ee, cc = _timed_piece(pc, z[sl], eps[sl], sawtooth[sl], lag, remainder_std,
+                                  period, iterations, gauss_newton_steps)
+        zs.append(zz)
+        es.append(ee)
+        cost += cc
+    return TimedMotion(np.concatenate(zs), np.concatenate(es), float(cost))
+
+
+def _timed_piece(pc, z, eps, saw, lag, remainder_std, period, iterations, steps):
+    onehot = pc.ops.onehot
+    reg = np.eye(N_TIMED)[None]
+    for _ in range(iterations):
+        for _ in range(steps):
+            tau = saw + eps
+            r, _, _ = pc.residuals(z, tau, lag, jac=False)
+            H, g = pc.normal(z, tau, lag, r)
+            H += reg * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :] + 1e-300)
+            z = z + np.linalg.solve(H, g[..., None])[..., 0]
+        r, Dt, _ = pc.residuals(z, saw + eps, lag, jac=True)
+        r0 = r + Dt * (eps @ onehot.T)  # residual at ε = 0 (no branch)
+        srr, sdr, sdd = (r0 * r0) @ onehot, (Dt * r0) @ onehot, (Dt * Dt) @ onehot
+        _, eps = _branch_eps(srr, sdr, sdd, saw, remainder_std, period)
+    r, _, _ = pc.residuals(z, saw + eps, lag, jac=False)
+    return z, eps, float((r ** 2).sum() + ((remainder(eps, period) / remainder_std) ** 2).sum())
