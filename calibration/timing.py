@@ -277,6 +277,29 @@ def _remainder(eps, period):
     return remainder(eps, period)
 
 
+def _tone_peak(time, tau, weight, *, period, lo, hi, step):
+    """The beat of the grid ``np.arange(lo, hi + step / 2, step)`` (Hz) where
+    :func:`tone_periodogram` peaks, and its neighbours on the grid (the
+    bracket that :func:`_fit_tone` refines).
+
+    The same sums as :func:`tone_periodogram` on that grid, in blocks: with
+    ``ν_j = lo + (bB + q) step``, ``exp(−2πi ν_j t)`` is the product of
+    ``exp(−2πi (lo + bB step) t)`` and ``exp(−2πi q step t)``, so the m
+    frequencies cost about ``2√m`` exponentials a sample and one complex
+    matrix product instead of m exponentials a sample.
+    """
+    nus = np.arange(lo, hi + step / 2, step)
+    m = nus.size
+    B = int(np.ceil(np.sqrt(m)))
+    nb = -(-m // B)
+    zt = weight * np.exp(2j * np.pi * tau / period)
+    left = zt[None, :] * np.exp(-2j * np.pi * np.outer(lo + np.arange(nb) * B * step, time))
+    right = np.exp(-2j * np.pi * np.outer(time, np.arange(B) * step))
+    p = np.abs((left @ right).ravel()[:m])
+    j = int(np.argmax(p))
+    return nus[max(j - 1, 0)], nus[min(j + 1, m - 1)]
+
+
 def timing_corrections(pb, z, tau, lag):
     """The timing terms of the readings: accelerometer (n, K, 3) and
     gyroscope (n, G, 3) readings minus these are the readings at the
@@ -348,8 +371,11 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
         mean_model = np.zeros(n)
         for _ in range(rounds):
             for k in range(K):
-                beat[k], phase[k] = _fit_tone(t, tau_hat[:, k] + mean_model, wt[:, k],
-                                              period=period, lo=beat_range[0], hi=beat_range[1],
+                # the grid's peak found fast, then refined as on the whole grid
+                x = tau_hat[:, k] + mean_model
+                a, b = _tone_peak(t, x, wt[:, k], period=period, lo=beat_range[0],
+                                  hi=beat_range[1], step=2e-3)
+                beat[k], phase[k] = _fit_tone(t, x, wt[:, k], period=period, lo=a, hi=b,
                                               step=2e-3)
             saw = readout_delay(t, phase, beat, period=period)
             mean_model = (saw * gw).sum(1) / np.maximum(gw.sum(1), 1e-300)
