@@ -223,13 +223,16 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_):
+        def run(lg, trim_, start=None, final=True):
+            # the timing's intermediate passes start from the previous
+            # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
                               initial=initial, accel_std=accel_std, gyro_std=gyro_std,
                               max_iter=max_iter, tol=tol, progress=progress, gravity=gravity,
-                              covariance=covariance, segment_seconds=segment_seconds,
+                              covariance=covariance if final else "white",
+                              segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
-                              trim=trim_)
+                              trim=trim_, start=start)
 
         if mode == "off":
             return run(log_, trim)
@@ -242,7 +245,12 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
-               trim=None):
+               trim=None, start=None):
+    """One calibration of ``log_`` (see :func:`calibrate`); ``start``: a
+    :class:`Calibration` of the same board in the same gauge (the previous
+    pass of the read-out timing's iteration) whose positions and intrinsics
+    start the solver instead of the closed form, its excitation already
+    checked."""
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -259,10 +267,12 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     if initial is not None:
         initial = _check_initial(initial, K)
     names = [f"index {k}" for k in range(K)]
-    _refuse_unexcited_start(data, t_dyn, nominal_r, initial, reference=reference,
-                            threshold=excitation_threshold, names=names, workers=workers)
+    if start is None:
+        _refuse_unexcited_start(data, t_dyn, nominal_r, initial, reference=reference,
+                                threshold=excitation_threshold, names=names, workers=workers)
     # 3. initial estimate
-    prm, g = _initial_estimate(data, t_dyn, initial, reference=reference, full=full)
+    prm, g = _initial_estimate(data, t_dyn, None if start is not None else initial,
+                               reference=reference, full=full, start=start)
     # 4. and 5. solve, then the optional robust second pass
     seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
     seg_length_s = data.n / n_seg / log_.rate
@@ -458,17 +468,24 @@ def _check_initial(initial, K):
     return initial
 
 
-def _initial_estimate(data, t_dyn, initial, *, reference, full):
+def _initial_estimate(data, t_dyn, initial, *, reference, full, start=None):
     """Step 3: the start of the solver, ``(Params, g)``: the intrinsics and
     gravity per pose from the poses (full model; ``g`` None otherwise), the
     positions from ``initial`` (checked; made relative to the reference)
-    or in closed form."""
+    or in closed form; with ``start`` (a Calibration), its positions and
+    intrinsics, and gravity from the poses."""
     K, G = data.accel.shape[1], data.gyro.shape[1]
     g = None
     if full:
         prm, g = solvers.intrinsics_from_poses(data, reference=reference)
     else:
         prm = Params.identity(np.zeros((K, 3)), G)
+    if start is not None:
+        return Params(np.array(start.positions, float),
+                      *(getattr(prm, f) if getattr(start, a) is None
+                        else np.array(getattr(start, a), float)
+                        for f, a in (("Ta", "accel_gain"), ("ba", "accel_bias"),
+                                     ("Tg", "gyro_gain"), ("bg", "gyro_bias")))), g
     if initial is None:
         ya, yg = solvers.corrected(data, prm)
         r0 = solvers.closed_form_positions(ya, yg, t_dyn, data.accel_valid, data.gyro_valid,

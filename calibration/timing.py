@@ -402,8 +402,10 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     total = saw + eps
     new_phase, new_beat = phase.copy(), beat.copy()
     for k in range(K):
+        a, b = _tone_peak(t, total[:, k], info[:, k], period=period, lo=beat[k] - 0.01,
+                          hi=beat[k] + 0.01, step=1e-4)
         new_beat[k], new_phase[k] = _fit_tone(t, total[:, k], info[:, k], period=period,
-                                              lo=beat[k] - 0.01, hi=beat[k] + 0.01, step=1e-4)
+                                              lo=a, hi=b, step=1e-4)
     saw2 = readout_delay(t, new_phase, new_beat, period=period)
     z2, eps2, J2 = timed_motion(pb, z, eps, saw2, lag, remainder_std, period=period,
                                 iterations=4)
@@ -543,7 +545,8 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
         accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
         gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
         corrected = _replace_readings(logged, accel, gyro)
-        cal = recalibrate(corrected, trim if it == iterations - 1 else None)
+        last = it == iterations - 1
+        cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
     meta = dict(cal.metadata)
     meta["timing"] = {"iterations": iterations, "period_s": period,
                       "remainder_prior_s": remainder_std,
