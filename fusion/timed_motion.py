@@ -176,50 +176,65 @@ class _Piece:
         return res, Dt, Dc
 
     def normal(self, z, tau, lag, res):
-        """Gauss–Newton matrix (n, 15, 15) and ``Aᵀ r`` (n, 15) at ``z``."""
+        """Gauss–Newton matrix (n, 15, 15) and ``Aᵀ r`` (n, 15) at ``z``.
+
+        ``G = dŪ/d[s, ω, ω̇, ṡ]`` is sparse: ``s`` and ``ṡ`` enter only their
+        own columns of ``Ū``, ``Ω = [ω, ω̇]`` only ``C`` (``Gc``) and ``D``
+        (``Gd``). The blocks of ``Gᵀ 𝕄 G`` follow from those of
+        ``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` (p = 0, 1, 2; rows and
+        columns ``[1 | r]`` × the 3 axes): ``ss`` (3 × 3), ``sR`` (3 × 9),
+        ``RR`` (9 × 9)."""
         o = self.ops
         n, K = tau.shape
         w, dw = z[:, 3:6], z[:, 6:9]
-        # G = dŪ/d[s, ω, ω̇, ṡ], Ū = [s, C, −ṡ, −D], rows (a, i)
-        G = np.zeros((n, 8, 3, 12))
-        eye = np.eye(3)
-        G[:, 0, :, 0:3] = eye
-        G[:, 4, :, 9:12] = -eye
+        Gc = np.empty((n, 3, 3, 6))  # rows (j, i): d(C e_j)_i / d[ω, ω̇]
+        Gd = np.empty((n, 3, 3, 6))  # d(D e_j)_i / d[ω, ω̇]
         for j in range(3):
-            G[:, 1 + j, :, 3:6] = _e_basis(w, j)  # d(C e_j)/dω
-            G[:, 1 + j, :, 6:9] = -skew(eye[j])  # d(C e_j)/dω̇
-            G[:, 5 + j, :, 3:6] = -_e_basis(dw, j)  # d(−D e_j)/dω
-            G[:, 5 + j, :, 6:9] = -_e_basis(w, j)  # d(−D e_j)/dω̇
-        G = G.reshape(n, 24, 12)
-        # 𝕄 = [[M0, M1], [M1, M2]], M_p = Σ_k v_k τ_k^p ρ0ρ0ᵀ ⊗ W_k
+            Ew = _e_basis(w, j)
+            Gc[:, j, :, 0:3] = Ew
+            Gc[:, j, :, 3:6] = -skew(np.eye(3)[j])
+            Gd[:, j, :, 0:3] = _e_basis(dw, j)
+            Gd[:, j, :, 3:6] = Ew
+        Gc, Gd = Gc.reshape(n, 9, 6), Gd.reshape(n, 9, 6)
         va = self.va
-        M = np.empty((n, 2, 12, 2, 12))
-        M0 = (va @ o.F).reshape(n, 12, 12)
-        M1 = ((va * tau) @ o.F).reshape(n, 12, 12)
-        M2 = ((va * tau * tau) @ o.F).reshape(n, 12, 12)
-        M[:, 0, :, 0], M[:, 0, :, 1], M[:, 1, :, 0], M[:, 1, :, 1] = M0, M1, M1, M2
-        M = M.reshape(n, 24, 24)
+        M0, M1, M2 = (((va * tau ** p) @ o.F).reshape(n, 12, 12) for p in (0, 1, 2))
         H = np.zeros((n, N_TIMED, N_TIMED))
-        MG = M @ G
-        H[:, 0:12, 0:12] = np.swapaxes(G, 1, 2) @ MG
+        # rows of Ū's columns: [s | C] weigh with M0 (and M1 against [−ṡ | −D])
+        H[:, 0:3, 0:3] = M0[:, 0:3, 0:3]
+        H[:, 0:3, 9:12] = -M1[:, 0:3, 0:3]
+        H[:, 9:12, 0:3] = -M1[:, 0:3, 0:3]
+        H[:, 9:12, 9:12] = M2[:, 0:3, 0:3]
+        sO = M0[:, 0:3, 3:] @ Gc - M1[:, 0:3, 3:] @ Gd
+        dO = -(M1[:, 0:3, 3:] @ Gc - M2[:, 0:3, 3:] @ Gd)
+        P0 = M0[:, 3:, 3:] @ Gc - M1[:, 3:, 3:] @ Gd
+        P1 = M1[:, 3:, 3:] @ Gc - M2[:, 3:, 3:] @ Gd
+        OO = np.swapaxes(Gc, 1, 2) @ P0 - np.swapaxes(Gd, 1, 2) @ P1
+        H[:, 0:3, 3:9] = sO
+        H[:, 3:9, 0:3] = np.swapaxes(sO, 1, 2)
+        H[:, 9:12, 3:9] = dO
+        H[:, 3:9, 9:12] = np.swapaxes(dO, 1, 2)
+        H[:, 3:9, 3:9] = OO
         # gyroscopes: [ω, ω̇_g] with weights 1 and γ = c − τ
         gam = self.vg * (lag - tau)
         L0 = (self.vg @ o.Fg).reshape(n, 3, 3)
         L1 = (gam @ o.Fg).reshape(n, 3, 3)
         L2 = ((gam * (lag - tau)) @ o.Fg).reshape(n, 3, 3)
         H[:, 3:6, 3:6] += L0
-        H[:, 3:6, 12:15] += L1
-        H[:, 12:15, 3:6] += L1
-        H[:, 12:15, 12:15] += L2
+        H[:, 3:6, 12:15] = L1
+        H[:, 12:15, 3:6] = L1
+        H[:, 12:15, 12:15] = L2
         # Aᵀ r: accelerometers Σ_a G_aᵀ Σ_k ρ_ka L_kᵀ r_k, gyroscopes likewise
         ra, rg = res[:, :3 * K], res[:, 3 * K:]
-        tau3 = np.repeat(tau, 3, axis=1)
-        B = np.concatenate([ra @ o.R0, (tau3 * ra) @ o.R0], axis=1)  # (n, 24)
-        g = np.zeros((n, N_TIMED))
-        g[:, 0:12] = (np.swapaxes(G, 1, 2) @ B[..., None])[..., 0]
+        B0 = ra @ o.R0  # (n, 12): [Σ L_kᵀ r_k, Σ r_ka L_kᵀ r_k]
+        B1 = (np.repeat(tau, 3, axis=1) * ra) @ o.R0  # the same weighted by τ_k
+        g = np.empty((n, N_TIMED))
+        g[:, 0:3] = B0[:, 0:3]
+        g[:, 9:12] = -B1[:, 0:3]
+        g[:, 3:9] = (np.einsum("nri,nr->ni", Gc, B0[:, 3:])
+                     - np.einsum("nri,nr->ni", Gd, B1[:, 3:]))
         QgT = o.Qg.T
         g[:, 3:6] += rg @ QgT
-        g[:, 12:15] += (np.repeat(lag - tau, 3, axis=1) * rg) @ QgT
+        g[:, 12:15] = (np.repeat(lag - tau, 3, axis=1) * rg) @ QgT
         return H, g
 
 
