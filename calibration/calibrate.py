@@ -52,6 +52,11 @@ __all__ = ["calibrate"]
 METHODS = ("gauss-newton", "alternating")
 COVARIANCES = ("sandwich", "white")
 
+#: Relative cost decrease at which the read-out timing's intermediate
+#: calibrations stop (the last one uses ``tol``): they only feed the next
+#: timing estimate.
+PASS_TOL = 1e-6
+
 
 def _noise_from_poses(y, valid, pose, n_poses):
     """Pooled within-pose standard deviation per triad: (count,) or NaN."""
@@ -228,7 +233,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
                               initial=initial, accel_std=accel_std, gyro_std=gyro_std,
-                              max_iter=max_iter, tol=tol, progress=progress, gravity=gravity,
+                              max_iter=max_iter, tol=tol if final else max(tol, PASS_TOL),
+                              progress=progress, gravity=gravity,
                               covariance=covariance if final else "white",
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
