@@ -106,6 +106,14 @@ class Motion:
     determined : ndarray, shape (n,) bool — the valid readings of the sample
         determine the motion; where False every output of the sample is NaN
     iterations : int — Gauss–Newton iterations run (the slowest sample)
+    sdot, dw_gyro : ndarray, shape (n, 3), or None — with read-out timing
+        (:func:`estimate_motion`'s ``delay``): the rate of the specific
+        force ṡ, m/s³, and the angular acceleration at the gyroscopes'
+        instant ω̇_g, rad/s²; ``cov`` is then that of ``[s, w, dw]`` given
+        the fitted ages
+    delay : ndarray, shape (n, K), or None — with read-out timing: the
+        fitted age of every chip's reading (the given sawtooth plus its
+        remainder), s
     """
 
     s: np.ndarray
@@ -115,6 +123,9 @@ class Motion:
     converged: np.ndarray
     determined: np.ndarray
     iterations: int
+    sdot: np.ndarray | None = None
+    dw_gyro: np.ndarray | None = None
+    delay: np.ndarray | None = None
 
     @property
     def std(self):
@@ -151,7 +162,10 @@ class Motion:
                    cov=_Concatenated([p.__dict__["_cov"] for p in parts]),
                    converged=np.concatenate([p.converged for p in parts]),
                    determined=np.concatenate([p.determined for p in parts]),
-                   iterations=max(p.iterations for p in parts))
+                   iterations=max(p.iterations for p in parts),
+                   **{f: (None if parts[0].__dict__[f] is None
+                          else np.concatenate([p.__dict__[f] for p in parts]))
+                      for f in ("sdot", "dw_gyro", "delay")})
 
 
 class _CovarianceFactors:
@@ -548,7 +562,8 @@ def _gauss_newton(w, ops, which, b, Lam, gbar, active, max_iter, tol):
 def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
                     accel_valid=None, gyro_valid=None, reference=0,
                     accel_gain=None, accel_bias=None, gyro_gain=None,
-                    gyro_bias=None, w_init=None, max_iter=30, tol=1e-12):
+                    gyro_bias=None, w_init=None, max_iter=30, tol=1e-12, delay=None,
+                    lag=0.0, remainder_std=None, period=1e-3, timed_iterations=4):
     """Maximum-likelihood ``s, ω, ω̇`` at every sample, given the positions
     (and, optionally, the intrinsics ``y = T u + b`` of every triad).
 
@@ -582,6 +597,18 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         Gauss–Newton iterations at most.
     tol : float
         Convergence when the step in ω is below ``tol · (1 + |ω|)`` rad/s.
+    delay : array_like, shape (n, K), optional
+        Read-out timing (one gyroscope per accelerometer, a chip each): the
+        age of every chip's reading, s (e.g. the sawtooth
+        :func:`imuarray.fusion.model.readout_delay`). The motion is then
+        that of the timed model (:mod:`imuarray.fusion.timed_motion`), with
+        ``ṡ`` and ``ω̇_g`` per sample, started from the motion without
+        timing; ``lag`` (s) is the accelerometers' lag behind the
+        gyroscopes, ``remainder_std`` (s) the prior σ of a per-sample
+        remainder of each age (None: the ages are taken as given),
+        ``period`` (s) the register update period (the wrap of the
+        sawtooth), ``timed_iterations`` the rounds of its block coordinate
+        descent.
 
     Returns
     -------
@@ -630,11 +657,19 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
 
     # In pieces: every step is per sample, so this changes nothing but the
     # size of the temporaries (bounded memory for long records).
-    return Motion.concatenate(
+    plain = Motion.concatenate(
         _estimate_piece(accel[a:a + CHUNK], gyro[a:a + CHUNK], av[a:a + CHUNK], gv[a:a + CHUNK],
                         accel_ops, g_w, gyro_ops, ba, bg,
                         None if w_init is None else w_init[a:a + CHUNK], max_iter, tol)
         for a in range(0, max(n, 1), CHUNK))
+    if delay is None:
+        return plain
+    from imuarray.fusion.timed_motion import with_timing
+
+    return with_timing(plain, accel, gyro, r, accel_valid=av, gyro_valid=gv, accel_gain=Ta,
+                       accel_bias=ba, gyro_gain=Tg, gyro_bias=bg, accel_std=1.0 / a_ws,
+                       gyro_std=1.0 / np.sqrt(g_w), delay=delay, lag=lag,
+                       remainder_std=remainder_std, period=period, iterations=timed_iterations)
 
 
 def _estimate_piece(accel, gyro, av, gv, accel_ops, g_w, gyro_ops, ba, bg, w_init,

@@ -38,7 +38,7 @@ from imuarray.fusion._batched import CHUNK
 from imuarray.fusion.model import skew
 
 __all__ = ["TimedMotion", "TimedOperators", "timed_operators", "timed_motion",
-           "timed_residuals", "remainder", "N_TIMED"]
+           "timed_residuals", "timed_information", "with_timing", "remainder", "N_TIMED"]
 
 #: Unknowns per sample: ``[s, ω, ω̇, ṡ, ω̇_g]``.
 N_TIMED = 15
@@ -335,7 +335,7 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     eps : ndarray, shape (n, K) — start of the remainder, s
     sawtooth : ndarray, shape (n, K) — modelled read-out age τ, s
     lag : float — ``c``, s
-    remainder_std : float — prior σ of ε, s
+    remainder_std : float or None — prior σ of ε, s; None: ε stays as given
     period : float — register update period ``P``, s
     iterations, gauss_newton_steps : int
 
@@ -366,9 +366,83 @@ def _timed_piece(pc, z, eps, saw, lag, remainder_std, period, iterations, steps)
             H, g = pc.normal(z, tau, lag, r)
             H += reg * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :] + 1e-300)
             z = z + np.linalg.solve(H, g[..., None])[..., 0]
+        if remainder_std is None:
+            continue  # the ages as given
         r, Dt, _ = pc.residuals(z, saw + eps, lag, jac=True)
         r0 = r + Dt * (eps @ onehot.T)  # residual at ε = 0 (no branch)
         srr, sdr, sdd = (r0 * r0) @ onehot, (Dt * r0) @ onehot, (Dt * Dt) @ onehot
         _, eps = _branch_eps(srr, sdr, sdd, saw, remainder_std, period)
     r, _, _ = pc.residuals(z, saw + eps, lag, jac=False)
-    return z, eps, float((r ** 2).sum() + ((remainder(eps, period) / remainder_std) ** 2).sum())
+    prior = 0.0 if remainder_std is None else ((remainder(eps, period) / remainder_std) ** 2).sum()
+    return z, eps, float((r ** 2).sum() + prior)
+
+
+def timed_information(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                      accel_std, gyro_std, z, delay, lag):
+    """Gauss–Newton information of ``z = [s, ω, ω̇, ṡ, ω̇_g]`` at every sample,
+    shape (n, 15, 15), given the ages ``delay`` (n, K), s (arguments as in
+    :func:`timed_motion`)."""
+    n = accel.shape[0]
+    out = np.empty((n, N_TIMED, N_TIMED))
+    for sl in _pieces(n):
+        pc = _piece_of(ops, accel[sl], gyro[sl], accel_valid[sl], gyro_valid[sl], accel_bias,
+                       gyro_bias, accel_std, gyro_std)
+        r, _, _ = pc.residuals(z[sl], delay[sl], lag, jac=False)
+        out[sl] = pc.normal(z[sl], delay[sl], lag, r)[0]
+    return out
+
+
+def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel_gain,
+                accel_bias, gyro_gain, gyro_bias, accel_std, gyro_std, delay, lag,
+                remainder_std, period, iterations):
+    """The motion of :func:`imuarray.fusion.motion.estimate_motion` with
+    read-out timing: the timed model's ``z`` started from the motion
+    ``plain`` without timing (``ṡ = 0``, ``ω̇_g = ω̇``, ``ε = 0``) on its
+    determined samples. Arguments checked by the caller; biases may be None.
+    Returns a :class:`imuarray.fusion.motion.Motion` with ``sdot``,
+    ``dw_gyro`` and ``delay`` set, ``cov`` that of ``[s, ω, ω̇]`` (given the
+    fitted ages) assembled at the first read."""
+    from imuarray.fusion.motion import Motion
+
+    n, K = accel.shape[:2]
+    if gyro.shape[1] != K:
+        raise ValueError(f"read-out timing needs one gyroscope per accelerometer (a chip "
+                         f"each); got {K} accelerometer and {gyro.shape[1]} gyroscope triads")
+    tau = np.asarray(delay, dtype=float)
+    if tau.shape != (n, K) or not np.all(np.isfinite(tau)):
+        raise ValueError(f"delay must be finite read-out ages of shape ({n}, {K}) in seconds; "
+                         f"got shape {tau.shape}")
+    if remainder_std is not None and not remainder_std > 0:
+        raise ValueError(f"remainder_std must be a positive number of seconds or None; "
+                         f"got {remainder_std!r}")
+    d = np.flatnonzero(plain.determined)
+    ba = np.zeros((K, 3)) if accel_bias is None else accel_bias
+    bg = np.zeros((K, 3)) if gyro_bias is None else gyro_bias
+    args = dict(ops=timed_operators(positions, accel_gain, accel_std, gyro_gain, gyro_std),
+                accel_valid=accel_valid[d], gyro_valid=gyro_valid[d], accel_bias=ba,
+                gyro_bias=bg, accel_std=accel_std, gyro_std=gyro_std)
+    ya = np.where(accel_valid[d][..., None], accel[d], 0.0)
+    yg = np.where(gyro_valid[d][..., None], gyro[d], 0.0)
+    s, w, dw = plain.s[d], plain.w[d], plain.dw[d]
+    z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    out = timed_motion(ya, yg, z=z0, eps=np.zeros((d.size, K)), sawtooth=tau[d], lag=float(lag),
+                       remainder_std=remainder_std, period=float(period),
+                       iterations=int(iterations), **args)
+    z = np.full((n, N_TIMED), np.nan)
+    z[d] = out.z
+    age = np.full((n, K), np.nan)
+    age[d] = tau[d] + out.eps
+
+    def cov():
+        c = np.full((n, 9, 9), np.nan)
+        H = timed_information(ya, yg, z=out.z, delay=age[d], lag=float(lag), **args)
+        # ṡ and ω̇_g are not determined where the ages and the lag vanish:
+        # the solver's regularisation keeps those blocks apart
+        H += np.eye(N_TIMED)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :]
+                                      + 1e-300)
+        c[d] = np.linalg.solve(H, np.broadcast_to(np.eye(N_TIMED), H.shape))[:, :9, :9]
+        return c
+
+    return Motion(s=z[:, 0:3], w=z[:, 3:6], dw=z[:, 6:9], cov=cov, converged=plain.converged,
+                  determined=plain.determined, iterations=plain.iterations, sdot=z[:, 9:12],
+                  dw_gyro=z[:, 12:15], delay=age)

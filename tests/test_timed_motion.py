@@ -133,3 +133,63 @@ def test_timed_motion_equals_the_dense_descent_and_never_rises():
     # unknowns of each sample, less up to one per regularised remainder
     dof = 3 * (p["va"].sum() + p["vg"].sum()) - 15 * n
     assert dof - K * n < costs[-1] < dof + 4 * np.sqrt(2 * dof), (costs[-1], dof)
+
+
+def test_estimate_motion_with_zero_ages_is_the_motion_without_timing():
+    from imuarray.fusion.motion import estimate_motion
+
+    p = _problem(33, sawtooth=False)
+    kw = dict(accel_std=p["sa"], gyro_std=p["sg"], accel_valid=p["va"], gyro_valid=p["vg"],
+              accel_gain=p["Ta"], accel_bias=p["ba"], gyro_gain=p["Tg"], gyro_bias=p["bg"])
+    plain = estimate_motion(p["ya"], p["yg"], p["r"], **kw)
+    timed = estimate_motion(p["ya"], p["yg"], p["r"], delay=np.zeros(p["tau"].shape), **kw)
+    assert plain.sdot is None and timed.sdot is not None
+    for f, scale in (("s", 10.0), ("w", 15.0), ("dw", 300.0)):
+        assert np.abs(getattr(timed, f) - getattr(plain, f)).max() < 1e-9 * scale, f
+    np.testing.assert_array_equal(timed.sdot, 0.0)  # not determined: left at its start
+    np.testing.assert_allclose(timed.cov, plain.cov, rtol=1e-6, atol=1e-12)
+    np.testing.assert_array_equal(timed.delay, 0.0)
+
+
+def test_estimate_motion_with_timing_recovers_the_motion_and_matches_calibration():
+    """On readings of the timed model, the timed estimate of ω̇ is far closer
+    to the truth than the estimate without timing, its σ is consistent
+    with its error, and it is the very solve the calibration uses."""
+    from imuarray.calibration import timing as tmod
+    from imuarray.fusion.motion import estimate_motion
+
+    p = _problem(34, n=600)  # its gains, ages and masks; the motion drawn here
+    rng = np.random.default_rng(34)
+    n, K = p["tau"].shape
+    kw = dict(accel_std=p["sa"], gyro_std=p["sg"], accel_valid=p["va"], gyro_valid=p["vg"],
+              accel_gain=p["Ta"], accel_bias=p["ba"], gyro_gain=p["Tg"], gyro_bias=p["bg"])
+    s, w, dw, sd, dwg = (rng.normal(0, sc, (n, 3)) for sc in (10, 15, 300, 2000, 300))
+    tau = p["tau"]
+    ua = accel_timed(s, w, dw, sd, p["r"], tau)
+    ug = gyro_timed(w, dwg, tau, p["lag"])
+    ya = np.einsum("kij,nkj->nki", p["Ta"], ua) + p["ba"] + rng.normal(0, 1, (n, K, 3)) * p["sa"][:, None]
+    yg = np.einsum("kij,nkj->nki", p["Tg"], ug) + p["bg"] + rng.normal(0, 1, (n, K, 3)) * p["sg"][:, None]
+    plain = estimate_motion(ya, yg, p["r"], **kw)
+    timed = estimate_motion(ya, yg, p["r"], delay=tau, lag=p["lag"], timed_iterations=3, **kw)
+    err_t, err_0 = timed.dw - dw, plain.dw - dw
+    assert np.sqrt(np.mean(err_t ** 2)) < 0.2 * np.sqrt(np.mean(err_0 ** 2))
+    z = (timed.w - w) / timed.std[:, 3:6]
+    assert 0.8 < np.sqrt(np.mean(z ** 2)) < 1.2
+    # the calibration's timed solve: the same numbers
+    pb = tmod.TimingData(np.arange(n) / 62.5, np.where(p["va"][..., None], ya, 0.0),
+                         np.where(p["vg"][..., None], yg, 0.0), p["va"], p["vg"], p["Ta"],
+                         p["ba"], p["Tg"], p["bg"], p["r"], p["sa"], p["sg"])
+    z0 = np.concatenate([plain.s, plain.w, plain.dw, 0 * plain.s, plain.dw], axis=1)
+    zc, _, _ = tmod.timed_motion(pb, z0, np.zeros((n, K)), tau, p["lag"], None, period=1e-3,
+                                 iterations=3)
+    np.testing.assert_allclose(zc[:, 3:6], timed.w, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(zc[:, 9:12], timed.sdot, rtol=1e-12, atol=1e-9)
+
+
+def test_estimate_motion_timing_refuses_bad_ages():
+    from imuarray.fusion.motion import estimate_motion
+
+    p = _problem(35, n=20)
+    with pytest.raises(ValueError, match="delay must be finite read-out ages of shape"):
+        estimate_motion(p["ya"], p["yg"], p["r"], accel_std=p["sa"], gyro_std=p["sg"],
+                        delay=np.zeros((20, 2)))
