@@ -29,7 +29,9 @@ Estimation (:func:`estimate_timing`), given a calibration:
    model's mean is added back and the tones fitted again;
 2. per sample, ``[s, ω, ω̇, ṡ, ω̇_g]`` and ``ε`` by block coordinate
    descent (the motion by Gauss–Newton with ``ε`` fixed, then ``ε`` in
-   closed form: the model is linear in it), so the cost never rises;
+   closed form: the model is linear in it), so the cost never rises
+   (:mod:`imuarray.fusion.timed_motion`, which
+   :func:`~imuarray.fusion.motion.estimate_motion` uses too);
 3. ``c`` by a parabola through three values of the concentrated cost;
    the tones fitted again to ``τ + ε``.
 
@@ -494,8 +496,10 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     """The calibration ``first`` (without timing) refined with per-chip
     read-out timing: estimate the timing from the moving samples, subtract
     the timing terms from the readings (first order), calibrate again;
-    ``iterations`` times. ``recalibrate(log, trim)`` is the calibration
-    without timing of a log.
+    ``iterations`` times. ``recalibrate(log, trim, start=, final=)`` is the
+    calibration without timing of a log, started from the calibration
+    ``start`` (each pass from the one before), with its reported σ only
+    where ``final``.
 
     With ``mode="auto"`` the result is ``first`` itself, unchanged, when
     the timing is not identifiable: the log has not one gyroscope per
