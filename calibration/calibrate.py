@@ -201,8 +201,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         beyond a null test) and otherwise returns the calibration without
         timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
         recordings it takes the run-to-run position scatter from 53 to 27 µm
-        (median per coordinate) at about 20–30× the time
-        (``benchmarks/RESULTS_timing.md``).
+        (median per coordinate) at about 5–8× the time
+        (``benchmarks/RESULTS_timing.md``, "Speed"); each pass after the
+        first starts from the one before.
 
     Returns
     -------
