@@ -55,7 +55,9 @@ when the prior of ``s`` is too vague for the first stage to see it. The
 first stage's ``S_k = H_k P H_kᵀ + R_k`` uses the exact motion rows of ``P``
 (kept up to date at every step) and the covariance blocks of the triad's own
 position and bias as recovered at most 16 updates before (recovering them at
-every step would double its cost). With constant positions (and biases)
+every step, from the update's Cholesky factor, would add half a step at
+32 + 32 triads: 73 µs against a 140 µs step, ``benchmarks/RESULTS_ekf.md``).
+With constant positions (and biases)
 those blocks only shrink with time, so ``S_k`` is then the exact one or
 slightly larger: the gate errs towards keeping a reading, never towards
 rejecting a good one. With a position or bias random walk the blocks are
@@ -73,11 +75,10 @@ import math
 
 import numpy as np
 
-from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import positions_array
-from imuarray.fusion._ekf_state import InformationState, spd_inverse_from_factor
-from imuarray.fusion._ekf_update import chi2_ppf, information_update, leave_one_out
+from imuarray.fusion._ekf_state import InformationState
+from imuarray.fusion._ekf_update import GatedUpdate, chi2_ppf
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
                                    gain_inverse, remove_intrinsics)
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
@@ -91,9 +92,8 @@ log = logging.getLogger(__name__)
 
 _N_MOTION = 9
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
-# updates between two recoveries of the own-state covariance blocks that the
-# per-triad gate uses (see the module docstring)
-_OWN_REFRESH = 16
+# sample intervals whose process noise is kept (see ArrayEKF._noise_factors)
+_NOISE_CACHE = 64
 
 
 #: Values of ``ArrayEKF(kernels=...)``.
@@ -132,7 +132,7 @@ def _per_triad_var(std, count, name):
 
 # ------------------------------------------------------------------ filter --
 
-class ArrayEKF(InformationState):
+class ArrayEKF(InformationState, GatedUpdate):
     """Streaming EKF of the motion and the accelerometer positions.
 
     Parameters
@@ -256,7 +256,17 @@ class ArrayEKF(InformationState):
             P[b:, b:] = np.eye(3 * K) * float(accel_bias_std) ** 2
         # workspace of the update's triangular solves (see _ekf_kernels)
         self._rhs = np.zeros((10, n))
-        self._noise_cache = None
+        self._work_nn = np.empty((n, n))
+        # an update writes its information matrix, factor, state change and
+        # covariance rows into the set of these that does not hold the prior
+        self._solution_buffers = tuple(
+            (np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty((9, n)))
+            for _ in range(2))
+        # the Cholesky factor of the last update while the state has not
+        # moved since (see position_var), and blocks computed from it
+        self._factor = None
+        self._factor_blocks = None
+        self._noise_cache = {}  # dt -> (Lq, Q), see _noise_factors
         self._all_true = {}
         self._x = x
         self._set_pending(P)
@@ -372,14 +382,22 @@ class ArrayEKF(InformationState):
 
     def _noise_factors(self, dt):
         """``Lq`` (lower triangular, ``Q = Lq Lqᵀ``) and ``Q`` of the motion
-        block over ``dt`` (closed form of the Van Loan integral), cached for
-        the last ``dt``."""
-        cached = self._noise_cache
-        if cached is not None and cached[0] == dt:
-            return cached[1], cached[2]
-        Lq, Q = motion_noise(self.jerk_density, self.specific_force_density, dt)
-        self._noise_cache = (dt, Lq, Q)
-        return Lq, Q
+        block over ``dt`` (closed form of the Van Loan integral), cached by
+        the exact value of ``dt``.
+
+        Differences of timestamps ``i / rate`` take a handful of values that
+        differ in their last bits (8 at 1 kHz), so a cache of the last
+        ``dt`` alone misses at every other step; the cache keeps up to
+        ``_NOISE_CACHE`` values and starts afresh when full (a log with
+        jitter)."""
+        cache = self._noise_cache
+        hit = cache.get(dt)
+        if hit is not None:
+            return hit
+        if len(cache) >= _NOISE_CACHE:
+            cache.clear()
+        hit = cache[dt] = motion_noise(self.jerk_density, self.specific_force_density, dt)
+        return hit
 
     def predict(self, dt):
         """Propagate the state and its information over ``dt`` seconds.
@@ -413,9 +431,11 @@ class ArrayEKF(InformationState):
                 P[i, i] += self.accel_bias_density * dt
             self._set_pending(P)
             self._ensure_information()
-        Lq, Q = self._noise_factors(dt)
+        noise = self._noise_cache.get(dt)
+        Lq, Q = self._noise_factors(dt) if noise is None else noise
         self._kernels().predict_motion(self._lam, self._Pm, self._x, dt, Lq, Q)
         self._P_cache = None
+        self._factor = self._factor_blocks = None
 
     # --------------------------------------------------------------- update --
     def _all_valid(self, count):
@@ -482,90 +502,13 @@ class ArrayEKF(InformationState):
         G = gyro.shape[0]
         av = self._all_valid(K) if accel_valid is None else _mask(accel_valid, K, "accel_valid")
         gv = self._all_valid(G) if gyro_valid is None else _mask(gyro_valid, G, "gyro_valid")
-        if self._has_intrinsics:
-            accel, gyro = self._correct(accel, gyro)
-        gvar = self._gyro_variances(G)
-        self._ensure_information()
-        kern = self._kernels()
-
-        a_pred, J, C = self.linearize()
-        # innovations, per-triad NIS against the prior, the first stage of
-        # the gate (invalid or non-finite readings: zeros, not used)
-        gate = self._gate
-        nu, S, nis = np.empty((K, 3)), np.empty((K, 3, 3)), np.empty(K)
-        keep, gated = np.empty(K, bool), np.empty(K, bool)
-        nu_g, nis_g = np.empty((G, 3)), np.empty(G)
-        use_g, gated_g = np.empty(G, bool), np.empty(G, bool)
-        n_valid, n_keep = kern.prior_stats(
-            accel, a_pred, av, J, C, self._accel_var, self._Pm, self._Pown, self._own,
-            self._own_kind, gyro, self._x[_W], gv, gvar, math.inf if gate is None else gate,
-            nu, S, nis, keep, gated, nu_g, nis_g, use_g, gated_g)
-        if n_valid and not n_keep:
-            self._rejected_streak += 1
-            if self._rejected_streak >= 100:
-                raise FilterDivergence(
-                    "every valid accelerometer triad was rejected by the gate for 100 "
-                    "updates in a row: the filter lost the motion; re-initialise it, or "
-                    "raise jerk_density / gate_probability")
-        else:
-            self._rejected_streak = 0
-
-        sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
-        if gate is not None and sol.dof and sol.nis > self._total_gate(sol.dof):
-            # something does not fit: leave out the worst triad (if it is
-            # bad by itself) and redo, at most K // 2 times
-            for _ in range(K // 2):
-                loo = self._leave_one_out(sol, J, C, keep, nu)
-                worst = int(np.argmax(loo))
-                if loo[worst] <= gate:
-                    break
-                keep[worst] = False
-                gated[worst] = True
-                sol = self._solve(J, C, nu, keep, nu_g, gvar, use_g)
-                if not keep.any() or sol.nis <= self._total_gate(sol.dof):
-                    break
-        # a non-finite δx makes the NIS non-finite too (0 · NaN is NaN)
-        if not math.isfinite(sol.nis):
-            raise FilterDivergence(
-                "the state became non-finite; check the readings' units and noise levels")
-        self._x = self._x + sol.dx
-        self._lam, self._Pm = sol.lam, sol.Pm
-        self._P_cache = None
-        if sol.dof:
-            self._since_refresh += 1
-            if self._since_refresh >= _OWN_REFRESH:
-                self._P_cache = spd_inverse_from_factor(sol.L, reversed_order=True)
-                self._refresh_blocks(self._P_cache)
-
+        out = update_buffers(K, G)
+        nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
+        nis_total, dof = self._update_core(accel, gyro, av, gv, out)
         return UpdateResult(
             accel_innovation=nu, gyro_innovation=nu_g, accel_innovation_cov=S,
             accel_nis=nis, gyro_nis=nis_g, accel_used=keep, gyro_used=use_g,
-            accel_gated=gated, gyro_gated=gated_g, nis=sol.nis, dof=sol.dof)
-
-    def _total_gate(self, dof):
-        """χ²(dof) bound of the whole update's NIS at the gate probability."""
-        bound = self._total_gates.get(dof)
-        if bound is None:
-            bound = self._total_gates[dof] = chi2_ppf(self.gate_probability, dof)
-        return bound
-
-    def _solve(self, J, C, nu, keep, nu_g, gvar, use_g):
-        """:func:`~imuarray.fusion._ekf_update.information_update` with this
-        filter's information, layout and workspace."""
-        return information_update(self._kernels(), self._lam, self._Pm, J, C, nu,
-                                  self._accel_var, keep, self._own, self._own_kind, nu_g,
-                                  gvar, use_g, self._rhs)
-
-    def _leave_one_out(self, sol, J, C, keep, nu):
-        """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
-        accel triads (zero for the others)."""
-        P_new = spd_inverse_from_factor(sol.L, reversed_order=True)
-        dx = sol.dx
-        dr = np.zeros((self.n_accel, 3))
-        dr[self._nonref] = dx[self._pos].reshape(-1, 3)
-        db = None if self._bias is None else dx[self._own[:, 3:6]]
-        return leave_one_out(self._kernels(), P_new, self._own_blocks(P_new), dx[:9], dr, db,
-                             J, C, keep, nu, self._accel_var, self._own, self._own_kind)
+            accel_gated=gated, gyro_gated=gated_g, nis=nis_total, dof=dof)
 
     # ------------------------------------------------------------------ run --
     def run(self, source, *, progress=False, decimate=1, initialize=True, std_every=100):
@@ -588,9 +531,11 @@ class ArrayEKF(InformationState):
             the prior covariance. Default True.
         std_every : int, keyword-only
             Recover the position σ at one kept state in ``std_every`` (the
-            first one always) and hold it in between: recovering the
-            covariance from the information matrix costs 2–3 steps, so at
-            every sample it would make ``run`` 3–4× slower than the step.
+            first one always) and hold it in between. The σ comes from the
+            update's Cholesky factor (one triangular inversion, without the
+            whole covariance) and changes nothing in the filter; at every
+            sample it makes ``run`` about 1.7× slower at 32 + 32 triads and
+            1.25× at 8 + 8 (``benchmarks/RESULTS_ekf.md``).
             ``final_position_cov`` is always exact. Default 100; 1 recovers
             it at every kept state.
 
@@ -651,6 +596,16 @@ class ArrayEKF(InformationState):
         return observability(self.positions, w, dw, reference=self.reference,
                              reference_free=reference_free, n_gyro=n_gyro,
                              estimate_accel_bias=self.estimate_accel_bias)
+
+
+def update_buffers(K, G):
+    """The output arrays of one update, uninitialised: innovations (K, 3)
+    and (G, 3), prior innovation covariances (K, 3, 3), NIS (K,) and (G,),
+    and the bool masks used/gated of accel (K,) and gyro (G,) triads, in the
+    order ``(nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g)``."""
+    return (np.empty((K, 3)), np.empty((G, 3)), np.empty((K, 3, 3)), np.empty(K),
+            np.empty(G), np.empty(K, bool), np.empty(G, bool), np.empty(K, bool),
+            np.empty(G, bool))
 
 
 def _mask(valid, count, name):
