@@ -69,7 +69,8 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "estimate_timin
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
-           "timed_motion", "timing_corrections", "BEAT_INSTABILITY"]
+           "timed_motion", "timing_corrections", "BEAT_INSTABILITY", "TIMING_PASSES",
+           "ESTIMATE_ROUNDS", "READINGS_ROUNDS"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,7 +343,7 @@ BEAT_INSTABILITY = 1.1e-3
 
 def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
                     dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
-                    rounds=3, beat_instability=BEAT_INSTABILITY):
+                    rounds=3, beat_instability=BEAT_INSTABILITY, motion_rounds=None):
     """Read-out timing of every chip from the moving samples ``pb`` given a
     calibration (its intrinsics and positions are in ``pb``) and the ML
     motion at it.
@@ -357,6 +358,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     lag0 : float — starting ``c`` when ``initial`` is None, s
     beat_instability : float — σ of a chip's beat between runs beyond what
         one run shows, Hz; added to every beat's σ (:data:`BEAT_INSTABILITY`)
+    motion_rounds : int, optional — rounds of each per-sample timed solve
+        (:data:`ESTIMATE_ROUNDS` when None)
 
     Returns
     -------
@@ -366,6 +369,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     """
     s, w, dw = motion
     t = pb.time
+    nr = ESTIMATE_ROUNDS if motion_rounds is None else int(motion_rounds)
     n, K = pb.accel_valid.shape
     G = pb.gyro_valid.shape[1]
     if G != K:
@@ -401,7 +405,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z = np.where(np.isfinite(z), z, 0.0)
     eps = np.zeros((n, K))
-    z, eps, J = timed_motion(pb, z, eps, saw, lag, remainder_std, period=period, iterations=4)
+    z, eps, J = timed_motion(pb, z, eps, saw, lag, remainder_std, period=period, iterations=nr)
     # c: a parabola through the concentrated cost at c − h, c, c + h
     h = 0.05e-3
     Js = [timed_motion(pb, z, eps, saw, c, remainder_std, period=period, iterations=2)[2]
@@ -421,7 +425,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                               lo=lo_k, hi=hi_k, step=1e-4)
     saw2 = readout_delay(t, new_phase, new_beat, period=period)
     z2, eps2, J2 = timed_motion(pb, z, eps, saw2, lag, remainder_std, period=period,
-                                iterations=4)
+                                iterations=nr)
     if J2 < J:
         phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
     # σ: the tones' from their residual's drift model over short bins; c's
@@ -451,6 +455,19 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
 # ---------------------------------------------------------------------------
 # calibrate with read-out timing: correct the readings, calibrate again
 # ---------------------------------------------------------------------------
+
+#: Correct-and-recalibrate passes of :func:`calibrate_with_timing` (its
+#: ``iterations`` when not given).
+TIMING_PASSES = 3
+
+#: Rounds of the per-sample timed solve's block coordinate descent
+#: (:func:`imuarray.fusion.timed_motion.timed_motion`) in :func:`estimate_timing`
+#: (its ``motion_rounds`` when not given); the lag's parabola takes 2 rounds
+#: from that solve's result.
+ESTIMATE_ROUNDS = 4
+
+#: The same in :func:`timed_readings` (its ``motion_rounds`` when not given).
+READINGS_ROUNDS = 3
 
 #: What ``calibrate(timing=...)`` accepts.
 TIMING_MODES = ("auto", "on", "off")
@@ -504,11 +521,11 @@ def moving_timing_data(log_, cal, pose):
 
 
 def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
-                          remainder_std=0.06e-3, iterations=3):
+                          remainder_std=0.06e-3, iterations=None):
     """The calibration ``first`` (without timing) refined with per-chip
     read-out timing: estimate the timing from the moving samples, subtract
     the timing terms from the readings (first order), calibrate again;
-    ``iterations`` times. ``recalibrate(log, trim, start=, final=)`` is the
+    ``iterations`` times (:data:`TIMING_PASSES` when None). ``recalibrate(log, trim, start=, final=)`` is the
     calibration without timing of a log, started from the calibration
     ``start`` (each pass from the one before), with its reported σ only
     where ``final``.
@@ -525,6 +542,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
 
     from imuarray.datasets import segment_static
 
+    iterations = TIMING_PASSES if iterations is None else int(iterations)
     K, G = log_.n_accel, log_.n_gyro
     if K != G:
         if mode == "on":
@@ -578,7 +596,7 @@ def _replace_readings(log_, accel, gyro):
                     metadata=log_.metadata)
 
 
-def timed_readings(log_, cal):
+def timed_readings(log_, cal, *, motion_rounds=None):
     """The raw readings of ``log_`` brought to each sample's instant with
     the read-out timing of ``cal`` (first order): the per-sample motion
     with ``ṡ`` and ``ω̇_g`` estimated given ``cal`` and its sawtooth, and its
@@ -588,6 +606,9 @@ def timed_readings(log_, cal):
     The phases of ``cal.timing`` belong to the recording (and the time axis)
     it was estimated on; on another recording of the same board the beats
     still hold but the phases must be estimated again.
+
+    ``motion_rounds``: rounds of the per-sample timed solve
+    (:data:`READINGS_ROUNDS` when None).
 
     Returns
     -------
@@ -613,7 +634,9 @@ def timed_readings(log_, cal):
     saw = tm.delay(pb.time)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z, eps, _ = timed_motion(pb, z, np.zeros_like(saw), saw, tm.lag, tm.remainder_std,
-                             period=tm.period, iterations=3)
+                             period=tm.period,
+                             iterations=READINGS_ROUNDS if motion_rounds is None
+                             else int(motion_rounds))
     da, dg = timing_corrections(pb, z, saw + eps, tm.lag)
     accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
     gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
