@@ -99,8 +99,9 @@ def run_variant(name, runs):
 def table(res):
     lines = ["| variant | passes | rounds | scatter median / RMS / max (µm) | σ median (µm) "
              "| σ/scatter median, RMS | within 2× | time per run, median (s) "
-             "| accel RMS (m/s²) | gyro RMS (°/s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| accel RMS (m/s²) | gyro RMS (°/s) | c σ median (ms) | moved from `a` (µm) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    base = res["variants"].get("a")
     for name, v in res["variants"].items():
         r = v["runs"].values()
         sec = np.median([x["seconds"] for x in r])
@@ -113,8 +114,15 @@ def table(res):
             part = (f"{sc['median_um']:.1f} / {sc['rms_um']:.1f} / {sc['max_um']:.1f} | "
                     f"{sc['sigma_median_um']:.1f} | {sc['sigma_over_scatter_median']:.2f}, "
                     f"{sc['sigma_over_scatter_rms']:.2f} | {sc['within_2x']}/21")
+        lag_sd = np.median([x["lag_std_ms"] for x in r if x["lag_std_ms"] is not None])
+        moved = "—"
+        if base is not None:  # RMS over the runs in both and the 21 coordinates
+            d = [np.subtract(v["runs"][k]["positions"], base["runs"][k]["positions"])[1:]
+                 for k in v["runs"] if k in base["runs"]]
+            moved = f"{np.sqrt(np.mean(np.square(d))) * 1e6:.1f}" if d else "—"
         lines.append(f"| {name} | {v['passes']} | {v['estimate_rounds']}"
-                     f" ({v['readings_rounds']}) | {part} | {sec:.1f} | {acc:.3f} | {gyr:.3f} |")
+                     f" ({v['readings_rounds']}) | {part} | {sec:.1f} | {acc:.3f} | {gyr:.3f}"
+                     f" | {lag_sd:.3f} | {moved} |")
     return "\n".join(lines)
 
 
