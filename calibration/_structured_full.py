@@ -1,7 +1,11 @@
 """The full model's reduced normal equations of the dynamic samples,
 accumulated with the structure of its Jacobians (exact: the same S, rhs,
 cost and reduced scores as the generic :class:`._schur.Accumulator` on
-:func:`.problem.dynamic_blocks`).
+:func:`.problem.dynamic_blocks`), with per-sample weights too: a sample's
+accelerometer weight λ_i scales every accelerometer term of its information
+and its gradient, its gyroscope weight μ_i the gyroscope terms, so
+Ĵ' becomes diag(λ_i I₁₂, μ_i I₃) Ĵ' in W_i and the s/ω̇ block of U_i scales
+by λ_i.
 """
 
 from __future__ import annotations
@@ -115,6 +119,7 @@ class StructuredFull:
         self.gw2 = 1.0 / data.gyro_std ** 2
         self._accel_all_valid = bool(data.accel_valid.all())
         self._gyro_all_valid = bool(data.gyro_valid.all())
+        self._weighted = data.accel_weight is not None or data.gyro_weight is not None
         J = jacobian_basis(np.concatenate([np.zeros((1, 3)), np.eye(3)])).reshape(4, 12, 9)
         self._L = np.concatenate([J[:1], J[1:] - J[:1]])  # Ĵ(ω) = Σ_t ω̃_t L_t, ω̃ = [1, ω]
         self._Lflat = self._L.reshape(4, 108)
@@ -193,10 +198,28 @@ class StructuredFull:
                     bg=prm.bg.reshape(-1))
 
     # ---- per chunk -----------------------------------------------------------
+    def _sample_weights(self, rows, c):
+        """Per-sample weights of the chunk ``rows``: accelerometer λ (c,) and
+        gyroscope μ (c,), or None without weights."""
+        if not self._weighted:
+            return None, None
+        d = self.data
+        lam = np.ones(c) if d.accel_weight is None else np.asarray(d.accel_weight[rows], float)
+        mu = np.ones(c) if d.gyro_weight is None else np.asarray(d.gyro_weight[rows], float)
+        return lam, mu
+
+    def _Ci(self, pre, rows, lam):
+        """The inverses of the s/ω̇ blocks of the chunk's U: per pattern, over
+        the accelerometer weight λ where there is one."""
+        Cinv = pre["Cinv"]
+        Ci = Cinv[0] if len(Cinv) == 1 else Cinv[self.pattern_of[rows]]
+        return Ci if lam is None else Ci / lam[:, None, None]
+
     def _chunk(self, prm, x, rows, pre):
-        """Per-sample pieces of a chunk: U (c, 9, 9), gx (c, 9), Ĵ'ᵀ (c, 9, 15),
-        v (c, 16), the weighted residuals (c, K, 3) and (c, G, 3), and the
-        cost per accelerometer (K,) and gyroscope triad (G,)."""
+        """Per-sample pieces of a chunk: U (c, 9, 9), gx (c, 9), Ĵ'ᵀ (c, 9, 15)
+        (weighted: diag(λ, μ) Ĵ' transposed), v (c, 16), the weighted
+        residuals (c, K, 3) and (c, G, 3), and the cost per accelerometer (K,)
+        and gyroscope triad (G,)."""
         d = self.data
         K = self.layout.K
         s, w, dw = x[:, 0:3], x[:, 3:6], x[:, 6:9]
@@ -217,6 +240,10 @@ class StructuredFull:
             aw3 = np.repeat((av * self.wk2)[..., None], 3, axis=2)
         gv = d.gyro_axes(rows)
         gw = gv * self.gw2[None, :, None]  # (c, G, 3)
+        lam, mu = self._sample_weights(rows, c)
+        if lam is not None:
+            aw3 = aw3 * lam[:, None, None]
+            gw = gw * mu[:, None, None]
         if not self._gyro_all_valid:
             yg = np.where(gv, yg, 0.0)
         # readings T_k (s + Ā r_k) + b_k of all triads as one product with v
@@ -236,6 +263,8 @@ class StructuredFull:
         gx[:, 3:6] += gwE.reshape(c, -1) @ Phig
         # information: quadratic form in ω̃ per pattern, the gyroscopes' T_jᵀT_j on ω
         U = pattern_information(wt, pre["Umap"], self.pattern_of[rows]).reshape(c, 9, 9)
+        if lam is not None:
+            U = U * lam[:, None, None]
         if self._axis_g:
             U[:, 3:6, 3:6] += (gw.reshape(c, -1) @ pre["Ng3"]).reshape(c, 3, 3)
         else:
@@ -243,15 +272,17 @@ class StructuredFull:
         JpT = np.zeros((c, 9, _NR))
         JpT[:, :, :12] = np.swapaxes(Jh, 1, 2)
         JpT[:, 3:6, 12:15] = np.eye(3)
+        if lam is not None:
+            JpT[:, :, :12] *= lam[:, None, None]
+            JpT[:, :, 12:] *= mu[:, None, None]
         return U, gx, JpT, v, awE, gwE, cost
 
     def _pass(self, prm, x, rows, pre, keep, segment):
         K, G = self.layout.K, self.layout.G
         U, gx, JpT, v, awE, gwE, cost = self._chunk(prm, x[rows], rows, pre)
         c = U.shape[0]
-        pat = self.pattern_of[rows]
-        Cinv = pre["Cinv"]
-        Ci = Cinv[0] if len(Cinv) == 1 else Cinv[pat]
+        lam, mu = self._sample_weights(rows, c)
+        Ci = self._Ci(pre, rows, lam)
         Y = solve_motion_blocks(U, np.concatenate([JpT, gx[..., None]], axis=2), Ci)  # (c, 9, 16)
         Jp = np.swapaxes(JpT, 1, 2)
         R = Jp @ Y[..., :_NR]  # Ĵ' U⁻¹ Ĵ'ᵀ (c, 15, 15)
@@ -260,12 +291,16 @@ class StructuredFull:
         vv = v[:, _IU_V[0]] * v[:, _IU_V[1]]  # (c, 136)
         cid = self.combo_of[rows]
         ids = np.unique(cid) if len(self.combos) > 1 else (0,)
-        X, h, Q = {}, {}, {}
+        X, h, Q, Qg = {}, {}, {}, {}
         for p in ids:
             sel = np.flatnonzero(cid == p) if len(self.combos) > 1 else slice(None)
             X[p] = Rf[sel].T @ vv[sel]
             h[p] = (y[sel].T @ v[sel]).reshape(-1)  # Σ Z_iᵀU_i⁻¹gx_i = Σ y_i ⊗ v_i
-            Q[p] = vv[sel].sum(axis=0)
+            if lam is None:
+                Q[p] = vv[sel].sum(axis=0)
+            else:  # BᵀB of the accelerometers with λ, of the gyroscopes with μ
+                Q[p] = lam[sel] @ vv[sel]
+                Qg[p] = mu[sel] @ vv[sel]
         # gradient of the parameters: Σ_i v_i ⊗ (w e_i) per triad
         Ea = v.T @ awE.reshape(c, -1)  # (16, 3K)
         Eg = v.T @ gwE.reshape(c, -1)  # (16, 3G)
@@ -280,8 +315,10 @@ class StructuredFull:
             for p in ids:
                 red -= sh[:, p] @ pre["Pis"][p]
             red = (segs, red)
-        return dict(X=X, h=h, Q=Q, Ea=Ea, Eg=Eg, cost=cost, red=red,
-                    Y=Y if keep else None)
+        out = dict(X=X, h=h, Q=Q, Ea=Ea, Eg=Eg, cost=cost, red=red, Y=Y if keep else None)
+        if lam is not None:
+            out["Qg"] = Qg
+        return out
 
     def accumulate(self, prm, x, *, score_segment=None, n_segments=0, chunk=None,
                    workers=None, keep=False):
@@ -310,14 +347,15 @@ class StructuredFull:
         Qg = np.zeros((G, 3, _NV, _NV) if self._axis_g else (G, _NV, _NV))
         for c, Qc in Q.items():
             combo, Qf = self.combos[c], _unpack_sym(Qc, _NV)
+            Qgf = Qf if not self._weighted else _unpack_sym(tot["Qg"][c], _NV)
             if self._axis_a:
                 Qa += (self.patterns3[combo // n_g] * self.wk2[:, None])[..., None, None] * Qf
             else:
                 Qa += (self.patterns[combo // n_g] * self.wk2)[:, None, None] * Qf
             if self._axis_g:
-                Qg += (self.gpatterns3[combo % n_g] * self.gw2[:, None])[..., None, None] * Qf
+                Qg += (self.gpatterns3[combo % n_g] * self.gw2[:, None])[..., None, None] * Qgf
             else:
-                Qg += (self.gpatterns[combo % n_g] * self.gw2)[:, None, None] * Qf
+                Qg += (self.gpatterns[combo % n_g] * self.gw2)[:, None, None] * Qgf
         if self._axis_a:
             Va = np.einsum("kilm,klip,kmiq->kpq", Qa, Ga, Ga)
         else:
@@ -365,7 +403,7 @@ class StructuredFull:
                 v = self._v(x[rows])
             else:
                 U, gx, JpT, v, *_ = self._chunk(prm, x[rows], rows, pre)
-                Ci = pre["Cinv"][0] if len(pre["Cinv"]) == 1 else pre["Cinv"][self.pattern_of[rows]]
+                Ci = self._Ci(pre, rows, self._sample_weights(rows, U.shape[0])[0])
                 Y = solve_motion_blocks(U, np.concatenate([JpT, gx[..., None]], axis=2), Ci)
             Dv = (D[self.combo_of[rows]] @ v[..., None])  # (c, 15, 1): Π δ applied to v
             dx = Y[..., _NR] - (Y[..., :_NR] @ Dv)[..., 0]  # δx = U⁻¹(gx − W δ)

@@ -52,6 +52,10 @@ class StructuredPositions:
             raise ValueError("the positions model takes accelerometer masks per triad: give "
                              "accel_axis_valid=None (a partly valid triad is then left out "
                              "whole) or use the full model")
+        if getattr(data, "accel_weight", None) is not None \
+                or getattr(data, "gyro_weight", None) is not None:
+            raise ValueError("per-sample weights are implemented for the full model only: "
+                             "give accel_weight=gyro_weight=None or use model='full'")
         self.patterns, self.pattern_of = mask_patterns(data.accel_valid)
         self.wk2 = 1.0 / data.accel_std ** 2
         self.gw2 = 1.0 / data.gyro_std ** 2

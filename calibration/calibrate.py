@@ -268,12 +268,15 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
-               trim=None, axis_masks=True, start=None):
+               trim=None, axis_masks=True, start=None, sample_weights=None):
     """One calibration of ``log_`` (see :func:`calibrate`); ``start``: a
     :class:`Calibration` of the same board in the same gauge (the previous
     pass of the read-out timing's iteration) whose positions and intrinsics
     start the solver instead of the closed form, its excitation already
-    checked."""
+    checked. ``sample_weights``: experimental, full model and Gauss–Newton
+    only, no ``trim``: ``(accel, gyro)``, each of shape (n_samples,) of the
+    log, the factor on the inverse variance of every accelerometer
+    (gyroscope) reading of a sample (:class:`.problem.Data`)."""
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -287,6 +290,9 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     # 2. noise levels
     a_std, g_std, from_residuals = _noise_levels(log_, split, accel_std, gyro_std)
     data, t_dyn = _problem_data(log_, split, a_std, g_std, gravity=gravity, full=full)
+    if sample_weights is not None:
+        _set_sample_weights(data, split, sample_weights, full=full, method=method, trim=trim,
+                            n=log_.n_samples)
     layout = Layout(K, G, full=full, reference=reference)
     if initial is not None:
         initial = _check_initial(initial, K)
@@ -478,6 +484,20 @@ def _problem_data(log_, split, a_std, g_std, *, gravity, full):
                 f"the static poses read |a| = {ratio * gravity:.4g} m/s² (median) but gravity "
                 f"is {gravity:g} m/s²: the accelerometer data are not in m/s²{hint}")
     return data, t_dyn
+
+
+def _set_sample_weights(data, split, weights, *, full, method, trim, n):
+    """Put the per-sample weights ``(accel (n,), gyro (n,))`` of the log's
+    samples on the problem's ``data`` (its moving samples)."""
+    if not full or method != "gauss-newton" or trim is not None:
+        raise ValueError("sample_weights need model='full', method='gauss-newton' and no trim")
+    idx = np.flatnonzero(split.usable)
+    for name, w in zip(("accel_weight", "gyro_weight"), weights):
+        w = np.asarray(w, float)
+        if w.shape != (n,) or not np.all(np.isfinite(w) & (w > 0)):
+            raise ValueError(f"sample_weights must be two arrays of {n} positive finite numbers "
+                             f"(one per sample of the log); got shape {w.shape}")
+        setattr(data, name, w[idx])
 
 
 def _refuse_unexcited_start(data, t_dyn, nominal_r, initial, *, reference, threshold, names,
@@ -707,13 +727,18 @@ def _residual_rms(data, st, acc=None):
     the whitened cost per triad of an accumulation at ``st`` if it has one."""
     na = np.maximum(data.accel_axes().sum(axis=(0, 2)) / 3, 1)  # triad readings (axes / 3)
     ng = np.maximum(data.gyro_axes().sum(axis=(0, 2)) / 3, 1)
-    if getattr(acc, "triad_cost", None) is not None:
+    weighted = data.accel_weight is not None or data.gyro_weight is not None
+    if getattr(acc, "triad_cost", None) is not None and not weighted:
         ca, cg = acc.triad_cost
         return (np.sqrt(ca * data.accel_std ** 2 / (3 * na)),
                 np.sqrt(cg * data.gyro_std ** 2 / (3 * ng)))
     ea, eg, _ = solvers.dynamic_residuals(st.prm, st.x, data, slice(None))
     ea = ea * data.accel_std[None, :, None]
     eg = eg * data.gyro_std[None, :, None]
+    if data.accel_weight is not None:  # the readings' residuals, unweighted
+        ea = ea / np.sqrt(data.accel_weight)[:, None, None]
+    if data.gyro_weight is not None:
+        eg = eg / np.sqrt(data.gyro_weight)[:, None, None]
     return (np.sqrt((ea ** 2).sum(axis=(0, 2)) / (3 * na)),
             np.sqrt((eg ** 2).sum(axis=(0, 2)) / (3 * ng)))
 

@@ -141,6 +141,10 @@ class Data:
     valid samples, ``pose_gyro`` (P, G, 3) over ``pose_gyro_n`` (P, G), and
     ``pose_const`` the whitened within-pose scatter (a constant of the cost).
     ``accel_std`` (K,) m/s² and ``gyro_std`` (G,) rad/s per sample.
+    Per-sample weights ``accel_weight`` (n,) and ``gyro_weight`` (n,), when
+    given, scale the inverse variance of every accelerometer (gyroscope)
+    reading of a sample: its σ is ``accel_std[k] / sqrt(accel_weight[i])``
+    (a misfit variance that grows with the motion, say); None: 1.
     """
 
     accel: np.ndarray
@@ -157,6 +161,8 @@ class Data:
     gravity: float = GRAVITY
     accel_axis_valid: np.ndarray | None = None
     gyro_axis_valid: np.ndarray | None = None
+    accel_weight: np.ndarray | None = None
+    gyro_weight: np.ndarray | None = None
 
     def accel_axes(self, rows=slice(None)):
         """Validity per axis of the accelerometer readings ``rows``, (c, K, 3) bool."""
@@ -170,7 +176,7 @@ class Data:
         """Keep only the dynamic samples ``keep`` (n,) bool, in place (the
         poses stay)."""
         for name in ("accel", "gyro", "accel_valid", "gyro_valid", "accel_axis_valid",
-                     "gyro_axis_valid"):
+                     "gyro_axis_valid", "accel_weight", "gyro_weight"):
             value = getattr(self, name)
             if value is not None:
                 setattr(self, name, value[keep])
@@ -253,9 +259,15 @@ def dynamic_residuals(prm, x, data, rows):
 
 def _weights(data, rows):
     """Whitening weights per reading axis of the samples ``rows``: 1/σ where
-    the axis is valid, 0 where masked; (c, K, 3) and (c, G, 3)."""
-    return (data.accel_axes(rows) / data.accel_std[None, :, None],
-            data.gyro_axes(rows) / data.gyro_std[None, :, None])
+    the axis is valid (with the per-sample weights, if any), 0 where masked;
+    (c, K, 3) and (c, G, 3)."""
+    wa = data.accel_axes(rows) / data.accel_std[None, :, None]
+    wg = data.gyro_axes(rows) / data.gyro_std[None, :, None]
+    if data.accel_weight is not None:
+        wa = wa * np.sqrt(data.accel_weight[rows])[:, None, None]
+    if data.gyro_weight is not None:
+        wg = wg * np.sqrt(data.gyro_weight[rows])[:, None, None]
+    return wa, wg
 
 
 def dynamic_blocks(prm, x, data, rows, *, full):

@@ -1,0 +1,105 @@
+"""Per-sample weights in the full model's calibrator: a sample's
+accelerometer (gyroscope) readings with their inverse variance scaled by a
+weight of their own. The structured accumulation and back-substitution stay
+exact against the generic Schur complement on the weighted blocks, with and
+without masks; equal weights of c are the problem with σ/√c."""
+
+import numpy as np
+import pytest
+
+from imuarray.calibration._schur import Accumulator
+from imuarray.calibration._structured_full import StructuredFull
+from imuarray.calibration._structured_positions import StructuredPositions
+from imuarray.calibration.problem import Data, Layout, Params, dynamic_blocks, dynamic_residuals
+from imuarray.datasets import mimu4444, simulate
+
+
+def weighted_data(lg, rng, *, masks):
+    n, K = lg.accel_valid.shape
+    av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
+    if masks:
+        av[::5, 3] = av[::7, 1] = False
+        gv[::3, 2] = gv[::4, 5] = False
+    t = lg.truth
+    return Data(lg.accel, lg.gyro, av, gv, t.accel_std, t.gyro_std,
+                accel_weight=np.exp(rng.normal(0.0, 1.0, n)),
+                gyro_weight=np.exp(rng.normal(0.0, 1.0, n)))
+
+
+def state(lg, rng):
+    t = lg.truth
+    r = t.positions - t.positions[0]
+    prm = Params(r + 1e-3 * rng.normal(size=(8, 3)),
+                 t.accel_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.accel_bias,
+                 t.gyro_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.gyro_bias)
+    x = np.concatenate([t.s, t.w, t.dw], axis=1)
+    return prm, x + 0.01 * rng.normal(size=x.shape)
+
+
+def generic(prm, x, data, layout, seg):
+    blk = dynamic_blocks(prm, x, data, slice(None), full=True)
+    acc = Accumulator(layout, n_score_blocks=seg.max() + 1)
+    acc.add(blk, seg)
+    return acc.finish(), blk
+
+
+def assert_same(ours, ref):
+    np.testing.assert_allclose(ours.S, ref.S, rtol=0, atol=1e-12 * np.abs(ref.S).max())
+    np.testing.assert_allclose(ours.rhs, ref.rhs, rtol=0, atol=1e-12 * np.abs(ref.rhs).max())
+    np.testing.assert_allclose(ours.scores, ref.scores, rtol=0,
+                               atol=1e-12 * np.abs(ref.scores).max())
+    assert ours.cost == pytest.approx(ref.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("masks", [False, True])
+def test_structured_full_with_sample_weights_equals_the_generic_schur(masks):
+    lg = simulate(mimu4444(corners=True), duration=1.5, rate=100.0, seed=51, n_poses=0)
+    rng = np.random.default_rng(51)
+    data = weighted_data(lg, rng, masks=masks)
+    layout = Layout(8, 8, full=True, reference=0)
+    prm, x = state(lg, rng)
+    seg = (np.arange(data.n) * 7) % 13
+    ref, blk = generic(prm, x, data, layout, seg)
+    sa = StructuredFull(data, layout)
+    ours = sa.accumulate(prm, x, score_segment=seg, n_segments=13, chunk=53, workers=2, keep=True)
+    assert_same(ours, ref)
+    # the weights matter: the unweighted equations differ by far more than the tolerance
+    plain = StructuredFull(Data(data.accel, data.gyro, data.accel_valid, data.gyro_valid,
+                                data.accel_std, data.gyro_std), layout).accumulate(prm, x)
+    assert np.abs(plain.S - ref.S).max() > 1e-3 * np.abs(ref.S).max()
+    U, gx = ref._U(blk)
+    W, _ = ref._W(blk)
+    delta = 1e-4 * rng.normal(size=layout.size)
+    delta[~layout.free] = 0.0
+    prm_new = layout.unpack(layout.pack(prm) + delta, prm)
+    x_ref = x + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
+    ea, eg, _ = dynamic_residuals(prm_new, x_ref, data, slice(None))
+    for kept in (None, ours.kept):
+        x_new, cost = sa.step(prm, x, delta, prm_new, kept=kept, chunk=41)
+        np.testing.assert_allclose(x_new, x_ref, rtol=0, atol=1e-11 * np.abs(x).max())
+        assert cost == pytest.approx(float((ea ** 2).sum() + (eg ** 2).sum()), rel=1e-11)
+
+
+def test_equal_weights_are_the_noise_levels_scaled():
+    # weights of 4 on every accelerometer and 9 on every gyroscope reading:
+    # the equations of σ_a/2 and σ_g/3
+    lg = simulate(mimu4444(corners=True), duration=1.0, rate=100.0, seed=52, n_poses=0)
+    rng = np.random.default_rng(52)
+    t = lg.truth
+    n = lg.n_samples
+    w = Data(lg.accel, lg.gyro, lg.accel_valid, lg.gyro_valid, t.accel_std, t.gyro_std,
+             accel_weight=np.full(n, 4.0), gyro_weight=np.full(n, 9.0))
+    s = Data(lg.accel, lg.gyro, lg.accel_valid, lg.gyro_valid, t.accel_std / 2, t.gyro_std / 3)
+    layout = Layout(8, 8, full=True, reference=0)
+    prm, x = state(lg, rng)
+    seg = np.arange(n) // 20
+    a = StructuredFull(w, layout).accumulate(prm, x, score_segment=seg, n_segments=seg.max() + 1)
+    b = StructuredFull(s, layout).accumulate(prm, x, score_segment=seg, n_segments=seg.max() + 1)
+    assert_same(a, b)
+
+
+def test_positions_model_refuses_sample_weights():
+    lg = simulate(mimu4444(corners=True), duration=1.0, rate=100.0, seed=53, n_poses=0)
+    data = weighted_data(lg, np.random.default_rng(53), masks=False)
+    with pytest.raises(ValueError, match="per-sample weights are implemented for the full model"):
+        StructuredPositions(data, Layout(8, 8, full=False, reference=0))
