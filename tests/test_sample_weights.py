@@ -103,3 +103,35 @@ def test_positions_model_refuses_sample_weights():
     data = weighted_data(lg, np.random.default_rng(53), masks=False)
     with pytest.raises(ValueError, match="per-sample weights are implemented for the full model"):
         StructuredPositions(data, Layout(8, 8, full=False, reference=0))
+
+
+def test_calibration_with_negligible_weights_equals_leaving_the_samples_out():
+    # The weights are given per sample of the log: samples 300..499 weighted
+    # by 1e-12 give the positions of the calibration without them (masked).
+    from imuarray.calibration.calibrate import _calibrate
+    from imuarray.datasets import ArrayLog
+
+    lg = simulate(mimu4444(corners=True), duration=12.0, rate=100.0, seed=54, n_poses=6,
+                  pose_duration=0.5, timing=None)
+    n = lg.n_samples
+    moving = np.flatnonzero(np.asarray(lg.pose) < 0)
+    out = moving[300:500]
+    wa, wg = np.ones(n), np.ones(n)
+    wa[out] = wg[out] = 1e-12
+    opts = dict(model="full", method="gauss-newton", reference=0, initial=None,
+                accel_std=lg.truth.accel_std, gyro_std=lg.truth.gyro_std, max_iter=None,
+                tol=1e-14, progress=False, gravity=9.80665, covariance="white",
+                segment_seconds=0.5, excitation_threshold=1e-3, workers=1)
+    weighted = _calibrate(lg, sample_weights=(wa, wg), **opts)
+    av, gv = lg.accel_valid.copy(), lg.gyro_valid.copy()
+    av[out] = gv[out] = False
+    masked = ArrayLog(lg.time, lg.accel, lg.gyro, board=lg.board, accel_valid=av,
+                      gyro_valid=gv, pose=lg.pose)
+    left_out = _calibrate(masked, **opts)
+    plain = _calibrate(lg, **opts)
+    np.testing.assert_allclose(weighted.positions, left_out.positions, rtol=0, atol=1e-9)
+    assert np.abs(plain.positions - left_out.positions).max() > 1e-6  # the samples matter
+    with pytest.raises(ValueError, match="sample_weights need model='full'"):
+        _calibrate(lg, sample_weights=(wa, wg), **{**opts, "model": "positions"})
+    with pytest.raises(ValueError, match="two arrays of"):
+        _calibrate(lg, sample_weights=(wa[:-1], wg), **opts)
