@@ -14,7 +14,7 @@ import numpy as np
 from imuarray.datasets.board import Board
 from imuarray.fusion.model import accel_physical
 
-__all__ = ["ArrayLog", "Truth", "Sample"]
+__all__ = ["ArrayLog", "Truth", "Sample", "READING_TIME_SPAN"]
 
 
 class Sample(NamedTuple):
@@ -241,6 +241,34 @@ def _check_truth(truth, n, K, G):
     return truth
 
 
+#: A reading's instant must lie within this many seconds of its frame's time
+#: (or within ten median sample intervals, whichever is larger): further off,
+#: the instants are in another unit (ms or ns passed as s) or on another clock.
+READING_TIME_SPAN = 1.0
+
+
+def _as_reading_time(x, t, shape):
+    """``reading_time`` checked: finite, shape (n, K), seconds on the clock of
+    ``time`` (near each frame's time)."""
+    if x is None:
+        return None
+    rt = _as_float_array(x, "reading_time", shape)
+    bad = _first_bad(~np.isfinite(rt))
+    if bad is not None:
+        raise ValueError(f"reading_time must be finite; reading_time[{_fmt_index(bad)}] = "
+                         f"{rt[bad]}; give a missing reading the frame's time")
+    span = READING_TIME_SPAN
+    if t.shape[0] > 1:
+        span = max(span, 10.0 * float(np.median(np.diff(t))))
+    bad = _first_bad(np.abs(rt - t[:, None]) > span)
+    if bad is not None:
+        raise ValueError(f"reading_time must be in seconds on the clock of time, within "
+                         f"{span:.3g} s of each frame's time; reading_time[{_fmt_index(bad)}] = "
+                         f"{rt[bad]:.9g} s but time[{bad[0]}] = {t[bad[0]]:.9g} s: convert ns "
+                         f"or ms to s, or shift both to one clock")
+    return rt
+
+
 def _take_rows(mask, index):
     return None if mask is None else mask[index]
 
@@ -275,6 +303,16 @@ class ArrayLog:
         None: not known per axis (the attribute stays None).
     gyro_axis_valid : array_like of bool, shape (n, G, 3), optional
         The same for the gyroscopes.
+    reading_time : array_like, shape (n, K), optional
+        The instant each IMU's reading of a frame was taken, s, on the clock
+        of ``time`` (a ROS 2 header stamp of that IMU's message, say): IMU
+        ``k`` is accelerometer triad ``k`` and its gyroscope (the board's
+        ``gyro_imu``), both read together, so one instant per IMU serves
+        boards with fewer gyroscopes than accelerometers; an IMU with two
+        gyroscopes reads both at its instant. Finite everywhere (give a
+        missing reading its frame's time) and within
+        :data:`READING_TIME_SPAN` s (or ten sample intervals) of its frame.
+        None: every reading at its frame's time (the attribute stays None).
     pose : array_like of int, shape (n,), optional
         Static pose labels: -1 while moving, ``p >= 0`` for static pose
         ``p``. None means unknown.
@@ -312,7 +350,7 @@ class ArrayLog:
 
     def __init__(self, time, accel, gyro, *, board, accel_valid=None, gyro_valid=None,
                  pose=None, truth=None, metadata=None, accel_axis_valid=None,
-                 gyro_axis_valid=None):
+                 gyro_axis_valid=None, reading_time=None):
         if not isinstance(board, Board):
             raise ValueError(f"board must be a Board; got {type(board).__name__}")
         t = np.asarray(time)
@@ -348,6 +386,7 @@ class ArrayLog:
                                  f"[sample, sensor] = [{_fmt_index(bad)}]; mark it "
                                  f"invalid in {name}_valid or pass finite values")
         _warn_units(self.accel, self.gyro, self.accel_valid, self.gyro_valid)
+        self.reading_time = _as_reading_time(reading_time, t, (n, K))
         self.pose = _as_pose(pose, n)
         self.truth = _check_truth(truth, n, K, G)
         self.metadata = dict(metadata or {})
@@ -374,6 +413,23 @@ class ArrayLog:
         if self.n_samples < 2:
             raise ValueError(f"rate needs at least 2 samples; the log has {self.n_samples}")
         return 1.0 / float(np.median(np.diff(self.time)))
+
+    def reading_ages(self):
+        """Age of every IMU's reading at its frame's time, ``time_i −
+        reading_time[i, k]``, s, shape (n, K); None without reading times.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> board = Board.from_positions(np.zeros((2, 3)))
+        >>> log = ArrayLog([0.0, 0.01], np.zeros((2, 2, 3)), np.zeros((2, 2, 3)), board=board,
+        ...                reading_time=[[0.0, -0.001], [0.0095, 0.01]])
+        >>> (log.reading_ages() * 1e3).round(3).tolist()
+        [[0.0, 1.0], [0.5, 0.0]]
+        """
+        if self.reading_time is None:
+            return None
+        return self.time[:, None] - self.reading_time
 
     def __len__(self):
         return self.n_samples
@@ -413,7 +469,7 @@ class ArrayLog:
                       accel_valid=self.accel_valid, gyro_valid=self.gyro_valid,
                       pose=self.pose, truth=self.truth, metadata=self.metadata,
                       accel_axis_valid=self.accel_axis_valid,
-                      gyro_axis_valid=self.gyro_axis_valid)
+                      gyro_axis_valid=self.gyro_axis_valid, reading_time=self.reading_time)
         for what in ("accel", "gyro"):
             # an unchanged triad mask follows from the per-axis one; a changed
             # one is combined with it by the constructor
@@ -429,6 +485,7 @@ class ArrayLog:
             accel_valid=self.accel_valid[index], gyro_valid=self.gyro_valid[index],
             accel_axis_valid=_take_rows(self.accel_axis_valid, index),
             gyro_axis_valid=_take_rows(self.gyro_axis_valid, index),
+            reading_time=_take_rows(self.reading_time, index),
             pose=None if self.pose is None else self.pose[index],
             truth=None if self.truth is None else self.truth._take_samples(index))
 
@@ -487,7 +544,18 @@ class ArrayLog:
             accel_valid=self.accel_valid[:, accel_index],
             gyro_valid=self.gyro_valid[:, gyro_index],
             accel_axis_valid=_take_cols(self.accel_axis_valid, accel_index),
-            gyro_axis_valid=_take_cols(self.gyro_axis_valid, gyro_index), truth=truth)
+            gyro_axis_valid=_take_cols(self.gyro_axis_valid, gyro_index),
+            reading_time=_take_cols(self.reading_time, accel_index), truth=truth)
+
+    def with_reading_time(self, reading_time):
+        """The same log with other reading instants (see the class), or
+        None to drop them.
+
+        Parameters
+        ----------
+        reading_time : array_like, shape (n, K), or None — s
+        """
+        return self._replace(reading_time=reading_time)
 
     def with_pose(self, pose):
         """The same log with other pose labels (e.g. from :func:`segment_static`).

@@ -134,8 +134,9 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
 
     Notes
     -----
-    Header stamps and log times are the sample times in ns (sample times
-    must be >= 0). The board description is stored in an ``imuarray``
+    Header stamps and log times are, in ns, each IMU's reading instant
+    (``log.reading_time``) when the log carries them, else the sample times;
+    they must be >= 0. The board description is stored in an ``imuarray``
     metadata record so that :func:`read_ros2_mcap` can restore it. Encoding
     runs in Python per message (≈ 30 µs each): use it for interop, not for
     bulk storage (:func:`write_mcap` is ~100× faster).
@@ -166,8 +167,10 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
         raise ValueError(f"topics must name {K} distinct topics, one per IMU; got {topics}")
     if frame_ids is None:
         frame_ids = ["board"] * K if frame == "board" else [f"imu_{k:02d}" for k in range(K)]
-    if log.n_samples and log.time[0] < 0:
-        raise ValueError("ROS 2 stamps cannot be negative; shift the log's time to >= 0")
+    when = log.time[:, None] if log.reading_time is None else log.reading_time
+    if log.n_samples and when.min() < 0:
+        raise ValueError("ROS 2 stamps cannot be negative; shift the log's time (and "
+                         "reading_time) to >= 0")
     g_of = _gyro_of_imu(log.board)
     accel, gyro = log.accel, log.gyro
     if frame == "sensor":
@@ -176,7 +179,7 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
     truth = log.truth
     a_var = None if truth is None else truth.accel_std**2
     g_var = None if truth is None else truth.gyro_std**2
-    stamps = np.round(log.time * 1e9).astype(np.int64).tolist()
+    stamps = np.round(np.broadcast_to(when, (log.n_samples, K)) * 1e9).astype(np.int64).tolist()
     nan3 = np.full(3, np.nan)
     path = Path(os.fspath(path))
     with open(path, "wb") as f:
@@ -185,9 +188,10 @@ def write_ros2_mcap(log, path, *, topics=None, frame="board", frame_ids=None):
             "board": json.dumps(log.board.to_dict()), "topics": json.dumps(topics),
             "frame": frame, "metadata": metadata_json(log.metadata)})
         schema = writer.register_msgdef(IMU_TYPE, IMU_MSGDEF)
-        for i, t in enumerate(stamps):
-            sec, nsec = divmod(t, 1_000_000_000)
+        for i, frame_stamps in enumerate(stamps):
             for k in range(K):
+                t = frame_stamps[k]
+                sec, nsec = divmod(t, 1_000_000_000)
                 g = g_of[k]
                 av = bool(log.accel_valid[i, k])
                 gv = bool(g >= 0 and log.gyro_valid[i, g])
@@ -288,7 +292,9 @@ def read_ros2_mcap(path, topics, *, board=None, tolerance=None, frame=None):
     ArrayLog
         One sample per frame at the median stamp of its messages; IMUs
         without a message in a frame (or with NaN / covariance ``-1``) are
-        masked. ``metadata["ros2"]`` counts matched and duplicate messages.
+        masked. ``reading_time`` (n, K) holds each message's own stamp, s,
+        as the instant of its IMU's reading (the frame's time where an IMU
+        has no message); None when every stamp equals its frame's time. ``metadata["ros2"]`` counts matched and duplicate messages.
 
     Raises
     ------
@@ -353,6 +359,13 @@ def read_ros2_mcap(path, topics, *, board=None, tolerance=None, frame=None):
     n_dup = stamps.size - first.size
     fid, imu, values, stamps = fid[first], imu[first], values[first], stamps[first]
     time_ns = np.array([np.median(s) for s in np.split(stamps, np.flatnonzero(np.diff(fid)) + 1)])
+    # each message's own stamp as its IMU's reading instant (the frame's
+    # time where the IMU has none); a stamp of int64 ns is exact in float64
+    # seconds to the nanosecond for 104 days
+    reading_time = None
+    if np.any(stamps != time_ns[fid]):
+        reading_time = np.repeat(time_ns[:, None] * 1e-9, board.n_accel, axis=1)
+        reading_time[fid, imu] = stamps * 1e-9
 
     accel = np.full((n, board.n_accel, 3), np.nan)
     gyro = np.full((n, board.n_gyro, 3), np.nan)
@@ -377,4 +390,4 @@ def read_ros2_mcap(path, topics, *, board=None, tolerance=None, frame=None):
     metadata["ros2"] = {"source": str(path), "topics": mapping, "tolerance_s": tol_ns * 1e-9,
                         "n_messages": int(stamps.size + n_dup), "n_duplicates": int(n_dup)}
     return ArrayLog(time_ns * 1e-9, accel, gyro, board=board, accel_valid=accel_valid,
-                    gyro_valid=gyro_valid, metadata=metadata)
+                    gyro_valid=gyro_valid, metadata=metadata, reading_time=reading_time)
