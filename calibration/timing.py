@@ -530,6 +530,10 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     ``start`` (each pass from the one before), with its reported σ only
     where ``final``.
 
+    A log whose reading instants differ from its frame times
+    (``log_.reading_time``) takes its ages from them instead, in either mode
+    (:func:`imuarray.calibration.reading_times.calibrate_with_reading_times`).
+
     With ``mode="auto"`` the result is ``first`` itself, unchanged, when
     the timing is not identifiable: the log has not one gyroscope per
     accelerometer, the gyroscopes fit the simultaneous model (residual RMS
@@ -543,6 +547,14 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     from imuarray.datasets import segment_static
 
     iterations = TIMING_PASSES if iterations is None else int(iterations)
+    # the log's own reading instants, where it has them, give the ages
+    # (imuarray.calibration.reading_times): nothing to estimate but c
+    from imuarray.calibration import reading_times
+    ages = reading_times.known_ages(log_)
+    if ages is not None:
+        return reading_times.calibrate_with_reading_times(log_, first, recalibrate, ages,
+                                                          trim=trim, period=period,
+                                                          iterations=iterations)
     K, G = log_.n_accel, log_.n_gyro
     if K != G:
         if mode == "on":

@@ -1,0 +1,216 @@
+"""Read-out timing when the recording carries each reading's own instant.
+
+A log whose IMUs stamp their own readings (``ArrayLog.reading_time``: a
+ROS 2 recording of separate IMUs keeps every message's header stamp) gives
+the age of every reading directly, ``τ_k(i) = t_i − reading_time[i, k]``:
+chip ``k``'s gyroscope reading of frame ``i`` was taken at ``t_i − τ_k(i)``,
+its accelerometer reading at ``t_i − τ_k(i) − c``, the convention of
+:class:`~imuarray.calibration.timing.TimingEstimate`. There is then no
+sawtooth to estimate: the first-order timed model of
+:mod:`imuarray.calibration.timing` (:func:`~imuarray.fusion.model.accel_timed`,
+:func:`~imuarray.fusion.model.gyro_timed`) is evaluated at the known ages,
+with no per-sample remainder (the ages are measured; a remainder would only
+absorb what the first-order expansion leaves), and only the accelerometer
+lag ``c`` is estimated, from the concentrated cost, as with estimated ages.
+
+The :class:`~imuarray.calibration.timing.TimingEstimate` reported holds
+``c`` and its σ, and, for reporting and for later use on the same board
+without stamps (``apply``, the online filter), a sawtooth fitted to the
+known ages: ``phase`` and ``beat`` the peak of each chip's weighted tone
+periodogram of its ages, ``remainder_rms`` the RMS of the ages about that
+sawtooth (``remainder_std`` the same value, as the prior a later use of the
+sawtooth needs). The sawtooth does not enter the correction; ``phase_std``,
+``beat_std`` and ``explained`` are NaN (no residual was fitted).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+from imuarray.calibration.timing import (TimingEstimate, moving_timing_data, timed_motion,
+                                         timing_corrections, tone_periodogram)
+from imuarray.fusion.model import readout_delay
+from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
+
+log = logging.getLogger(__name__)
+
+__all__ = ["known_ages", "centred_ages", "estimate_lag_known_ages", "calibrate_with_reading_times"]
+
+
+def known_ages(log_):
+    """Ages of the readings of ``log_`` that its reading instants give, for
+    the timed model: ``time[:, None] − reading_time``, s, shape (n, K).
+
+    None when the log carries no reading instants, when they all equal the
+    frame times (readings simultaneous: nothing to correct), or when the
+    board has not one gyroscope per IMU in IMU order (the timed model reads
+    chip ``k``'s accelerometer and gyroscope at one age).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from imuarray.datasets import ArrayLog, Board
+    >>> board = Board.from_positions(np.zeros((2, 3)))
+    >>> lg = ArrayLog([0.0, 0.01], np.zeros((2, 2, 3)), np.zeros((2, 2, 3)), board=board,
+    ...               reading_time=[[0.0, 0.0], [0.01, 0.01]])
+    >>> known_ages(lg) is None
+    True
+    """
+    ages = log_.reading_ages()
+    if ages is None or not np.any(ages):
+        return None
+    if log_.n_gyro != log_.n_accel or not np.array_equal(log_.board.gyro_imu,
+                                                        np.arange(log_.n_accel)):
+        log.info("reading instants left out: the timed model needs one gyroscope per IMU, "
+                 "in IMU order (the board has %d accelerometers and %d gyroscopes)",
+                 log_.n_accel, log_.n_gyro)
+        return None
+    return ages
+
+
+def centred_ages(ages, pb, lag):
+    """The ages shifted per sample so that the instant the sample's motion
+    refers to lies midway between its chips' accelerometer and gyroscope
+    readings: ``τ − mean_k τ + c/2`` (mean over the chips with a valid
+    gyroscope). A shift common to the readings of one sample only moves
+    the instant of its motion, a free unknown, so the physics is the same;
+    the first-order expansion is then taken about the nearest instant."""
+    w = pb.gyro_valid.astype(float)
+    mean = (ages * w).sum(1) / np.maximum(w.sum(1), 1.0)
+    return ages - mean[:, None] + 0.5 * lag
+
+
+def _sawtooth_of(time, ages, weight, *, period, beat_range=(-3.0, 3.0)):
+    """Phase and beat of the sawtooth nearest each chip's known ages (the
+    peak of the weighted tone periodogram, grid then refined), and the RMS
+    of the ages about it, s."""
+    K = ages.shape[1]
+    phase, beat = np.zeros(K), np.zeros(K)
+    for k in range(K):
+        for lo, hi, step in ((beat_range[0], beat_range[1], 2e-3), (None, None, 2e-5)):
+            if lo is None:
+                lo, hi = beat[k] - 2e-3, beat[k] + 2e-3
+            nus = np.arange(lo, hi + step / 2, step)
+            p = tone_periodogram(time, ages[:, k], weight[:, k], nus, period=period)
+            j = int(np.argmax(np.abs(p)))
+            beat[k], phase[k] = nus[j], (np.angle(p[j]) / (2 * np.pi)) % 1.0
+    saw = readout_delay(time, phase, beat, period=period)
+    w = weight.sum()
+    rms = float(np.sqrt((weight * remainder(ages - saw, period) ** 2).sum() / w)) if w else np.nan
+    return phase, beat, rms
+
+
+def estimate_lag_known_ages(pb, motion, ages, *, period, lag0=1.5e-3, segment_seconds=10.0,
+                            max_steps=6):
+    """Accelerometer lag ``c`` and the per-sample motion of the timed model
+    at known read-out ages.
+
+    Parameters
+    ----------
+    pb : TimingData — the moving samples and the calibration
+    motion : tuple (s, w, dw) of ndarrays (n, 3) — the ML motion without timing
+    ages : ndarray, shape (n, K) — read-out age of every chip's reading, s
+    period : float — register period for the reported sawtooth, s
+    lag0 : float — starting ``c``, s
+    segment_seconds : float — segment length of the sandwich σ of ``c``, s
+    max_steps : int — Newton steps on the concentrated cost's parabola
+
+    Returns
+    -------
+    timing : TimingEstimate — see the module's notes
+    z : ndarray, shape (n, 15) — per-sample [s, ω, ω̇, ṡ, ω̇_g]
+    ages : ndarray, shape (n, K) — the ages the model used, s
+    """
+    s, w, dw = motion
+    t = pb.time
+    n, K = ages.shape
+    z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    z = np.where(np.isfinite(z), z, 0.0)
+    eps = np.zeros((n, K))
+    lag = float(lag0)
+    z, _, J = timed_motion(pb, z, eps, ages, lag, None, period=period, iterations=4)
+    h, curv = 0.1e-3, np.nan
+    for _ in range(max_steps):
+        Js = [timed_motion(pb, z, eps, ages, c, None, period=period, iterations=2)[2]
+              for c in (lag - h, lag, lag + h)]
+        curv = (Js[2] + Js[0] - 2 * Js[1]) / h ** 2
+        if not curv > 0:
+            break
+        step = float(np.clip(-(Js[2] - Js[0]) / (2 * h) / curv, -1e-3, 1e-3))
+        lag += step
+        if abs(step) < 1e-7:
+            break
+    z, _, J = timed_motion(pb, z, eps, ages, lag, None, period=period, iterations=4)
+    # σ of c: the sandwich of the concentrated cost over time segments
+    ops = timed_operators(pb.r, pb.Ta, pb.sa, pb.Tg, pb.sg)
+    r, _, Dc = timed_residuals(pb.accel, pb.gyro, z=z, delay=ages, lag=lag, jac=True, ops=ops,
+                               accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid,
+                               accel_bias=pb.ba, gyro_bias=pb.bg, accel_std=pb.sa,
+                               gyro_std=pb.sg)
+    span = float(t[-1] - t[0]) if n else 0.0
+    seg = np.floor((t - t[0]) / max(min(segment_seconds, span / 20), 1e-9)).astype(int)
+    score = -2.0 * (r * Dc).sum(1)
+    _, inv = np.unique(seg, return_inverse=True)
+    sc = np.bincount(inv.reshape(-1), weights=score)
+    sc = sc - sc.mean()
+    lag_std = float(np.sqrt((sc ** 2).sum()) / curv) if curv > 0 else float("nan")
+    phase, beat, rms = _sawtooth_of(t, ages, pb.gyro_valid.astype(float), period=period)
+    nan = np.full(K, np.nan)
+    timing = TimingEstimate(period=period, phase=phase, phase_std=nan, beat=beat, beat_std=nan,
+                            lag=lag, lag_std=lag_std, remainder_std=rms, remainder_rms=rms)
+    log.info("read-out timing from the reading instants: c = %.3f ± %.3f ms, ages about "
+             "the fitted sawtooth %.3f ms RMS", lag * 1e3, lag_std * 1e3, rms * 1e3)
+    return timing, z, ages
+
+
+def _with_readings(log_, accel, gyro):
+    from imuarray.datasets import ArrayLog
+
+    return ArrayLog(log_.time, accel, gyro, board=log_.board, accel_valid=log_.accel_valid,
+                    gyro_valid=log_.gyro_valid, accel_axis_valid=log_.accel_axis_valid,
+                    gyro_axis_valid=log_.gyro_axis_valid, reading_time=log_.reading_time,
+                    pose=log_.pose, truth=log_.truth, metadata=log_.metadata)
+
+
+def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period=1e-3,
+                                 iterations=3, lag0=1.5e-3):
+    """The calibration ``first`` (without timing) refined with the known
+    read-out ages ``ages`` (n, K) s (:func:`known_ages`): estimate ``c`` and
+    the timed per-sample motion, subtract the timing terms from the readings
+    (first order), calibrate again; ``iterations`` times, each ``c`` started
+    from the one before. ``recalibrate(log, trim, start=, final=)`` as in
+    :func:`~imuarray.calibration.timing.calibrate_with_timing`.
+
+    Returns
+    -------
+    Calibration — with ``timing`` as the module's notes describe and
+    ``metadata["timing"]["ages"] = "reading_time"``
+    """
+    from imuarray.datasets import segment_static
+
+    pose = log_.pose if log_.pose is not None else segment_static(log_).pose
+    pose = np.asarray(pose)
+    logged = log_ if log_.pose is not None else log_.with_pose(pose)
+    cal, tm, lag = first, None, float(lag0)
+    for it in range(iterations):
+        idx, pb, motion = moving_timing_data(logged, cal, pose)
+        tm, z, tau = estimate_lag_known_ages(pb, motion, centred_ages(ages[idx], pb, lag),
+                                             period=period, lag0=lag)
+        lag = tm.lag
+        da, dg = timing_corrections(pb, z, tau, tm.lag)
+        accel = np.array(log_.accel, dtype=float)
+        gyro = np.array(log_.gyro, dtype=float)
+        accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+        gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
+        last = it == iterations - 1
+        cal = recalibrate(_with_readings(logged, accel, gyro), trim if last else None,
+                          start=cal, final=last)
+    meta = dict(cal.metadata)
+    meta["timing"] = {"iterations": iterations, "period_s": period, "ages": "reading_time",
+                      "correction": "first order at the known ages; readings corrected and "
+                                    "calibrated again"}
+    return replace(cal, timing=tm, metadata=meta)
+
