@@ -104,7 +104,7 @@ def _sawtooth_of(time, ages, weight, *, period, beat_range=(-3.0, 3.0)):
 
 
 def estimate_lag_known_ages(pb, motion, ages, *, period, lag0=1.5e-3, segment_seconds=10.0,
-                            max_steps=6):
+                            max_steps=6, remainder_std=None):
     """Accelerometer lag ``c`` and the per-sample motion of the timed model
     at known read-out ages.
 
@@ -131,10 +131,10 @@ def estimate_lag_known_ages(pb, motion, ages, *, period, lag0=1.5e-3, segment_se
     z = np.where(np.isfinite(z), z, 0.0)
     eps = np.zeros((n, K))
     lag = float(lag0)
-    z, _, J = timed_motion(pb, z, eps, ages, lag, None, period=period, iterations=4)
+    z, eps, J = timed_motion(pb, z, eps, ages, lag, remainder_std, period=period, iterations=4)
     h, curv = 0.1e-3, np.nan
     for _ in range(max_steps):
-        Js = [timed_motion(pb, z, eps, ages, c, None, period=period, iterations=2)[2]
+        Js = [timed_motion(pb, z, eps, ages, c, remainder_std, period=period, iterations=2)[2]
               for c in (lag - h, lag, lag + h)]
         curv = (Js[2] + Js[0] - 2 * Js[1]) / h ** 2
         if not curv > 0:
@@ -143,10 +143,10 @@ def estimate_lag_known_ages(pb, motion, ages, *, period, lag0=1.5e-3, segment_se
         lag += step
         if abs(step) < 1e-7:
             break
-    z, _, J = timed_motion(pb, z, eps, ages, lag, None, period=period, iterations=4)
+    z, eps, J = timed_motion(pb, z, eps, ages, lag, remainder_std, period=period, iterations=4)
     # σ of c: the sandwich of the concentrated cost over time segments
     ops = timed_operators(pb.r, pb.Ta, pb.sa, pb.Tg, pb.sg)
-    r, _, Dc = timed_residuals(pb.accel, pb.gyro, z=z, delay=ages, lag=lag, jac=True, ops=ops,
+    r, _, Dc = timed_residuals(pb.accel, pb.gyro, z=z, delay=ages + eps, lag=lag, jac=True, ops=ops,
                                accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid,
                                accel_bias=pb.ba, gyro_bias=pb.bg, accel_std=pb.sa,
                                gyro_std=pb.sg)
@@ -163,7 +163,7 @@ def estimate_lag_known_ages(pb, motion, ages, *, period, lag0=1.5e-3, segment_se
                             lag=lag, lag_std=lag_std, remainder_std=rms, remainder_rms=rms)
     log.info("read-out timing from the reading instants: c = %.3f ± %.3f ms, ages about "
              "the fitted sawtooth %.3f ms RMS", lag * 1e3, lag_std * 1e3, rms * 1e3)
-    return timing, z, ages
+    return timing, z, ages + eps
 
 
 def _with_readings(log_, accel, gyro):
@@ -176,7 +176,7 @@ def _with_readings(log_, accel, gyro):
 
 
 def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period=1e-3,
-                                 iterations=3, lag0=1.5e-3):
+                                 iterations=3, lag0=1.5e-3, remainder_std=None):
     """The calibration ``first`` (without timing) refined with the known
     read-out ages ``ages`` (n, K) s (:func:`known_ages`): estimate ``c`` and
     the timed per-sample motion, subtract the timing terms from the readings
@@ -198,7 +198,8 @@ def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period
     for it in range(iterations):
         idx, pb, motion = moving_timing_data(logged, cal, pose)
         tm, z, tau = estimate_lag_known_ages(pb, motion, centred_ages(ages[idx], pb, lag),
-                                             period=period, lag0=lag)
+                                             period=period, lag0=lag,
+                                             remainder_std=remainder_std)
         lag = tm.lag
         da, dg = timing_corrections(pb, z, tau, tm.lag)
         accel = np.array(log_.accel, dtype=float)

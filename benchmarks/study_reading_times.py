@@ -1,0 +1,57 @@
+"""Calibration of a simulated MIMU4444 handheld recording with per-chip
+read-out timing, three ways: no timing model, the estimated sawtooth, and
+the true reading instants carried as the log's ``reading_time`` (as a ROS 2
+recording of separate IMUs stamps them); against the same recording
+simulated without read-out timing (the no-timing reference).
+
+Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/study_reading_times.py
+[duration_s] [seeds...]``; prints one row per seed and the medians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+
+from imuarray.calibration import calibrate
+from imuarray.datasets import mimu4444
+from imuarray.datasets.simulator import Regime
+
+
+def rmse_um(cal, truth):
+    """RMS over the coordinates of the position error relative to triad 0, µm."""
+    p = cal.positions - cal.positions[0]
+    q = truth.positions - truth.positions[0]
+    return float(np.sqrt(np.mean((p - q) ** 2)) * 1e6)
+
+
+def run(duration, seed):
+    regime = Regime.preset("mimu4444-handheld")
+    board = mimu4444(corners=True)
+    log = regime.simulate(board, duration=duration, seed=seed)
+    still = dataclasses.replace(regime, timing=None).simulate(board, duration=duration,
+                                                              seed=seed)
+    stamped = log.with_reading_time(log.time[:, None] + log.truth.readout_offset)
+    row = {"none_sim": rmse_um(calibrate(still, timing="off"), still.truth)}
+    row["off"] = rmse_um(calibrate(log, timing="off"), log.truth)
+    cal = calibrate(log, timing="auto")
+    row["sawtooth"] = rmse_um(cal, log.truth)
+    row["c_saw_ms"] = float("nan") if cal.timing is None else cal.timing.lag * 1e3
+    cal = calibrate(stamped, timing="auto")
+    row["stamps"] = rmse_um(cal, log.truth)
+    row["c_stamps_ms"] = cal.timing.lag * 1e3
+    row["c_stamps_std_ms"] = cal.timing.lag_std * 1e3
+    return row
+
+
+if __name__ == "__main__":
+    duration = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
+    seeds = [int(s) for s in sys.argv[2:]] or [1, 2, 3, 4, 5]
+    rows = []
+    for seed in seeds:
+        row = run(duration, seed)
+        rows.append(row)
+        print(seed, " ".join(f"{k}={v:.3g}" for k, v in row.items()), flush=True)
+    print("median", " ".join(f"{k}={np.median([r[k] for r in rows]):.3g}" for k in rows[0]))
