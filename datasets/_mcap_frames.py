@@ -42,6 +42,7 @@ def _file_descriptor():
     _field(m, "pose", 6, F.TYPE_SFIXED32)
     _field(m, "accel_axis_valid", 7, F.TYPE_BOOL, repeated=True)
     _field(m, "gyro_axis_valid", 8, F.TYPE_BOOL, repeated=True)
+    _field(m, "reading_offset_ns", 9, F.TYPE_SFIXED64, repeated=True)
     return fd
 
 
@@ -51,7 +52,7 @@ _POOL.Add(_FILE_DESCRIPTOR)
 #: The generated protobuf message class of one frame.
 FrameClass = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(SCHEMA_NAME))
 _FIELDS = {(f.name, f.number, f.type) for f in _FILE_DESCRIPTOR.message_type[0].field}
-_OPTIONAL_FIELDS = ("pose", "accel_axis_valid", "gyro_axis_valid")
+_OPTIONAL_FIELDS = ("pose", "accel_axis_valid", "gyro_axis_valid", "reading_offset_ns")
 
 
 def frame_descriptor_set():
@@ -88,7 +89,7 @@ class FrameLayout:
     """Byte layout of a frame as :func:`write_mcap` encodes it: every field
     present, so every frame of a file has the same length ``size``."""
 
-    def __init__(self, n_accel, n_gyro, has_pose, has_axis=False):
+    def __init__(self, n_accel, n_gyro, has_pose, has_axis=False, has_reading=False):
         parts = []  # (name, header bytes, payload length)
         parts.append(("time_ns", b"\x09", 8))
         parts.append(("accel", b"\x12" + _varint(24 * n_accel), 24 * n_accel))
@@ -100,8 +101,10 @@ class FrameLayout:
         if has_axis:
             parts.append(("accel_axis_valid", b"\x3a" + _varint(3 * n_accel), 3 * n_accel))
             parts.append(("gyro_axis_valid", b"\x42" + _varint(3 * n_gyro), 3 * n_gyro))
+        if has_reading:
+            parts.append(("reading_offset_ns", b"\x4a" + _varint(8 * n_accel), 8 * n_accel))
         self.n_accel, self.n_gyro, self.has_pose = n_accel, n_gyro, has_pose
-        self.has_axis = has_axis
+        self.has_axis, self.has_reading = has_axis, has_reading
         self.slices, header_cols, header_vals = {}, [], []
         off = 0
         for name, head, length in parts:
@@ -115,7 +118,7 @@ class FrameLayout:
         self.header_vals = np.array(header_vals, dtype=np.uint8)
 
     def encode(self, time_ns, accel, gyro, accel_valid, gyro_valid, pose, out=None,
-               accel_axis_valid=None, gyro_axis_valid=None):
+               accel_axis_valid=None, gyro_axis_valid=None, reading_offset_ns=None):
         """All frames at once, shape (n, size) uint8 (into ``out`` if given)."""
         n = time_ns.shape[0]
         buf = np.empty((n, self.size), dtype=np.uint8) if out is None else out
@@ -130,6 +133,8 @@ class FrameLayout:
         if self.has_axis:
             cols["accel_axis_valid"] = accel_axis_valid.astype(np.uint8)
             cols["gyro_axis_valid"] = gyro_axis_valid.astype(np.uint8)
+        if self.has_reading:
+            cols["reading_offset_ns"] = reading_offset_ns.astype("<i8")
         for name, values in cols.items():
             buf[:, self.slices[name]] = np.ascontiguousarray(values).reshape(n, -1).view(np.uint8)
         return buf
@@ -165,7 +170,9 @@ class FrameLayout:
                 "gyro": np.empty((n, G, 3)), "accel_valid": np.empty((n, K), dtype=bool),
                 "gyro_valid": np.empty((n, G), dtype=bool), "pose": np.zeros(n, dtype=np.int64),
                 **({"accel_axis_valid": np.empty((n, K, 3), dtype=bool),
-                    "gyro_axis_valid": np.empty((n, G, 3), dtype=bool)} if self.has_axis else {})}
+                    "gyro_axis_valid": np.empty((n, G, 3), dtype=bool)} if self.has_axis else {}),
+                **({"reading_offset_ns": np.zeros((n, K), dtype=np.int64)}
+                   if self.has_reading else {})}
 
     def _decode_fixed(self, buf, source, datas=None):
         """Decode payloads of the writer's length; those whose field headers
@@ -183,6 +190,9 @@ class FrameLayout:
         if self.has_axis:
             out["accel_axis_valid"] = (buf[:, s["accel_axis_valid"]] != 0).reshape(n, K, 3)
             out["gyro_axis_valid"] = (buf[:, s["gyro_axis_valid"]] != 0).reshape(n, G, 3)
+        if self.has_reading:
+            out["reading_offset_ns"] = (buf[:, s["reading_offset_ns"]].copy().view("<i8")
+                                        .reshape(n, K).astype(np.int64))
         for i in np.flatnonzero(~ok):
             self._decode_one(datas[i] if datas is not None else buf[i].tobytes(), i, out,
                              source)
@@ -215,6 +225,12 @@ class FrameLayout:
                 triad = out[name.replace("_axis", "")][i]
                 # absent: every axis as valid as its triad
                 out[name][i] = values.reshape(-1, 3) if values.size else triad[:, None]
+        if self.has_reading:
+            values = np.asarray(m.reading_offset_ns, dtype=np.int64)
+            if values.size not in (0, K):
+                raise FormatError(f"{source}: frame {i} has {values.size} reading offsets; "
+                                  f"the board needs {K}")
+            out["reading_offset_ns"][i] = values if values.size else 0  # absent: the frame's
         out["time_ns"][i] = m.time_ns
         out["pose"][i] = m.pose
 

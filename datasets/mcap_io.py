@@ -17,6 +17,7 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
         sfixed32 pose = 6;               // -1 moving, p >= 0 static pose p
         repeated bool accel_axis_valid = 7;  // (K, 3), optional
         repeated bool gyro_axis_valid = 8;   // (G, 3), optional
+        repeated sfixed64 reading_offset_ns = 9;  // (K,), optional
       }
 
   Fields 7 and 8 (per-axis validity, e.g. one saturated axis) are written
@@ -26,6 +27,9 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
   without them reads as before, and a reader that predates them still
   reads a file with them (protobuf skips the unknown fields; the frames
   then go through its per-frame decoder, slower, same values).
+  Field 9 (each IMU's reading instant minus ``time_ns``, ns:
+  ``ArrayLog.reading_time`` to the nanosecond) is written only for logs
+  that carry reading instants (metadata ``has_reading_time``).
 
 - a metadata record ``imuarray`` (written before the first message, so a
   truncated file still has it) with the board description (JSON), the
@@ -146,7 +150,7 @@ def _message_records(layout, log, time_ns, log_times, channel_id):
     recs["seq"] = np.arange(n) & 0xFFFFFFFF
     recs["log_time"] = recs["publish_time"] = log_times
     layout.encode(time_ns, log.accel, log.gyro, log.accel_valid, log.gyro_valid, log.pose,
-                  out=recs["data"], **_axis_masks(log))
+                  out=recs["data"], **_axis_masks(log), **_reading_offsets(log, time_ns))
     return recs
 
 
@@ -164,6 +168,14 @@ def _axis_masks(log):
         out[name] = (np.broadcast_to(triad[..., None], triad.shape + (3,))
                      if axis is None else axis)
     return out
+
+
+def _reading_offsets(log, time_ns):
+    """Each IMU's reading instant minus its frame's time, integer ns (none
+    without reading instants)."""
+    if log.reading_time is None:
+        return {}
+    return {"reading_offset_ns": _time_to_ns(log.reading_time) - time_ns[:, None]}
 
 
 def _write_chunks(out, recs, channel_id, level):
@@ -292,7 +304,8 @@ def write_mcap(log, path, *, level=1):
         raise ValueError("two samples are closer than 1 ns; MCAP stores integer ns")
     offset = min(0, int(time_ns[0])) if log.n_samples else 0
     has_axis = bool(_axis_masks(log))
-    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None, has_axis)
+    layout = FrameLayout(log.n_accel, log.n_gyro, log.pose is not None, has_axis,
+                         log.reading_time is not None)
     recs = _message_records(layout, log, time_ns, time_ns - offset, _CHANNEL_ID)
     meta = {"board": json.dumps(log.board.to_dict()), "units": json.dumps(UNITS),
             "library_version": __version__, "format_version": FORMAT_VERSION,
@@ -301,6 +314,8 @@ def write_mcap(log, path, *, level=1):
             "log_time_offset_ns": str(offset), "metadata": metadata_json(log.metadata)}
     if has_axis:
         meta["has_axis_valid"] = "true"
+    if layout.has_reading:
+        meta["has_reading_time"] = "true"
     with open(path, "wb") as f:
         _write_file(f, recs, meta, level)
     return path
@@ -340,7 +355,8 @@ class _FrameStream:
                 from None
         self.meta = meta
         self.layout = FrameLayout(self.board.n_accel, self.board.n_gyro, has_pose,
-                                  meta.get("has_axis_valid") == "true")
+                                  meta.get("has_axis_valid") == "true",
+                                  meta.get("has_reading_time") == "true")
         return True
 
     def batches(self, batch):
@@ -477,6 +493,8 @@ def read_mcap(path):
         if stream.layout is not None and stream.layout.has_axis:
             cat.update(accel_axis_valid=np.zeros((0, K, 3), bool),
                        gyro_axis_valid=np.zeros((0, G, 3), bool))
+        if stream.layout is not None and stream.layout.has_reading:
+            cat.update(reading_offset_ns=np.zeros((0, K), np.int64))
     order = np.argsort(cat["time_ns"], kind="stable")
     if np.any(order != np.arange(order.size)):  # a foreign writer may interleave
         cat = {k: v[order] for k, v in cat.items()}
@@ -493,7 +511,9 @@ def read_mcap(path):
                     accel_valid=cat["accel_valid"], gyro_valid=cat["gyro_valid"],
                     pose=cat["pose"] if has_pose else None, metadata=metadata,
                     accel_axis_valid=cat.get("accel_axis_valid"),
-                    gyro_axis_valid=cat.get("gyro_axis_valid"))
+                    gyro_axis_valid=cat.get("gyro_axis_valid"),
+                    reading_time=None if "reading_offset_ns" not in cat else
+                    (cat["time_ns"][:, None] + cat["reading_offset_ns"]) * 1e-9)
 
 
 def iter_mcap(path, *, start=None, end=None):

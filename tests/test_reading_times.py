@@ -153,3 +153,17 @@ def test_stamps_recover_positions_and_lag():
     assert used.metadata["timing"]["ages"] == "reading_time"
     assert 0 < tm.lag_std < 0.1e-3
     assert abs(tm.lag - 1.5e-3) < 3 * tm.lag_std
+
+
+def test_imuarray_mcap_keeps_reading_times_to_the_ns(tmp_path, handheld):
+    from imuarray.datasets import read_mcap, write_mcap
+
+    lg = _stamped(handheld)
+    back = read_mcap(write_mcap(lg, tmp_path / "stamped.mcap"))
+    assert np.array_equal(np.round(back.reading_time * 1e9).astype(np.int64),
+                          np.round(lg.reading_time * 1e9).astype(np.int64))
+    assert np.array_equal(back.accel, lg.accel, equal_nan=True)
+    assert np.array_equal(np.round(back.time * 1e9), np.round(lg.time * 1e9))
+    assert read_mcap(write_mcap(handheld, tmp_path / "plain.mcap")).reading_time is None
+    part = read_mcap(write_mcap(lg.slice_samples(0, 0), tmp_path / "empty.mcap"))
+    assert part.reading_time.shape == (0, 8)
