@@ -71,16 +71,26 @@ def known_ages(log_):
     return ages
 
 
-def centred_ages(ages, pb, lag):
-    """The ages shifted per sample so that the instant the sample's motion
-    refers to lies midway between its chips' accelerometer and gyroscope
-    readings: ``τ − mean_k τ + c/2`` (mean over the chips with a valid
-    gyroscope). A shift common to the readings of one sample only moves
-    the instant of its motion, a free unknown, so the physics is the same;
-    the first-order expansion is then taken about the nearest instant."""
-    w = pb.gyro_valid.astype(float)
-    mean = (ages * w).sum(1) / np.maximum(w.sum(1), 1.0)
-    return ages - mean[:, None] + 0.5 * lag
+def centred_ages(ages, valid):
+    """The ages less their mean over the record (over the ``valid`` (n, K)
+    readings): the motion of every sample then refers to the mean instant of
+    its accelerometer readings, so the first-order expansion of the specific
+    force, whose aliased shock content the expansion fits worst, is taken
+    about the accelerometers' instants; the gyroscopes read ``c`` after them,
+    which the angular acceleration at their instant ``ω̇_g``, free per sample,
+    takes up. A shift of every age alike only moves the instant the motion
+    refers to, so the physics is the same.
+
+    Measured (``benchmarks/RESULTS_reading_times.md``): against ages of mean
+    ``c/2`` (the motion midway between accelerometers and gyroscopes), per
+    sample or over the record, this lowers the position error by 6–40 %
+    (three seeds of the simulated MIMU4444 handheld regime, 60 s); the
+    first-order model's ``c`` then lies 0.15–0.3 ms below the simulated lag
+    (0.1–0.25 ms above it with ages of mean ``c/2``): the expansion point
+    trades with ``c`` beyond its σ.
+    """
+    mean = ages[valid].mean() if valid.any() else 0.0
+    return ages - mean
 
 
 def _sawtooth_of(time, ages, weight, *, period, beat_range=(-3.0, 3.0)):
@@ -197,7 +207,7 @@ def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period
     cal, tm, lag = first, None, float(lag0)
     for it in range(iterations):
         idx, pb, motion = moving_timing_data(logged, cal, pose)
-        tm, z, tau = estimate_lag_known_ages(pb, motion, centred_ages(ages[idx], pb, lag),
+        tm, z, tau = estimate_lag_known_ages(pb, motion, centred_ages(ages[idx], pb.gyro_valid),
                                              period=period, lag0=lag,
                                              remainder_std=remainder_std)
         lag = tm.lag
