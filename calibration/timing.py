@@ -605,7 +605,8 @@ def _replace_readings(log_, accel, gyro):
 
     return ArrayLog(log_.time, accel, gyro, board=log_.board, accel_valid=log_.accel_valid,
                     gyro_valid=log_.gyro_valid, pose=log_.pose, truth=log_.truth,
-                    metadata=log_.metadata)
+                    metadata=log_.metadata, accel_axis_valid=log_.accel_axis_valid,
+                    gyro_axis_valid=log_.gyro_axis_valid, reading_time=log_.reading_time)
 
 
 def timed_readings(log_, cal, *, motion_rounds=None):

@@ -243,3 +243,16 @@ def test_full_model_with_axis_masks_recovers_the_truth_and_default_is_by_triad()
     ratio = (np.array(cal.metadata["white_position_std_m"])[1:]
              / np.array(triad.metadata["white_position_std_m"])[1:])
     assert np.all(ratio < 1.01) and np.mean(ratio) < 0.97
+
+
+def test_timing_passes_keep_the_per_axis_masks():
+    """calibrate(timing="on", axis_masks=True): the corrected logs of the
+    read-out timing passes carry the per-axis masks, so the final pass still
+    fits the samples without a whole gyroscope."""
+    lg = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12).simulate(
+        mimu4444(corners=True), duration=20.0, seed=3)
+    gv = np.asarray(lg.gyro_valid)
+    assert (~gv.any(axis=1)).sum() > 20  # the spins clip every gyroscope's triad
+    cal = calibrate(lg, model="full", timing="on", axis_masks=True)
+    assert cal.timing is not None
+    assert cal.metadata["partial_gyro_samples"] > 20

@@ -150,11 +150,21 @@ def test_stamps_recover_positions_and_lag():
     tm = used.timing
     assert used.metadata["timing"]["ages"] == "reading_time"
     assert 0 < tm.lag_std < 0.1e-3
-    # the first-order model's c trades with the instant its motion refers to
-    # (calibration.reading_times.centred_ages): measured 1.11–1.42 ms on
-    # three such recordings for a simulated 1.5 ms, beyond its σ; a lag of
-    # the wrong sign, or none, is far outside
+    # a sign and presence check only (a lag of the wrong sign, or none, is
+    # 1.5 ms or more off); its accuracy is the strict xfail below
     assert abs(tm.lag - 1.5e-3) < 0.5e-3
+
+
+@pytest.mark.xfail(strict=True, reason="the first-order model's c trades with the instant its "
+                   "motion refers to (calibration.reading_times.centred_ages): 1.11-1.42 ms "
+                   "for a simulated 1.5 ms, beyond its σ")
+def test_stamps_recover_the_lag_within_its_sigma():
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"),
+                                 timing=ReadoutTiming(period=0.0, jitter=0.3e-3,
+                                                      accel_delay=1.5e-3))
+    log_ = regime.simulate(mimu4444(corners=True), duration=20.0, seed=1)
+    tm = calibrate(_stamped(log_), timing="auto").timing
+    assert abs(tm.lag - 1.5e-3) < 3 * tm.lag_std, (tm.lag, tm.lag_std)
 
 
 def test_imuarray_mcap_keeps_reading_times_to_the_ns(tmp_path, handheld):
