@@ -59,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.calibration._timing_sigma import DRIFT_BIN, tones_sigma
+from imuarray.fusion._readout_tracker import gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
 from imuarray.fusion.timed_motion import timed_motion as _timed_motion
@@ -195,22 +196,6 @@ def _fit_tone(time, tau, weight, *, period, lo, hi, step):
     pf = tone_periodogram(time, tau, weight, fine, period=period)
     k = int(np.argmax(np.abs(pf)))
     return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
-
-
-def gyro_delays(gyro, w, dw, gyro_gain, gyro_bias, gyro_valid, *, dw_min):
-    """Delay of every gyroscope reading from its residual, ``e ≈ −τ T ω̇``.
-
-    Returns ``tau`` (n, G) s and ``weight`` (n, G) (1 where |ω̇| > dw_min and
-    the reading is valid, else 0), the residual ``e`` (n, G, 3) and ``T ω̇``.
-    """
-    pred = np.einsum("gij,nj->ngi", gyro_gain, w) + gyro_bias[None]
-    e = np.where(gyro_valid[..., None], gyro - pred, 0.0)
-    a = np.einsum("gij,nj->ngi", gyro_gain, dw)
-    aa = (a * a).sum(-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tau = -(a * e).sum(-1) / aa
-    ok = gyro_valid & np.isfinite(tau) & (np.linalg.norm(dw, axis=1)[:, None] > dw_min)
-    return np.where(ok, tau, 0.0), ok.astype(float), e, a
 
 
 def _explained(e, a, tau, gyro_gain, gyro_std, gyro_valid):

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from imuarray.fusion.model import readout_delay
+
 __all__ = ["DW_MIN", "MISFIT_MIN", "EXPLAINED_MIN", "gyro_delays", "acquire_tones",
            "explained_share", "ReadoutTracker"]
 
@@ -93,8 +95,9 @@ def _tone(time, tau, weight, lo, hi, step, period):
 
 
 def sawtooth(time, phase, beat, period):
-    """``P·frac(φ + ν t)``: shape (n, K) for ``time`` (n,), s."""
-    return period * np.mod(phase[None, :] + beat[None, :] * np.asarray(time, float)[:, None], 1.0)
+    """``P·frac(φ + ν t)``: shape (n, K) for ``time`` (n,), s
+    (:func:`imuarray.fusion.model.readout_delay`)."""
+    return readout_delay(np.asarray(time, float), phase, beat, period=period)
 
 
 def acquire_tones(time, tau, weight, gyro_var, *, period, bands, rounds=3, step=2e-3):
