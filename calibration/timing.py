@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.calibration._timing_sigma import DRIFT_BIN, tones_sigma
-from imuarray.fusion._readout_tracker import gyro_delays
+from imuarray.fusion._readout_tracker import explained_share, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
 from imuarray.fusion.timed_motion import timed_motion as _timed_motion
@@ -196,26 +196,6 @@ def _fit_tone(time, tau, weight, *, period, lo, hi, step):
     pf = tone_periodogram(time, tau, weight, fine, period=period)
     k = int(np.argmax(np.abs(pf)))
     return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
-
-
-def _explained(e, a, tau, gyro_gain, gyro_std, gyro_valid):
-    """Share of the gyroscope residual variance that ``e ≈ T δω − τ T ω̇_g``
-    (δω, ω̇_g free per sample) explains."""
-    n, G, _ = e.shape
-    wg = (gyro_valid / gyro_std[None])[..., None, None]
-    X = np.zeros((n, G, 3, 6))
-    X[..., 0:3] = gyro_gain
-    X[..., 3:6] = -tau[..., None, None] * gyro_gain
-    X = (X * wg).reshape(n, 3 * G, 6)
-    y = (e * wg[..., 0]).reshape(n, 3 * G)
-    XtX = np.swapaxes(X, 1, 2) @ X + 1e-12 * np.eye(6)
-    b = np.linalg.solve(XtX, np.swapaxes(X, 1, 2) @ y[..., None])[..., 0]
-    r = y - (X @ b[..., None])[..., 0]
-    X0 = X[..., 0:3]
-    b0 = np.linalg.solve(np.swapaxes(X0, 1, 2) @ X0 + 1e-12 * np.eye(3),
-                         np.swapaxes(X0, 1, 2) @ y[..., None])[..., 0]
-    r0 = y - (X0 @ b0[..., None])[..., 0]  # a common ω offset only
-    return 1.0 - float((r ** 2).sum() / max((r0 ** 2).sum(), 1e-300))
 
 
 @dataclass
@@ -385,8 +365,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     else:
         phase, beat, lag = initial.phase.copy(), initial.beat.copy(), float(initial.lag)
     saw = readout_delay(t, phase, beat, period=period)
-    explained = (_explained(e, a, saw, pb.Tg, pb.sg, pb.gyro_valid)
-                 - _explained(e, a, np.roll(saw, 40, axis=0), pb.Tg, pb.sg, pb.gyro_valid))
+    explained = (explained_share(e, a, saw, pb.Tg, pb.sg, pb.gyro_valid)
+                 - explained_share(e, a, np.roll(saw, 40, axis=0), pb.Tg, pb.sg, pb.gyro_valid))
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z = np.where(np.isfinite(z), z, 0.0)
     eps = np.zeros((n, K))
