@@ -10,7 +10,7 @@ import pytest
 
 from imuarray.calibration import calibrate
 from imuarray.calibration.reading_times import centred_ages, known_ages
-from imuarray.datasets import ArrayLog, Board, mimu4444, simulate
+from imuarray.datasets import ArrayLog, mimu4444
 from imuarray.datasets.ros2_io import default_topics, read_ros2_mcap, write_ros2_mcap
 from imuarray.datasets.simulator import ReadoutTiming, Regime
 

@@ -7,11 +7,11 @@ without masks; equal weights of c are the problem with σ/√c."""
 import numpy as np
 import pytest
 
-from imuarray.calibration._schur import Accumulator
 from imuarray.calibration._structured_full import StructuredFull
 from imuarray.calibration._structured_positions import StructuredPositions
-from imuarray.calibration.problem import Data, Layout, Params, dynamic_blocks, dynamic_residuals
+from imuarray.calibration.problem import Data, Layout, Params, dynamic_residuals
 from imuarray.datasets import mimu4444, simulate
+from schur_checks import assert_same, generic
 
 
 def weighted_data(lg, rng, *, masks):
@@ -34,21 +34,6 @@ def state(lg, rng):
                  t.gyro_gain + 0.02 * rng.normal(size=(8, 3, 3)), t.gyro_bias)
     x = np.concatenate([t.s, t.w, t.dw], axis=1)
     return prm, x + 0.01 * rng.normal(size=x.shape)
-
-
-def generic(prm, x, data, layout, seg):
-    blk = dynamic_blocks(prm, x, data, slice(None), full=True)
-    acc = Accumulator(layout, n_score_blocks=seg.max() + 1)
-    acc.add(blk, seg)
-    return acc.finish(), blk
-
-
-def assert_same(ours, ref):
-    np.testing.assert_allclose(ours.S, ref.S, rtol=0, atol=1e-12 * np.abs(ref.S).max())
-    np.testing.assert_allclose(ours.rhs, ref.rhs, rtol=0, atol=1e-12 * np.abs(ref.rhs).max())
-    np.testing.assert_allclose(ours.scores, ref.scores, rtol=0,
-                               atol=1e-12 * np.abs(ref.scores).max())
-    assert ours.cost == pytest.approx(ref.cost, rel=1e-12)
 
 
 @pytest.mark.parametrize("masks", [False, True])

@@ -8,7 +8,6 @@ import pytest
 from conftest import mimu4444_positions
 from imuarray.fusion import timed_motion as tm
 from imuarray.fusion.model import (
-    accel_physical,
     accel_timed,
     accel_timed_jacobian,
     gyro_timed,
