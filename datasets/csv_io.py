@@ -4,6 +4,7 @@ Column convention (comma-separated, one header row; lines starting with
 ``#`` are comments)::
 
     time, <imu0>_ax, <imu0>_ay, <imu0>_az, <imu0>_gx, <imu0>_gy, <imu0>_gz, <imu1>_ax, ...
+    [, <imu0>_dt, <imu1>_dt, ...]
 
 - ``time``: the sample time in s (``[ms]``, ``[us]`` or ``[ns]`` after the
   name say otherwise), strictly increasing;
@@ -23,6 +24,17 @@ Column convention (comma-separated, one header row; lines starting with
 - Readings are in the board frame, or each IMU's own axes with
   ``frame="sensor"`` (rotated into the board frame by the board's
   ``C_board_*``).
+- Optionally, after all the reading columns, one column per IMU in the
+  board's order, ``<imu>_dt``: the instant that IMU's readings of the frame
+  were taken minus ``time`` (``ArrayLog.reading_time − time``, as field 9
+  of the imuarray MCAP frames), in s unless a unit in brackets says
+  otherwise (``[ms]``, ``[us]``, ``[ns]``; one unit for all of them).
+  :func:`write_csv` writes them, as integer ``[ns]``, for logs that carry
+  reading instants and only for those; an empty cell means the frame's
+  time. A file without these columns reads with ``reading_time = None``.
+  In ns the offsets come back exactly to the nanosecond, for frame times
+  within 2**23 s (97 days) of zero, where float64 seconds still resolve a
+  nanosecond (ROS 2 epoch stamps, ≈ 1.7e9 s, resolve 0.24 µs).
 
 The board is not in the file: :func:`read_csv` takes it (e.g. from a board
 file, :meth:`Board.load <imuarray.datasets.Board.load>`). Pose labels and
@@ -65,16 +77,25 @@ def _names(board):
             else [f"imu{k}" for k in range(board.n_accel)])
 
 
-def csv_columns(board):
+def csv_columns(board, *, reading_times=False):
     """The column suffixes the convention expects for ``board`` (without
     units): ``["time", "ax", "ay", "az", "gx", ...]``, and the IMU each
     reading column belongs to (-1 for time).
+
+    Parameters
+    ----------
+    board : Board
+    reading_times : bool, keyword-only
+        With the reading-instant columns ``dt`` (one per IMU, after all the
+        readings).
 
     Examples
     --------
     >>> from imuarray.datasets import Board
     >>> csv_columns(Board.from_positions([[0.0, 0, 0]]))[0]
     ['time', 'ax', 'ay', 'az', 'gx', 'gy', 'gz']
+    >>> csv_columns(Board.from_positions([[0.0, 0, 0], [0.01, 0, 0]]), reading_times=True)[0][-2:]
+    ['dt', 'dt']
     """
     g_of = _gyro_of_imu(board)
     cols, owner = ["time"], [-1]
@@ -82,7 +103,23 @@ def csv_columns(board):
         axes = ["ax", "ay", "az"] + (["gx", "gy", "gz"] if g_of[k] >= 0 else [])
         cols += axes
         owner += [k] * len(axes)
+    if reading_times:
+        cols += ["dt"] * board.n_accel
+        owner += list(range(board.n_accel))
     return cols, owner
+
+
+def _offset_unit(units, source):
+    """The one unit of the reading-instant columns and its factor to s."""
+    given = sorted(set(u or "s" for u in units))
+    if len(given) > 1:
+        raise FormatError(f"{source}: the reading-instant columns (*_dt) declare different "
+                          f"units {given}; give them all one unit, e.g. [ns]")
+    unit = given[0] if given else "s"
+    if unit not in TIME_UNITS:
+        raise FormatError(f"{source}: unknown reading-instant unit {unit!r}; use one of "
+                          f"{', '.join(TIME_UNITS)}")
+    return unit, TIME_UNITS[unit]
 
 
 def _declared(units, kind, table, option, source):
@@ -126,7 +163,8 @@ def read_csv(path, board, *, accel_unit=None, gyro_unit=None, frame="board"):
     -------
     ArrayLog
         SI units, board frame; ``metadata["csv"]`` records the source and
-        the units read.
+        the units read. ``reading_time`` (n, K), s, from the ``dt``
+        columns; None in a file without them.
 
     Raises
     ------
@@ -169,23 +207,30 @@ def read_csv(path, board, *, accel_unit=None, gyro_unit=None, frame="board"):
     names = [n for n, _ in parsed]
     units = [u if u else None for _, u in parsed]
     expected, owner = csv_columns(board)
+    has_rt = len(names) == len(expected) + board.n_accel
+    if has_rt:
+        expected, owner = csv_columns(board, reading_times=True)
     if len(names) != len(expected):
         raise FormatError(
             f"{path}: {len(names)} columns for a board of {board.n_accel} IMUs and "
             f"{board.n_gyro} gyroscopes, which needs {len(expected)} (time, then ax ay az "
-            f"and, with a gyroscope, gx gy gz per IMU)")
+            f"and, with a gyroscope, gx gy gz per IMU), or {len(expected) + board.n_accel} "
+            f"with a reading-instant column dt per IMU after them")
     for c, (name, want, k) in enumerate(zip(names, expected, owner)):
         if not name.lower().endswith(want):
             where = "" if k < 0 else f" (IMU {k})"
             raise FormatError(f"{path}: column {c + 1} is {header[c].strip()!r} where the "
                               f"convention has *{want}{where}; columns: time, then ax ay az "
-                              f"gx gy gz per IMU in the board's order")
+                              f"gx gy gz per IMU in the board's order (then dt per IMU)")
     is_a = np.array([e.startswith("a") for e in expected])
     is_g = np.array([e.startswith("g") for e in expected])
     a_unit, a_scale = _declared([u for u, m in zip(units, is_a) if m], "accel", ACCEL_UNITS,
                                 accel_unit, path)
     g_unit, g_scale = _declared([u for u, m in zip(units, is_g) if m], "gyro", GYRO_UNITS,
                                 gyro_unit, path)
+    is_dt = np.array([e == "dt" for e in expected])
+    dt_unit, dt_scale = _offset_unit([u for u, m in zip(units, is_dt) if m], path) \
+        if has_rt else (None, 1.0)
     t_unit = units[0] or "s"
     if t_unit not in TIME_UNITS:
         raise FormatError(f"{path}: unknown time unit {t_unit!r}; use one of "
@@ -216,8 +261,15 @@ def read_csv(path, board, *, accel_unit=None, gyro_unit=None, frame="board"):
     gyro_valid = np.isfinite(gyro).all(axis=-1)
     metadata = {"csv": {"source": str(path), "accel_unit": a_unit or "m/s^2 (not declared)",
                         "gyro_unit": g_unit or "rad/s (not declared)", "frame": frame}}
-    return ArrayLog(table[:, 0] * TIME_UNITS[t_unit], accel, gyro, board=board,
-                    accel_valid=accel_valid, gyro_valid=gyro_valid, metadata=metadata)
+    time = table[:, 0] * TIME_UNITS[t_unit]
+    reading_time = None
+    if has_rt:
+        metadata["csv"]["reading_offset_unit"] = dt_unit
+        offset = table[:, is_dt]
+        # an empty cell: the reading at its frame's time
+        reading_time = time[:, None] + np.where(np.isfinite(offset), offset, 0.0) * dt_scale
+    return ArrayLog(time, accel, gyro, board=board, accel_valid=accel_valid,
+                    gyro_valid=gyro_valid, metadata=metadata, reading_time=reading_time)
 
 
 def write_csv(log, path, *, accel_unit="m/s^2", gyro_unit="rad/s", frame="board"):
@@ -225,7 +277,10 @@ def write_csv(log, path, *, accel_unit="m/s^2", gyro_unit="rad/s", frame="board"
 
     Numbers are written with 17 significant digits, so :func:`read_csv`
     gives back every reading bit for bit (in SI units; other units round
-    once in the conversion); invalid readings become empty cells.
+    once in the conversion); invalid readings become empty cells. A log
+    with reading instants (``log.reading_time``) gets a ``<imu>_dt[ns]``
+    column per IMU after the readings: each reading instant minus the
+    frame's time, rounded to the nanosecond.
 
     Parameters
     ----------
@@ -275,12 +330,24 @@ def write_csv(log, path, *, accel_unit="m/s^2", gyro_unit="rad/s", frame="board"
             header += [f"{names[k]}_g{c}[{gyro_unit}]" for c in "xyz"]
             blocks.append(gyro[:, g_of[k]])
     table = np.concatenate(blocks, axis=1)
+    fmt = ["%.17g"] * table.shape[1]
+    note = ""
+    if log.reading_time is not None:
+        # each IMU's reading instant less the frame's time, integer ns: the
+        # difference of two floats this close is exact, so only its rounding
+        # to the ns is lost
+        header += [f"{names[k]}_dt[ns]" for k in range(board.n_accel)]
+        offset_ns = np.round((log.reading_time - log.time[:, None]) * 1e9)
+        table = np.concatenate([table, offset_ns], axis=1)
+        fmt += ["%d"] * board.n_accel
+        note = "; *_dt: each IMU's reading instant minus time"
     buf = io.StringIO()
-    np.savetxt(buf, table, delimiter=",", fmt="%.17g")
+    np.savetxt(buf, table, delimiter=",", fmt=fmt)
     body = re.sub(r"(?:(?<=,)|^)nan(?=,|$)", "", buf.getvalue(), flags=re.M)
     path = Path(os.fspath(path))
     with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(f"# imuarray CSV: board {board.name}, {board.n_accel} IMUs, frame {frame}\n")
+        f.write(f"# imuarray CSV: board {board.name}, {board.n_accel} IMUs, frame {frame}"
+                f"{note}\n")
         f.write(",".join(header) + "\n")
         f.write(body)
     return path

@@ -27,6 +27,10 @@ class Sample(NamedTuple):
     gyro : ndarray, shape (G, 3) — rad/s, board frame
     accel_valid : ndarray of bool, shape (K,)
     gyro_valid : ndarray of bool, shape (G,)
+    reading_time : ndarray, shape (K,), or None
+        The instant each IMU's readings were taken, s, on the clock of
+        ``time`` (:attr:`ArrayLog.reading_time`); None when the source does
+        not carry reading instants.
     """
 
     time: float
@@ -34,6 +38,7 @@ class Sample(NamedTuple):
     gyro: np.ndarray
     accel_valid: np.ndarray
     gyro_valid: np.ndarray
+    reading_time: np.ndarray | None = None
 
 
 _PER_SAMPLE = ("s", "w", "dw", "pose", "readout_offset")
@@ -456,9 +461,11 @@ class ArrayLog:
         >>> [s.time for s in log]
         [0.0, 0.01]
         """
+        rt = self.reading_time
         for i in range(self.n_samples):
             yield Sample(float(self.time[i]), self.accel[i], self.gyro[i],
-                         self.accel_valid[i], self.gyro_valid[i])
+                         self.accel_valid[i], self.gyro_valid[i],
+                         None if rt is None else rt[i])
 
     def __iter__(self):
         return self.samples()

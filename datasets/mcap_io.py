@@ -27,9 +27,12 @@ File layout (readable by any MCAP tool, e.g. ``mcap cat --json`` or Foxglove):
   without them reads as before, and a reader that predates them still
   reads a file with them (protobuf skips the unknown fields; the frames
   then go through its per-frame decoder, slower, same values).
-  Field 9 (each IMU's reading instant minus ``time_ns``, ns:
-  ``ArrayLog.reading_time`` to the nanosecond) is written only for logs
-  that carry reading instants (metadata ``has_reading_time``).
+  Field 9 (each IMU's reading instant minus the frame's time, ns:
+  ``ArrayLog.reading_time − time`` rounded to the nanosecond) is written
+  only for logs that carry reading instants (metadata
+  ``has_reading_time``); it reads back as ``time + offset``, so the offsets
+  survive a round trip exactly while float64 seconds resolve a nanosecond
+  (times within 2**23 s, 97 days, of zero), as in a CSV file.
 
 - a metadata record ``imuarray`` (written before the first message, so a
   truncated file still has it) with the board description (JSON), the
@@ -172,10 +175,12 @@ def _axis_masks(log):
 
 def _reading_offsets(log, time_ns):
     """Each IMU's reading instant minus its frame's time, integer ns (none
-    without reading instants)."""
+    without reading instants). The difference of the two float times is
+    exact (they are close), so only its rounding to the ns is lost, at any
+    magnitude of the times; ``time_ns`` (rounded on its own) is not used."""
     if log.reading_time is None:
         return {}
-    return {"reading_offset_ns": _time_to_ns(log.reading_time) - time_ns[:, None]}
+    return {"reading_offset_ns": _time_to_ns(log.reading_time - log.time[:, None])}
 
 
 def _write_chunks(out, recs, channel_id, level):
@@ -512,8 +517,16 @@ def read_mcap(path):
                     pose=cat["pose"] if has_pose else None, metadata=metadata,
                     accel_axis_valid=cat.get("accel_axis_valid"),
                     gyro_axis_valid=cat.get("gyro_axis_valid"),
-                    reading_time=None if "reading_offset_ns" not in cat else
-                    (cat["time_ns"][:, None] + cat["reading_offset_ns"]) * 1e-9)
+                    reading_time=_reading_time(cat))
+
+
+def _reading_time(frames):
+    """Each IMU's reading instant, s, shape (n, K), from decoded frames: the
+    frame time in s plus field 9 (so that the instant minus the frame time
+    gives field 9 back to the ns, as in a CSV file); None without field 9."""
+    if "reading_offset_ns" not in frames:
+        return None
+    return (frames["time_ns"] * 1e-9)[:, None] + frames["reading_offset_ns"] * 1e-9
 
 
 def iter_mcap(path, *, start=None, end=None):
@@ -532,7 +545,9 @@ def iter_mcap(path, *, start=None, end=None):
     ------
     Sample
         ``time`` s, ``accel`` (K, 3) m/s², ``gyro`` (G, 3) rad/s,
-        masks (K,), (G,).
+        masks (K,), (G,), and ``reading_time`` (K,) s where the file
+        carries reading instants (None otherwise), the values
+        :func:`read_mcap` gives.
 
     Examples
     --------
@@ -548,6 +563,7 @@ def iter_mcap(path, *, start=None, end=None):
     for out in stream.batches(_BATCH):
         t = out["time_ns"] * 1e-9
         a, g, av, gv = out["accel"], out["gyro"], out["accel_valid"], out["gyro_valid"]
+        rt = _reading_time(out)
         for i in range(t.shape[0]):
-            yield Sample(float(t[i]), a[i], g[i], av[i], gv[i])
+            yield Sample(float(t[i]), a[i], g[i], av[i], gv[i], None if rt is None else rt[i])
     stream.warn_if_truncated()
