@@ -30,14 +30,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from imuarray.calibration.timing import (TimingEstimate, moving_timing_data, timed_motion,
-                                         timing_corrections, tone_periodogram)
+from imuarray.calibration.timing import (READINGS_ROUNDS, TimingData, TimingEstimate,
+                                         moving_timing_data, timed_motion, timing_corrections,
+                                         tone_periodogram)
 from imuarray.fusion.model import readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
 
 log = logging.getLogger(__name__)
 
-__all__ = ["known_ages", "centred_ages", "estimate_lag_known_ages", "calibrate_with_reading_times"]
+__all__ = ["known_ages", "centred_ages", "estimate_lag_known_ages",
+           "calibrate_with_reading_times", "known_age_readings", "ages_source"]
 
 
 def known_ages(log_):
@@ -225,3 +227,67 @@ def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period
                                     "calibrated again"}
     return replace(cal, timing=tm, metadata=meta)
 
+
+
+def ages_source(cal):
+    """Where the read-out ages of ``cal.timing`` came from: ``"reading_time"``
+    (the recording's own reading instants, :func:`calibrate_with_reading_times`
+    records it in ``metadata["timing"]["ages"]``), ``"sawtooth"`` (estimated
+    from the residuals) or None without timing."""
+    if cal.timing is None:
+        return None
+    timing = cal.metadata.get("timing")
+    ages = timing.get("ages") if isinstance(timing, dict) else None
+    return "reading_time" if ages == "reading_time" else "sawtooth"
+
+
+def known_age_readings(log_, cal, ages, *, motion_rounds=None):
+    """The raw readings of ``log_`` brought to each frame's time ``t_i``
+    with the known read-out ages ``ages`` (n, K) s (:func:`known_ages`) and
+    the accelerometer lag of ``cal.timing`` (first order): the per-sample
+    timed motion at ``t_i`` estimated given ``cal``, and its timing terms
+    subtracted. Samples that do not determine the motion are returned as
+    they are.
+
+    The timed model's motion refers to the instant of accelerometer age 0,
+    ``c`` before the gyroscope's: chip ``k``'s gyroscope read at
+    ``t_i − τ_k(i)`` and its accelerometer at ``t_i − τ_k(i) − c`` are ages
+    ``τ_k(i) + c`` of that model about ``t_i``. (The calibration centres the
+    ages instead, :func:`centred_ages`, for the expansion point its
+    estimate of ``c`` fits best; the readings a log user gets are meant at
+    the frame's time.) No remainder is fitted: the ages are measured.
+
+    ``motion_rounds``: rounds of the per-sample timed solve
+    (:data:`~imuarray.calibration.timing.READINGS_ROUNDS` when None).
+
+    Returns
+    -------
+    accel : ndarray, shape (n, K, 3) — m/s²
+    gyro : ndarray, shape (n, G, 3) — rad/s
+    """
+    tm = cal.timing
+    accel = np.array(log_.accel, dtype=float)
+    gyro = np.array(log_.gyro, dtype=float)
+    if tm is None:
+        return accel, gyro
+    if tm.n_chips != log_.n_accel or ages.shape != (log_.n_samples, log_.n_accel):
+        raise ValueError(f"the calibration's timing has {tm.n_chips} chips and the ages have "
+                         f"shape {ages.shape} but the log has {log_.n_samples} samples of "
+                         f"{log_.n_accel} IMUs; apply it to a log of the board it was "
+                         f"estimated on")
+    idx, pb, motion = moving_timing_data(log_, cal, np.full(log_.n_samples, -1))
+    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
+    idx = idx[ok]
+    pb = TimingData(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
+                                                 "gyro_valid")),
+                    pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
+    s, w, dw = (m[ok] for m in motion)
+    tau = ages[idx] + tm.lag  # about t_i (module notes)
+    z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    z, _, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, None, period=tm.period,
+                           iterations=READINGS_ROUNDS if motion_rounds is None
+                           else int(motion_rounds))
+    da, dg = timing_corrections(pb, z, tau, tm.lag)
+    accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+    gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
+    return accel, gyro

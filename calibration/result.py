@@ -10,7 +10,6 @@ described in :mod:`imuarray.calibration.schema`.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -20,6 +19,8 @@ from imuarray import __version__
 from imuarray._atomic import atomic_write
 from imuarray._plain import plain
 from imuarray.calibration import schema
+from imuarray.calibration._summary import summary_lines
+from imuarray.calibration.reading_times import ages_source, known_age_readings, known_ages
 from imuarray.calibration.schema import SCHEMA_VERSION
 from imuarray.calibration.timing import TimingEstimate, timed_readings
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
@@ -370,76 +371,9 @@ class Calibration:
 
     # ------------------------------------------------------------- summary
     def __str__(self):
-        return "\n".join(self._summary_lines())
-
-    def _summary_lines(self):
-        ref = self.reference
-        lines = [
-            f"Calibration: model {self.model}, method {self.method}, "
-            f"{'converged' if self.converged else 'NOT converged'} after "
-            f"{self.iterations} iterations; σ: {self.sigma}",
-            f"board {self.board_name}: {self.n_accel} IMUs, {self.n_gyro} gyroscopes, "
-            f"{self.n_dynamic} dynamic samples, {self.n_poses} static poses; positions in "
-            f"the board frame relative to index {ref} (indices 0-based)",
-            self.excitation.summary(),
-            "",
-            f"{'IMU':>4} {'x mm':>9} {'y mm':>9} {'z mm':>9}   {'dx µm':>8} {'dy µm':>8} "
-            f"{'dz µm':>8}   {'±σx µm':>7} {'±σy µm':>7} {'±σz µm':>7}   {'rms m/s²':>9}",
-        ]
-        dev = self.deviation
-        std = self.position_std
-        for k in range(self.n_accel):
-            pos = " ".join(f"{v * 1e3:9.3f}" for v in self.positions[k])
-            if dev is None:
-                d = " ".join(f"{'—':>8}" for _ in range(3))
-            else:
-                d = " ".join(f"{v * 1e6:8.1f}" for v in dev[k])
-            s = " ".join(f"{v * 1e6:7.2f}" for v in std[k])
-            mark = " (reference)" if k == ref else ""
-            lines.append(f"{k:>4} {pos}   {d}   {s}   {self.residual_rms_accel[k]:9.4f}{mark}")
-        if self.accel_bias is not None or self.accel_gain is not None:
-            lines += ["", "accelerometer intrinsics (bias m/s², gain diagonal, "
-                          "largest |off-diagonal|):"]
-            lines += self._intrinsics_rows(self.accel_bias, self.accel_bias_std,
-                                           self.accel_gain, 1.0, "m/s²")
-        lines += ["", "gyroscopes (bias °/s, gain diagonal, largest |off-diagonal|, "
-                      "residual rms °/s):"]
-        deg = 180.0 / math.pi
-        rows = self._intrinsics_rows(self.gyro_bias, self.gyro_bias_std, self.gyro_gain,
-                                     deg, "°/s")
-        for g in range(self.n_gyro):
-            rms = f"   rms {self.residual_rms_gyro[g] * deg:.4f} °/s"
-            lines.append((rows[g] if rows else f"{g:>4}   (no intrinsics)") + rms)
-        tm = self.timing
-        if tm is not None:
-            lines += ["", f"read-out timing (sawtooth, period {tm.period * 1e3:.3g} ms): "
-                          f"accelerometers lag gyroscopes by c = {tm.lag * 1e3:.3f} "
-                          f"± {tm.lag_std * 1e3:.3f} ms; remainder RMS "
-                          f"{tm.remainder_rms * 1e3:.3f} ms",
-                      f"{'chip':>4} {'phase':>7} {'±σ':>6}   {'beat Hz':>8} {'±σ mHz':>7}"]
-            for k in range(tm.n_chips):
-                lines.append(f"{k:>4} {tm.phase[k]:7.4f} {tm.phase_std[k]:6.4f}   "
-                             f"{tm.beat[k]:8.4f} {tm.beat_std[k] * 1e3:7.2f}")
-        return lines
-
-    @staticmethod
-    def _intrinsics_rows(bias, bias_std, gain, scale, unit):
-        if bias is None and gain is None:
-            return []
-        rows = []
-        for i in range(len(bias if bias is not None else gain)):
-            parts = [f"{i:>4}"]
-            if bias is not None:
-                b = " ".join(f"{v * scale:9.4f}" for v in bias[i])
-                parts.append(f"bias {b} {unit}")
-                if bias_std is not None:
-                    parts.append("±" + " ".join(f"{v * scale:.2g}" for v in bias_std[i]))
-            if gain is not None:
-                off = np.abs(gain[i] - np.diag(np.diag(gain[i]))).max()
-                parts.append("gain " + " ".join(f"{v:.5f}" for v in np.diag(gain[i]))
-                             + f" off {off:.2e}")
-            rows.append("   ".join(parts))
-        return rows
+        """The summary table (:func:`imuarray.calibration._summary.summary_lines`);
+        its timing block says where the read-out ages came from."""
+        return "\n".join(summary_lines(self, ages_source(self)))
 
     # ------------------------------------------------------------ the file
     def to_dict(self):
@@ -536,9 +470,18 @@ class Calibration:
         with ``gyro_gain``/``gyro_bias``. Readings marked invalid are left as
         they were (they may hold NaN) and stay marked invalid. With read-out
         timing (``timing`` not None) the raw readings are first brought to
-        each sample's instant (:func:`~imuarray.calibration.timing.timed_readings`:
-        the timing terms of the per-sample motion subtracted, first order);
-        the phases belong to the recording the timing was estimated on.
+        each sample's instant, first order (the timing terms of the
+        per-sample motion subtracted), at the ages ``calibrate`` used: a log
+        that carries its readings' own instants (``log_.reading_time``,
+        :func:`~imuarray.calibration.reading_times.known_ages`) gives them,
+        and the readings are brought to each frame's time
+        (:func:`~imuarray.calibration.reading_times.known_age_readings`);
+        otherwise the fitted sawtooth gives them
+        (:func:`~imuarray.calibration.timing.timed_readings`), whose phases
+        belong to the recording the timing was estimated on.
+        ``metadata["calibration"]["timing_ages"]`` says which (None without
+        timing). The returned log keeps the reading instants only where the
+        readings were not brought to the frame's time (no timing).
 
         The returned log's board keeps the input board's name, axis maps
         and gyroscope-to-IMU map; its ``positions`` are the calibrated ones
@@ -583,8 +526,15 @@ class Calibration:
             log.warning("applying a calibration of board %r to a log of board %r",
                         self.board_name, log_.board.name)
         raw_a, raw_g = log_.accel, log_.gyro
+        timing_ages = None
         if self.timing is not None:  # readings brought to each sample's instant first
-            raw_a, raw_g = timed_readings(log_, self)
+            ages = known_ages(log_)
+            if ages is None:
+                timing_ages = "sawtooth"
+                raw_a, raw_g = timed_readings(log_, self)
+            else:
+                timing_ages = "reading_time"
+                raw_a, raw_g = known_age_readings(log_, self, ages)
         accel = _correct(raw_a, log_.accel_valid, self.accel_gain, self.accel_bias)
         gyro = _correct(raw_g, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
         b = log_.board
@@ -604,6 +554,7 @@ class Calibration:
             "accel_corrected": self.accel_gain is not None or self.accel_bias is not None,
             "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
             "timing": None if self.timing is None else self.timing.to_dict(),
+            "timing_ages": timing_ages,
             "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
             "positions": "calibrated, board frame, shifted by the board's nominal position "
                          f"of the reference IMU {self.reference}",
@@ -613,7 +564,9 @@ class Calibration:
                         accel_valid=log_.accel_valid.copy(),
                         gyro_valid=log_.gyro_valid.copy(),
                         pose=None if log_.pose is None else log_.pose.copy(),
-                        truth=log_.truth, metadata=meta)
+                        truth=log_.truth, metadata=meta,
+                        reading_time=None if self.timing is not None or log_.reading_time
+                        is None else log_.reading_time.copy())
 
 
 # ---------------------------------------------------------------------------
