@@ -22,6 +22,10 @@ IMUs: 0.3 ms white jitter per reading, c = 1.5 ms).
 
 Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/study_apply_reading_times.py
 REGIME [duration_s] [seeds...]``; prints one row per seed and the medians.
+``variants`` as the REGIME's prefix (``variants-white``) prints instead, per
+seed, the known-ages path with the true ``c``, with 1 and 6 rounds of the
+per-sample solve, and expanded about ``t_i − c`` and about the
+accelerometers' mean instant (``centred_ages``), against the frame's time.
 """
 
 from __future__ import annotations
@@ -32,9 +36,9 @@ import sys
 import numpy as np
 
 from imuarray.calibration import calibrate
-from imuarray.datasets import mimu4444
+from imuarray.datasets import ArrayLog, mimu4444
 from imuarray.datasets.simulator import ReadoutTiming, Regime
-from imuarray.fusion.model import accel_physical
+from imuarray.fusion.model import accel_physical, remove_intrinsics
 
 
 def simulated(kind, duration, seed):
@@ -66,8 +70,41 @@ def three_ways(stamped, cal):
             "known": frame_errors(cal.apply(stamped), tr)}
 
 
+def variants(stamped, cal):
+    """Frame-instant errors of variants of the known-ages path."""
+    from imuarray.calibration.reading_times import centred_ages, known_age_readings, known_ages
+
+    tr, ages = stamped.truth, known_ages(stamped)
+    true_c = dataclasses.replace(cal, timing=dataclasses.replace(cal.timing,
+                                                                 lag=tr.accel_delay))
+    ways = {"known": (cal, ages, None), "true c": (true_c, ages, None),
+            "1 round": (cal, ages, 1), "6 rounds": (cal, ages, 6),
+            "about t_i - c": (cal, ages - cal.timing.lag, None),
+            "centred": (cal, centred_ages(ages, stamped.gyro_valid) - cal.timing.lag, None)}
+    out = {}
+    av, gv = stamped.accel_valid[..., None], stamped.gyro_valid[..., None]
+    for name, (c, a, rounds) in ways.items():
+        accel, gyro = known_age_readings(stamped, c, a, motion_rounds=rounds)
+        corrected = ArrayLog(
+            stamped.time, remove_intrinsics(np.where(av, accel, 0.0), c.accel_gain, c.accel_bias),
+            remove_intrinsics(np.where(gv, gyro, 0.0), c.gyro_gain, c.gyro_bias),
+            board=stamped.board, accel_valid=stamped.accel_valid,
+            gyro_valid=stamped.gyro_valid)
+        out[name] = frame_errors(corrected, tr)
+    return out
+
+
 if __name__ == "__main__":
     kind = sys.argv[1] if len(sys.argv) > 1 else "white"
+    if kind.startswith("variants-"):
+        duration = float(sys.argv[2]) if len(sys.argv) > 2 else 20.0
+        for seed in [int(s) for s in sys.argv[3:]] or [1]:
+            stamped = simulated(kind.split("-", 1)[1], duration, seed)
+            cal = calibrate(stamped)
+            print(f"seed {seed}, c = {cal.timing.lag * 1e3:.3f} ms")
+            for name, (ea, eg) in variants(stamped, cal).items():
+                print(f"  {name:14s} accel {ea:7.3f} m/s²  gyro {np.rad2deg(eg):7.3f} °/s")
+        sys.exit(0)
     duration = float(sys.argv[2]) if len(sys.argv) > 2 else 20.0
     seeds = [int(s) for s in sys.argv[3:]] or [1, 2, 3, 4, 5]
     rows = []
