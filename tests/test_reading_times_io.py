@@ -136,3 +136,14 @@ def test_iter_mcap_equals_read_mcap_with_reading_instants(tmp_path, stamped):
     # an ArrayLog streams alike
     assert all(np.array_equal(a.reading_time, b.reading_time)
                for a, b in zip(part.samples(), window))
+
+
+def test_cli_convert_csv_to_mcap_keeps_reading_instants(tmp_path, capsys):
+    from imuarray.cli import main
+
+    lg, offset_ns = _stamped(0.0, seed=10)
+    src = write_csv(lg, tmp_path / "a.csv")
+    assert main(["convert", str(src), str(tmp_path / "a.mcap"), "--board",
+                 "mimu4444-corners"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert np.array_equal(_offsets_ns(read_mcap(tmp_path / "a.mcap")), offset_ns)
