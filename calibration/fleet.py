@@ -180,7 +180,8 @@ def with_board(log_, board, what):
         raise ValueError(f"{what} has {board.n_accel} IMUs but the log has {log_.n_accel}")
     return ArrayLog(log_.time, log_.accel, log_.gyro, board=board, accel_valid=log_.accel_valid,
                     gyro_valid=log_.gyro_valid, pose=log_.pose, truth=log_.truth,
-                    metadata=log_.metadata)
+                    metadata=log_.metadata, accel_axis_valid=log_.accel_axis_valid,
+                    gyro_axis_valid=log_.gyro_axis_valid, reading_time=log_.reading_time)
 
 
 def _calibrate_board(path, board, calibrate_args):

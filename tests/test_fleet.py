@@ -308,3 +308,25 @@ def test_cli_montecarlo(tmp_path, capsys):
     assert all(r["converged"] == "true" and float(r["error_rms_um"]) > 0 for r in rows)
     assert main(["montecarlo", "--trials", "1", "-o", str(out), "--no-progress"]) == 2
     assert "exists; pass --force" in capsys.readouterr().err
+
+
+def test_with_board_keeps_per_axis_masks_and_reading_instants():
+    """Changing a log's nominal layout (the CLI's --board) loses none of what
+    the log carries beyond its triads."""
+    from imuarray.calibration.fleet import with_board
+    from imuarray.datasets import ArrayLog, mimu4444
+
+    rng = np.random.default_rng(7)
+    board = mimu4444(corners=True)
+    n, K = 20, board.n_accel
+    t = np.arange(n) / 62.5
+    axv = rng.random((n, K, 3)) > 0.1
+    gxv = rng.random((n, K, 3)) > 0.1
+    rt = t[:, None] + rng.uniform(0, 1e-3, (n, K))
+    log_ = ArrayLog(t, rng.normal(size=(n, K, 3)), rng.normal(size=(n, K, 3)), board=board,
+                    accel_axis_valid=axv, gyro_axis_valid=gxv, reading_time=rt)
+    got = with_board(log_, mimu4444(corners=True), "--board mimu4444-corners")
+    np.testing.assert_array_equal(got.accel_axis_valid, log_.accel_axis_valid)
+    np.testing.assert_array_equal(got.gyro_axis_valid, log_.gyro_axis_valid)
+    np.testing.assert_array_equal(got.reading_time, log_.reading_time)
+    np.testing.assert_array_equal(got.accel_valid, log_.accel_valid)

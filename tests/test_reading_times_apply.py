@@ -103,9 +103,6 @@ def test_cli_calibrate_and_fuse_pass_reading_instants_through(stamped, tmp_path,
     assert "fused" in capsys.readouterr().out
 
 
-@pytest.mark.xfail(strict=True, reason="calibration.fleet.with_board (the CLI's --board, which "
-                   "a CSV needs) builds a new ArrayLog without the reading instants (nor the "
-                   "per-axis masks)")
 def test_cli_calibrate_csv_with_board_keeps_reading_instants(stamped, tmp_path, capsys):
     from imuarray.cli import main
     from imuarray.datasets.csv_io import write_csv
