@@ -182,6 +182,17 @@ class ArrayEKF(InformationState, GatedUpdate):
         The per-step loops: compiled (numba) or their numpy reference.
         ``"auto"`` (default) takes numba unless it is not installed or
         ``NUMBA_DISABLE_JIT=1`` is set. Both compute the same filter.
+    readout_timing : object, optional, keyword-only
+        Per-chip read-out timing of the array (a ``TimingEstimate``:
+        ``period`` s, ``phase`` (K,) cycles, ``beat`` (K,) Hz, ``lag`` s,
+        ``remainder_std`` s): the readings of every sample are brought to
+        the frame's instant before the update (see the module).
+    timing : {"auto", "recording", "track", "off"} or bool, keyword-only
+        Where the ages come from with ``readout_timing``: ``"recording"``
+        its sawtooth on the log's time axis (the recording it was estimated
+        on); ``"track"`` its beats and lag, the phases acquired from the
+        log and tracked; ``"auto"`` (default, or True) the acquired phases
+        decide between the two; ``"off"`` (or False) no correction.
 
     Examples
     --------
@@ -206,7 +217,8 @@ class ArrayEKF(InformationState, GatedUpdate):
                  reference=0, accel_bias_std=None, accel_bias_density=0.0,
                  omega_std=10.0, domega_std=1000.0, specific_force_std=30.0,
                  gate_probability=0.9999, accel_gain=None, accel_bias=None,
-                 gyro_gain=None, gyro_bias=None, kernels="auto"):
+                 gyro_gain=None, gyro_bias=None, kernels="auto", readout_timing=None,
+                 timing="auto"):
         r = positions_array(positions, reference)
         K = r.shape[0]
         if kernels not in KERNELS:
@@ -273,18 +285,26 @@ class ArrayEKF(InformationState, GatedUpdate):
         self._rejected_streak = 0
         self._total_gates = {}
         self._has_intrinsics = any(a is not None for a in self._intrinsics)
+        self._readout = None
+        if readout_timing is not None or timing not in ("auto", True, False, None, "off"):
+            from imuarray.fusion._ekf_timing import readout_correction  # lazy
+
+            self._readout = readout_correction(
+                readout_timing, timing, positions=r, reference=self.reference,
+                intrinsics=self._intrinsics, accel_std=accel_std, gyro_std=gyro_std)
 
     # ------------------------------------------------------------ builders --
     @classmethod
     def from_calibration(cls, cal, *, position_std_scale=1.0, accel_std=None,
                          gyro_std=None, jerk_density=1e5, specific_force_density=1e4,
                          position_density=0.0, accel_bias_std=None,
-                         gate_probability=0.9999):
+                         gate_probability=0.9999, timing="auto"):
         """Build a filter from a batch calibration result.
 
         Positions and their covariance (the prior) come from ``cal``, as do
         the reference triad, the noise levels and the intrinsics, which the
-        filter removes from every incoming reading.
+        filter removes from every incoming reading, and the read-out timing
+        (``cal.timing``) where it has one.
 
         Parameters
         ----------
@@ -300,6 +320,9 @@ class ArrayEKF(InformationState, GatedUpdate):
             Override the calibration's noise levels.
         jerk_density, specific_force_density, position_density, accel_bias_std, gate_probability
             As for :class:`ArrayEKF`.
+        timing : {"auto", "recording", "track", "off"} or bool, keyword-only
+            As for :class:`ArrayEKF`, ``cal.timing`` the read-out timing
+            (a calibration without one gives the filter without timing).
 
         Returns
         -------
@@ -339,7 +362,8 @@ class ArrayEKF(InformationState, GatedUpdate):
                    accel_gain=getattr(cal, "accel_gain", None),
                    accel_bias=getattr(cal, "accel_bias", None),
                    gyro_gain=getattr(cal, "gyro_gain", None),
-                   gyro_bias=getattr(cal, "gyro_bias", None))
+                   gyro_bias=getattr(cal, "gyro_bias", None),
+                   readout_timing=getattr(cal, "timing", None), timing=timing)
 
     @staticmethod
     def _prior_position_cov(position_std, K):
@@ -463,7 +487,7 @@ class ArrayEKF(InformationState, GatedUpdate):
             gyro = remove_intrinsics(gyro[None], bias=gb, gain_inv=self._gain_inv[1])[0]
         return accel, gyro
 
-    def update(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
+    def update(self, accel, gyro, *, accel_valid=None, gyro_valid=None, time=None):
         """Measurement update with one sample of the array.
 
         The readings are not changed. Triads that are masked (or hold NaN)
@@ -480,6 +504,8 @@ class ArrayEKF(InformationState, GatedUpdate):
         accel_valid : array_like of bool, shape (K,), optional — False masks
             a triad out of this update (default all valid)
         gyro_valid : array_like of bool, shape (G,), optional
+        time : float, optional — the sample's time, s: needed with read-out
+            timing (:attr:`readout`), which brings the readings to it first
 
         Returns
         -------
@@ -502,6 +528,11 @@ class ArrayEKF(InformationState, GatedUpdate):
         G = gyro.shape[0]
         av = self._all_valid(K) if accel_valid is None else _mask(accel_valid, K, "accel_valid")
         gv = self._all_valid(G) if gyro_valid is None else _mask(gyro_valid, G, "gyro_valid")
+        if self._readout is not None:
+            if time is None:
+                raise ValueError("this filter corrects the read-out timing: pass the "
+                                 "sample's time= (s), or build it with timing=False")
+            accel, gyro = self._readout.correct_sample(time, accel, gyro, av, gv)
         out = update_buffers(K, G)
         nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out
         nis_total, dof = self._update_core(accel, gyro, av, gv, out)
@@ -590,6 +621,13 @@ class ArrayEKF(InformationState, GatedUpdate):
                 sol = np.linalg.lstsq(M, y.ravel(), rcond=None)[0]
                 self._x[_S] = sol[:3]
                 self._x[_DW] = sol[3:]
+
+    @property
+    def readout(self):
+        """The read-out timing correction in use, or None: its ``source``
+        ("recording", "acquired", "acquire" before the phases are in, "none"
+        without fast motion), ``phase``, ``beat``, ``lag``, ``n_corrected``."""
+        return self._readout
 
     def observability(self, w, dw, *, reference_free=False, n_gyro=1):
         """:func:`observability` at this filter's positions and layout."""

@@ -7,6 +7,10 @@ and its rows go to the filter's unchecked update
 set of result buffers for the whole run; any other iterable of samples goes
 through the public :meth:`~imuarray.fusion.ekf.ArrayEKF.update`, sample by
 sample. Both give the same filter, bit for bit (``tests/test_ekf_run.py``).
+With read-out timing (:attr:`~imuarray.fusion.ekf.ArrayEKF.readout`) the
+readings of the whole source are first brought to the frame instants
+(:mod:`imuarray.fusion._ekf_timing`), an iterable source read into arrays
+for it.
 """
 
 from __future__ import annotations
@@ -53,6 +57,14 @@ def run_filter(ekf, source, *, progress=False, decimate=1, initialize=True, std_
     K = ekf.n_accel
     rec = {k: [] for k in ("t", "x", "sd", "nis", "dof")}
     arrays = _log_arrays(source, K)
+    if ekf.readout is not None:
+        # every sample's readings at the frame's instant, before the loop
+        # (imuarray.fusion._ekf_timing): an iterable source is read in first
+        if arrays is None:
+            arrays = _read_arrays(source, K)
+        time_, accel, gyro, accel_valid, gyro_valid = arrays
+        accel, gyro = ekf.readout.correct_log(time_, accel, gyro, accel_valid, gyro_valid)
+        arrays = time_, accel, gyro, accel_valid, gyro_valid
     if arrays is not None:
         # a log held in arrays: its rows go to the update as they are (checked
         # once here), into one set of output buffers
@@ -138,6 +150,20 @@ def _length(source):
         return len(source)
     except TypeError:
         return None
+
+
+def _read_arrays(source, K):
+    """An iterable source's samples as the arrays of :func:`_log_arrays`."""
+    cols = [[], [], [], [], []]
+    for sample in source:
+        for c, v in zip(cols, (sample.time, sample.accel, sample.gyro, sample.accel_valid,
+                               sample.gyro_valid)):
+            c.append(v)
+    if not cols[0]:
+        return (np.zeros(0), np.zeros((0, K, 3)), np.zeros((0, K, 3)), np.zeros((0, K), bool),
+                np.zeros((0, K), bool))
+    return (np.asarray(cols[0], float), np.asarray(cols[1], float), np.asarray(cols[2], float),
+            np.asarray(cols[3], bool), np.asarray(cols[4], bool))
 
 
 def _log_arrays(source, K):
