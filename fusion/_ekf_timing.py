@@ -21,8 +21,8 @@ Where the ages come from (:data:`MODES`):
   on. The corrected readings are those of the batch's ``timed_readings``;
 * ``"track"``: the beats ``ν_k`` and the lag ``c`` are the calibration's
   (properties of the board), the phases are acquired from the log's first
-  moving samples (:data:`ACQUIRE_FAST` above |ω̇| = 200 rad/s², at most
-  :data:`ACQUIRE_MAX`; the beats searched ±0.3 Hz about the calibration's,
+  fast samples (the first :data:`ACQUIRE_FAST` above |ω̇| = 200 rad/s²
+  within :data:`ACQUIRE_SPAN` seconds, the only ones that show the age; the beats searched ±0.3 Hz about the calibration's,
   the host clock shifts them in common) by
   :func:`~imuarray.fusion._readout_tracker.acquire_tones` and refined from the
   timed fit of the fast samples, as the online self-calibrating filter does
@@ -51,13 +51,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imuarray.fusion._online_timed import (ACQUIRE_FAST, ACQUIRE_MAX, ACQUIRE_MIN_FAST,
-                                           INIT_BAND, common_level)
+from imuarray.fusion._online_timed import ACQUIRE_FAST, ACQUIRE_MIN_FAST, INIT_BAND, common_level
 from imuarray.fusion._readout_tracker import DW_MIN, ReadoutTracker, acquire_tones, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import timed_motion, timed_operators, timed_residuals
 
-__all__ = ["MODES", "ROUNDS", "SAME_PHASE", "TRACK_BLOCK", "ReadoutArray",
+__all__ = ["MODES", "ROUNDS", "SAME_PHASE", "ACQUIRE_SPAN", "TRACK_BLOCK", "ReadoutArray",
            "ReadoutCorrection", "check_mode", "timed_terms"]
 
 log = logging.getLogger("imuarray.fusion.ekf")
@@ -73,6 +72,10 @@ ROUNDS = 3
 #: and all 8 chips of a MIMU4444 fall within 0.2 cycle by chance with a
 #: probability of 0.4⁸ ≈ 7e-4 (their sawtooth is then that close anyway).
 SAME_PHASE = 0.2
+#: s: the acquisition window's fast samples lie within this span (on the
+#: MIMU4444 runs the static poses' transitions hold a few fast samples over
+#: minutes, across which the phases drift; the hand-held part gives 400 in 7 s)
+ACQUIRE_SPAN = 30.0
 #: samples whose ages the tracker predicts before it takes their measurements
 TRACK_BLOCK = 32
 
@@ -214,8 +217,7 @@ class ReadoutCorrection:
         self.phase_distance = float("nan")
         self.tracker = None
         self._fixed_until = np.inf if mode == "recording" else -np.inf
-        self._buf = []  # correct_sample's acquisition window
-        self._n_fast = 0
+        self._buf = []  # correct_sample's acquisition window (its fast samples)
         self.n_corrected = 0
         self._ops = timed_operators(arr.r, arr.Ta, arr.sa, arr.Tg, arr.sg)
 
@@ -225,10 +227,12 @@ class ReadoutCorrection:
 
     def _acquire(self, t, ya, yg, av, gv, s, w, dw):
         """Phases (and beats, ±INIT_BAND about the calibration's) from the
-        window's determined samples; decides the source."""
+        window's fast samples; decides the source."""
         arr, P = self.arr, self.period
         vg = arr.sg ** 2
         fast = np.flatnonzero(np.linalg.norm(dw, axis=1) > DW_MIN)
+        t, ya, yg, av, gv, s, w, dw = (x[fast] for x in (t, ya, yg, av, gv, s, w, dw))
+        fast = np.arange(fast.size)
         if fast.size < ACQUIRE_MIN_FAST:
             log.info("read-out timing left out: %d fast samples to acquire the phases "
                      "(%d needed)", fast.size, ACQUIRE_MIN_FAST)
@@ -277,11 +281,19 @@ class ReadoutCorrection:
                  "%.3f cycles)", "of the calibration" if self.source == "recording"
                  else "acquired", self.phase_distance)
 
-    def _window(self, t, dw):
-        """Rows (of the determined samples) of the acquisition window."""
-        fast = np.cumsum(np.linalg.norm(dw, axis=1) > DW_MIN)
-        end = min(int(np.searchsorted(fast, ACQUIRE_FAST)) + 1, ACQUIRE_MAX, t.size)
-        return end
+    @staticmethod
+    def _window(t, dw):
+        """Start and end (of the determined samples) of the acquisition
+        window: the first :data:`ACQUIRE_FAST` fast samples within
+        :data:`ACQUIRE_SPAN` seconds, or the whole log."""
+        fast = np.flatnonzero(np.linalg.norm(dw, axis=1) > DW_MIN)
+        n = ACQUIRE_FAST
+        if fast.size >= n:
+            tf = t[fast]
+            first = np.flatnonzero(tf[n - 1:] - tf[:tf.size - n + 1] <= ACQUIRE_SPAN)
+            if first.size:
+                return int(fast[first[0]]), int(fast[first[0] + n - 1]) + 1
+        return 0, t.size
 
     # ------------------------------------------------------- correction --
     def _correct_rows(self, t, ya, yg, av, gv, s, w, dw):
@@ -338,8 +350,8 @@ class ReadoutCorrection:
         idx, ya, yg, s, w, dw = idx[ok], ya[ok], yg[ok], s[ok], w[ok], dw[ok]
         t, av_, gv_ = np.asarray(time, float)[idx], av[idx], gv[idx]
         if self.source == "acquire":
-            e = self._window(t, dw)
-            self._acquire(t[:e], ya[:e], yg[:e], av_[:e], gv_[:e], s[:e], w[:e], dw[:e])
+            a, e = self._window(t, dw)
+            self._acquire(t[a:e], ya[a:e], yg[a:e], av_[a:e], gv_[a:e], s[a:e], w[a:e], dw[a:e])
         da, dg = self._correct_rows(t, ya, yg, av_, gv_, s, w, dw)
         accel[idx] -= da
         gyro[idx] -= dg
@@ -361,9 +373,11 @@ class ReadoutCorrection:
             return accel, gyro
         t = np.array([float(time)])
         if self.source == "acquire":
-            self._buf.append((t[0], ya[0], yg[0], av, gv, s[0], w[0], dw[0]))
-            self._n_fast += int(np.linalg.norm(dw[0]) > DW_MIN)
-            if self._n_fast >= ACQUIRE_FAST or len(self._buf) >= ACQUIRE_MAX:
+            if np.linalg.norm(dw[0]) > DW_MIN:  # only the fast samples show the age
+                self._buf.append((t[0], ya[0], yg[0], av, gv, s[0], w[0], dw[0]))
+                while t[0] - self._buf[0][0] > ACQUIRE_SPAN:
+                    self._buf.pop(0)
+            if len(self._buf) >= ACQUIRE_FAST:
                 cols = [np.array(c) for c in zip(*self._buf)]
                 self._buf = []
                 self._acquire(*cols)
