@@ -35,12 +35,30 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotri
 
 from imuarray.errors import FilterDivergence
+from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import MOTION_SLICES, accel_linearization
 
-__all__ = ["InformationState", "spd_inverse_from_factor"]
+__all__ = ["InformationState", "spd_inverse_from_factor", "per_triad_var",
+           "prior_position_cov"]
 
 _N_MOTION = 9
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
+
+
+def per_triad_var(std, count, name):
+    """Standard deviations (scalar, (count,) or (count, 3)) as variances of
+    shape (count, 3)."""
+    return noise_std(std, count, name, per_axis=True) ** 2
+
+
+def prior_position_cov(position_std, K):
+    """The prior covariance (K, 3, 3), m², of the positions from their σ
+    (scalar, (K,) or (K, 3), m) or their covariance ((K, 3, 3), m²)."""
+    a = np.asarray(position_std, dtype=float)
+    if a.shape == (K, 3, 3):
+        return 0.5 * (a + np.swapaxes(a, 1, 2))
+    var = per_triad_var(a, K, "position_std")
+    return var[:, :, None] * np.eye(3)
 
 
 def spd_inverse_from_factor(L, reversed_order=False):

@@ -11,6 +11,8 @@ Internal API of :mod:`imuarray.fusion`.
 
 from __future__ import annotations
 
+import importlib
+import logging
 import math
 
 import numpy as np
@@ -21,8 +23,60 @@ from imuarray.fusion._batched import quadratic3
 from imuarray.fusion._ekf_state import spd_inverse_from_factor
 from imuarray.fusion.model import MOTION_SLICES
 
-__all__ = ["GatedUpdate", "Solution", "chi2_ppf", "information_update", "leave_one_out",
+__all__ = ["KERNELS", "load_kernels", "update_buffers", "check_mask",
+           "GatedUpdate", "Solution", "chi2_ppf", "information_update", "leave_one_out",
            "solution"]
+
+log = logging.getLogger("imuarray.fusion.ekf")
+
+#: Values of ``ArrayEKF(kernels=...)``.
+KERNELS = ("auto", "numba", "numpy")
+_LOADED = {}  # kernels name -> module, filled on first use
+
+
+def load_kernels(name):
+    """The per-step loops: ``"numba"`` the compiled ones
+    (:mod:`imuarray.fusion._ekf_kernels`, compiled on first use and cached),
+    ``"numpy"`` their reference in numpy (:mod:`imuarray.fusion._ekf_numpy`),
+    ``"auto"`` numba unless it is missing or ``NUMBA_DISABLE_JIT`` is set.
+    Imported on first use, so that importing the library stays fast."""
+    kern = _LOADED.get(name)
+    if kern is not None:
+        return kern
+    if name not in KERNELS:
+        raise ValueError(f"kernels must be one of {KERNELS}; got {name!r}")
+    asked = name
+    if name == "auto":
+        try:
+            from numba import config  # lazy
+        except ImportError:
+            log.info("numba is not installed: the filter runs its numpy loops")
+            name = "numpy"
+        else:
+            name = "numpy" if config.DISABLE_JIT else "numba"
+    module = "_ekf_kernels" if name == "numba" else "_ekf_numpy"
+    kern = importlib.import_module(f"imuarray.fusion.{module}")  # lazy
+    _LOADED[asked] = kern
+    return kern
+
+
+def update_buffers(K, G):
+    """The output arrays of one update, uninitialised: innovations (K, 3)
+    and (G, 3), prior innovation covariances (K, 3, 3), NIS (K,) and (G,),
+    and the bool masks used/gated of accel (K,) and gyro (G,) triads, in the
+    order ``(nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g)``."""
+    return (np.empty((K, 3)), np.empty((G, 3)), np.empty((K, 3, 3)), np.empty(K),
+            np.empty(G), np.empty(K, bool), np.empty(G, bool), np.empty(K, bool),
+            np.empty(G, bool))
+
+
+def check_mask(valid, count, name):
+    """A caller's validity mask as a bool array of shape (count,)."""
+    v = np.asarray(valid, dtype=bool)
+    if v.shape != (count,):
+        raise ValueError(f"{name} must have shape ({count},); got {v.shape}")
+    return v
+
 
 _W = MOTION_SLICES["w"]
 _W_START = _W.start

@@ -63,22 +63,39 @@ slightly larger: the gate errs towards keeping a reading, never towards
 rejecting a good one. With a position or bias random walk the blocks are
 recovered at every step.
 
+Read-out timing: a chip of a real array reads its sensors at its own
+instant (on the MIMU4444 a sawtooth age ``τ_k(t) = P·frac(φ_k + ν_k t)``
+and accelerometers ``c`` ≈ 1.5 ms behind the gyroscopes). Built from a
+calibration that carries it (``from_calibration``, ``cal.timing``), the
+filter brings every sample's readings to the frame's instant before the
+update, at first order, with the batch's own per-sample fit
+(:mod:`imuarray.fusion._ekf_timing`; ``Calibration.apply`` does the same).
+Chosen over states for ``ṡ``, ``ω̇_g`` and the ages because ``ṡ`` carries
+aliased vibration (41 % of the power of ``s`` lies at 20–31 Hz on the real
+runs) that no process model predicts, so a state would hold nothing beyond
+the sample itself, and because the filter's state, step and gate stay as
+they are. On the calibration's recording the calibration's sawtooth is used
+(the corrected readings are then the batch's, exactly); on another one the
+beats and ``c`` hold (properties of the board) but the phases do not: they
+are acquired from the first fast samples and tracked. ``timing="auto"``
+tells the two apart by the acquired phases; ``timing=False`` switches the
+correction off (the filter is then the one without timing, bit for bit).
+
 This module imports numpy and scipy; numba, python-control, threadpoolctl and
 tqdm are imported only by the functions that need them.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 
 import numpy as np
 
-from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import positions_array
-from imuarray.fusion._ekf_state import InformationState
-from imuarray.fusion._ekf_update import GatedUpdate, chi2_ppf
+from imuarray.fusion._ekf_state import InformationState, per_triad_var, prior_position_cov
+from imuarray.fusion._ekf_update import (KERNELS, GatedUpdate, check_mask, chi2_ppf,
+                                         load_kernels, update_buffers)
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
                                    gain_inverse, remove_intrinsics)
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
@@ -94,40 +111,6 @@ _N_MOTION = 9
 _S, _W, _DW = MOTION_SLICES["s"], MOTION_SLICES["w"], MOTION_SLICES["dw"]
 # sample intervals whose process noise is kept (see ArrayEKF._noise_factors)
 _NOISE_CACHE = 64
-
-
-#: Values of ``ArrayEKF(kernels=...)``.
-KERNELS = ("auto", "numba", "numpy")
-_LOADED = {}  # kernels name -> module, filled on first use
-
-
-def _load_kernels(name):
-    """The per-step loops: ``"numba"`` the compiled ones
-    (:mod:`imuarray.fusion._ekf_kernels`, compiled on first use and cached),
-    ``"numpy"`` their reference in numpy (:mod:`imuarray.fusion._ekf_numpy`),
-    ``"auto"`` numba unless it is missing or ``NUMBA_DISABLE_JIT`` is set.
-    Imported on first use, so that importing the library stays fast."""
-    if name not in KERNELS:
-        raise ValueError(f"kernels must be one of {KERNELS}; got {name!r}")
-    asked = name
-    if name == "auto":
-        try:
-            from numba import config  # lazy
-        except ImportError:
-            log.info("numba is not installed: the filter runs its numpy loops")
-            name = "numpy"
-        else:
-            name = "numpy" if config.DISABLE_JIT else "numba"
-    module = "_ekf_kernels" if name == "numba" else "_ekf_numpy"
-    kern = importlib.import_module(f"imuarray.fusion.{module}")  # lazy
-    _LOADED[asked] = kern
-    return kern
-
-
-def _per_triad_var(std, count, name):
-    """Standard deviations (scalar, (count,) or (count, 3)) as variances of
-    shape (count, 3)."""
-    return noise_std(std, count, name, per_axis=True) ** 2
 
 
 # ------------------------------------------------------------------ filter --
@@ -230,14 +213,14 @@ class ArrayEKF(InformationState, GatedUpdate):
                         ("accel_bias_density", accel_bias_density)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0; got {v}")
-        self._accel_var = _per_triad_var(accel_std, K, "accel_std")
+        self._accel_var = per_triad_var(accel_std, K, "accel_std")
         self._gyro_std = np.asarray(gyro_std, dtype=float)
         self._gyro_var = None  # (G, 3), fixed at the first update if scalar
         if self._gyro_std.ndim > 0:
-            self._gyro_var = _per_triad_var(self._gyro_std, self._gyro_std.shape[0],
+            self._gyro_var = per_triad_var(self._gyro_std, self._gyro_std.shape[0],
                                             "gyro_std")
         else:
-            _per_triad_var(self._gyro_std, 1, "gyro_std")
+            per_triad_var(self._gyro_std, 1, "gyro_std")
         self.jerk_density = float(jerk_density)
         self.specific_force_density = float(specific_force_density)
         self.position_density = float(position_density)
@@ -259,7 +242,7 @@ class ArrayEKF(InformationState, GatedUpdate):
         P[_S, _S] = np.eye(3) * specific_force_std ** 2
         P[_W, _W] = np.eye(3) * omega_std ** 2
         P[_DW, _DW] = np.eye(3) * domega_std ** 2
-        Pr = self._prior_position_cov(position_std, K)
+        Pr = prior_position_cov(position_std, K)
         for j, k in enumerate(self._nonref):
             i = _N_MOTION + 3 * j
             P[i:i + 3, i:i + 3] = Pr[k]
@@ -365,16 +348,6 @@ class ArrayEKF(InformationState, GatedUpdate):
                    gyro_bias=getattr(cal, "gyro_bias", None),
                    readout_timing=getattr(cal, "timing", None), timing=timing)
 
-    @staticmethod
-    def _prior_position_cov(position_std, K):
-        a = np.asarray(position_std, dtype=float)
-        if a.shape == (K, 3, 3):
-            cov = 0.5 * (a + np.swapaxes(a, 1, 2))
-        else:
-            var = _per_triad_var(a, K, "position_std")
-            cov = var[:, :, None] * np.eye(3)
-        return cov
-
     # ----------------------------------------------------------- discretise --
     def discretize(self, dt):
         """Transition and process noise of the motion block ``[s, w, dw]``
@@ -395,8 +368,7 @@ class ArrayEKF(InformationState, GatedUpdate):
 
     # -------------------------------------------------------------- predict --
     def _kernels(self):
-        kern = _LOADED.get(self.kernels)
-        return _load_kernels(self.kernels) if kern is None else kern
+        return load_kernels(self.kernels)
 
     @property
     def kernels_in_use(self):
@@ -476,7 +448,7 @@ class ArrayEKF(InformationState, GatedUpdate):
             if self._gyro_std.ndim > 0:
                 raise ValueError(f"gyro_std has {self._gyro_std.shape[0]} triads but "
                                  f"the reading has {G}")
-            self._gyro_var = _per_triad_var(self._gyro_std, G, "gyro_std")
+            self._gyro_var = per_triad_var(self._gyro_std, G, "gyro_std")
         return self._gyro_var
 
     def _correct(self, accel, gyro):
@@ -526,8 +498,8 @@ class ArrayEKF(InformationState, GatedUpdate):
         if gyro.ndim != 2 or gyro.shape[1] != 3:
             raise ValueError(f"gyro must have shape (G, 3); got {gyro.shape}")
         G = gyro.shape[0]
-        av = self._all_valid(K) if accel_valid is None else _mask(accel_valid, K, "accel_valid")
-        gv = self._all_valid(G) if gyro_valid is None else _mask(gyro_valid, G, "gyro_valid")
+        av = self._all_valid(K) if accel_valid is None else check_mask(accel_valid, K, "accel_valid")
+        gv = self._all_valid(G) if gyro_valid is None else check_mask(gyro_valid, G, "gyro_valid")
         if self._readout is not None:
             if time is None:
                 raise ValueError("this filter corrects the read-out timing: pass the "
@@ -634,21 +606,3 @@ class ArrayEKF(InformationState, GatedUpdate):
         return observability(self.positions, w, dw, reference=self.reference,
                              reference_free=reference_free, n_gyro=n_gyro,
                              estimate_accel_bias=self.estimate_accel_bias)
-
-
-def update_buffers(K, G):
-    """The output arrays of one update, uninitialised: innovations (K, 3)
-    and (G, 3), prior innovation covariances (K, 3, 3), NIS (K,) and (G,),
-    and the bool masks used/gated of accel (K,) and gyro (G,) triads, in the
-    order ``(nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g)``."""
-    return (np.empty((K, 3)), np.empty((G, 3)), np.empty((K, 3, 3)), np.empty(K),
-            np.empty(G), np.empty(K, bool), np.empty(G, bool), np.empty(K, bool),
-            np.empty(G, bool))
-
-
-def _mask(valid, count, name):
-    """A caller's validity mask as a bool array of shape (count,)."""
-    v = np.asarray(valid, dtype=bool)
-    if v.shape != (count,):
-        raise ValueError(f"{name} must have shape ({count},); got {v.shape}")
-    return v

@@ -21,7 +21,7 @@ import numpy as np
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._threads import one_blas_thread
-from imuarray.fusion.ekf import update_buffers
+from imuarray.fusion._ekf_update import update_buffers
 from imuarray.fusion.results import FilterResult
 
 __all__ = ["run_filter"]
