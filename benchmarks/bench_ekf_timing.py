@@ -12,8 +12,9 @@ Figures per run and filter: RMS and max distance of the 21 non-reference
 final position coordinates to the batch's, µm; the final σ over the batch
 σ (median over the coordinates); the mean NIS/dof; the share of valid
 accelerometer and gyroscope triad updates the gate left out; the CPU time
-per sample of the whole ``run()`` (the readings' correction included) and
-of the correction alone; where the phases came from and their largest
+per sample of the whole ``run()`` (the readings' correction included), of
+the correction alone, and of the correction of one sample at a time (as
+``update(..., time=)`` does it; 300 moving samples); where the phases came from and their largest
 distance to the calibration's, cycles.
 
 The batch takes about 20 s of CPU per run: ``--cache DIR`` keeps each
@@ -56,12 +57,20 @@ def _figures(cal, log_, timing, batch):
     c0 = time.process_time()
     res = ekf.run(log_)
     cpu = time.process_time() - c0
-    corr_cpu = float("nan")
+    corr_cpu = one_us = float("nan")
     if ekf.readout is not None:
         again = ArrayEKF.from_calibration(cal, timing=timing).readout
         c0 = time.process_time()
         again.correct_log(log_.time, log_.accel, log_.gyro, log_.accel_valid, log_.gyro_valid)
         corr_cpu = time.process_time() - c0
+        # one sample at a time (update(..., time=)): 300 moving samples
+        one = ArrayEKF.from_calibration(cal, timing="recording").readout
+        rows = np.flatnonzero(np.asarray(log_.pose) < 0)[:300]
+        c0 = time.process_time()
+        for i in rows:
+            one.correct_sample(log_.time[i], log_.accel[i], log_.gyro[i], log_.accel_valid[i],
+                               log_.gyro_valid[i])
+        one_us = 1e6 * (time.process_time() - c0) / rows.size
     K = log_.n_accel
     nonref = [k for k in range(K) if k != batch.reference]
     d = (res.final_positions - batch.positions)[nonref].ravel() * 1e6
@@ -75,7 +84,7 @@ def _figures(cal, log_, timing, batch):
                 nis=float(np.mean(res.nis[ok] / res.dof[ok])),
                 gated_a=float(res.accel_gated.sum() / max(np.asarray(log_.accel_valid).sum(), 1)),
                 gated_g=float(res.gyro_gated.sum() / max(np.asarray(log_.gyro_valid).sum(), 1)),
-                cpu_us=1e6 * cpu / n, corr_us=1e6 * corr_cpu / n,
+                cpu_us=1e6 * cpu / n, corr_us=1e6 * corr_cpu / n, one_us=one_us,
                 source="—" if ro is None else ro.source,
                 distance=float("nan") if ro is None else ro.phase_distance)
 
@@ -102,9 +111,9 @@ def main(argv=None):
         logs[n] = lg.with_pose(segment_static(lg).pose)
         cals[n] = _calibration(n, logs[n], a.cache)
     print("| run | calibration of | timing | RMS to batch µm | max µm | σ / batch σ | NIS/dof "
-          "| accel gated | gyro gated | CPU µs/sample | of it correction | phases "
-          "| distance cycles |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
+          "| accel gated | gyro gated | CPU µs/sample | of it correction | one sample alone µs "
+          "| phases | distance cycles |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
     for i, n in enumerate(a.runs):
         pairs = [(n, n)]
         if a.cross:
@@ -115,7 +124,7 @@ def main(argv=None):
                 f = _figures(cals[of], logs[run], timing, cals[run])
                 print(f"| {run} | {of} | {timing} | {f['rms']:.1f} | {f['max']:.1f} | "
                       f"{f['sigma_ratio']:.3g} | {f['nis']:.3g} | {f['gated_a']:.3f} | "
-                      f"{f['gated_g']:.3f} | {f['cpu_us']:.1f} | {f['corr_us']:.1f} | "
+                      f"{f['gated_g']:.3f} | {f['cpu_us']:.1f} | {f['corr_us']:.1f} | {f['one_us']:.0f} | "
                       f"{f['source']} | {f['distance']:.3f} |", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
