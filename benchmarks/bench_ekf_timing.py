@@ -124,7 +124,8 @@ def main(argv=None):
                 f = _figures(cals[of], logs[run], timing, cals[run])
                 print(f"| {run} | {of} | {timing} | {f['rms']:.1f} | {f['max']:.1f} | "
                       f"{f['sigma_ratio']:.3g} | {f['nis']:.3g} | {f['gated_a']:.3f} | "
-                      f"{f['gated_g']:.3f} | {f['cpu_us']:.1f} | {f['corr_us']:.1f} | {f['one_us']:.0f} | "
+                      f"{f['gated_g']:.3f} | {f['cpu_us']:.1f} | {f['corr_us']:.1f} | "
+                      f"{f['one_us']:.0f} | "
                       f"{f['source']} | {f['distance']:.3f} |", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 

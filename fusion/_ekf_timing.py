@@ -22,15 +22,20 @@ Where the ages come from (:data:`MODES`):
 * ``"track"``: the beats ``ν_k`` and the lag ``c`` are the calibration's
   (properties of the board), the phases are acquired from the log's first
   fast samples (the first :data:`ACQUIRE_FAST` above |ω̇| = 200 rad/s²
-  within :data:`ACQUIRE_SPAN` seconds, the only ones that show the age; the beats searched ±0.3 Hz about the calibration's,
-  the host clock shifts them in common) by
-  :func:`~imuarray.fusion._readout_tracker.acquire_tones` and refined from the
-  timed fit of the fast samples, as the online self-calibrating filter does
-  (:mod:`imuarray.fusion._online_timed`); the samples of the acquisition
-  window are corrected with the acquired sawtooth, every later one with the
-  phase tracker's prediction (:class:`~imuarray.fusion._readout_tracker.ReadoutTracker`,
-  updated with each fast sample's measured ages, in blocks of
-  :data:`TRACK_BLOCK` samples);
+  within :data:`ACQUIRE_SPAN` seconds, the only ones that show the age; the
+  beats searched ±0.3 Hz about the calibration's, the host clock shifts
+  them in common) by :func:`~imuarray.fusion._readout_tracker.acquire_tones`
+  and refined from the timed fit of the fast samples, as the online
+  self-calibrating filter does (:mod:`imuarray.fusion._online_timed`). The
+  samples up to the window's end are corrected with the acquired sawtooth
+  (those before the window with it extrapolated back: on the MIMU4444 runs
+  they are the static poses, whose corrections are small), every later one
+  with the phase tracker's prediction
+  (:class:`~imuarray.fusion._readout_tracker.ReadoutTracker`, updated with
+  each fast sample's measured ages, in blocks of :data:`TRACK_BLOCK`
+  samples). The tracker sees the chips' common phase only through the
+  wraps: on four simulated 30 s hand-held records its ages ended up to
+  0.18 cycle off in common, the chips within 0.07 of their common offset;
 * ``"auto"``: ``"track"``'s acquisition, then the calibration's sawtooth
   kept (``"recording"``) if every chip's acquired phase lies within
   :data:`SAME_PHASE` cycles of it over the window, the acquired one tracked
@@ -39,7 +44,9 @@ Where the ages come from (:data:`MODES`):
 :meth:`ReadoutCorrection.correct_log` sees a whole log, so its acquisition
 looks ahead over the window; :meth:`ReadoutCorrection.correct_sample` (the
 filter's ``update(..., time=)``) cannot: it passes the samples of the
-window as they are and corrects from the acquisition on.
+window as they are and corrects from the acquisition on. The whole log in
+one pass costs 72–85 µs a sample on the real runs (2 cores, loaded), one
+sample at a time 2.2–2.6 ms (``benchmarks/RESULTS_ekf_timing.md``).
 
 This module imports numpy.
 """
@@ -437,5 +444,6 @@ def readout_correction(timing, mode, *, positions, reference, intrinsics, accel_
                        ba=np.zeros((K, 3)) if ab is None else np.asarray(ab, float),
                        Tg=eye if gg is None else np.asarray(gg, float),
                        bg=np.zeros((K, 3)) if gb is None else np.asarray(gb, float),
-                       sa=_per_chip(accel_std, K), sg=_per_chip(gyro_std, K), reference=int(reference))
+                       sa=_per_chip(accel_std, K), sg=_per_chip(gyro_std, K),
+                       reference=int(reference))
     return ReadoutCorrection(arr, timing, mode)

@@ -476,8 +476,10 @@ class ArrayEKF(InformationState, GatedUpdate):
         accel_valid : array_like of bool, shape (K,), optional — False masks
             a triad out of this update (default all valid)
         gyro_valid : array_like of bool, shape (G,), optional
-        time : float, optional — the sample's time, s: needed with read-out
-            timing (:attr:`readout`), which brings the readings to it first
+        time : float, optional — the sample's time, s. With read-out timing
+            (:attr:`readout`) the readings are first brought to it; without
+            ``time`` they are taken as given (already at the frame instant,
+            e.g. from ``readout.correct_log``, as :meth:`run` does)
 
         Returns
         -------
@@ -498,12 +500,10 @@ class ArrayEKF(InformationState, GatedUpdate):
         if gyro.ndim != 2 or gyro.shape[1] != 3:
             raise ValueError(f"gyro must have shape (G, 3); got {gyro.shape}")
         G = gyro.shape[0]
-        av = self._all_valid(K) if accel_valid is None else check_mask(accel_valid, K, "accel_valid")
+        av = (self._all_valid(K) if accel_valid is None
+              else check_mask(accel_valid, K, "accel_valid"))
         gv = self._all_valid(G) if gyro_valid is None else check_mask(gyro_valid, G, "gyro_valid")
-        if self._readout is not None:
-            if time is None:
-                raise ValueError("this filter corrects the read-out timing: pass the "
-                                 "sample's time= (s), or build it with timing=False")
+        if self._readout is not None and time is not None:
             accel, gyro = self._readout.correct_sample(time, accel, gyro, av, gv)
         out = update_buffers(K, G)
         nu, nu_g, S, nis, nis_g, keep, use_g, gated, gated_g = out

@@ -198,7 +198,8 @@ def filter_motion(ekf, time, accel, gyro, *, accel_valid=None, gyro_valid=None, 
     ekf : imuarray.fusion.ArrayEKF
         A filter set up for the array (e.g. ``ArrayEKF.from_calibration``); it
         is run from its current state (initialised from the first sample)
-        and left at the last one.
+        and left at the last one. With read-out timing (``ekf.readout``)
+        the readings are first brought to the frame instants.
     time : array_like, shape (n,) — s, strictly increasing
     accel : array_like, shape (n, K, 3) — m/s², board frame, raw readings
         (the filter removes the intrinsics it was given)
@@ -226,6 +227,8 @@ def filter_motion(ekf, time, accel, gyro, *, accel_valid=None, gyro_valid=None, 
     offset = np.zeros(3) if point is None else np.asarray(point, dtype=float)
     if offset.shape != (3,) or not np.all(np.isfinite(offset)):
         raise ValueError(f"point must be three finite coordinates in m; got {point!r}")
+    if getattr(ekf, "readout", None) is not None:  # readings at the frame instants
+        accel, gyro = ekf.readout.correct_log(t, accel, gyro, av, gv)
     x = np.full((n, 9), np.nan)
     P = np.full((n, 9, 9), np.nan)
     with threadpool_limits(limits=1, user_api="blas"):

@@ -124,6 +124,9 @@ def test_corrected_readings_are_the_batch_ones(calibrated):
         assert ekf.readout.source == "recording"
         np.testing.assert_array_equal(got.final_positions, expected.final_positions)
         np.testing.assert_array_equal(got.nis, expected.nis)
+    # any iterable of samples is read in and corrected alike
+    got = ArrayEKF.from_calibration(cal, timing="recording").run(iter(log_))
+    np.testing.assert_array_equal(got.final_positions, expected.final_positions)
     assert ekf.readout.phase_distance < _ekf_timing.SAME_PHASE
     # the correction is not nothing
     moving = np.asarray(log_.pose) < 0
@@ -135,7 +138,8 @@ def test_streaming_update_with_time_is_the_run(calibrated):
     run corrects the whole log (to rounding: the motion fits of one sample
     and of all differ in the last bits, measured 2.6e-13 m/s² and
     1.7e-12 rad/s at most), and gives the run's filter (the hand-held
-    filter carries those bits to 0.03 µm in the positions)."""
+    filter carries those bits to 0.03 µm in the positions); without
+    ``time`` the readings are taken as given (already corrected)."""
     log_, cal = calibrated
     start = int(np.flatnonzero(np.asarray(log_.pose) < 0)[0])
     log_ = log_.slice_samples(start, start + 150)  # moving samples
@@ -144,21 +148,43 @@ def test_streaming_update_with_time_is_the_run(calibrated):
     ya, yg = ekf.readout.correct_log(log_.time, log_.accel, log_.gyro, log_.accel_valid,
                                      log_.gyro_valid)
     ekf = ArrayEKF.from_calibration(cal, timing="recording")
-    with pytest.raises(ValueError, match="pass the sample's time="):
-        ekf.update(log_.accel[0], log_.gyro[0])
+    given = ArrayEKF.from_calibration(cal, timing="recording")
     t_prev = None
     for i in range(log_.n_samples):
         a, g, av, gv = log_.accel[i], log_.gyro[i], log_.accel_valid[i], log_.gyro_valid[i]
         a0, g0 = ekf.readout.correct_sample(log_.time[i], a, g, av, gv)
         np.testing.assert_allclose(a0, ya[i], rtol=0, atol=1e-10)
         np.testing.assert_allclose(g0, yg[i], rtol=0, atol=1e-10)
-        if t_prev is None:
-            ekf.initialize(a0, g0, accel_valid=av, gyro_valid=gv)
-        else:
-            ekf.predict(log_.time[i] - t_prev)
+        for f in (ekf, given):
+            if t_prev is None:
+                f.initialize(a0, g0, accel_valid=av, gyro_valid=gv)
+            else:
+                f.predict(log_.time[i] - t_prev)
         ekf.update(a, g, accel_valid=av, gyro_valid=gv, time=log_.time[i])
+        given.update(a0, g0, accel_valid=av, gyro_valid=gv)
         t_prev = log_.time[i]
+    np.testing.assert_array_equal(ekf.x, given.x)
     np.testing.assert_allclose(ekf.positions, expected.final_positions, rtol=0, atol=1e-7)
+    assert np.abs(ekf.positions - ArrayEKF.from_calibration(cal, timing=False).run(
+        log_).final_positions).max() > 1e-6  # the correction is not nothing
+
+
+def test_filter_motion_uses_the_timing(calibrated):
+    """The fused stream of the filter (``fusion.fused.filter_motion``, what
+    ``fuse(log, cal, method="ekf")`` runs) with the timing is the one without
+    it on the batch's corrected readings, bit for bit."""
+    from imuarray.fusion.fused import filter_motion
+
+    log_, cal = calibrated
+    log_ = log_.slice_samples(0, 200)
+    ya, yg = timed_readings(log_, cal)
+    got = filter_motion(ArrayEKF.from_calibration(cal, timing="recording"), log_.time,
+                        log_.accel, log_.gyro, accel_valid=log_.accel_valid,
+                        gyro_valid=log_.gyro_valid)
+    want = filter_motion(ArrayEKF.from_calibration(cal, timing=False), log_.time, ya, yg,
+                         accel_valid=log_.accel_valid, gyro_valid=log_.gyro_valid)
+    np.testing.assert_array_equal(got.omega, want.omega)
+    np.testing.assert_array_equal(got.specific_force, want.specific_force)
 
 
 def test_another_time_axis_acquires_the_phases(calibrated):
