@@ -8,9 +8,13 @@ gyroscope reading lies from the fused ω, and every accelerometer reading
 from what the fused motion predicts for it
 (``imuarray.calibration.fuse.residual_spread``), over the static poses and
 over the dynamic phase, as RMS and as robust σ (median |e| / 0.6745).
-"own" applies a run's own calibration; "next" applies the calibration of
-the next run (cyclically): the runs are independent recordings of the same
-board, so "next" is a held-out figure. "Δω" is the RMS difference between
+"own" applies a run's own calibration, with its read-out timing (the
+default ``fuse``: readings brought to each frame's instant, the sawtooth
+estimated again on the recording, ``calibration.fuse.frame_readings``);
+"own-off" the same calibration with ``timing="off"`` (readings as recorded);
+"next" applies the calibration of the next run (cyclically), with timing:
+the runs are independent recordings of the same board, so "next" is a
+held-out figure. The spreads are those of the readings that were fused. "Δω" is the RMS difference between
 the fused ω with the calibration and with the nominal layout.
 
     python benchmarks/bench_fuse_real.py [--data DIR] [--runs exp_1 exp_2 ...] [-o out.json]
@@ -33,11 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from imuarray.calibration import calibrate, fuse
-from imuarray.calibration.fuse import nominal_calibration, residual_spread
-from imuarray.datasets import load_mimu4444, segment_static
+from imuarray.calibration.fuse import frame_readings, nominal_calibration, residual_spread
+from imuarray.datasets import ArrayLog, load_mimu4444, segment_static
 
 REPO = Path(__file__).resolve().parents[1]
-CASES = ("nominal", "own", "next")
+CASES = ("nominal", "own-off", "own", "next")
 
 
 def data_dir(arg):
@@ -47,6 +51,12 @@ def data_dir(arg):
     return Path(env) if env else REPO.parent / "shared" / "data" / "mimu4444"
 
 
+def with_readings(log, accel, gyro):
+    """``log`` with other readings (same masks, poses and times)."""
+    return ArrayLog(log.time, accel, gyro, board=log.board, accel_valid=log.accel_valid,
+                    gyro_valid=log.gyro_valid, pose=log.pose, metadata=log.metadata)
+
+
 def measure(log, cals):
     """Per phase and case: gyro spread °/s and accel spread m/s², RMS and
     robust; and Δω (°/s RMS) of each calibration against the nominal."""
@@ -54,14 +64,18 @@ def measure(log, cals):
     out = {}
     static_idx = np.concatenate([np.arange(s, e) for s, e in seg.static])
     parts = {"static": static_idx, "dynamic": np.arange(*seg.dynamic)}
-    fused = {c: fuse(log, cal) for c, cal in cals.items()}
+    timing = {c: "off" if c == "own-off" else "auto" for c in cals}
+    readings = {c: frame_readings(log, cal, timing=timing[c])[:2] for c, cal in cals.items()}
+    # what fuse(log, cal, timing=...) does, with the readings corrected once
+    fused = {c: fuse(with_readings(log, *readings[c]), cal, timing="off") for c, cal in cals.items()}
     for phase, idx in parts.items():
         pick = np.zeros(log.n_samples, bool)
         pick[idx] = True
         for case, cal in cals.items():
             masked = dataclasses.replace(fused[case], valid=fused[case].valid & pick)
-            g_rms, a_rms = residual_spread(log, cal, masked)
-            g_rob, a_rob = residual_spread(log, cal, masked, statistic="robust")
+            g_rms, a_rms = residual_spread(log, cal, masked, readings=readings[case])
+            g_rob, a_rob = residual_spread(log, cal, masked, statistic="robust",
+                                           readings=readings[case])
             out[f"{phase}/{case}"] = {"gyro_rms_dps": np.rad2deg(g_rms),
                                       "gyro_robust_dps": np.rad2deg(g_rob),
                                       "accel_rms": a_rms, "accel_robust": a_rob}
@@ -96,7 +110,8 @@ def main(argv=None):
     for i, run in enumerate(args.runs):
         cal = cals[run]
         use = {"nominal": nominal_calibration(logs[run].board, accel_std=cal.accel_std,
-                                              gyro_std=cal.gyro_std), "own": cal}
+                                              gyro_std=cal.gyro_std), "own-off": cal,
+               "own": cal}
         nxt = args.runs[(i + 1) % len(args.runs)]
         if nxt != run:
             use["next"] = cals[nxt]
@@ -104,9 +119,9 @@ def main(argv=None):
     for phase in ("static", "dynamic"):
         print(f"\n{phase} samples: gyroscope spread about the fused ω (°/s) and accelerometer "
               f"spread about the fused motion (m/s²), RMS (robust σ)\n")
-        print("| run | gyro nominal | gyro own | gyro next | accel nominal | accel own | "
-              "accel next | Δω own °/s |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| run | gyro nominal | gyro own, timing off | gyro own | gyro next | accel nominal "
+              "| accel own, timing off | accel own | accel next | Δω own °/s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for run in list(args.runs) + ["median"]:
             if run == "median":
                 get = lambda c, k: float(np.median([rows[r][f"{phase}/{c}"][k]  # noqa: E731

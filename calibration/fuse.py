@@ -9,18 +9,112 @@ filter; the result is the fused stream of
 
 from __future__ import annotations
 
+import logging
+from dataclasses import replace
+
 import numpy as np
 
 from imuarray.fusion.fused import filter_motion, fuse_motion
 from imuarray.fusion.model import accel_physical, remove_intrinsics
 
-__all__ = ["fuse", "METHODS", "nominal_calibration", "residual_spread"]
+__all__ = ["fuse", "METHODS", "FUSE_TIMING", "frame_readings", "nominal_calibration",
+           "residual_spread"]
+
+logger = logging.getLogger(__name__)
 
 #: What ``fuse(method=...)`` accepts.
 METHODS = ("ml", "ekf")
 
+#: What ``fuse(timing=...)`` and :func:`frame_readings` accept.
+FUSE_TIMING = ("auto", "off")
 
-def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5):
+
+def frame_readings(log, calibration, *, timing="auto"):
+    """The raw readings of ``log`` brought to each frame's instant with the
+    calibration's read-out timing, before fusing them.
+
+    With ``timing="auto"`` and a calibration that has read-out timing
+    (``calibration.timing``): a log that carries its readings' own instants
+    (``log.reading_time``) gives the ages
+    (:func:`~imuarray.calibration.reading_times.known_age_readings`);
+    otherwise every chip's sawtooth is estimated again on this recording at
+    the calibration's positions and intrinsics
+    (:func:`~imuarray.calibration.timing.estimate_timing`: the beats and the
+    lag are properties of the board, but the phases belong to each
+    recording, so the calibration's own phases are right only on the
+    recording it was estimated on) and the readings are corrected with it
+    (:func:`~imuarray.calibration.timing.timed_readings`). Where the
+    recording does not show the sawtooth (too little fast motion, or it
+    explains too little of the gyroscope residual) the readings are
+    returned as they are, with a warning.
+
+    Parameters
+    ----------
+    log : imuarray.datasets.ArrayLog
+    calibration : Calibration
+    timing : {"auto", "off"}, keyword-only
+
+    Returns
+    -------
+    accel : ndarray, shape (n, K, 3) — m/s², raw (intrinsics not removed)
+    gyro : ndarray, shape (n, G, 3) — rad/s
+    source : str or None
+        ``"reading_time"``, ``"sawtooth"`` or None (readings as recorded).
+    """
+    from imuarray.calibration.reading_times import known_age_readings, known_ages
+    from imuarray.calibration.timing import timed_readings
+
+    if timing not in FUSE_TIMING:
+        raise ValueError(f"timing must be one of {FUSE_TIMING}; got {timing!r}")
+    cal = calibration
+    raw = (np.array(log.accel, dtype=float), np.array(log.gyro, dtype=float))
+    if timing == "off" or cal.timing is None:
+        return raw + (None,)
+    ages = known_ages(log)
+    if ages is not None:
+        return known_age_readings(log, cal, ages) + ("reading_time",)
+    tm = _timing_of_recording(log, cal)
+    if tm is None:
+        return raw + (None,)
+    return timed_readings(log, replace(cal, timing=tm)) + ("sawtooth",)
+
+
+def _timing_of_recording(log, cal):
+    """``cal.timing`` estimated again on ``log`` (phases, beats and lag), or
+    None (with a warning) where the recording does not show it."""
+    import warnings
+
+    from imuarray.calibration.timing import EXPLAINED_MIN, estimate_timing, moving_timing_data
+
+    tm = cal.timing
+    if tm.n_chips != log.n_accel or log.n_gyro != log.n_accel:
+        raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
+                         f"{log.n_accel} accelerometers and {log.n_gyro} gyroscopes; fuse a "
+                         f"log of the board it was estimated on")
+    idx, pb, motion = moving_timing_data(log, cal, np.full(log.n_samples, -1))
+    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
+    fast = ok & (np.linalg.norm(np.where(np.isfinite(motion[2]), motion[2], 0.0), axis=1) > 200.0)
+    why = None
+    if fast.sum() < 200:
+        why = f"{int(fast.sum())} samples above 200 rad/s² (200 needed)"
+    else:
+        pb = type(pb)(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
+                                                     "gyro_valid")),
+                      pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
+        new, _, _ = estimate_timing(pb, tuple(m[ok] for m in motion), period=tm.period,
+                                    remainder_std=tm.remainder_std, lag0=tm.lag)
+        if new.explained >= EXPLAINED_MIN:
+            logger.info("read-out timing of this recording: c = %.3f ms (calibration %.3f ms)",
+                      new.lag * 1e3, tm.lag * 1e3)
+            return new
+        why = (f"the sawtooth explains {new.explained:.2f} of the gyroscope residual variance "
+               f"beyond the null test ({EXPLAINED_MIN} needed)")
+    warnings.warn(f"this recording does not show the calibration's read-out timing ({why}): "
+                  "its readings are fused as recorded", stacklevel=3)
+    return None
+
+
+def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5, timing="auto"):
     """Fuse every sample of a log into ω, ω̇ and the specific force at a point.
 
     Parameters
@@ -41,6 +135,12 @@ def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5):
         started from the calibration (smoother, correlated in time).
     jerk_density : float, keyword-only
         The filter's angular jerk spectral density, (rad/s³)²/Hz (``"ekf"`` only).
+    timing : {"auto", "off"}, keyword-only
+        ``"auto"``: a calibration with read-out timing has the readings
+        brought to each frame's instant first (:func:`frame_readings`: at
+        the log's own reading instants where it has them, else at the
+        sawtooth estimated again on this recording). ``"off"``: the readings
+        as recorded.
 
     Returns
     -------
@@ -79,8 +179,9 @@ def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5):
     offset = np.zeros(3) if point is None else np.asarray(point, dtype=float) - origin
     if offset.shape != (3,) or not np.all(np.isfinite(offset)):
         raise ValueError(f"point must be three finite coordinates in m; got {point!r}")
+    accel, gyro, _ = frame_readings(log, cal, timing=timing)
     if method == "ml":
-        return fuse_motion(log.accel, log.gyro, np.asarray(cal.positions) + origin,
+        return fuse_motion(accel, gyro, np.asarray(cal.positions) + origin,
                            accel_std=cal.accel_std, gyro_std=cal.gyro_std,
                            point=origin + offset, reference=ref,
                            accel_valid=log.accel_valid, gyro_valid=log.gyro_valid,
@@ -88,8 +189,9 @@ def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5):
                            gyro_gain=cal.gyro_gain, gyro_bias=cal.gyro_bias, time=log.time)
     from imuarray.fusion import ArrayEKF
 
-    ekf = ArrayEKF.from_calibration(cal, jerk_density=jerk_density)
-    return filter_motion(ekf, log.time, log.accel, log.gyro, accel_valid=log.accel_valid,
+    # the readings are at the frame instants already: the filter gets no timing of its own
+    ekf = ArrayEKF.from_calibration(replace(cal, timing=None), jerk_density=jerk_density)
+    return filter_motion(ekf, log.time, accel, gyro, accel_valid=log.accel_valid,
                          gyro_valid=log.gyro_valid, point=offset)
 
 
@@ -131,7 +233,7 @@ def nominal_calibration(board, *, accel_std, gyro_std, reference=0):
                        nominal_positions=r, board_name=board.name)
 
 
-def residual_spread(log, calibration, fused, *, statistic="rms"):
+def residual_spread(log, calibration, fused, *, statistic="rms", readings=None):
     """How well the sensors agree with the fused motion: RMS of every
     corrected reading about what the fused ``ω``, ``ω̇`` and specific force
     predict for it.
@@ -151,6 +253,9 @@ def residual_spread(log, calibration, fused, *, statistic="rms"):
     statistic : {"rms", "robust"}, keyword-only
         The RMS, or the robust σ ``median(|e|) / 0.6745`` (equal to the RMS
         for Gaussian residuals, blind to a few large ones).
+    readings : tuple (accel, gyro) of ndarrays, optional, keyword-only
+        The raw readings to compare, shapes as the log's (e.g. the first two
+        of :func:`frame_readings`, which ``fuse`` fused); default the log's.
 
     Returns
     -------
@@ -166,9 +271,12 @@ def residual_spread(log, calibration, fused, *, statistic="rms"):
     ok = np.asarray(fused.valid, bool)
     gv = log.gyro_valid & ok[:, None]
     av = log.accel_valid & ok[:, None]
-    u_g = remove_intrinsics(np.where(gv[..., None], log.gyro, 0.0), cal.gyro_gain, cal.gyro_bias)
-    u_a = remove_intrinsics(np.where(av[..., None], log.accel, 0.0), cal.accel_gain,
-                            cal.accel_bias)
+    ya, yg = (log.accel, log.gyro) if readings is None else readings
+    if np.shape(ya) != np.shape(log.accel) or np.shape(yg) != np.shape(log.gyro):
+        raise ValueError(f"readings must have the log's shapes {np.shape(log.accel)} and "
+                         f"{np.shape(log.gyro)}; got {np.shape(ya)} and {np.shape(yg)}")
+    u_g = remove_intrinsics(np.where(gv[..., None], yg, 0.0), cal.gyro_gain, cal.gyro_bias)
+    u_a = remove_intrinsics(np.where(av[..., None], ya, 0.0), cal.accel_gain, cal.accel_bias)
     w = np.where(ok[:, None], fused.omega, 0.0)
     pred = accel_physical(np.where(ok[:, None], fused.specific_force, 0.0), w,
                           np.where(ok[:, None], fused.domega, 0.0), np.asarray(cal.positions))

@@ -259,7 +259,7 @@ def write_fused_csv(fused, path):
     buf = io.StringIO()
     np.savetxt(buf, table, delimiter=",", fmt="%.17g")
     body = re.sub(r"(?:(?<=,)|^)nan(?=,|$)", "", buf.getvalue(), flags=re.M)
-    p = np.asarray(fused.point, dtype=float)
+    p = [float(v) for v in np.asarray(fused.point, dtype=float)]  # plain floats: no numpy repr
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(f"# imuarray fused IMU: board frame, specific force at point "
                 f"[{p[0]!r}, {p[1]!r}, {p[2]!r}] m from the reference IMU\n")

@@ -12,7 +12,11 @@ covariance:
 - ``.csv``: one row per sample.
 
 By default every sample is estimated on its own (maximum likelihood, no
-motion model); ``--filter`` runs the streaming filter instead."""
+motion model); ``--filter`` runs the streaming filter instead. A calibration
+with read-out timing has the readings brought to each frame's instant first
+(the log's own reading instants where it has them, else every chip's
+sawtooth estimated again on this recording); ``--timing off`` fuses them as
+recorded."""
 
 from __future__ import annotations
 
@@ -43,6 +47,9 @@ def register(subparsers):
                         "reference IMU)")
     p.add_argument("--filter", action="store_true",
                    help="the streaming filter instead of the per-sample estimate")
+    p.add_argument("--timing", choices=("auto", "off"), default="auto",
+                   help="read-out timing of a calibration that has it: readings brought to "
+                        "each frame's instant (auto, default) or as recorded (off)")
     p.add_argument("--topic", help="output topic (default /imu/data for ROS 2, "
                    "/imuarray/fused for imuarray MCAP)")
     p.add_argument("--frame-id", default="board", help="header.frame_id (default board)")
@@ -76,8 +83,9 @@ def run(args):
     cal = Calibration.load(args.init)
     log_ = open_recording(src, board=board_from_args(args))
     method = "ekf" if args.filter else "ml"
-    fused = fuse(log_, cal, point=point, method=method)
-    meta = {"method": method, "calibration": str(args.init), "board": log_.board.name}
+    fused = fuse(log_, cal, point=point, method=method, timing=args.timing)
+    meta = {"method": method, "calibration": str(args.init), "board": log_.board.name,
+            "timing": args.timing if cal.timing is not None else "none"}
     tmp = out.with_name(out.name + ".part")
     if out.suffix.lower() == ".csv":
         _, count = write_fused_csv(fused, tmp)
