@@ -42,7 +42,7 @@ DATA = Path(os.environ.get("IMUARRAY_MIMU4444", ROOT.parent / "shared" / "data" 
 
 #: variant → (passes, rounds in estimate_timing, rounds in timed_readings)
 VARIANTS = {"a": (3, 4, 3), "b": (5, 4, 3), "c12": (3, 12, 12), "c16": (3, 16, 16),
-            "d12": (5, 12, 12), "d16": (5, 16, 16)}
+            "d12": (5, 12, 12), "d16": (5, 16, 16), "p1": (1, 4, 3), "p2": (2, 4, 3)}
 
 
 def scatter(P, S):

@@ -48,6 +48,14 @@ def frame_readings(log, calibration, *, timing="auto"):
     explains too little of the gyroscope residual) the readings are
     returned as they are, with a warning.
 
+    The corrected readings refer to one instant per frame: ``t_i`` with a
+    log's own reading instants; with the sawtooth, the accelerometers'
+    age-0 instant ``t_i − c`` of :class:`~imuarray.calibration.timing.TimingEstimate`,
+    whose ages are fixed only up to a whole read-out period (on the
+    simulator, whose frame instants are known, the fused ω fits the truth
+    best 0.5–1 ms before ``t_i``). Readings as recorded mix the chips'
+    instants instead.
+
     Parameters
     ----------
     log : imuarray.datasets.ArrayLog
@@ -233,7 +241,7 @@ def nominal_calibration(board, *, accel_std, gyro_std, reference=0):
                        nominal_positions=r, board_name=board.name)
 
 
-def residual_spread(log, calibration, fused, *, statistic="rms", readings=None):
+def residual_spread(log, calibration, fused, *, statistic="rms", timing="auto", readings=None):
     """How well the sensors agree with the fused motion: RMS of every
     corrected reading about what the fused ``ω``, ``ω̇`` and specific force
     predict for it.
@@ -253,9 +261,13 @@ def residual_spread(log, calibration, fused, *, statistic="rms", readings=None):
     statistic : {"rms", "robust"}, keyword-only
         The RMS, or the robust σ ``median(|e|) / 0.6745`` (equal to the RMS
         for Gaussian residuals, blind to a few large ones).
+    timing : {"auto", "off"}, keyword-only
+        The readings compared are :func:`frame_readings` ``(log,
+        calibration, timing=timing)``, the ones :func:`fuse` with the same
+        ``timing`` fuses: pass the same value as to ``fuse``.
     readings : tuple (accel, gyro) of ndarrays, optional, keyword-only
-        The raw readings to compare, shapes as the log's (e.g. the first two
-        of :func:`frame_readings`, which ``fuse`` fused); default the log's.
+        The raw readings to compare instead, shapes as the log's (e.g. the
+        first two of :func:`frame_readings`, computed once for both calls).
 
     Returns
     -------
@@ -271,7 +283,9 @@ def residual_spread(log, calibration, fused, *, statistic="rms", readings=None):
     ok = np.asarray(fused.valid, bool)
     gv = log.gyro_valid & ok[:, None]
     av = log.accel_valid & ok[:, None]
-    ya, yg = (log.accel, log.gyro) if readings is None else readings
+    if readings is None:
+        readings = frame_readings(log, cal, timing=timing)[:2]
+    ya, yg = readings
     if np.shape(ya) != np.shape(log.accel) or np.shape(yg) != np.shape(log.gyro):
         raise ValueError(f"readings must have the log's shapes {np.shape(log.accel)} and "
                          f"{np.shape(log.gyro)}; got {np.shape(ya)} and {np.shape(yg)}")
