@@ -83,6 +83,12 @@ def run(args):
     cal = Calibration.load(args.init)
     log_ = open_recording(src, board=board_from_args(args))
     method = "ekf" if args.filter else "ml"
+    if cal.timing is not None and args.timing == "auto":
+        import sys
+
+        print("bringing the readings to each frame's instant with the calibration's read-out "
+              "timing (the sawtooth is estimated on this recording; about a minute for 10 "
+              "minutes of 8 IMUs) ...", file=sys.stderr, flush=True)
     fused = fuse(log_, cal, point=point, method=method, timing=args.timing)
     meta = {"method": method, "calibration": str(args.init), "board": log_.board.name,
             "timing": args.timing if cal.timing is not None else "none"}
