@@ -14,7 +14,14 @@ timing terms are subtracted from the readings, and the corrected readings
 enter the filter's update as readings at the sample's instant: the
 streaming form of what the batch calibrator does with the timing
 (``calibrate(log, model="full")``: correct the readings at first order,
-calibrate again). The same fit gives
+calibrate again). The fit's ``6 + K`` timing unknowns ``ζ = [ṡ, ω̇_g, ε]``
+are not taken as known there: the update eliminates them with the motion
+(:class:`TimingNuisance`, the readings' Jacobian in ``ζ`` and the
+remainders' prior), so the corrected readings carry the information on the
+parameters that the readings have with ``ζ`` unknown. Taken as known, they
+overstate it: on the simulator's hand-held regime the position NEES was
+then 40–70 for 21 degrees of freedom at most checkpoints after the lock
+(``docs/online_filter.md``). The same fit gives
 
 * each chip's measured age ``τ_k + ε̂_k`` (``ε̂`` without its prior) for the
   phase tracker;
@@ -40,6 +47,7 @@ from __future__ import annotations
 
 import copy
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,7 +64,7 @@ from imuarray.fusion._readout_tracker import (
 )
 from imuarray.fusion.model import accel_timed_jacobian
 
-__all__ = ["TIMING", "OnlineTiming", "timed_fit", "common_level"]
+__all__ = ["TIMING", "OnlineTiming", "TimingNuisance", "timed_fit", "common_level"]
 
 log = logging.getLogger("imuarray.fusion.online")
 
@@ -103,7 +111,7 @@ def _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, tau, lag):
 
 
 def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remainder_std,
-              iterations=2):
+              iterations=2, nuisance=False):
     """One sample's motion under the first-order timed model, its timing
     terms and what it says about the ages and the lag.
 
@@ -118,6 +126,7 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     lag : float — c, s
     period, remainder_std : float — P and the prior σ of ``ε``, s
     iterations : int — rounds of (two Gauss–Newton steps, ε in closed form)
+    nuisance : bool — also return the :class:`TimingNuisance` of the fit
 
     Returns
     -------
@@ -129,6 +138,9 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     info_tau : ndarray, shape (K,) — its information, 1/s² (whitened)
     h_c, s_c : float — the sample's information on ``c`` and score
         (other unknowns eliminated), whitened units
+    nuis : TimingNuisance — only with ``nuisance=True``: the readings'
+        Jacobian in the fit's timing unknowns ``[ṡ, ω̇_g, ε]`` and the
+        remainders' prior, for the update to eliminate them with the motion
     """
     K = r.shape[0]
     z = np.concatenate([m, np.zeros(3), m[6:9]])
@@ -185,7 +197,43 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     s_c = float(Dca @ ra - b @ sol[:, 1])
     da = np.einsum("kij,kj->ki", Ta, ta)
     dg = np.einsum("kij,kj->ki", Tg, tg)
-    return da, dg, z, tau_meas, sdd, h_c, s_c
+    if not nuisance:
+        return da, dg, z, tau_meas, sdd, h_c, s_c
+    # the whitened Jacobian unwhitened (rows of triads left out stay zero)
+    w_row = np.repeat(np.concatenate([wa, wg]), 3)
+    inv_w = np.divide(1.0, w_row, out=np.zeros_like(w_row), where=w_row > 0)
+    X = np.zeros((6 * K, 6 + K))
+    X[:, :6] = A[:, 9:15] * inv_w[:, None]
+    X[np.arange(6 * K), 6 + chip] = Dt * inv_w
+    X = X.reshape(2, K, 3, 6 + K)
+    info = np.r_[np.zeros(6), np.full(K, iv)]
+    return da, dg, z, tau_meas, sdd, h_c, s_c, TimingNuisance(X[0], X[1], info,
+                                                              np.r_[np.zeros(6), -rem])
+
+
+@dataclass(frozen=True)
+class TimingNuisance:
+    """What one sample's timed fit leaves for the filter's update to
+    eliminate with the motion: the readings' Jacobian in the fit's timing
+    unknowns ``ζ = [ṡ, ω̇_g, ε]`` (``6 + K`` of them) at the fit, and the
+    Gaussian prior of the age remainders ``ε``. The corrected readings are
+    the readings minus the timing terms at the fitted ``ζ``; their
+    information on the parameters is that of the readings with ``ζ``
+    unknown, not known.
+
+    Attributes
+    ----------
+    accel, gyro : ndarray, shape (K, 3, 6 + K) — d(reading)/dζ, m/s² and
+        rad/s per unit of ``ṡ`` (m/s³), ``ω̇_g`` (rad/s²) and ``ε`` (s)
+    prior_info : ndarray, shape (6 + K,) — 1/s² for ``ε``, zero for the rest
+    prior_residual : ndarray, shape (6 + K,) — prior mean minus the fitted
+        value (``−ε̂`` for the remainders, wrap branch removed), zero for the rest
+    """
+
+    accel: np.ndarray
+    gyro: np.ndarray
+    prior_info: np.ndarray
+    prior_residual: np.ndarray
 
 
 def timing_dof(av, gv):
@@ -292,8 +340,8 @@ class OnlineTiming:
         if self._t_state == "off":
             return self._update(ya, yg, t, av, gv)
         if self._t_state == "on":
-            ya_c, yg_c, extra = self._correct(ya, yg, t, av, gv)
-            return self._update(ya_c, yg_c, t, av, gv, extra)
+            ya_c, yg_c, extra, nuis = self._correct(ya, yg, t, av, gv)
+            return self._update(ya_c, yg_c, t, av, gv, extra, nuis)
         if not self._t_buf:
             self._t_snap = self._state_copy()
         self._t_buf.append(("move", ya, yg, t, av, gv))
@@ -446,14 +494,13 @@ class OnlineTiming:
             m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
             saw = sawtooth(np.array([t]), phase, beat, self._t_period)[0]
             ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
-            da, dg, _, _, _, h, sc = timed_fit(ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg),
-                                              Ta, ba, Tg, bg, r, m, saw, lag,
-                                              period=self._t_period,
-                                              remainder_std=self._t_eps_std)
+            da, dg, _, _, _, h, sc, nuis = timed_fit(
+                ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, lag,
+                period=self._t_period, remainder_std=self._t_eps_std, nuisance=True)
             if not np.all(np.isfinite(np.r_[da.ravel(), dg.ravel(), h, sc])):
                 out.append(None)
                 continue
-            out.append((np.where(av[:, None], da, 0.0), np.where(gv[:, None], dg, 0.0)))
+            out.append((np.where(av[:, None], da, 0.0), np.where(gv[:, None], dg, 0.0), nuis))
             H += h
             S += sc
         return out, H, S
@@ -479,10 +526,10 @@ class OnlineTiming:
                     self.update_static(*ev[1:5], accel_scatter=ev[5], gyro_scatter=ev[6])
                 else:
                     _, ya, yg, t, av, gv = ev
-                    extra = 0
+                    extra, nuis = 0, None
                     if cr is not None:
-                        ya, yg, extra = ya - cr[0], yg - cr[1], timing_dof(av, gv)
-                    res = self._update(ya, yg, t, av, gv, extra)
+                        ya, yg, extra, nuis = ya - cr[0], yg - cr[1], timing_dof(av, gv), cr[2]
+                    res = self._update(ya, yg, t, av, gv, extra, nuis)
             self._t_h, self._t_eta = H, H * acq["lag"] + S
             self._t_buf = buf
         self._t_buf = []
@@ -500,18 +547,18 @@ class OnlineTiming:
         av = av & np.isfinite(ya).all(1)
         gv = gv & np.isfinite(yg).all(1)
         if not (gv.any() and av[self.reference] and av.sum() >= 3):
-            return ya, yg, 0
+            return ya, yg, 0, None
         va, vg = self._noise()
         r, Ta, ba, Tg, bg = self._params()
         m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
         saw = self._tracker.predict(t)
         c = self._lag_now()
         ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
-        da, dg, z, tau_meas, info, h_c, s_c = timed_fit(
+        da, dg, z, tau_meas, info, h_c, s_c, nuis = timed_fit(
             ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, c,
-            period=self._t_period, remainder_std=self._t_eps_std)
+            period=self._t_period, remainder_std=self._t_eps_std, nuisance=True)
         if not (np.isfinite(da).all() and np.isfinite(dg).all()):
-            return ya, yg, 0
+            return ya, yg, 0, None
         if np.linalg.norm(z[6:9]) > DW_MIN:
             ok = gv & (info > 0)
             self._tracker.update(common_level(tau_meas, saw, ok / vg), ok)
@@ -519,4 +566,4 @@ class OnlineTiming:
         self._t_eta += h_c * c + s_c
         self.lag = self._lag_now()
         return (np.where(av[:, None], ya - da, ya), np.where(gv[:, None], yg - dg, yg),
-                timing_dof(av, gv))
+                timing_dof(av, gv), nuis)

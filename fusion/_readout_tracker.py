@@ -76,11 +76,22 @@ def gyro_delays(gyro, w, dw, gyro_gain, gyro_bias, gyro_valid, *, dw_min=DW_MIN)
     return np.where(ok, tau, 0.0), ok.astype(float), e, a
 
 
+_BLOCK = 256  # beats per product in the periodogram
+
+
 def _periodogram(time, tau, weight, beats, period):
+    """``Σ w exp(2πi (τ/P − ν t)) / Σ w`` at every beat ``ν`` (evenly
+    spaced): one table ``exp(−2πi j Δν t)`` for ``j < 256`` serves every
+    block of 256 beats, each block's start a factor on the samples, so the
+    exponentials cost 256 + (number of blocks) rows instead of one row per beat."""
+    beats = np.asarray(beats, float)
     z = weight * np.exp(2j * np.pi * tau / period)
-    out = np.empty(len(beats), complex)
-    for a in range(0, len(beats), 256):
-        out[a:a + 256] = np.exp(-2j * np.pi * np.outer(beats[a:a + 256], time)) @ z
+    out = np.empty(beats.size, complex)
+    step = (beats[-1] - beats[0]) / max(beats.size - 1, 1)
+    table = np.exp(-2j * np.pi * np.outer(step * np.arange(min(_BLOCK, beats.size)), time))
+    for a in range(0, beats.size, _BLOCK):
+        m = min(_BLOCK, beats.size - a)
+        out[a:a + m] = table[:m] @ (z * np.exp(-2j * np.pi * (beats[0] + a * step) * time))
     return out / max(weight.sum(), 1e-300)
 
 

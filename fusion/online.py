@@ -424,10 +424,13 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         gv = np.ones(G, bool) if gyro_valid is None else np.array(gyro_valid, bool)
         return self._timing_update(ya, yg, float(time), av, gv)
 
-    def _update(self, ya, yg, time, av, gv, extra_dof=0):
+    def _update(self, ya, yg, time, av, gv, extra_dof=0, nuisance=None):
         """The update of :meth:`update` on readings at the sample's instant;
         ``extra_dof``: unknowns the readings' timing correction fitted to them
-        (the residual has that many degrees of freedom fewer)."""
+        (the residual has that many degrees of freedom fewer); ``nuisance``:
+        their Jacobian and prior (a
+        :class:`~imuarray.fusion._online_timed.TimingNuisance`), eliminated
+        with the sample's motion."""
         K, G = self.n_accel, self.n_gyro
         av = av & np.isfinite(ya).all(axis=1)
         gv = gv & np.isfinite(yg).all(axis=1)
@@ -462,6 +465,19 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
             if it == self.motion_iterations:
                 break
             m = m + np.linalg.solve(Nm, gm)
+        chi_prior = 0.0
+        if nuisance is not None:
+            # the timing unknowns the correction fitted: eliminated with the
+            # motion (the corrected readings say that much less about θ)
+            Xn = np.concatenate([nuisance.accel[ia].reshape(-1, nuisance.prior_info.size),
+                                 nuisance.gyro[ig].reshape(-1, nuisance.prior_info.size)])
+            Hm = np.concatenate([Hm, Xn], axis=1)
+            HmW = Hm * Wt[:, None]
+            Nm = HmW.T @ Hm
+            pi = np.r_[np.zeros(9), nuisance.prior_info]
+            Nm[np.diag_indices_from(Nm)] += pi + 1e-12 * np.diag(Nm) + 1e-300
+            gm = HmW.T @ e + pi * np.r_[np.zeros(9), nuisance.prior_residual]
+            chi_prior = float(nuisance.prior_info @ nuisance.prior_residual ** 2)
         if float(np.linalg.norm(m[3:6])) < self.min_rate:
             self.n_slow += 1
             return OnlineUpdate(False, m, 0.0, 0, np.zeros(K), np.zeros(G))
@@ -489,10 +505,10 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         Hu = Ht[:, used]
         HuW = Hu * Wt[:, None]
         Ntm = HuW.T @ Hm
-        Xs = np.linalg.solve(Nm, Ntm.T)  # (9, nu)
+        Xs = np.linalg.solve(Nm, Ntm.T)  # (9 + timing unknowns, nu)
         dL = HuW.T @ Hu - Ntm @ Xs
         dg = HuW.T @ e - Xs.T @ gm
-        chi = float(e @ (Wt * e) - gm @ np.linalg.solve(Nm, gm))
+        chi = float(e @ (Wt * e) + chi_prior - gm @ np.linalg.solve(Nm, gm))
         dof = nr - 9 - int(extra_dof)
         # a new sandwich segment begins every segment_seconds
         t = float(time)

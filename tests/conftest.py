@@ -46,3 +46,59 @@ def mimu4444_data_dir():
     env = os.environ.get("IMUARRAY_MIMU4444")
     path = Path(env) if env else REPO.parent / "shared" / "data" / "mimu4444"
     return path if (path / "exp_1" / "data.bin").exists() else None
+
+
+#: seeds of the Monte Carlo runs of the online filter on the hand-held regime
+HANDHELD_SEEDS = (0, 1, 2, 3)
+
+
+def _handheld_checkpoints(seed):
+    """The default :class:`~imuarray.fusion.online.OnlineCalibrator` (read-out
+    timing ``"auto"``) from the nominal layout on one 60 s record of the
+    ``mimu4444-handheld`` regime (12 static poses first), with the position
+    NEES against the truth (in the batch calibrator's gauge) at checkpoints
+    every 2 s of motion once every coordinate is excited."""
+    import dataclasses
+
+    from imuarray.calibration.solvers import truth_in_gauge
+    from imuarray.datasets import mimu4444
+    from imuarray.datasets.simulator import Regime
+    from imuarray.fusion._threads import one_blas_thread
+    from imuarray.fusion.online import OnlineCalibrator
+    from imuarray.fusion.online_run import add_pose
+
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
+    log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
+    tr = log.truth
+    t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
+    f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro)
+    nees = []
+    i, last = 0, None
+    with one_blas_thread():  # small products: one BLAS thread is the fast one
+        while i < log.n_samples:
+            if log.pose[i] >= 0:
+                j = i
+                while j < log.n_samples and log.pose[j] == log.pose[i]:
+                    j += 1
+                add_pose(f, log.accel[i:j], log.gyro[i:j], log.accel_valid[i:j],
+                         log.gyro_valid[i:j])
+                i = j
+                continue
+            if f.noise_levels_known:
+                f.update(log.accel[i], log.gyro[i], time=log.time[i],
+                         accel_valid=log.accel_valid[i], gyro_valid=log.gyro_valid[i])
+                if f.n_used and (last is None or log.time[i] - last >= 2.0) and not f.not_excited():
+                    last = log.time[i]
+                    e = (f.positions - t.r)[1:].ravel()
+                    nees.append(e @ np.linalg.solve(f.position_cov.reshape(21, 21), e))
+            i += 1
+    return dict(log=log, truth=t, filter=f, nees=np.array(nees))
+
+
+@pytest.fixture(scope="session")
+def handheld_runs():
+    """The default online filter on the ``mimu4444-handheld`` regime, one
+    seeded 60 s record per seed of :data:`HANDHELD_SEEDS` (shared by the
+    NEES test and the read-out timing tests, the costliest runs of the
+    online filter's tests)."""
+    return {seed: _handheld_checkpoints(seed) for seed in HANDHELD_SEEDS}

@@ -133,71 +133,23 @@ def test_unexcited_coordinates_are_named():
     assert len(f.not_excited()) == 21  # nothing seen yet: the prior decides all
 
 
-def _nees_at_checkpoints(seed):
-    """Position NEES of the filter from the nominal layout on one 60 s
-    record of the ``mimu4444-handheld`` regime (12 static poses first), at
-    checkpoints every 2 s of motion once every coordinate is excited."""
-    import dataclasses
-
-    from imuarray.datasets import mimu4444
-    from imuarray.datasets.simulator import Regime
-    from imuarray.fusion._threads import one_blas_thread
-    from imuarray.fusion.online_run import add_pose
-
-    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
-    log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
-    tr = log.truth
-    t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
-    f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, timing="off")
-    out = []
-    i, last = 0, None
-    with one_blas_thread():  # small products: one BLAS thread is the fast one
-        while i < log.n_samples:
-            if log.pose[i] >= 0:
-                j = i
-                while j < log.n_samples and log.pose[j] == log.pose[i]:
-                    j += 1
-                add_pose(f, log.accel[i:j], log.gyro[i:j], log.accel_valid[i:j],
-                         log.gyro_valid[i:j])
-                i = j
-                continue
-            if f.noise_levels_known:
-                f.update(log.accel[i], log.gyro[i], time=log.time[i],
-                         accel_valid=log.accel_valid[i], gyro_valid=log.gyro_valid[i])
-                if f.n_used and (last is None or log.time[i] - last >= 2.0) and not f.not_excited():
-                    last = log.time[i]
-                    e = (f.positions - t.r)[1:].ravel()
-                    out.append(e @ np.linalg.solve(f.position_cov.reshape(21, 21), e))
-            i += 1
-    return out
-
-
-SEEDS = (0, 1, 2, 3)
-
-
-def test_position_nees_in_the_95_band_on_the_realistic_regime():
+def test_position_nees_in_the_95_band_on_the_realistic_regime(handheld_runs):
     """Seeded Monte Carlo on the simulator's ``mimu4444-handheld`` regime
     (62.5 Hz, hand-held bursts, saturation, per-chip read-out timing, the real
-    noise): the position NEES at checkpoints every 2 s of motion (once every
-    coordinate is excited) must lie in the 95 % χ²(21) band at least 90 % of
-    the time.
+    noise), the default filter (``timing="auto"``: it locks on the regime's
+    sawtooth and corrects the readings): the position NEES at checkpoints
+    every 2 s of motion (once every coordinate is excited) must lie in the
+    95 % χ²(21) band at least 90 % of the time.
 
-    Measured (seeds 0–3, 60 checkpoints): 58 in the band (96.7 %), median
-    NEES 17.6. The test can fail: with every σ 20 % too small (NEES × 1.44)
-    the same checkpoints give 53 of 60 (88.3 %), below 90 %. Seeds 4 and 5,
-    not run here (CI time), give 27 of 31 (87 %); over seeds 0–5, 85 of 91
-    (93.4 %).
-
-    The filter runs without the read-out timing here. With it (the default,
-    ``timing="auto"``, which locks on this regime's sawtooth) the same
-    checkpoints give 30 of 60 in the band (50 %, median NEES 34.8): seed 1
-    stays in it, seeds 0, 2 and 3 leave it at the lock (NEES 42–131 there,
-    39–70 at the end): the timing-aware σ is too small on this regime
-    (``docs/online_filter.md``, Limits), an open defect."""
+    Measured (seeds 0–3, 60 checkpoints): MEASURED. The test can fail: with
+    every σ 20 % too small (NEES × 1.44) the same checkpoints give SMALL;
+    with the timing unknowns of the correction taken as known instead of
+    eliminated with the motion, 30 of 60 (50 %, median NEES 34.8)."""
     from scipy.stats import chi2
 
     lo, hi = chi2.ppf([0.025, 0.975], 21)
-    nees = np.concatenate([_nees_at_checkpoints(seed) for seed in SEEDS])
+    assert all(run["filter"].timing_locked for run in handheld_runs.values())
+    nees = np.concatenate([run["nees"] for run in handheld_runs.values()])
     assert nees.size >= 40
     inside = (nees > lo) & (nees < hi)
     assert np.mean(inside) >= 0.9, (np.mean(inside), np.round(nees, 1))

@@ -56,6 +56,43 @@ def test_timed_fit_recovers_the_readings_at_the_sample_instant():
     assert h_c > 0 and abs(s_c) / np.sqrt(h_c) < 1e-6
 
 
+def test_timing_nuisance_is_the_readings_jacobian_in_the_timing_unknowns():
+    """The Jacobian the update eliminates with the motion equals central
+    differences of the timed model's readings (gain and bias applied) in
+    ``ṡ``, ``ω̇_g`` and every chip's age, at the fitted motion; the remainders'
+    prior is the fit's."""
+    rng = np.random.default_rng(8)
+    K = R8.shape[0]
+    tau = rng.uniform(0.1e-3, 0.9e-3, K)
+    ya, yg, Ta, ba, Tg, bg, m, _, _ = _timed_sample(rng, tau, 1.5e-3)
+    wa, wg = np.full(K, 25.0), np.full(K, 300.0)
+    wa[3] = 0.0  # a triad left out: its rows stay zero
+    out = timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, R8, m, tau, 1.5e-3, period=P,
+                    remainder_std=0.06e-3, iterations=3, nuisance=True)
+    z, nuis = out[2], out[7]
+
+    def readings(zeta):
+        t = tau + zeta[6:]
+        a = accel_timed(z[None, 0:3], z[None, 3:6], z[None, 6:9], zeta[None, 0:3], R8, t[None])[0]
+        g = gyro_timed(z[None, 3:6], zeta[None, 3:6], t[None], 1.5e-3)[0]
+        return (np.einsum("kij,kj->ki", Ta, a) + ba, np.einsum("kij,kj->ki", Tg, g) + bg)
+
+    zeta0 = np.r_[z[9:15], np.zeros(K)]
+    h = np.r_[np.full(6, 1e-2), np.full(K, 1e-7)]
+    Ja, Jg = np.zeros((K, 3, 6 + K)), np.zeros((K, 3, 6 + K))
+    for j in range(6 + K):
+        d = np.zeros(6 + K)
+        d[j] = h[j]
+        (ap, gp), (am, gm) = readings(zeta0 + d), readings(zeta0 - d)
+        Ja[..., j], Jg[..., j] = (ap - am) / (2 * h[j]), (gp - gm) / (2 * h[j])
+    Ja[3] = 0.0
+    np.testing.assert_allclose(nuis.accel, Ja, rtol=1e-6, atol=1e-6 * np.abs(Ja).max())
+    np.testing.assert_allclose(nuis.gyro, Jg, rtol=1e-6, atol=1e-6 * np.abs(Jg).max())
+    np.testing.assert_allclose(nuis.prior_info, np.r_[np.zeros(6), np.full(K, 0.06e-3 ** -2)],
+                               rtol=1e-12)
+    assert np.all(np.abs(nuis.prior_residual[6:]) < 1e-9)  # the true ages: ε ≈ 0
+
+
 def test_timed_fit_measures_the_ages_relative_to_the_chips():
     """From a sawtooth 0.05 ms off per chip, one sample's measured ages are
     closer to the true ones (relative to each other: the motion absorbs a
@@ -136,20 +173,15 @@ def test_simultaneous_readings_leave_the_timing_off_and_the_result_unchanged():
 
 
 @pytest.fixture(scope="module")
-def handheld():
+def handheld(handheld_runs):
     """60 s of the ``mimu4444-handheld`` regime (per-chip sawtooth, c = 1.5 ms),
-    the filter from the nominal layout with the timing and without."""
-    from imuarray.calibration.solvers import truth_in_gauge
-
-    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
-    log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=0)
-    tr = log.truth
-    t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
-    out = {}
-    for timing in ("auto", "off"):
-        f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, timing=timing)
-        out[timing] = (f, f.run(log))
-    return log, t, out
+    seed 0: the default filter from the nominal layout (shared with the NEES
+    test) and the filter without timing."""
+    run = handheld_runs[0]
+    log = run["log"]
+    f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, timing="off")
+    return log, run["truth"], {"auto": (run["filter"], run["filter"].positions),
+                               "off": (f, f.run(log).final_positions)}
 
 
 def test_handheld_regime_locks_and_recovers_the_simulated_beats(handheld):
@@ -181,8 +213,7 @@ def test_handheld_regime_timing_brings_the_positions_closer(handheld):
     position NEES at the end is 54 for 21 degrees of freedom (25 without the
     timing), see ``docs/online_filter.md``."""
     log, t, out = handheld
-    err = {k: np.sqrt(np.mean((res.final_positions - t.r)[1:] ** 2))
-           for k, (f, res) in out.items()}
+    err = {k: np.sqrt(np.mean((r - t.r)[1:] ** 2)) for k, (f, r) in out.items()}
     assert err["auto"] < 0.7 * err["off"], err
 
 
