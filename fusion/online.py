@@ -64,10 +64,10 @@ things apart:
   and measurements in ``docs/online_filter.md``). On the five runs σ is
   0.81–1.30 times the batch σ from the nominal layout and 0.60–1.01 from
   another run's calibration (with timing; without: 0.72–1.26 and
-  0.50–0.87); on the simulator's ``mimu4444-handheld`` regime, without the
-  timing, 93.4 % of the NEES checkpoints lie in the 95 % χ²(21) band (the
-  plain sandwich: median NEES 79–80 for 21); with the timing σ is too small
-  there (``docs/online_filter.md``, Limits).
+  0.50–0.87); on the simulator's ``mimu4444-handheld`` regime 90.1 % of
+  the NEES checkpoints lie in the 95 % χ²(21) band with the default
+  read-out timing, 93.4 % without (the plain sandwich: median NEES 79–80
+  for 21; ``docs/online_filter.md``).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
@@ -89,7 +89,8 @@ board hands over its reading at its own instant, a sawtooth age
 lag the gyroscopes by ``c``. The filter acquires every chip's sawtooth from
 the gyroscope residuals of the first fast samples, then tracks it, and
 corrects each sample's readings to the sample's instant with the
-first-order timed model before they update ``θ``
+first-order timed model before they update ``θ``, the correction's own
+per-sample unknowns eliminated with the motion
 (:mod:`imuarray.fusion._online_timed`, :mod:`imuarray.fusion._readout_tracker`);
 readings taken at one instant leave it off and the result unchanged.
 Figures and limits: ``docs/online_filter.md``.
