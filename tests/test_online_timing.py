@@ -218,8 +218,8 @@ def test_handheld_regime_recovers_the_simulated_lag(handheld):
 
 def test_handheld_regime_timing_brings_the_positions_closer(handheld):
     """With the timing the positions' error is smaller than without (measured
-    102 against 244 µm RMS at the end of the record; its position NEES there
-    18 for 21 degrees of freedom, 24 without the timing)."""
+    102 against 244 µm RMS at the last NEES checkpoint, 58 s; its position
+    NEES there 18 for 21 degrees of freedom, 24 without the timing)."""
     log, t, out = handheld
     err = {k: np.sqrt(np.mean((r - t.r)[1:] ** 2)) for k, (f, r) in out.items()}
     assert err["auto"] < 0.7 * err["off"], err
