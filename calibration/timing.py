@@ -422,8 +422,11 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
 # ---------------------------------------------------------------------------
 
 #: Correct-and-recalibrate passes of :func:`calibrate_with_timing` (its
-#: ``iterations`` when not given).
-TIMING_PASSES = 3
+#: ``iterations`` when not given): on the five MIMU4444 runs a third pass
+#: moves the positions by 4.3 µm RMS (their σ about 29 µm) and leaves the
+#: run-to-run scatter as it is (31.3 µm RMS); one pass alone leaves them
+#: 17 µm away and scatters more (34.0 µm); benchmarks/RESULTS_timing.md.
+TIMING_PASSES = 2
 
 #: Rounds of the per-sample timed solve's block coordinate descent
 #: (:func:`imuarray.fusion.timed_motion.timed_motion`) in :func:`estimate_timing`
