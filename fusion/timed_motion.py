@@ -321,8 +321,11 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     Each of ``iterations`` rounds takes ``gauss_newton_steps`` Gauss–Newton
     steps in ``z`` with ``ε`` fixed, then ``ε`` in closed form (the model is
     linear in it; the cheapest of the wrap branches τ − P, τ, τ + P near a
-    wrap). The samples are independent: the work goes in pieces of
-    :data:`imuarray.fusion._batched.CHUNK` samples.
+    wrap). The samples are independent: with numba the work is one compiled
+    loop over them (:mod:`imuarray.fusion._timed_kernels`), without it (or
+    with ``NUMBA_DISABLE_JIT=1``) numpy in pieces of
+    :data:`imuarray.fusion._batched.CHUNK` samples; both compute the same
+    iterates.
 
     Parameters
     ----------
@@ -343,6 +346,62 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     -------
     TimedMotion — the cost never rises from the start
     """
+    kern = _compiled()
+    descent = _descent_numpy if kern is None else _descent_compiled
+    return descent(accel, gyro, ops=ops, accel_valid=accel_valid, gyro_valid=gyro_valid,
+                   accel_bias=accel_bias, gyro_bias=gyro_bias, accel_std=accel_std,
+                   gyro_std=gyro_std, z=z, eps=eps, sawtooth=sawtooth, lag=lag,
+                   remainder_std=remainder_std, period=period, iterations=iterations,
+                   gauss_newton_steps=gauss_newton_steps)
+
+
+def _compiled():
+    """The compiled loop of the solve (:mod:`imuarray.fusion._timed_kernels`,
+    compiled on first use and cached), or None where numba is not installed
+    or ``NUMBA_DISABLE_JIT`` is set: then the numpy solve runs. Imported on
+    first use, so that importing the library stays fast."""
+    try:
+        from numba import config  # lazy
+    except ImportError:
+        return None
+    if config.DISABLE_JIT:
+        return None
+    from imuarray.fusion import _timed_kernels  # lazy
+
+    return _timed_kernels
+
+
+def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                      accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
+                      iterations, gauss_newton_steps):
+    """:func:`timed_motion` by the compiled per-sample loop."""
+    from imuarray.fusion._timed_kernels import timed_descent  # lazy
+
+    n, K = np.shape(eps)
+    La = ops.Qs.reshape(3, K, 3).transpose(1, 2, 0)  # L_k[m, i] = Qs[i, (k, m)]
+    Lg = ops.Qg.reshape(3, K, 3).transpose(1, 2, 0)
+    # r_ka from R0[(k, m), (a, i)] = ρ0_ka L_k[m, i]
+    R0 = ops.R0.reshape(K, 3, 4, 3)
+    r = np.einsum("kmai,kmi->ka", R0[:, :, 1:], La) / (La ** 2).sum(axis=(1, 2))[:, None]
+
+    def arr(x, dtype=float):
+        return np.ascontiguousarray(x, dtype=dtype)
+
+    z_out, eps_out, cost = np.empty((n, N_TIMED)), np.empty((n, K)), np.empty(n)
+    inv_var = -1.0 if remainder_std is None else 1.0 / float(remainder_std) ** 2
+    timed_descent(arr(accel), arr(gyro), arr(accel_valid, bool), arr(gyro_valid, bool),
+                  arr(accel_bias), arr(gyro_bias), arr(accel_std), arr(gyro_std), arr(La),
+                  arr(Lg), arr(r), arr(ops.F), arr(ops.Fg), arr(z), arr(eps), arr(sawtooth),
+                  float(lag), inv_var, float(period), int(iterations), int(gauss_newton_steps),
+                  z_out, eps_out, cost)
+    return TimedMotion(z_out, eps_out, float(cost.sum()))
+
+
+def _descent_numpy(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                   accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
+                   iterations, gauss_newton_steps):
+    """:func:`timed_motion` in numpy, piece by piece: the reference the
+    compiled loop is held to."""
     n, K = eps.shape
     zs, es, cost = [], [], 0.0
     for sl in _pieces(n):
