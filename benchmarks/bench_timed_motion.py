@@ -9,23 +9,36 @@ run side by side in one process with BLAS held at one thread:
 - ``estimate_motion(..., delay=τ, lag=c)`` with the ages as given
   (``remainder_std=None``) and with a remainder per age
   (``remainder_std=0.06 ms``), ``timed_iterations`` rounds each; the timed
-  estimate starts from the one without timing, whose time it includes.
+  estimate starts from the one without timing, whose time it includes;
+- the same two with the timed solve in numpy (the reference of the compiled
+  loop, and the path without numba), unless ``--no-numpy``; the largest
+  difference of ω̇ between the two is printed.
+
+``--convergence`` instead runs the compiled timed solve (remainder 0.06 ms)
+from the start ``estimate_motion`` gives it for a range of rounds and
+Gauss–Newton steps per round, against a reference of many rounds: the RMS
+and largest change of every unknown in units of its σ (the reference's
+Gauss–Newton information), the RMS change of ε against its prior σ, and the
+cost.
 
 Wall and CPU times are medians over ``--repeat`` runs; the variants
 alternate within each repeat, so a change of the machine's load hits all.
 Also: the RMS error of ω̇ against the truth for each variant.
 
     nice python benchmarks/bench_timed_motion.py --repeat 3   # full size
-    python benchmarks/bench_timed_motion.py --quick           # 10,000 samples
+    nice python benchmarks/bench_timed_motion.py --quick           # 10,000 samples
+    nice python benchmarks/bench_timed_motion.py --convergence     # rounds and steps
 """
 
 import argparse
 import os
 import statistics
 import time
+from unittest import mock
 
 import numpy as np
 
+from imuarray.fusion import timed_motion as tm
 from imuarray.fusion._threads import one_blas_thread
 from imuarray.fusion.model import accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.motion import estimate_motion
@@ -44,11 +57,60 @@ def timed(fn):
     return out, time.perf_counter() - t0, time.process_time() - c0
 
 
+def numpy_solve(fn):
+    """``fn`` with the timed solve in numpy (its compiled loop switched off)."""
+    def run():
+        with mock.patch.object(tm, "_compiled", lambda: None):
+            return fn()
+    return run
+
+
+def array_args(r, sa, sg, n):
+    """The array arguments of the timed solve for identity gains, no biases."""
+    K = r.shape[0]
+    eye = np.tile(np.eye(3), (K, 1, 1))
+    return dict(ops=tm.timed_operators(r, eye, np.full(K, sa), eye, np.full(K, sg)),
+                accel_valid=np.ones((n, K), bool), gyro_valid=np.ones((n, K), bool),
+                accel_bias=np.zeros((K, 3)), gyro_bias=np.zeros((K, 3)),
+                accel_std=np.full(K, sa), gyro_std=np.full(K, sg))
+
+
+def convergence(ya, yg, r, sa, sg, tau, lag, rounds, steps):
+    """Change of the timed solve's unknowns with its rounds and steps, in σ."""
+    n, K = tau.shape
+    plain = estimate_motion(ya, yg, r, accel_std=sa, gyro_std=sg)
+    args = array_args(r, sa, sg, n)
+    z0 = np.concatenate([plain.s, plain.w, plain.dw, 0 * plain.s, plain.dw], axis=1)
+    kw = dict(z=z0, eps=np.zeros((n, K)), sawtooth=tau, lag=lag, remainder_std=0.06e-3,
+              period=1e-3, **args)
+    ref = tm.timed_motion(ya, yg, iterations=64, gauss_newton_steps=2, **kw)
+    H = tm.timed_information(ya, yg, z=ref.z, delay=tau + ref.eps, lag=lag, **args)
+    H += np.eye(15)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :] + 1e-300)
+    sig = np.sqrt(np.diagonal(np.linalg.inv(H), axis1=1, axis2=2))
+    print(f"timed solve, {K} + {K} triads x {n} samples, remainder 0.06 ms, from the motion "
+          f"without timing; reference 64 rounds x 2 steps, cost {ref.cost:.6e}")
+    print("  rounds steps  |Δz|/σ RMS: s, ω, ω̇, ṡ, ω̇_g             max |Δz|/σ  Δε/0.06ms RMS"
+          "  cost/ref − 1  time (s)")
+    for st in steps:
+        for it in rounds:
+            t0 = time.perf_counter()
+            out = tm.timed_motion(ya, yg, iterations=it, gauss_newton_steps=st, **kw)
+            dt = time.perf_counter() - t0
+            d = (out.z - ref.z) / sig
+            rms = [np.sqrt(np.mean(d[:, i:i + 3] ** 2)) for i in range(0, 15, 3)]
+            de = np.sqrt(np.mean((tm.remainder(out.eps - ref.eps, 1e-3) / 0.06e-3) ** 2))
+            print(f"  {it:6d} {st:5d}  " + " ".join(f"{x:7.1e}" for x in rms)
+                  + f"  {np.abs(d).max():9.2e}   {de:9.2e}   {out.cost / ref.cost - 1:11.3e}"
+                  f"   {dt:6.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--iterations", type=int, default=4, help="timed_iterations")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the numpy timed solve")
+    ap.add_argument("--convergence", action="store_true")
     args = ap.parse_args()
     n = 10_000 if args.quick else 100_000
     rng = np.random.default_rng(0)
@@ -64,6 +126,10 @@ def main():
     eps = rng.normal(0, 0.06e-3, (n, K))
     ya = accel_timed(s, w, dw, sd, r, tau + eps) + sa * rng.normal(size=(n, K, 3))
     yg = gyro_timed(w, dwg, tau + eps, lag) + sg * rng.normal(size=(n, K, 3))
+    if args.convergence:
+        with one_blas_thread():
+            convergence(ya, yg, r, sa, sg, tau, lag, (1, 2, 3, 4, 6, 8, 16), (1, 2, 3))
+        return
     variants = {
         "without timing": lambda: estimate_motion(ya, yg, r, accel_std=sa, gyro_std=sg),
         "timing, ages as given": lambda: estimate_motion(
@@ -73,6 +139,12 @@ def main():
             ya, yg, r, accel_std=sa, gyro_std=sg, delay=tau, lag=lag, remainder_std=0.06e-3,
             timed_iterations=args.iterations),
     }
+    if not args.no_numpy:
+        variants["timing, ages as given, numpy"] = numpy_solve(variants["timing, ages as given"])
+        variants["timing, remainder, numpy"] = numpy_solve(variants["timing, remainder 0.06 ms"])
+    tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)), eps=np.zeros((8, K)), sawtooth=tau[:8],
+                    lag=lag, remainder_std=None, period=1e-3, **array_args(r, sa, sg, 8))
+    print(f"timed solve: {'compiled (numba), compiled before timing' if tm._compiled() else 'numpy'}")
     times = {k: [] for k in variants}
     out = {}
     with one_blas_thread():
@@ -90,8 +162,18 @@ def main():
         wall = statistics.median(t[0] for t in times[k])
         cpu = statistics.median(t[1] for t in times[k])
         err = np.sqrt(np.nanmean((out[k].dw - dw) ** 2))
-        print(f"  {k:28s} median {wall:6.3f} s wall ({wall / base_w:5.2f}x), {cpu:6.3f} s CPU "
+        print(f"  {k:30s} median {wall:6.3f} s wall ({wall / base_w:5.2f}x), {cpu:6.3f} s CPU "
               f"({cpu / base_c:5.2f}x); RMS error of ω̇ {err:7.2f} rad/s²")
+    for a, b in (("timing, ages as given", "timing, ages as given, numpy"),
+                 ("timing, remainder 0.06 ms", "timing, remainder, numpy")):
+        if b in out:
+            wa = statistics.median(t[0] for t in times[a])
+            wb = statistics.median(t[0] for t in times[b])
+            ca = statistics.median(t[1] for t in times[a])
+            cb = statistics.median(t[1] for t in times[b])
+            diff = np.nanmax(np.abs(out[a].dw - out[b].dw))
+            print(f"  {a}: numpy / compiled {wb / wa:5.1f}x wall, {cb / ca:5.1f}x CPU; "
+                  f"ω̇ differs by at most {diff:.1e} rad/s²")
 
 
 if __name__ == "__main__":
