@@ -106,18 +106,19 @@ def test_timed_motion_takes_the_compiled_loop():
 
 def test_solve_falls_back_to_lu_where_the_matrix_is_not_positive_definite():
     rng = np.random.default_rng(46)
-    X = rng.normal(size=(15, 15))
-    H = X + X.T  # symmetric, indefinite
-    g = rng.normal(size=15)
-    dz, Hf = np.empty(15), np.empty((15, 15))
-    Hu = np.triu(H)  # the loop reads the upper triangle and the diagonal
-    kern._solve(Hu.copy(), g, dz, Hf)
-    Hr = H + np.diag(1e-12 * np.diag(H) + 1e-300)
-    np.testing.assert_allclose(dz, np.linalg.solve(Hr, g), rtol=1e-10)
-    S = X @ X.T + np.eye(15)  # positive definite: the Cholesky path
-    kern._solve(np.triu(S), g, dz, Hf)
-    Sr = S + np.diag(1e-12 * np.diag(S) + 1e-300)
-    np.testing.assert_allclose(dz, np.linalg.solve(Sr, g), rtol=1e-10)
+    B = kern.LANES
+    H = np.empty((15, 15, B))
+    for b in range(B):
+        X = rng.normal(size=(15, 15))
+        # lane 1 symmetric indefinite (LU), the others positive definite (Cholesky)
+        H[:, :, b] = X + X.T if b == 1 else X @ X.T + np.eye(15)
+    g = rng.normal(size=(15, B))
+    dz, Hf = np.empty((15, B)), np.empty((15, 15, B))
+    # the loop reads the upper triangle and the diagonal
+    kern._solve(np.triu(H.transpose(2, 0, 1)).transpose(1, 2, 0).copy(), g, dz, Hf)
+    for b in range(B):
+        Hr = H[:, :, b] + np.diag(1e-12 * np.diag(H[:, :, b]) + 1e-300)
+        np.testing.assert_allclose(dz[:, b], np.linalg.solve(Hr, g[:, b]), rtol=1e-10)
 
 
 def test_numpy_path_without_jit():
