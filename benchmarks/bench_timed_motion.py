@@ -102,6 +102,20 @@ def convergence(ya, yg, r, sa, sg, tau, lag, rounds, steps):
             print(f"  {it:6d} {st:5d}  " + " ".join(f"{x:7.1e}" for x in rms)
                   + f"  {np.abs(d).max():9.2e}   {de:9.2e}   {out.cost / ref.cost - 1:11.3e}"
                   f"   {dt:6.2f}")
+    print("one Gauss–Newton step a round against two, from the same start (σ of the two-step "
+          "result's information):")
+    for rs in (0.06e-3, None):
+        kw["remainder_std"] = rs
+        for it in rounds[1:4]:
+            a = tm.timed_motion(ya, yg, iterations=it, gauss_newton_steps=2, **kw)
+            b = tm.timed_motion(ya, yg, iterations=it, gauss_newton_steps=1, **kw)
+            H = tm.timed_information(ya, yg, z=a.z, delay=tau + a.eps, lag=lag, **args)
+            H += np.eye(15)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :]
+                                     + 1e-300)
+            d = (b.z - a.z) / np.sqrt(np.diagonal(np.linalg.inv(H), axis1=1, axis2=2))
+            print(f"  remainder {'as given' if rs is None else f'{rs * 1e3:.2f} ms'}, {it} rounds: "
+                  f"|Δz|/σ RMS {np.sqrt(np.mean(d ** 2)):.2e}, max {np.abs(d).max():.2e}; "
+                  f"ε within {np.abs(b.eps - a.eps).max():.1e} s; cost {b.cost / a.cost - 1:.1e}")
 
 
 def main():

@@ -26,6 +26,11 @@ positions and gains, and the Gauss–Newton matrix over the chips is
 whose blocks are products of the (n, K) ages and their squares with
 constants: the cost per sample of the normal equations does not grow with
 the number of chips.
+
+With numba the descent runs as one compiled loop over the samples
+(:mod:`imuarray.fusion._timed_kernels`: the same iterates, without the
+(n, 6K) temporaries); this module's numpy solve is its reference and the
+path without numba or with ``NUMBA_DISABLE_JIT=1``.
 """
 
 from __future__ import annotations
