@@ -40,9 +40,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IMUARRAY_MIMU4444", ROOT.parent / "shared" / "data" / "mimu4444"))
 
-#: variant → (passes, rounds in estimate_timing, rounds in timed_readings)
+#: variant → (passes, rounds in estimate_timing, rounds in timed_readings[, Gauss–Newton
+#: steps per round, 2 when not given])
 VARIANTS = {"a": (3, 4, 3), "b": (5, 4, 3), "c12": (3, 12, 12), "c16": (3, 16, 16),
-            "d12": (5, 12, 12), "d16": (5, 16, 16), "p1": (1, 4, 3), "p2": (2, 4, 3)}
+            "d12": (5, 12, 12), "d16": (5, 16, 16), "p1": (1, 4, 3), "p2": (2, 4, 3),
+            "p2s1": (2, 4, 3, 1)}
 
 
 def scatter(P, S):
@@ -66,7 +68,8 @@ def run_variant(name, runs):
     from imuarray.calibration import timing as timing_module
     from imuarray.datasets import load_mimu4444
 
-    passes, est, read = VARIANTS[name]
+    passes, est, read, *steps = VARIANTS[name]
+    timing_module.GAUSS_NEWTON_STEPS = steps[0] if steps else 2
     timing_module.TIMING_PASSES = passes
     timing_module.ESTIMATE_ROUNDS = est
     timing_module.READINGS_ROUNDS = read

@@ -71,7 +71,7 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "estimate_timin
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
            "timed_motion", "timing_corrections", "BEAT_INSTABILITY", "TIMING_PASSES",
-           "ESTIMATE_ROUNDS", "READINGS_ROUNDS"]
+           "ESTIMATE_ROUNDS", "READINGS_ROUNDS", "GAUSS_NEWTON_STEPS"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,7 +247,7 @@ def timed_motion(pb, z, eps, sawtooth, lag, remainder_std, *, period, iterations
     the remainder prior) never rises from the start."""
     out = _timed_motion(pb.accel, pb.gyro, z=z, eps=eps, sawtooth=sawtooth, lag=lag,
                         remainder_std=remainder_std, period=period, iterations=iterations,
-                        **_timed_args(pb))
+                        gauss_newton_steps=GAUSS_NEWTON_STEPS, **_timed_args(pb))
     return out.z, out.eps, out.cost
 
 
@@ -433,6 +433,9 @@ TIMING_PASSES = 2
 #: (its ``motion_rounds`` when not given); the lag's parabola takes 2 rounds
 #: from that solve's result.
 ESTIMATE_ROUNDS = 4
+
+#: Gauss–Newton steps in ``z`` per round of every per-sample timed solve.
+GAUSS_NEWTON_STEPS = 2
 
 #: The same in :func:`timed_readings` (its ``motion_rounds`` when not given).
 READINGS_ROUNDS = 3
