@@ -585,9 +585,16 @@ def run_real(a, out):
                 print(f"    gauge {k:28s} median {v['median_um']:5.1f}  RMS {v['rms_um']:5.1f} µm")
 
 
-def run_check(out):
+def check():
     """The study's Jacobians against central differences, and its dense
-    first-order model against the library's ``timed_residuals``."""
+    first-order model against the library's (``_residuals`` of
+    :mod:`imuarray.calibration.timing`), on random samples.
+
+    Returns
+    -------
+    dict — ``jacobian_rel_error`` (worst over z, τ and c, relative to the
+    largest entry) and ``first_order_vs_library_rel``
+    """
     from imuarray.calibration import timing
     from imuarray.calibration.timing import TimingData
 
@@ -637,11 +644,16 @@ def run_check(out):
     lib = timing._residuals(pb, z15, tau, lag, jac=True)
     own = dense_residuals(TimedTerms(), pb, z15, tau, lag, jac=True)
     agree = max(float(np.abs(lib[i] - own[i]).max() / np.abs(lib[i]).max()) for i in (0, 2, 3))
-    out["check"] = {"jacobian_rel_error": worst, "first_order_vs_library_rel": agree}
-    print(f"check: Jacobians against central differences, worst relative error {worst:.1e}; "
-          f"first-order model against the library's timed residuals {agree:.1e}")
-    if worst > 1e-5 or agree > 1e-9:
-        raise SystemExit("check failed")
+    return {"jacobian_rel_error": worst, "first_order_vs_library_rel": agree}
+
+
+def run_check(out):
+    out["check"] = c = check()
+    print(f"check: Jacobians against central differences, worst relative error "
+          f"{c['jacobian_rel_error']:.1e}; first-order model against the library's timed "
+          f"residuals {c['first_order_vs_library_rel']:.1e}")
+    if c["jacobian_rel_error"] > 1e-5 or c["first_order_vs_library_rel"] > 1e-9:
+        raise SystemExit("check failed: the study's model no longer matches the library")
 
 
 def main():

@@ -1,0 +1,74 @@
+"""What limits the first-order read-out timing model on the simulator, and
+the study of the terms beyond it (``benchmarks/study_timing_terms.py``,
+``benchmarks/RESULTS_timing.md``, "Beyond the first-order model").
+
+- The study's own timed model (used to try the terms the library leaves
+  out) has Jacobians that match central differences, and its first-order
+  part equals the library's timed residuals: the study keeps measuring what
+  it says while the library's solver changes inside.
+- On the hand-held preset the first-order model's position error comes
+  from the shocks: the same seeded record without shocks calibrates far
+  better.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+
+import numpy as np
+from conftest import REPO
+
+from imuarray.calibration import calibrate
+from imuarray.calibration.solvers import truth_in_gauge
+from imuarray.datasets import mimu4444
+from imuarray.datasets.simulator import Regime
+
+
+def _study():
+    spec = importlib.util.spec_from_file_location(
+        "study_timing_terms", REPO / "benchmarks" / "study_timing_terms.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_study_model_matches_finite_differences_and_library():
+    c = _study().check()
+    assert c["jacobian_rel_error"] < 1e-6
+    assert c["first_order_vs_library_rel"] < 1e-10
+
+
+def _error_um(cal, truth):
+    g = truth_in_gauge(truth.positions, truth.accel_gain, truth.accel_bias, truth.gyro_gain,
+                       truth.gyro_bias)
+    d = (cal.positions - cal.positions[0]) - (g.r - g.r[0])
+    return float(np.sqrt(np.mean(d[1:] ** 2)) * 1e6)
+
+
+#: Simulated seconds: long enough for the timing to be identified (it is on
+#: in both records), short enough for CI.
+DURATION = 10.0
+
+#: The error with shocks must exceed the error without them by this factor.
+#: Measured at 10 s, seeds 1–5 (benchmarks/RESULTS_timing.md, "Beyond the
+#: first-order model"): 147 / 20, 282 / 29, 211 / 28, 461 / 52, 385 / 24 µm,
+#: ratios 7.4–16; at 60 s, seeds 1–3, 86–138 against 2.9–8.0 µm. A
+#: simulator that ignored the shock rate (the same record twice) gives 1.
+RATIO = 3.0
+
+
+def test_shocks_are_what_limits_the_first_order_model():
+    """Seeded 10 s of the hand-held preset (read-out timing on), the
+    default calibration, with and without the shocks: without them the
+    position error against the truth is several times smaller."""
+    base = Regime.preset("mimu4444-handheld")
+    calm = dataclasses.replace(base, handheld=dataclasses.replace(base.handheld, shock_rate=0.0))
+    board = mimu4444(corners=True)
+    err = {}
+    for name, regime in (("shocks", base), ("calm", calm)):
+        log_ = regime.simulate(board, duration=DURATION, seed=1)
+        cal = calibrate(log_, model="full", progress=False)
+        assert cal.timing is not None, f"{name}: the read-out timing was not turned on"
+        err[name] = _error_um(cal, log_.truth)
+    assert err["calm"] * RATIO < err["shocks"], err
