@@ -1,5 +1,6 @@
 """What limits the first-order read-out timing model on the simulator, and
-the study of the terms beyond it (``benchmarks/study_timing_terms.py``,
+the study of the terms beyond it (``benchmarks/study_timing_terms.py`` and
+its model ``benchmarks/timing_terms.py``,
 ``benchmarks/RESULTS_timing.md``, "Beyond the first-order model").
 
 - The study's own timed model (used to try the terms the library leaves
@@ -27,7 +28,7 @@ from imuarray.datasets.simulator import Regime
 
 def _study():
     spec = importlib.util.spec_from_file_location(
-        "study_timing_terms", REPO / "benchmarks" / "study_timing_terms.py")
+        "timing_terms", REPO / "benchmarks" / "timing_terms.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
