@@ -434,11 +434,12 @@ TIMING_PASSES = 2
 #: from that solve's result.
 ESTIMATE_ROUNDS = 4
 
-#: Gauss–Newton steps in ``z`` per round of every per-sample timed solve: on
-#: the five MIMU4444 runs one step a round leaves the positions 1.3 µm RMS
-#: from two (max 5.3 µm; their σ about 29 µm), the scatter the same
-#: (benchmarks/RESULTS_timing.md, "Fewer passes").
-GAUSS_NEWTON_STEPS = 1
+#: Gauss–Newton steps in ``z`` per round of every per-sample timed solve, as
+#: :func:`imuarray.fusion.timed_motion.timed_motion`'s default (the streaming
+#: filter's correction and ``estimate_motion(delay=...)`` equal this solve's);
+#: one step a round would leave the five MIMU4444 runs' positions 1.3 µm RMS
+#: from two at about 8 % less time (benchmarks/RESULTS_timing.md, "Fewer passes").
+GAUSS_NEWTON_STEPS = 2
 
 #: The same in :func:`timed_readings` (its ``motion_rounds`` when not given).
 READINGS_ROUNDS = 3
