@@ -92,24 +92,21 @@ def _timing_of_recording(log, cal):
     None (with a warning) where the recording does not show it."""
     import warnings
 
-    from imuarray.calibration.timing import EXPLAINED_MIN, estimate_timing, moving_timing_data
+    from imuarray.calibration.timing import (EXPLAINED_MIN, determined_timing_data,
+                                             estimate_timing)
 
     tm = cal.timing
     if tm.n_chips != log.n_accel or log.n_gyro != log.n_accel:
         raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
                          f"{log.n_accel} accelerometers and {log.n_gyro} gyroscopes; fuse a "
                          f"log of the board it was estimated on")
-    idx, pb, motion = moving_timing_data(log, cal, np.full(log.n_samples, -1))
-    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
-    fast = ok & (np.linalg.norm(np.where(np.isfinite(motion[2]), motion[2], 0.0), axis=1) > 200.0)
+    _, pb, motion = determined_timing_data(log, cal)
+    fast = np.linalg.norm(motion[2], axis=1) > 200.0
     why = None
     if fast.sum() < 200:
         why = f"{int(fast.sum())} samples above 200 rad/s² (200 needed)"
     else:
-        pb = type(pb)(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
-                                                     "gyro_valid")),
-                      pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
-        new, _, _ = estimate_timing(pb, tuple(m[ok] for m in motion), period=tm.period,
+        new, _, _ = estimate_timing(pb, motion, period=tm.period,
                                     remainder_std=tm.remainder_std, lag0=tm.lag)
         if new.explained >= EXPLAINED_MIN:
             logger.info("read-out timing of this recording: c = %.3f ms (calibration %.3f ms)",

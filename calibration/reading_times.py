@@ -30,9 +30,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from imuarray.calibration.timing import (READINGS_ROUNDS, TimingData, TimingEstimate,
-                                         moving_timing_data, timed_motion, timing_corrections,
-                                         tone_periodogram)
+from imuarray.calibration.timing import (READINGS_ROUNDS, TimingEstimate,
+                                         determined_timing_data, moving_timing_data,
+                                         timed_motion, timing_corrections, tone_periodogram)
 from imuarray.fusion.model import readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
 
@@ -275,13 +275,7 @@ def known_age_readings(log_, cal, ages, *, motion_rounds=None):
                          f"shape {ages.shape} but the log has {log_.n_samples} samples of "
                          f"{log_.n_accel} IMUs; apply it to a log of the board it was "
                          f"estimated on")
-    idx, pb, motion = moving_timing_data(log_, cal, np.full(log_.n_samples, -1))
-    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
-    idx = idx[ok]
-    pb = TimingData(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
-                                                 "gyro_valid")),
-                    pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
-    s, w, dw = (m[ok] for m in motion)
+    idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
     tau = ages[idx] + tm.lag  # about t_i (module notes)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z, _, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, None, period=tm.period,

@@ -66,7 +66,8 @@ from imuarray.fusion.timed_motion import timed_motion as _timed_motion
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "estimate_timing",
+__all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "determined_timing_data",
+           "estimate_timing",
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
            "timed_readings",
@@ -495,6 +496,19 @@ def moving_timing_data(log_, cal, pose):
     return idx, pb, (m.s, m.w, m.dw)
 
 
+def determined_timing_data(log_, cal):
+    """Every sample of ``log_`` whose motion the calibration ``cal``
+    determines, taken as moving, as :func:`moving_timing_data` gives them:
+    ``(idx, pb, (s, w, dw))`` with only the samples whose ML motion without
+    timing is finite."""
+    idx, pb, motion = moving_timing_data(log_, cal, np.full(log_.n_samples, -1))
+    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
+    pb = TimingData(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
+                                                 "gyro_valid")),
+                    pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
+    return idx[ok], pb, tuple(m[ok] for m in motion)
+
+
 def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
                           remainder_std=0.06e-3, iterations=None):
     """The calibration ``first`` (without timing) refined with per-chip
@@ -612,13 +626,7 @@ def timed_readings(log_, cal, *, motion_rounds=None):
         raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
                          f"{log_.n_accel} accelerometers and {log_.n_gyro} gyroscopes; apply it "
                          f"to a log of the board it was estimated on")
-    idx, pb, motion = moving_timing_data(log_, cal, np.full(log_.n_samples, -1))
-    ok = np.all(np.isfinite(np.concatenate(motion, axis=1)), axis=1)
-    idx = idx[ok]
-    pb = TimingData(*(getattr(pb, f)[ok] for f in ("time", "accel", "gyro", "accel_valid",
-                                                 "gyro_valid")),
-                  pb.Ta, pb.ba, pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
-    s, w, dw = (m[ok] for m in motion)
+    idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
     saw = tm.delay(pb.time)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z, eps, _ = timed_motion(pb, z, np.zeros_like(saw), saw, tm.lag, tm.remainder_std,
