@@ -30,8 +30,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from imuarray.calibration.timing import (READINGS_ROUNDS, TimingEstimate,
-                                         determined_timing_data, moving_timing_data,
+from imuarray.calibration.timing import (TimingEstimate, moving_timing_data, readings_at_ages,
                                          timed_motion, timing_corrections, tone_periodogram)
 from imuarray.fusion.model import readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
@@ -275,13 +274,6 @@ def known_age_readings(log_, cal, ages, *, motion_rounds=None):
                          f"shape {ages.shape} but the log has {log_.n_samples} samples of "
                          f"{log_.n_accel} IMUs; apply it to a log of the board it was "
                          f"estimated on")
-    idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
-    tau = ages[idx] + tm.lag  # about t_i (module notes)
-    z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
-    z, _, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, None, period=tm.period,
-                           iterations=READINGS_ROUNDS if motion_rounds is None
-                           else int(motion_rounds))
-    da, dg = timing_corrections(pb, z, tau, tm.lag)
-    accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
-    gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
-    return accel, gyro
+    # about t_i (module notes); the ages are measured: no remainder
+    return readings_at_ages(log_, cal, lambda idx, pb: ages[idx] + tm.lag, remainder_std=None,
+                            motion_rounds=motion_rounds)

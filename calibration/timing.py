@@ -70,7 +70,7 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "determined_tim
            "estimate_timing",
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
-           "timed_readings",
+           "timed_readings", "readings_at_ages",
            "timed_motion", "timing_corrections", "BEAT_INSTABILITY", "TIMING_PASSES",
            "ESTIMATE_ROUNDS", "READINGS_ROUNDS", "GAUSS_NEWTON_STEPS"]
 
@@ -626,14 +626,28 @@ def timed_readings(log_, cal, *, motion_rounds=None):
         raise ValueError(f"the calibration's timing has {tm.n_chips} chips but the log has "
                          f"{log_.n_accel} accelerometers and {log_.n_gyro} gyroscopes; apply it "
                          f"to a log of the board it was estimated on")
+    return readings_at_ages(log_, cal, lambda idx, pb: tm.delay(pb.time),
+                            remainder_std=tm.remainder_std, motion_rounds=motion_rounds)
+
+
+def readings_at_ages(log_, cal, ages_of, *, remainder_std, motion_rounds=None):
+    """The raw readings of ``log_`` with the first-order timing terms of
+    ``cal.timing``'s lag subtracted at the ages ``ages_of(idx, pb)`` (n, K)
+    s of the samples whose motion ``cal`` determines
+    (:func:`determined_timing_data`); the others as they are. With
+    ``remainder_std`` each age gets a fitted remainder, with None it is used
+    as given. Returns ``(accel, gyro)``, copies."""
+    tm = cal.timing
+    accel = np.array(log_.accel, dtype=float)
+    gyro = np.array(log_.gyro, dtype=float)
     idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
-    saw = tm.delay(pb.time)
+    tau = ages_of(idx, pb)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
-    z, eps, _ = timed_motion(pb, z, np.zeros_like(saw), saw, tm.lag, tm.remainder_std,
+    z, eps, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, remainder_std,
                              period=tm.period,
                              iterations=READINGS_ROUNDS if motion_rounds is None
                              else int(motion_rounds))
-    da, dg = timing_corrections(pb, z, saw + eps, tm.lag)
+    da, dg = timing_corrections(pb, z, tau + eps, tm.lag)
     accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
     gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
     return accel, gyro
