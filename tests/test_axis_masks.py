@@ -14,9 +14,9 @@ from imuarray.calibration import calibrate, position_crb
 from imuarray.calibration._motion_blocks import motion_from_partial_gyros
 from imuarray.calibration._structured_full import StructuredFull
 from imuarray.calibration._structured_positions import StructuredPositions
-from imuarray.calibration.problem import Data, Layout, Params, dynamic_residuals
+from imuarray.calibration.problem import Data, Layout, Params
 from imuarray.datasets import mimu4444, simulate
-from schur_checks import assert_same, generic
+from schur_checks import assert_same, assert_step_same, generic
 from imuarray.datasets.simulator import Regime
 
 PERFECT = dict(accel_gain_std=0, accel_bias_std=0, gyro_gain_std=0, gyro_bias_std=0)
@@ -79,17 +79,7 @@ def test_structured_accumulation_with_axis_masks_equals_the_generic_schur(full):
     sa = (StructuredFull if full else StructuredPositions)(data, layout)
     ours = sa.accumulate(prm, x, score_segment=seg, n_segments=13, chunk=53, workers=2, keep=True)
     assert_same(ours, ref)
-    U, gx = ref._U(blk)
-    W, _ = ref._W(blk)
-    delta = 1e-4 * rng.normal(size=layout.size)
-    delta[~layout.free] = 0.0
-    prm_new = layout.unpack(layout.pack(prm) + delta, prm)
-    x_ref = x + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
-    ea, eg, _ = dynamic_residuals(prm_new, x_ref, data, slice(None))
-    for kept in (None, ours.kept):
-        x_new, cost = sa.step(prm, x, delta, prm_new, kept=kept, chunk=41)
-        np.testing.assert_allclose(x_new, x_ref, rtol=0, atol=1e-11 * np.abs(x).max())
-        assert cost == pytest.approx(float((ea ** 2).sum() + (eg ** 2).sum()), rel=1e-11)
+    assert_step_same(sa, ours, ref, blk, layout, prm, x, data, rng)
 
 
 @pytest.mark.parametrize("full", [False, True])

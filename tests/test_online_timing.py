@@ -2,13 +2,11 @@
 timed fit, the phase tracker, the acquisition's decision, and the filter on
 simulated boards with and without per-chip timing."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 
-from imuarray.datasets import Board, mimu4444, simulate
-from imuarray.datasets.simulator import Regime
+from imuarray.datasets import Board, simulate
 from imuarray.fusion._online_timed import common_level, timed_fit
 from imuarray.fusion._readout_tracker import ReadoutTracker, sawtooth
 from imuarray.fusion.model import accel_timed, gyro_timed

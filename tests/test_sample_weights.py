@@ -9,9 +9,9 @@ import pytest
 
 from imuarray.calibration._structured_full import StructuredFull
 from imuarray.calibration._structured_positions import StructuredPositions
-from imuarray.calibration.problem import Data, Layout, Params, dynamic_residuals
+from imuarray.calibration.problem import Data, Layout, Params
 from imuarray.datasets import mimu4444, simulate
-from schur_checks import assert_same, generic
+from schur_checks import assert_same, assert_step_same, generic
 
 
 def weighted_data(lg, rng, *, masks):
@@ -52,17 +52,7 @@ def test_structured_full_with_sample_weights_equals_the_generic_schur(masks):
     plain = StructuredFull(Data(data.accel, data.gyro, data.accel_valid, data.gyro_valid,
                                 data.accel_std, data.gyro_std), layout).accumulate(prm, x)
     assert np.abs(plain.S - ref.S).max() > 1e-3 * np.abs(ref.S).max()
-    U, gx = ref._U(blk)
-    W, _ = ref._W(blk)
-    delta = 1e-4 * rng.normal(size=layout.size)
-    delta[~layout.free] = 0.0
-    prm_new = layout.unpack(layout.pack(prm) + delta, prm)
-    x_ref = x + np.linalg.solve(U, (gx - W @ delta)[..., None])[..., 0]
-    ea, eg, _ = dynamic_residuals(prm_new, x_ref, data, slice(None))
-    for kept in (None, ours.kept):
-        x_new, cost = sa.step(prm, x, delta, prm_new, kept=kept, chunk=41)
-        np.testing.assert_allclose(x_new, x_ref, rtol=0, atol=1e-11 * np.abs(x).max())
-        assert cost == pytest.approx(float((ea ** 2).sum() + (eg ** 2).sum()), rel=1e-11)
+    assert_step_same(sa, ours, ref, blk, layout, prm, x, data, rng)
 
 
 def test_equal_weights_are_the_noise_levels_scaled():
