@@ -1,0 +1,310 @@
+"""Does each accelerometer axis sense at its own point? A per-axis sensing
+point ("size effect"), fitted to the timed model's residuals, on the real
+runs and on the simulator.
+
+The library's model gives each accelerometer triad k one sensing point r_k:
+every axis a of it reads ``e_aᵀ (s + ω̇×r_k + ω×(ω×r_k))`` (Eq. 1 of
+H. Carlsson, I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor
+Arrays", IEEE Sensors Journal 21(6), 2021). In a MEMS chip the three axes are
+separate proof masses, and a triad whose axes sit at different points has an
+"accelerometer size effect" (P. G. Savage, "Strapdown Analytics", Strapdown
+Associates, 2000, ch. 7 on accelerometer size-effect compensation in
+strapdown systems). This study asks whether the real board shows one and what
+it does to the positions.
+
+For every run it calibrates with the library's default
+(``calibrate(log, model="full")``, read-out timing estimated), solves the
+per-sample timed motion ``z = [s, ω, ω̇, ṡ, ω̇_g]`` and the age remainders as
+:func:`imuarray.calibration.timing.timed_readings` does, and then fits one
+offset ``δ_ka`` (3-vector, m, board frame) per triad k and board axis a, so
+that axis a of triad k reads at ``r_k + δ_ka``. The fit is one Gauss–Newton
+step of the whitened accelerometer and gyroscope residuals in ``δ`` with
+every sample's ``z`` eliminated (its Schur complement; the age remainders,
+gains, biases and timing held at the calibration's values). A common offset
+of one axis over all triads is the per-sample ``s`` of that axis, so the
+reference triad's offsets are fixed to zero: every ``δ_ka`` is relative to
+the reference triad's point for the same axis, which is also where the
+calibration puts it.
+
+Printed and written (``--json``): per run, the share of the accelerometer
+part of the cost that the offsets remove; the offsets' mean over the runs
+and their run-to-run std; the run-to-run scatter (std over the runs, median
+and RMS over the 21 non-reference coordinates) of the triads' points r_k and
+of each axis's point ``r_k + δ_ka``. ``--rounds N`` alternates N times
+between calibrating the readings with the offsets found so far removed and
+fitting the offsets again (the offsets trade with the per-sample ``ṡ``
+times each chip's age, so one step finds only part of them). With
+``--sim-seeds`` the same on the
+simulator's hand-held regime (``Regime.preset("mimu4444-handheld")``), which
+has one sensing point per triad: the control, where the offsets must come
+out at the noise and remove almost nothing; with ``--inject-um`` the simulator's readings get
+offsets like the real board's, which the fit must find.
+
+Run::
+
+    OPENBLAS_NUM_THREADS=1 nice -n 15 python benchmarks/study_size_effect.py \
+        --sim-seeds 0 1 --json size_effect.json
+    python benchmarks/study_size_effect.py --runs --sim-seeds 3 --duration 300 \
+        --inject-um 500 --rounds 3
+
+(about 40 s a real run and about a minute a simulated 600 s log on the 2-core
+development machine; the real runs are read from ``../shared/data/mimu4444``
+or ``$IMUARRAY_MIMU4444``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from imuarray.calibration import calibrate
+from imuarray.calibration.timing import READINGS_ROUNDS, determined_timing_data, timed_motion
+from imuarray.fusion.model import accel_timed, gyro_timed, skew
+
+CHUNK = 4096
+
+
+def _data_dir():
+    env = os.environ.get("IMUARRAY_MIMU4444")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mimu4444"
+
+
+def _whitened(pb, z, tau, lag, sl):
+    """Whitened residuals (m, 6K) of the timed model at the samples ``sl``:
+    accelerometer rows (triad-major, 3 a triad), then gyroscope rows."""
+    s, w, dw, sd, dwg = (z[sl, j:j + 3] for j in range(0, 15, 3))
+    ya = np.einsum("kij,nkj->nki", pb.Ta, accel_timed(s, w, dw, sd, pb.r, tau[sl])) + pb.ba
+    yg = np.einsum("kij,nkj->nki", pb.Tg, gyro_timed(w, dwg, tau[sl], lag)) + pb.bg
+    ea = (pb.accel[sl] - ya) / pb.sa[None, :, None] * pb.accel_valid[sl, :, None]
+    eg = (pb.gyro[sl] - yg) / pb.sg[None, :, None] * pb.gyro_valid[sl, :, None]
+    m = ea.shape[0]
+    return np.concatenate([ea.reshape(m, -1), eg.reshape(m, -1)], axis=1)
+
+
+def axis_point_offsets(log_, cal):
+    """The per-axis sensing-point offsets of ``cal`` on ``log_`` (see the
+    module docstring).
+
+    Returns a dict: ``delta`` (K, 3, 3) m, ``[triad, board axis, xyz]``,
+    the reference triad's zero; ``sigma`` (K, 3, 3) m, the Gauss–Newton σ
+    with the noise scaled by the residual misfit after the fit (a white-noise
+    σ, not a sandwich: read the run-to-run std instead); ``accel_cost`` and
+    ``cost`` (whitened sums of squares before the fit), ``removed`` (the
+    cost the fit removes), ``n`` samples.
+    """
+    tm = cal.timing
+    if tm is None:
+        raise ValueError("the calibration has no read-out timing; calibrate with timing='auto'")
+    idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
+    tau = tm.delay(pb.time)
+    z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
+    z, eps, _ = timed_motion(pb, z0, np.zeros_like(tau), tau, tm.lag, tm.remainder_std,
+                             period=tm.period, iterations=READINGS_ROUNDS)
+    ages = tau + eps
+    n, K = z.shape[0], pb.r.shape[0]
+    p = 9 * (K - 1)
+    N = np.zeros((p, p))
+    g = np.zeros(p)
+    cost = accel_cost = 0.0
+    n_readings = 0
+    for a0 in range(0, n, CHUNK):
+        sl = slice(a0, min(a0 + CHUNK, n))
+        e = _whitened(pb, z, ages, tm.lag, sl)
+        m = e.shape[0]
+        A = np.empty((m, 6 * K, 15))
+        for j in range(15):
+            h = 1e-6 * max(1.0, float(np.abs(z[:, j]).max()))
+            zp = z.copy()
+            zp[sl, j] += h
+            A[:, :, j] = (e - _whitened(pb, zp, ages, tm.lag, sl)) / h
+        # d model / d δ_ka: axis a of triad k moves by e_aᵀ C δ (C = [ω̇]× + [ω]×²), through T_k
+        C = skew(dw[sl]) + skew(w[sl]) @ skew(w[sl])
+        B = np.zeros((m, 6 * K, K, 3, 3))
+        for k in range(K):
+            wk = pb.accel_valid[sl, k, None] / pb.sa[k]
+            for a in range(3):
+                for i in range(3):
+                    B[:, 3 * k + i, k, a, :] = pb.Ta[k][i, a] * C[:, a, :] * wk
+        B = B.reshape(m, 6 * K, 9 * K)[:, :, 9:]
+        AtA = np.einsum("nri,nrj->nij", A, A) + 1e-12 * np.eye(15)
+        AtB = np.einsum("nri,nrj->nij", A, B)
+        Ate = np.einsum("nri,nr->ni", A, e)
+        X = np.linalg.solve(AtA, np.concatenate([AtB, Ate[..., None]], axis=2))
+        N += np.einsum("nri,nrj->ij", B, B) - np.einsum("nki,nkj->ij", AtB, X[..., :-1])
+        g += np.einsum("nri,nr->i", B, e) - np.einsum("nki,nk->i", AtB, X[..., -1])
+        cost += float((e ** 2).sum())
+        accel_cost += float((e[:, :3 * K] ** 2).sum())
+        n_readings += int(3 * (pb.accel_valid[sl].sum() + pb.gyro_valid[sl].sum()))
+    d = np.linalg.solve(N, g)
+    removed = float(g @ d)
+    scale = (cost - removed) / max(n_readings - 15 * n - p, 1)
+    sig = np.sqrt(np.diag(np.linalg.inv(N)) * scale)
+    delta, sigma = np.zeros((K, 3, 3)), np.zeros((K, 3, 3))
+    delta[1:], sigma[1:] = d.reshape(K - 1, 3, 3), sig.reshape(K - 1, 3, 3)
+    return dict(delta=delta, sigma=sigma, cost=cost, accel_cost=accel_cost, removed=removed, n=n,
+                idx=idx, w=z[:, 3:6], dw=z[:, 6:9], Ta=pb.Ta)
+
+
+def with_offsets_removed(log_, fit, delta):
+    """``log_`` with the accelerometer readings that the offsets ``delta``
+    (K, 3, 3) m add at the motion of ``fit`` subtracted (the samples whose
+    motion the calibration determines; at rest the offsets add nothing)."""
+    from imuarray.datasets import ArrayLog
+
+    C = skew(fit["dw"]) + skew(fit["w"]) @ skew(fit["w"])
+    u = np.einsum("nab,kab->nka", C, delta)
+    accel = np.array(log_.accel, dtype=float)
+    accel[fit["idx"]] -= np.einsum("kij,nkj->nki", fit["Ta"], u) * log_.accel_valid[fit["idx"], :, None]
+    return ArrayLog(log_.time, accel, log_.gyro, board=log_.board, accel_valid=log_.accel_valid,
+                    gyro_valid=log_.gyro_valid, pose=log_.pose, truth=log_.truth,
+                    metadata=log_.metadata, accel_axis_valid=log_.accel_axis_valid,
+                    gyro_axis_valid=log_.gyro_axis_valid, reading_time=log_.reading_time)
+
+
+def joint_fit(log_, rounds):
+    """Alternate ``rounds`` times: calibrate the readings with the offsets
+    found so far removed, then fit the offsets' increment at that
+    calibration. Returns ``(cal, fit, delta)`` of the last round, ``fit``
+    the first round's (its ``removed`` share is the one-step figure)."""
+    cal = calibrate(log_, model="full", progress=False)
+    fit = first = axis_point_offsets(log_, cal)
+    delta = fit["delta"].copy()
+    for _ in range(rounds - 1):
+        lg = with_offsets_removed(log_, fit, delta)
+        cal = calibrate(lg, model="full", progress=False)
+        fit = axis_point_offsets(lg, cal)
+        delta = delta + fit["delta"]
+    return cal, first, fit, delta
+
+
+def injected(log_, along):
+    """A simulated ``log_`` whose bottom-side triads (odd indices) read
+    their x and y axes ``along`` m further along the axis (the true motion
+    at each frame's time; ``truth.positions`` unchanged)."""
+    if along == 0.0:
+        return log_
+    tr = log_.truth
+    delta = np.zeros((log_.n_accel, 3, 3))
+    delta[1::2, 0, 0] = delta[1::2, 1, 1] = along
+    fit = dict(idx=np.arange(log_.n_samples), w=tr.w, dw=tr.dw, Ta=tr.accel_gain)
+    out = with_offsets_removed(log_, fit, -delta)
+    out.injected_delta = delta
+    return out
+
+
+def _scatter_um(points):
+    """Run-to-run std (µm) of each non-reference coordinate of ``points``
+    (runs, K, 3), relative to the reference triad."""
+    rel = points - points[:, :1]
+    return rel[:, 1:].std(axis=0, ddof=1).ravel() * 1e6
+
+
+def _summary(name, x):
+    return f"{name}: median {np.median(x):.1f} µm, RMS {np.sqrt(np.mean(x ** 2)):.1f} µm"
+
+
+def study(logs, label, rounds=1):
+    rows = []
+    for name, log_ in logs:
+        t0 = time.perf_counter()
+        cal, fit, last, delta = joint_fit(log_, rounds)
+        if rounds > 1:
+            print(f"{label} {name}: round {rounds} removes a further "
+                  f"{last['removed'] / last['accel_cost']:.1%} of its accelerometer cost", flush=True)
+        fit = dict(fit, delta=delta, sigma=last["sigma"])
+        fit["positions"] = cal.positions
+        if log_.truth is not None:
+            from imuarray.calibration.solvers import truth_in_gauge
+
+            tr = log_.truth
+            g = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain,
+                               tr.gyro_bias)
+            est = cal.positions[:, None, :] + delta
+            true = g.r[:, None, :] + np.asarray(getattr(log_, "injected_delta", 0.0))
+            fit["point_error"] = (est - est[:1]) - (true - true[:1])
+        rows.append((name, fit))
+        print(f"{label} {name}: {fit['n']} samples, the offsets remove "
+              f"{fit['removed'] / fit['accel_cost']:.1%} of the accelerometer cost "
+              f"({fit['removed'] / fit['cost']:.1%} of all), {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    return rows
+
+
+def report(rows, label):
+    D = np.array([f["delta"] for _, f in rows])
+    S = np.array([f["sigma"] for _, f in rows])
+    np.set_printoptions(suppress=True, precision=0, linewidth=140)
+    print(f"\n{label}: offsets δ_ka, µm, [triad][board axis x, y, z][x y z], mean over the runs")
+    print(D.mean(axis=0) * 1e6)
+    out = dict(delta_mean_um=(D.mean(axis=0) * 1e6).tolist(),
+               removed_share_accel=[f["removed"] / f["accel_cost"] for _, f in rows],
+               sigma_misfit_scaled_median_um=float(np.median(S[:, 1:]) * 1e6))
+    if len(rows) > 1:
+        print(f"{label}: their run-to-run std, µm")
+        print(D.std(axis=0, ddof=1) * 1e6)
+        R = np.array([f["positions"] for _, f in rows])
+        sc = {"triad": _scatter_um(R)}
+        for a, ax in enumerate("xyz"):
+            sc[f"axis {ax}"] = _scatter_um(R + D[:, :, a])
+        for k, v in sc.items():
+            print(f"{label}: scatter of the {k} points, " + _summary("", v)[2:])
+        out["delta_std_um"] = (D.std(axis=0, ddof=1) * 1e6).tolist()
+        out["scatter_median_um"] = {k: float(np.median(v)) for k, v in sc.items()}
+        out["scatter_rms_um"] = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in sc.items()}
+    if "point_error" in rows[0][1]:
+        E = np.array([f["point_error"] for _, f in rows])
+        print(f"{label}: error of each axis's point against the truth (relative to the "
+              f"reference triad), µm, mean over the runs")
+        print(E.mean(axis=0) * 1e6)
+        z = E[:, 1:] / S[:, 1:]
+        xy = E[:, 1:, :2]
+        print(f"{label}: x and y axes' points: RMS error {np.sqrt(np.mean(xy ** 2)) * 1e6:.1f} µm, "
+              f"RMS error/σ {np.sqrt(np.mean(z[:, :, :2] ** 2)):.2f}")
+        out["xy_point_error_rms_um"] = float(np.sqrt(np.mean(xy ** 2)) * 1e6)
+        out["xy_point_error_over_sigma_rms"] = float(np.sqrt(np.mean(z[:, :, :2] ** 2)))
+    print(f"{label}: misfit-scaled white-noise σ of δ, µm, median over the runs")
+    print(np.median(S, axis=0) * 1e6)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, nargs="*", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--sim-seeds", type=int, nargs="*", default=[])
+    ap.add_argument("--duration", type=float, default=600.0, help="simulated seconds")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="alternate calibrate and the offsets' fit this many times")
+    ap.add_argument("--inject-um", type=float, default=0.0,
+                    help="on the simulator, add this along-axis offset (µm) to the x and y "
+                         "axes of the bottom-side triads (odd indices), as the real board shows")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    out = {"machine": os.uname().nodename, "load_start": os.getloadavg()[0]}
+    if a.runs:
+        from imuarray.datasets import load_mimu4444
+
+        root = _data_dir()
+        if not root.is_dir():
+            raise SystemExit(f"no real data at {root}: set IMUARRAY_MIMU4444 or pass --runs")
+        logs = ((f"exp_{r}", load_mimu4444(root / f"exp_{r}" / "data.bin")) for r in a.runs)
+        out["real"] = report(study(logs, "real", a.rounds), "real")
+    if a.sim_seeds:
+        from imuarray.datasets import mimu4444
+        from imuarray.datasets.simulator import Regime
+
+        regime, board = Regime.preset("mimu4444-handheld"), mimu4444(corners=True)
+        logs = ((f"seed {s}", injected(regime.simulate(board, duration=a.duration, seed=s),
+                                       a.inject_um * 1e-6)) for s in a.sim_seeds)
+        out["sim"] = report(study(logs, "sim", a.rounds), "sim")
+    out["load_end"] = os.getloadavg()[0]
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
