@@ -618,9 +618,13 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
     full = layout.full
     K, G = layout.K, layout.G
     acc = rep.accumulation
-    if acc is None or acc.scores is None:
-        acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id,
-                                 n_segments=n_seg, workers=workers)
+    if acc is None or (covariance == "sandwich" and acc.scores is None):
+        # the reduced scores per time segment only for the sandwich, at the
+        # optimum (they cost about twice the rest of an accumulation)
+        sandwich = covariance == "sandwich"
+        acc = solvers.accumulate(data, st, layout, full=full,
+                                 score_segment=seg_id if sandwich else None,
+                                 n_segments=n_seg if sandwich else 0, workers=workers)
     exc = excitation_report(acc.S, layout, threshold=threshold, names=names)
     _refuse_unexcited(exc, threshold)
     cov_white = reduced_covariance(acc.S, layout)
@@ -712,9 +716,10 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
     solvers.forget_structured(data)  # masks or noise levels may have changed
     st = solvers.State(prm, x0, g)
     if method == "gauss-newton":
+        # no reduced scores per segment in the iterations: only the sandwich
+        # needs them, at the optimum (:func:`_result`)
         st, rep = solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
-                                       callback=callback, score_segment=seg_id,
-                                       n_segments=segments[1], workers=workers)
+                                       callback=callback, workers=workers)
         return st, rep, seg_id
     scheme = solvers.alternating_full if full else solvers.alternating
     st, rep = scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,

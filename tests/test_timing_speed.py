@@ -1,14 +1,18 @@
 """The read-out timing's fast paths give the results of the direct ones:
-the beat search in blocks equals the full periodogram grid, and a
-calibration started from an earlier one (the timing's passes) reaches the
-same optimum as one from the closed form."""
+the beat search in blocks equals the full periodogram grid, a calibration
+started from an earlier one (the timing's passes) reaches the same optimum
+as one from the closed form, and the sandwich from the scores accumulated
+once at the optimum is that of scores accumulated in every iteration."""
 
 import importlib
 
 import numpy as np
 import pytest
 
+from imuarray.calibration import solvers
 from imuarray.calibration import timing as tmod
+
+cm = importlib.import_module("imuarray.calibration.calibrate")
 
 
 @pytest.mark.parametrize("seed", [41, 42, 43])
@@ -29,6 +33,41 @@ def test_beat_search_in_blocks_equals_the_full_grid(seed):
     p = np.abs(tmod.tone_periodogram(t, tau, w, nus, period=1e-3))
     j = int(np.argmax(p))
     assert (a, b) == (nus[j - 1], nus[j + 1])
+
+
+def _full_log(seed):
+    from imuarray.datasets import mimu4444, simulate
+
+    return simulate(mimu4444(corners=True), duration=4.0, rate=100.0, seed=seed, n_poses=12)
+
+
+def test_sandwich_from_scores_at_the_optimum_equals_scores_in_every_iteration(monkeypatch):
+    # Gauss–Newton's iterations accumulate no reduced scores; the sandwich
+    # takes them from one accumulation at the optimum. Against the solver
+    # accumulating them in every iteration and handing back the last:
+    log_ = _full_log(49)
+    at_optimum = cm.calibrate(log_, model="full", timing="off", workers=1)
+    seen = {}
+    segments = cm._segments
+
+    def recorded(n, rate, seconds, minimum=30):
+        seen["seg"] = segments(n, rate, seconds, minimum)
+        return seen["seg"]
+
+    def scoring(data, st, layout, **kw):
+        seg, n_seg = seen["seg"]
+        assert seg.shape == (data.n,)  # no sample left out
+        return gauss_newton(data, st, layout, score_segment=seg, n_segments=n_seg, **kw)
+
+    gauss_newton = solvers.gauss_newton
+    monkeypatch.setattr(cm, "_segments", recorded)
+    monkeypatch.setattr(solvers, "gauss_newton", scoring)
+    every = cm.calibrate(log_, model="full", timing="off", workers=1)
+    np.testing.assert_array_equal(every.positions, at_optimum.positions)
+    np.testing.assert_allclose(every.position_cov, at_optimum.position_cov, rtol=1e-10,
+                               atol=1e-10 * np.abs(at_optimum.position_cov).max())
+    np.testing.assert_allclose(every.accel_gain_std, at_optimum.accel_gain_std, rtol=1e-9)
+    assert "leverage-corrected" in every.sigma and every.sigma == at_optimum.sigma
 
 
 def test_calibration_from_an_earlier_one_reaches_the_same_optimum():
