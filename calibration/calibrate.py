@@ -245,7 +245,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_, start=None, final=True):
+        def run(lg, trim_, start=None, final=True, defer_sandwich=False):
             # the timing's intermediate passes start from the previous
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
@@ -255,20 +255,25 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               covariance=covariance if final else "white",
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
-                              trim=trim_, start=start, axis_masks=axis_masks)
+                              trim=trim_, start=start, axis_masks=axis_masks,
+                              defer_sandwich=defer_sandwich)
 
         if mode == "off":
             return run(log_, trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
-        # last pass, after the timing terms are out of the residuals
-        first = run(log_, None)
+        # last pass, after the timing terms are out of the residuals. Its
+        # sandwich only when it is the result (the timing left out).
+        first, finish = run(log_, None, defer_sandwich=True)
         out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim)
-        return run(log_, trim) if out is first and trim is not None else out
+        if out is not first:
+            return out
+        return run(log_, trim) if trim is not None else finish()
 
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
-               trim=None, axis_masks=True, start=None, sample_weights=None):
+               trim=None, axis_masks=True, start=None, sample_weights=None,
+               defer_sandwich=False):
     """One calibration of ``log_`` (see :func:`calibrate`); ``start``: a
     :class:`Calibration` of the same board in the same gauge (the previous
     pass of the read-out timing's iteration) whose positions and intrinsics
@@ -276,7 +281,12 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     checked. ``sample_weights``: experimental, full model and Gauss–Newton
     only, no ``trim``: ``(accel, gyro)``, each of shape (n_samples,) of the
     log, the factor on the inverse variance of every accelerometer
-    (gyroscope) reading of a sample (:class:`.problem.Data`)."""
+    (gyroscope) reading of a sample (:class:`.problem.Data`).
+
+    ``defer_sandwich``: return ``(cal, finish)`` instead, ``cal`` with the
+    white-noise σ and ``finish()`` the calibration as ``covariance`` asks
+    (the same as without ``defer_sandwich``), for a caller that may not
+    need the sandwich (the read-out timing's first pass)."""
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -311,10 +321,15 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         tol=tol, progress=progress, seg_id=seg_id, n_seg=n_seg, from_residuals=from_residuals,
         trim=trim, workers=workers)
     # 6. uncertainty and excitation
-    return _result(log_, data, st, rep, layout, model=model, method=method, reference=reference,
-                   covariance=covariance, seg_id=seg_id, n_seg=n_seg, seg_length_s=seg_length_s,
-                   threshold=excitation_threshold, names=names, workers=workers,
-                   from_residuals=from_residuals, trimmed=trimmed)
+    def result(cov):
+        return _result(log_, data, st, rep, layout, model=model, method=method,
+                       reference=reference, covariance=cov, seg_id=seg_id, n_seg=n_seg,
+                       seg_length_s=seg_length_s, threshold=excitation_threshold, names=names,
+                       workers=workers, from_residuals=from_residuals, trimmed=trimmed)
+
+    if defer_sandwich:
+        return result("white"), (lambda: result(covariance))
+    return result(covariance)
 
 
 def _check_arguments(log_, *, model, method, covariance, reference, max_iter, workers, trim,

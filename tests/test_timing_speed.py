@@ -1,8 +1,9 @@
 """The read-out timing's fast paths give the results of the direct ones:
 the beat search in blocks equals the full periodogram grid, a calibration
 started from an earlier one (the timing's passes) reaches the same optimum
-as one from the closed form, and the sandwich from the scores accumulated
-once at the optimum is that of scores accumulated in every iteration."""
+as one from the closed form, the first pass's deferred sandwich is the
+sandwich, and the sandwich from the scores accumulated once at the optimum
+is that of scores accumulated in every iteration."""
 
 import importlib
 
@@ -39,6 +40,20 @@ def _full_log(seed):
     from imuarray.datasets import mimu4444, simulate
 
     return simulate(mimu4444(corners=True), duration=4.0, rate=100.0, seed=seed, n_poses=12)
+
+
+def test_deferred_sandwich_is_the_sandwich():
+    log_ = _full_log(48)
+    kw = dict(model="full", method="gauss-newton", reference=0, initial=None, accel_std=None,
+              gyro_std=None, max_iter=30, tol=1e-10, progress=False, gravity=9.81,
+              segment_seconds=0.5, excitation_threshold=1e-3, workers=1)
+    direct = cm._calibrate(log_, covariance="sandwich", **kw)
+    white = cm._calibrate(log_, covariance="white", **kw)
+    first, finish = cm._calibrate(log_, covariance="sandwich", defer_sandwich=True, **kw)
+    assert first == white and finish() == direct
+    assert "sandwich" in direct.sigma and "white" in first.sigma
+    ratio = direct.position_std[1:] / first.position_std[1:]
+    assert np.all(np.isfinite(ratio)) and np.abs(ratio - 1).max() > 1e-3  # not the same σ
 
 
 def test_sandwich_from_scores_at_the_optimum_equals_scores_in_every_iteration(monkeypatch):
