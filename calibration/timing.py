@@ -190,13 +190,33 @@ def tone_periodogram(time, tau, weight, beats, *, period):
 
 
 def _fit_tone(time, tau, weight, *, period, lo, hi, step):
+    """Beat (Hz) and phase (cycles) of the peak of :func:`tone_periodogram`
+    on the grid ``np.arange(lo, hi + step / 2, step)``, refined on 201
+    points between the peak's neighbours (in blocks, :func:`_grid_sums`);
+    the phase at the refined peak."""
     nus = np.arange(lo, hi + step / 2, step)
     p = np.abs(tone_periodogram(time, tau, weight, nus, period=period))
     j = int(np.argmax(p))
-    fine = np.linspace(nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)], 201)
-    pf = tone_periodogram(time, tau, weight, fine, period=period)
+    a, b = nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)]
+    fine = np.linspace(a, b, 201)
+    pf = _grid_sums(time, weight * np.exp(2j * np.pi * tau / period), a, (b - a) / 200, 201)
     k = int(np.argmax(np.abs(pf)))
-    return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
+    ph = tone_periodogram(time, tau, weight, fine[k:k + 1], period=period)[0]
+    return fine[k], (np.angle(ph) / (2 * np.pi)) % 1.0
+
+
+def _grid_sums(time, z, lo, step, m):
+    """``Σ_i z_i exp(−2πi ν_j t_i)`` (complex, shape (m,)) on the grid
+    ``ν_j = lo + j step``, j < m, in blocks: with ``j = bB + q``,
+    ``exp(−2πi ν_j t)`` is the product of ``exp(−2πi (lo + bB step) t)`` and
+    ``exp(−2πi q step t)``, so the m frequencies cost about ``2√m``
+    exponentials a sample and one complex matrix product instead of m
+    exponentials a sample."""
+    B = int(np.ceil(np.sqrt(m)))
+    nb = -(-m // B)
+    left = z[None, :] * np.exp(-2j * np.pi * np.outer(lo + np.arange(nb) * B * step, time))
+    right = np.exp(-2j * np.pi * np.outer(time, np.arange(B) * step))
+    return (left @ right).ravel()[:m]
 
 
 @dataclass
@@ -262,20 +282,12 @@ def _tone_peak(time, tau, weight, *, period, lo, hi, step):
     :func:`tone_periodogram` peaks, and its neighbours on the grid (the
     bracket that :func:`_fit_tone` refines).
 
-    The same sums as :func:`tone_periodogram` on that grid, in blocks: with
-    ``ν_j = lo + (bB + q) step``, ``exp(−2πi ν_j t)`` is the product of
-    ``exp(−2πi (lo + bB step) t)`` and ``exp(−2πi q step t)``, so the m
-    frequencies cost about ``2√m`` exponentials a sample and one complex
-    matrix product instead of m exponentials a sample.
+    The same sums as :func:`tone_periodogram` on that grid, in blocks
+    (:func:`_grid_sums`).
     """
     nus = np.arange(lo, hi + step / 2, step)
     m = nus.size
-    B = int(np.ceil(np.sqrt(m)))
-    nb = -(-m // B)
-    zt = weight * np.exp(2j * np.pi * tau / period)
-    left = zt[None, :] * np.exp(-2j * np.pi * np.outer(lo + np.arange(nb) * B * step, time))
-    right = np.exp(-2j * np.pi * np.outer(time, np.arange(B) * step))
-    p = np.abs((left @ right).ravel()[:m])
+    p = np.abs(_grid_sums(time, weight * np.exp(2j * np.pi * tau / period), lo, step, m))
     j = int(np.argmax(p))
     return nus[max(j - 1, 0)], nus[min(j + 1, m - 1)]
 

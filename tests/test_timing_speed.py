@@ -1,9 +1,10 @@
 """The read-out timing's fast paths give the results of the direct ones:
-the beat search in blocks equals the full periodogram grid, a calibration
-started from an earlier one (the timing's passes) reaches the same optimum
-as one from the closed form, the first pass's deferred sandwich is the
-sandwich, and the sandwich from the scores accumulated once at the optimum
-is that of scores accumulated in every iteration."""
+the beat search in blocks equals the full periodogram grid (its refinement
+too), a calibration started from an earlier one (the timing's passes)
+reaches the same optimum as one from the closed form, the first pass's
+deferred sandwich is the sandwich, and the sandwich from the scores
+accumulated once at the optimum is that of scores accumulated in every
+iteration."""
 
 import importlib
 
@@ -16,6 +17,16 @@ from imuarray.calibration import timing as tmod
 cm = importlib.import_module("imuarray.calibration.calibrate")
 
 
+def _direct_fit_tone(t, tau, w, *, period, lo, hi, step):
+    """The tone fit with every periodogram value summed directly."""
+    nus = np.arange(lo, hi + step / 2, step)
+    j = int(np.argmax(np.abs(tmod.tone_periodogram(t, tau, w, nus, period=period))))
+    fine = np.linspace(nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)], 201)
+    pf = tmod.tone_periodogram(t, tau, w, fine, period=period)
+    k = int(np.argmax(np.abs(pf)))
+    return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
+
+
 @pytest.mark.parametrize("seed", [41, 42, 43])
 def test_beat_search_in_blocks_equals_the_full_grid(seed):
     rng = np.random.default_rng(seed)
@@ -24,7 +35,7 @@ def test_beat_search_in_blocks_equals_the_full_grid(seed):
     nu, ph = rng.uniform(-2.9, 2.9), rng.uniform()
     tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 2e-4, n)
     w = (rng.uniform(size=n) > 0.3).astype(float)
-    full = tmod._fit_tone(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
+    full = _direct_fit_tone(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     a, b = tmod._tone_peak(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=a, hi=b, step=2e-3)
     assert abs(full[0] - fast[0]) < 1e-12 and abs(full[1] - fast[1]) < 1e-9
@@ -34,6 +45,27 @@ def test_beat_search_in_blocks_equals_the_full_grid(seed):
     p = np.abs(tmod.tone_periodogram(t, tau, w, nus, period=1e-3))
     j = int(np.argmax(p))
     assert (a, b) == (nus[j - 1], nus[j + 1])
+
+
+@pytest.mark.parametrize("seed", [46, 47])
+def test_tone_refinement_in_blocks_equals_the_direct_sums(seed):
+    # the 201-point refinement between the grid peak's neighbours, as the
+    # timing fit calls it (a bracket of three grid points), and at the
+    # grid's edge (two)
+    rng = np.random.default_rng(seed)
+    n = 4000
+    t = np.sort(rng.uniform(0, 300, n))
+    nu, ph = rng.uniform(-2.5, 2.5), rng.uniform()
+    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 1e-4, n)
+    w = rng.uniform(0, 2, n) * (rng.uniform(size=n) > 0.2)
+    step = 1e-4
+    a = np.round(nu / step) * step - step
+    for lo, hi in ((a, a + 2 * step), (a + step, a + 2 * step), (a, a)):
+        fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step)
+        slow = _direct_fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step)
+        assert fast[0] == slow[0]
+        assert abs((fast[1] - slow[1] + 0.5) % 1 - 0.5) < 1e-12
+    assert abs(fast[0] - nu) < 2 * step and abs((fast[1] - ph + 0.5) % 1 - 0.5) < 0.05
 
 
 def _full_log(seed):
