@@ -205,18 +205,27 @@ def _fit_tone(time, tau, weight, *, period, lo, hi, step):
     return fine[k], (np.angle(ph) / (2 * np.pi)) % 1.0
 
 
-def _grid_sums(time, z, lo, step, m):
+def _grid_tables(time, lo, step, m):
+    """The exponentials of :func:`_grid_sums` on the grid ``lo + j step``,
+    j < m, at the times ``time`` (n,): ``(exp(−2πi (lo + bB step) t)``
+    (nb, n), ``exp(−2πi q step t)`` (n, B)), B = ⌈√m⌉; the same for every
+    series on that grid and times."""
+    B = int(np.ceil(np.sqrt(m)))
+    nb = -(-m // B)
+    return (np.exp(-2j * np.pi * np.outer(lo + np.arange(nb) * B * step, time)),
+            np.exp(-2j * np.pi * np.outer(time, np.arange(B) * step)))
+
+
+def _grid_sums(time, z, lo, step, m, tables=None):
     """``Σ_i z_i exp(−2πi ν_j t_i)`` (complex, shape (m,)) on the grid
     ``ν_j = lo + j step``, j < m, in blocks: with ``j = bB + q``,
     ``exp(−2πi ν_j t)`` is the product of ``exp(−2πi (lo + bB step) t)`` and
     ``exp(−2πi q step t)``, so the m frequencies cost about ``2√m``
     exponentials a sample and one complex matrix product instead of m
-    exponentials a sample."""
-    B = int(np.ceil(np.sqrt(m)))
-    nb = -(-m // B)
-    left = z[None, :] * np.exp(-2j * np.pi * np.outer(lo + np.arange(nb) * B * step, time))
-    right = np.exp(-2j * np.pi * np.outer(time, np.arange(B) * step))
-    return (left @ right).ravel()[:m]
+    exponentials a sample. ``tables``: :func:`_grid_tables` of that grid
+    and times, when several series share them."""
+    left_e, right = _grid_tables(time, lo, step, m) if tables is None else tables
+    return ((z[None, :] * left_e) @ right).ravel()[:m]
 
 
 @dataclass
@@ -277,17 +286,18 @@ def _remainder(eps, period):
     return remainder(eps, period)
 
 
-def _tone_peak(time, tau, weight, *, period, lo, hi, step):
+def _tone_peak(time, tau, weight, *, period, lo, hi, step, tables=None):
     """The beat of the grid ``np.arange(lo, hi + step / 2, step)`` (Hz) where
     :func:`tone_periodogram` peaks, and its neighbours on the grid (the
     bracket that :func:`_fit_tone` refines).
 
     The same sums as :func:`tone_periodogram` on that grid, in blocks
-    (:func:`_grid_sums`).
+    (:func:`_grid_sums`; ``tables``: its exponentials, :func:`_grid_tables`).
     """
     nus = np.arange(lo, hi + step / 2, step)
     m = nus.size
-    p = np.abs(_grid_sums(time, weight * np.exp(2j * np.pi * tau / period), lo, step, m))
+    p = np.abs(_grid_sums(time, weight * np.exp(2j * np.pi * tau / period), lo, step, m,
+                          tables))
     j = int(np.argmax(p))
     return nus[max(j - 1, 0)], nus[min(j + 1, m - 1)]
 
@@ -364,12 +374,15 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
         tau_hat = tau_hat - ((tau_hat * cw).sum(1) / np.maximum(cw.sum(1), 1e-300))[:, None]
         phase, beat = np.zeros(K), np.zeros(K)
         mean_model = np.zeros(n)
+        # one grid for every chip and round: its exponentials once
+        tables = _grid_tables(t, beat_range[0], 2e-3,
+                              np.arange(beat_range[0], beat_range[1] + 1e-3, 2e-3).size)
         for _ in range(rounds):
             for k in range(K):
                 # the grid's peak found fast, then refined as on the whole grid
                 x = tau_hat[:, k] + mean_model
                 lo_k, hi_k = _tone_peak(t, x, wt[:, k], period=period, lo=beat_range[0],
-                                        hi=beat_range[1], step=2e-3)
+                                        hi=beat_range[1], step=2e-3, tables=tables)
                 beat[k], phase[k] = _fit_tone(t, x, wt[:, k], period=period, lo=lo_k,
                                               hi=hi_k, step=2e-3)
             saw = readout_delay(t, phase, beat, period=period)

@@ -45,6 +45,13 @@ def test_beat_search_in_blocks_equals_the_full_grid(seed):
     p = np.abs(tmod.tone_periodogram(t, tau, w, nus, period=1e-3))
     j = int(np.argmax(p))
     assert (a, b) == (nus[j - 1], nus[j + 1])
+    # with the grid's exponentials computed once for several series
+    tables = tmod._grid_tables(t, -3.0, 2e-3, nus.size)
+    for shift in (0.0, 3e-4):
+        x = (tau + shift) % 1e-3
+        assert tmod._tone_peak(t, x, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3,
+                               tables=tables) == tmod._tone_peak(t, x, w, period=1e-3, lo=-3.0,
+                                                                 hi=3.0, step=2e-3)
 
 
 @pytest.mark.parametrize("seed", [46, 47])
