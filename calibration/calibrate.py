@@ -55,8 +55,11 @@ COVARIANCES = ("sandwich", "white")
 
 #: Relative cost decrease at which the read-out timing's intermediate
 #: calibrations stop (the last one uses ``tol``): they only feed the next
-#: timing estimate.
-PASS_TOL = 1e-6
+#: timing estimate. On the MIMU4444 runs the intermediate pass then stops
+#: after two Gauss–Newton iterations instead of three (the third lowered the
+#: cost by 2e-9 relative), and the final positions move by 0.007 µm RMS
+#: against 1e-6 (benchmarks/RESULTS_timing.md, "Speed of a timed calibrate").
+PASS_TOL = 1e-4
 
 
 def _noise_from_poses(y, valid, pose, n_poses):
