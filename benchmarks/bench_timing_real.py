@@ -3,16 +3,27 @@ model="full")`` (read-out timing on where identifiable) against
 ``timing="off"``, side by side in one process.
 
 For each of the five runs ``../shared/data/mimu4444/exp_{1..5}/data.bin``:
-time per run, residual RMS, the fitted lag ``c`` and beat frequencies with
-σ; over the runs: the run-to-run std of each of the 21 relative position
-coordinates (median, RMS, max), the reported σ (RMS over runs) and σ/scatter,
-and the beat frequencies' run-to-run spread after the common per-run shift
-(host clock) is removed.
+time per run (wall and CPU) and the ratio default / ``timing="off"``,
+residual RMS, the fitted lag ``c`` and beat frequencies with σ; over the
+runs: the run-to-run std of each of the 21 relative position coordinates
+(median, RMS, max), the reported σ (RMS over runs) and σ/scatter, and the
+beat frequencies' run-to-run spread after the common per-run shift (host
+clock) is removed.
+
+``--baseline REV`` also calibrates every run with the library of the git
+revision ``REV`` (exported from git into a temporary directory, imported
+with ``PYTHONPATH``): each run in two fresh processes, this revision's and
+the baseline's, one after the other (the order alternating from run to run),
+each warmed up before the timing (the compiled timed solve loaded, scipy
+imported); the report adds both revisions' times and ratios side by side and
+how far this revision's results lie from the baseline's (positions, σ, lag,
+beats, phases).
 
 Usage (from the repository root; heavy, run under nice with one BLAS thread)::
 
     OPENBLAS_NUM_THREADS=1 nice -n 15 python benchmarks/bench_timing_real.py --json out.json
     ... bench_timing_real.py --trim 2        # both variants with trim=2
+    ... bench_timing_real.py --runs 1 3 --baseline main
 """
 
 from __future__ import annotations
@@ -21,13 +32,19 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IMUARRAY_MIMU4444", ROOT.parent / "shared" / "data" / "mimu4444"))
+MODES = ("off", "auto")
 
 
 def scatter(P, S):
@@ -43,58 +60,186 @@ def scatter(P, S):
             "per_coordinate_um": (sd * 1e6).round(1).tolist()}
 
 
-def main():
+def _warm_up(log_, cal):
+    """Load what the first timed calibration of a process would otherwise
+    load inside the timing: the compiled timed solve (from numba's cache)
+    and scipy.optimize (the timing's σ)."""
+    try:
+        import scipy.optimize  # noqa: F401
+        from imuarray.calibration import timing as tmod
+
+        rng = np.random.default_rng(0)
+        n, K = 64, log_.n_accel
+        pb = tmod.TimingData(np.arange(n) / 62.5, rng.normal(size=(n, K, 3)),
+                             rng.normal(size=(n, K, 3)), np.ones((n, K), bool),
+                             np.ones((n, K), bool), np.asarray(cal.accel_gain),
+                             np.asarray(cal.accel_bias), np.asarray(cal.gyro_gain),
+                             np.asarray(cal.gyro_bias), cal.positions, cal.accel_std,
+                             cal.gyro_std)
+        tmod.timed_motion(pb, rng.normal(size=(n, 15)), np.zeros((n, K)),
+                          np.full((n, K), 5e-4), 1.5e-3, 6e-5, period=1e-3, iterations=1)
+    except Exception as e:  # an older revision without these helpers: no warm-up
+        print(f"no warm-up ({type(e).__name__}: {e})", file=sys.stderr)
+
+
+def measure(run, trim, *, warm_up=False):
+    """Both calibrations of one run: per mode wall and CPU seconds, residual
+    RMS, positions and σ (m), and the timing's fields."""
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444
 
+    log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
+    row = {}
+    for mode in MODES:
+        t0, c0 = time.perf_counter(), time.process_time()
+        cal = calibrate(log_, model="full", trim=trim, timing=mode)
+        row[mode] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                     "accel_rms": float(np.sqrt(np.mean(cal.residual_rms_accel ** 2))),
+                     "gyro_rms_deg": float(np.rad2deg(np.sqrt(np.mean(cal.residual_rms_gyro ** 2)))),
+                     "positions": cal.positions.tolist(),
+                     "position_std": cal.position_std.tolist()}
+        if cal.timing is not None:
+            tm = cal.timing
+            row[mode].update(lag_ms=tm.lag * 1e3, lag_std_ms=tm.lag_std * 1e3,
+                             beat=tm.beat.tolist(), beat_std=tm.beat_std.tolist(),
+                             phase=tm.phase.tolist(), phase_std=tm.phase_std.tolist(),
+                             remainder_rms_ms=tm.remainder_rms * 1e3, explained=tm.explained)
+        if warm_up and mode == "off":
+            _warm_up(log_, cal)
+    return row
+
+
+def _export(rev, into):
+    """The package of git revision ``rev`` laid out for ``PYTHONPATH`` under
+    ``into`` (the subpackages where ``pyproject.toml``'s package-dir puts
+    them); returns the directory to put on the path."""
+    src = Path(into) / "src"
+    src.mkdir()
+    tar = Path(into) / "rev.tar"
+    with open(tar, "wb") as f:
+        subprocess.run(["git", "-C", str(ROOT), "archive", rev], stdout=f, check=True)
+    with tarfile.open(tar) as t:
+        t.extractall(src, filter="data")
+    dirs = tomllib.loads((src / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    pkg = Path(into) / "pkg"
+    for name, d in sorted(dirs.items(), key=lambda kv: kv[0].count(".")):
+        (pkg / name.replace(".", "/")).parent.mkdir(parents=True, exist_ok=True)
+        os.rename(src / d, pkg / name.replace(".", "/"))
+    return pkg
+
+
+def _in_process(run, trim, path):
+    """:func:`measure` of ``run`` in a fresh process, with ``path`` first on
+    ``PYTHONPATH`` (None: the installed package)."""
+    env = dict(os.environ)
+    if path is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(path)] + [p for p in [env.get("PYTHONPATH")] if p])
+    with tempfile.NamedTemporaryFile(suffix=".json") as f:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(run), "--json", f.name]
+        if trim is not None:
+            cmd += ["--trim", str(trim)]
+        subprocess.run(cmd, env=env, check=True, cwd=tempfile.gettempdir())
+        return json.loads(Path(f.name).read_text())
+
+
+def _summary(rows, label):
+    out = {}
+    for mode in MODES:
+        P = np.array([r[mode]["positions"] for r in rows])
+        S = np.array([r[mode]["position_std"] for r in rows])
+        if len(rows) > 1:
+            out[mode] = scatter(P, S)
+            print(label, mode, json.dumps({k: v for k, v in out[mode].items() if k != "per_coordinate_um"}))
+    auto = [r["auto"] for r in rows]
+    if len(rows) > 1 and all("beat" in a for a in auto):
+        nu = np.array([a["beat"] for a in auto])
+        nsd = np.array([a["beat_std"] for a in auto])
+        shift = np.median(nu - np.median(nu, axis=0), axis=1)
+        spread = (nu - shift[:, None]).std(axis=0, ddof=1)
+        out["beat"] = {"common_shift_hz": shift.tolist(), "spread_after_shift_hz": spread.tolist(),
+                       "sigma_rms_hz": np.sqrt(np.mean(nsd ** 2, axis=0)).tolist()}
+        lag = np.array([a["lag_ms"] for a in auto])
+        out["lag"] = {"mean_ms": float(lag.mean()), "std_ms": float(lag.std(ddof=1)),
+                      "sigma_rms_ms": float(np.sqrt(np.mean([a["lag_std_ms"] ** 2 for a in auto])))}
+        print(label, "beat", json.dumps(out["beat"]), f"\n{label} lag", json.dumps(out["lag"]))
+    ratio = np.array([[r["auto"][k] / r["off"][k] for k in ("seconds", "cpu_seconds")] for r in rows])
+    out["ratio"] = {"wall": ratio[:, 0].tolist(), "cpu": ratio[:, 1].tolist(),
+                    "median_wall": float(np.median(ratio[:, 0])),
+                    "median_cpu": float(np.median(ratio[:, 1]))}
+    print(label, "default / timing='off': wall", np.round(ratio[:, 0], 2).tolist(),
+          f"(median {np.median(ratio[:, 0]):.2f}), CPU", np.round(ratio[:, 1], 2).tolist(),
+          f"(median {np.median(ratio[:, 1]):.2f})")
+    return out
+
+
+def _differences(new, old):
+    """How far this revision's results lie from the baseline's, per run and mode."""
+    out = {}
+    for run in new:
+        for mode in MODES:
+            a, b = new[run][mode], old[run][mode]
+            dp = (np.array(a["positions"]) - np.array(b["positions"]))[1:]
+            d = {"positions_rms_um": float(np.sqrt(np.mean(dp ** 2)) * 1e6),
+                 "positions_max_um": float(np.abs(dp).max() * 1e6),
+                 "sigma_max_rel": float(np.abs(np.array(a["position_std"])[1:]
+                                               / np.array(b["position_std"])[1:] - 1).max())}
+            if "lag_ms" in a and "lag_ms" in b:
+                d["lag_over_sigma"] = (a["lag_ms"] - b["lag_ms"]) / b["lag_std_ms"]
+                d["beat_over_sigma_max"] = float(np.abs((np.array(a["beat"]) - b["beat"])
+                                                        / np.array(b["beat_std"])).max())
+                dph = (np.array(a["phase"]) - b["phase"] + 0.5) % 1 - 0.5
+                d["phase_over_sigma_max"] = float(np.abs(dph / np.array(b["phase_std"])).max())
+            out[f"{run} {mode}"] = d
+            print(f"run {run} {mode}: this revision - baseline", json.dumps(
+                {k: float(f"{v:.3g}") for k, v in d.items()}))
+    return out
+
+
+def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, nargs="*", default=[1, 2, 3, 4, 5])
     ap.add_argument("--trim", type=float, default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--baseline", default=None,
+                    help="git revision to time and compare side by side (fresh processes)")
+    ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.worker is not None:  # one run in this process, for --baseline
+        Path(a.json).write_text(json.dumps(measure(a.worker, a.trim, warm_up=True)))
+        return
     out = {"machine": f"{platform.node()} {os.cpu_count()} cores, {platform.python_version()}",
            "load_start": os.getloadavg()[0], "trim": a.trim, "runs": {}}
-    res = {"off": [], "auto": []}
-    for run in a.runs:
-        log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
-        row = {}
-        for mode in ("off", "auto"):
-            t0 = time.perf_counter()
-            cal = calibrate(log_, model="full", trim=a.trim, timing=mode)
-            dt = time.perf_counter() - t0
-            res[mode].append(cal)
-            row[mode] = {"seconds": dt, "accel_rms": float(np.sqrt(np.mean(cal.residual_rms_accel ** 2))),
-                         "gyro_rms_deg": float(np.rad2deg(np.sqrt(np.mean(cal.residual_rms_gyro ** 2))))}
-            if cal.timing is not None:
-                tm = cal.timing
-                row[mode].update(lag_ms=tm.lag * 1e3, lag_std_ms=tm.lag_std * 1e3,
-                                 beat=tm.beat.tolist(), beat_std=tm.beat_std.tolist(),
-                                 phase=tm.phase.tolist(), phase_std=tm.phase_std.tolist(),
-                                 remainder_rms_ms=tm.remainder_rms * 1e3, explained=tm.explained)
-            print(run, mode, json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
-                                         for k, v in row[mode].items() if k not in ("beat_std", "phase", "phase_std")}),
-                  flush=True)
-        out["runs"][run] = row
-    if len(a.runs) > 1:
-        for mode, cals in res.items():
-            P = np.stack([c.positions for c in cals])
-            S = np.stack([c.position_std for c in cals])
-            out[mode] = scatter(P, S)
-            print(mode, json.dumps({k: v for k, v in out[mode].items() if k != "per_coordinate_um"}))
-        if all(c.timing is not None for c in res["auto"]):
-            nu = np.stack([c.timing.beat for c in res["auto"]])
-            nsd = np.stack([c.timing.beat_std for c in res["auto"]])
-            shift = np.median(nu - np.median(nu, axis=0), axis=1)
-            spread = (nu - shift[:, None]).std(axis=0, ddof=1)
-            out["beat"] = {"common_shift_hz": shift.tolist(), "spread_after_shift_hz": spread.tolist(),
-                           "sigma_rms_hz": np.sqrt(np.mean(nsd ** 2, axis=0)).tolist()}
-            lag = np.array([c.timing.lag for c in res["auto"]])
-            out["lag"] = {"mean_ms": float(lag.mean() * 1e3), "std_ms": float(lag.std(ddof=1) * 1e3),
-                          "sigma_rms_ms": float(np.sqrt(np.mean([c.timing.lag_std ** 2 for c in res["auto"]])) * 1e3)}
-            print("beat", json.dumps(out["beat"]), "\nlag", json.dumps(out["lag"]))
+    if a.baseline is None:
+        for run in a.runs:
+            out["runs"][run] = measure(run, a.trim)
+            _print_run(run, out["runs"][run])
+        out.update(_summary(list(out["runs"].values()), "this revision"))
+    else:
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", a.baseline],
+                             capture_output=True, text=True, check=True).stdout.strip()
+        out["baseline"] = {"revision": rev, "runs": {}}
+        with tempfile.TemporaryDirectory() as tmp:
+            path = _export(rev, tmp)
+            for i, run in enumerate(a.runs):
+                for which in (("new", "old") if i % 2 == 0 else ("old", "new")):
+                    row = _in_process(run, a.trim, None if which == "new" else path)
+                    (out["runs"] if which == "new" else out["baseline"]["runs"])[run] = row
+                    _print_run(run, row, "this revision" if which == "new" else rev)
+        out.update(_summary([out["runs"][r] for r in a.runs], "this revision"))
+        out["baseline"].update(_summary([out["baseline"]["runs"][r] for r in a.runs], rev))
+        out["differences"] = _differences(out["runs"], out["baseline"]["runs"])
     out["load_end"] = os.getloadavg()[0]
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
+
+
+def _print_run(run, row, label="this revision"):
+    for mode in MODES:
+        print(label, run, mode, json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
+                                            for k, v in row[mode].items()
+                                            if k not in ("beat_std", "phase", "phase_std",
+                                                         "positions", "position_std")}),
+              flush=True)
 
 
 if __name__ == "__main__":
