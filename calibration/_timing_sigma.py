@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["DRIFT_BIN", "DRIFT_LAGS", "MAX_BINS", "drift_bins", "drift_fit", "demodulated",
-           "tone_sigma", "tones_sigma"]
+           "tone_sigma", "tones_sigma", "timing_sigma"]
 
 
 #: Length of the time bins of the tones' drift model, s: the phase of a chip
@@ -125,3 +125,50 @@ def tones_sigma(time, tau, info, phase, beat, *, period):
     return np.array([[tone_sigma(time, tau[:, k], info[:, k], phase[k], beat[k], period=period,
                                   bins=bins, common=c)[j]
                       for j, c in ((0, None), (1, others[:, k]))] for k in range(tau.shape[1])])
+
+
+def _segment_sums(seg, x):
+    ids, inv = np.unique(seg, return_inverse=True)
+    out = np.zeros((len(ids),) + x.shape[1:])
+    np.add.at(out, inv.reshape(-1), x)
+    return out
+
+
+def timing_sigma(time, tau, r, Dt, Dc, phase, beat, curv, *, period, segment_seconds,
+                 beat_instability):
+    """σ of a timing fit's phases, beats and lag
+    (:func:`imuarray.calibration.timing.estimate_timing`) at its per-sample
+    solution.
+
+    Parameters
+    ----------
+    time : ndarray, shape (n,) — s
+    tau : ndarray, shape (n, K) — fitted ages (sawtooth + remainder), s
+    r : ndarray, shape (n, 6K) — whitened residuals there
+    Dt, Dc : ndarray, shape (n, 6K) — d(model)/dτ (each chip its own 6 rows)
+        and d(model)/dc, whitened
+    phase, beat : ndarray, shape (K,) — cycles, Hz
+    curv : float — curvature of the concentrated cost in the lag, s⁻²
+    period, segment_seconds, beat_instability : float — s, s, Hz
+
+    Returns
+    -------
+    phase_std : ndarray, shape (K,) — cycles; holds the lag's σ as a common
+        part (a phase shift common to all chips trades with c)
+    beat_std : ndarray, shape (K,) — Hz, relative to the other chips, with
+        ``beat_instability`` added
+    lag_std : float — s: the sandwich of the concentrated cost over time
+        segments of ``segment_seconds`` (at least 20 of them)
+    """
+    n, K = tau.shape
+    span = float(time[-1] - time[0]) if n else 0.0
+    seg = np.floor((time - time[0]) / min(segment_seconds, max(span / 20, DRIFT_BIN))).astype(int)
+    info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
+    sig = tones_sigma(time, tau, info, phase, beat, period=period)
+    score = -2.0 * (r * Dc).sum(1)  # dJ_i/dc at the per-sample optimum
+    sc = _segment_sums(seg, score[:, None])[:, 0]
+    sc = sc - sc.mean()  # about the estimating equation's root
+    lag_std = float(np.sqrt((sc ** 2).sum()) / curv) if curv > 0 else float("nan")
+    phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
+    beat_std = np.hypot(sig[:, 1], beat_instability)
+    return phase_std, beat_std, lag_std

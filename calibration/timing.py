@@ -58,7 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imuarray.calibration._timing_sigma import DRIFT_BIN, tones_sigma
+from imuarray.calibration._timing_sigma import timing_sigma
 from imuarray.fusion._readout_tracker import explained_share, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
@@ -312,13 +312,6 @@ def timing_corrections(pb, z, tau, lag):
     return (np.einsum("kij,nkj->nki", pb.Ta, da), np.einsum("kij,nkj->nki", pb.Tg, dg))
 
 
-def _segment_sums(seg, x):
-    ids, inv = np.unique(seg, return_inverse=True)
-    out = np.zeros((len(ids),) + x.shape[1:])
-    np.add.at(out, inv.reshape(-1), x)
-    return out
-
-
 #: How much a chip's beat moves between runs beyond what one run can show,
 #: Hz: on the MIMU4444 (MPU-9150 chips) each chip's beat changes from run to
 #: run by about a part per million of its 1 kHz clock, more than the drift of
@@ -331,7 +324,8 @@ BEAT_INSTABILITY = 1.1e-3
 
 def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
                     dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
-                    rounds=3, beat_instability=BEAT_INSTABILITY, motion_rounds=None):
+                    rounds=3, beat_instability=BEAT_INSTABILITY, motion_rounds=None,
+                    sigma=True):
     """Read-out timing of every chip from the moving samples ``pb`` given a
     calibration (its intrinsics and positions are in ``pb``) and the ML
     motion at it.
@@ -348,6 +342,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
         one run shows, Hz; added to every beat's σ (:data:`BEAT_INSTABILITY`)
     motion_rounds : int, optional — rounds of each per-sample timed solve
         (:data:`ESTIMATE_ROUNDS` when None)
+    sigma : bool — compute the σ of the phases, beats and lag; without it
+        they are NaN (an estimate that only starts the next one)
 
     Returns
     -------
@@ -419,21 +415,13 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                 iterations=nr)
     if J2 < J:
         phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
-    # σ: the tones' from their residual's drift model over short bins; c's
-    # a sandwich over time segments, at least 20 of them
-    span = float(t[-1] - t[0]) if n else 0.0
-    seg = np.floor((t - t[0]) / min(segment_seconds, max(span / 20, DRIFT_BIN))).astype(int)
-    r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
-    info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
-    sig = tones_sigma(t, saw + eps, info, phase, beat, period=period)
-    score = -2.0 * (r * Dc).sum(1)  # dJ_i/dc at the per-sample optimum
-    sc = _segment_sums(seg, score[:, None])[:, 0]
-    sc = sc - sc.mean()  # about the estimating equation's root
-    lag_std = float(np.sqrt((sc ** 2).sum()) / curv) if curv > 0 else float("nan")
-    # a phase shift common to all chips trades with c (see the module's
-    # notes): the phases' σ holds c's σ as a common part
-    phase_std = np.sqrt(sig[:, 0] ** 2 + (lag_std / period) ** 2)
-    beat_std = np.hypot(sig[:, 1], beat_instability)
+    if sigma:
+        r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
+        phase_std, beat_std, lag_std = timing_sigma(
+            t, saw + eps, r, Dt, Dc, phase, beat, curv, period=period,
+            segment_seconds=segment_seconds, beat_instability=beat_instability)
+    else:
+        phase_std, beat_std, lag_std = np.full(K, np.nan), np.full(K, np.nan), float("nan")
     timing = TimingEstimate(period=period, phase=phase, phase_std=phase_std, beat=beat,
                            beat_std=beat_std, lag=lag, lag_std=lag_std,
                            remainder_std=remainder_std,
@@ -592,8 +580,9 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     for it in range(iterations):
         if it:
             idx, pb, motion = moving_timing_data(logged, cal, pose)
+        # the σ only of the estimate that is reported: the others start the next
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
-                                     initial=tm)
+                                     initial=tm, sigma=it == iterations - 1)
         if it == 0 and mode == "auto" and not tm.explained >= EXPLAINED_MIN:
             log.info("read-out timing not identifiable (explains %.2f of the gyroscope "
                      "residual variance beyond the null test, %.2f needed): left out",

@@ -140,3 +140,27 @@ def test_calibration_from_an_earlier_one_reaches_the_same_optimum():
     assert np.abs(warm.positions - cold.positions).max() < 1e-3 * sd[1:].min()
     np.testing.assert_allclose(warm.accel_gain, cold.accel_gain, atol=1e-9)
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+
+
+def test_timing_fit_without_sigma_is_the_same_fit():
+    # an estimate that only starts the next pass skips its σ: the fit itself
+    # is unchanged, its σ NaN
+    from test_timing import simulate_timed
+
+    t, acc, gyr, r, motion, _ = simulate_timed(23, duration=8.0)
+    n, K = acc.shape[:2]
+    eye, zero = np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3))
+    ones = np.ones((n, K), bool)
+    pb = tmod.TimingData(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
+                         np.full(K, 0.0035))
+    full, z, tau = tmod.estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3)
+    bare, z2, tau2 = tmod.estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3,
+                                          sigma=False)
+    for f in ("phase", "beat", "lag", "remainder_rms", "explained"):
+        np.testing.assert_array_equal(getattr(bare, f), getattr(full, f))
+    np.testing.assert_array_equal(z2, z)
+    np.testing.assert_array_equal(tau2, tau)
+    assert np.all(np.isnan(bare.phase_std)) and np.all(np.isnan(bare.beat_std))
+    assert np.isnan(bare.lag_std)
+    assert np.all(np.isfinite(full.phase_std) & (full.phase_std > 0))
+    assert np.isfinite(full.lag_std) and full.lag_std > 0
