@@ -27,14 +27,21 @@ def _direct_fit_tone(t, tau, w, *, period, lo, hi, step):
     return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
 
 
+def _tone_series(rng, n, *, span, beat_max, noise):
+    """A chip's noisy sawtooth ages (s) at n random times over ``span`` s,
+    weights (a fifth zero), and the beat (Hz) and phase (cycles) drawn."""
+    t = np.sort(rng.uniform(0, span, n))
+    nu, ph = rng.uniform(-beat_max, beat_max), rng.uniform()
+    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, noise, n)
+    w = rng.uniform(0, 2, n) * (rng.uniform(size=n) > 0.2)
+    return t, tau, w, nu, ph
+
+
 @pytest.mark.parametrize("seed", [41, 42, 43])
 def test_beat_search_in_blocks_equals_the_full_grid(seed):
-    rng = np.random.default_rng(seed)
-    n = 3000
-    t = np.sort(rng.uniform(0, 200, n))
-    nu, ph = rng.uniform(-2.9, 2.9), rng.uniform()
-    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 2e-4, n)
-    w = (rng.uniform(size=n) > 0.3).astype(float)
+    t, tau, w, nu, _ = _tone_series(np.random.default_rng(seed), 3000, span=200.0,
+                                    beat_max=2.9, noise=2e-4)
+    w = (w > 0).astype(float)
     full = _direct_fit_tone(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     a, b = tmod._tone_peak(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=a, hi=b, step=2e-3)
@@ -59,12 +66,8 @@ def test_tone_refinement_in_blocks_equals_the_direct_sums(seed):
     # the 201-point refinement between the grid peak's neighbours, as the
     # timing fit calls it (a bracket of three grid points), and at the
     # grid's edge (two)
-    rng = np.random.default_rng(seed)
-    n = 4000
-    t = np.sort(rng.uniform(0, 300, n))
-    nu, ph = rng.uniform(-2.5, 2.5), rng.uniform()
-    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 1e-4, n)
-    w = rng.uniform(0, 2, n) * (rng.uniform(size=n) > 0.2)
+    t, tau, w, nu, ph = _tone_series(np.random.default_rng(seed), 4000, span=300.0,
+                                     beat_max=2.5, noise=1e-4)
     step = 1e-4
     a = np.round(nu / step) * step - step
     for lo, hi in ((a, a + 2 * step), (a + step, a + 2 * step), (a, a)):
