@@ -198,17 +198,18 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         chip's readings taken at its own instant, a sawtooth delay per chip
         (phase and beat frequency) and one accelerometer-to-gyroscope lag
         ``c``. ``"on"`` (True) estimates it: the readings are corrected at
-        first order with the fitted timing terms and calibrated again, three
-        times (``trim`` applies to the last pass); ``cal.timing`` reports every
+        first order with the fitted timing terms and calibrated again, twice
+        (:data:`~imuarray.calibration.timing.TIMING_PASSES`; ``trim`` applies
+        to the last pass); ``cal.timing`` reports every
         chip's phase and beat and ``c`` with σ. ``"auto"`` (default) does so
         when it is identifiable (one gyroscope per accelerometer, fast motion,
         and the sawtooth explains at least a fifth of the gyroscope residual
         beyond a null test) and otherwise returns the calibration without
         timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
-        recordings it takes the run-to-run position scatter from 53 to 27 µm
-        (median per coordinate) at about 5–8× the time
-        (``benchmarks/RESULTS_timing.md``, "Speed"); each pass after the
-        first starts from the one before.
+        recordings it takes the run-to-run position scatter from 53 to 28 µm
+        (median per coordinate) at 2.0–2.4× the CPU time of ``timing="off"``
+        (``benchmarks/RESULTS_timing.md``, "Speed of a timed calibrate"); each
+        pass after the first starts from the one before.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
