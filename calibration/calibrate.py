@@ -55,8 +55,11 @@ COVARIANCES = ("sandwich", "white")
 
 #: Relative cost decrease at which the read-out timing's intermediate
 #: calibrations stop (the last one uses ``tol``): they only feed the next
-#: timing estimate.
-PASS_TOL = 1e-6
+#: timing estimate. On the MIMU4444 runs the intermediate pass then stops
+#: after two Gauss–Newton iterations instead of three (the third lowered the
+#: cost by 2e-9 relative), and the final positions move by 0.007 µm RMS
+#: against 1e-6 (benchmarks/RESULTS_timing.md, "Speed of a timed calibrate").
+PASS_TOL = 1e-4
 
 
 def _noise_from_poses(y, valid, pose, n_poses):
@@ -195,17 +198,18 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         chip's readings taken at its own instant, a sawtooth delay per chip
         (phase and beat frequency) and one accelerometer-to-gyroscope lag
         ``c``. ``"on"`` (True) estimates it: the readings are corrected at
-        first order with the fitted timing terms and calibrated again, three
-        times (``trim`` applies to the last pass); ``cal.timing`` reports every
+        first order with the fitted timing terms and calibrated again, twice
+        (:data:`~imuarray.calibration.timing.TIMING_PASSES`; ``trim`` applies
+        to the last pass); ``cal.timing`` reports every
         chip's phase and beat and ``c`` with σ. ``"auto"`` (default) does so
         when it is identifiable (one gyroscope per accelerometer, fast motion,
         and the sawtooth explains at least a fifth of the gyroscope residual
         beyond a null test) and otherwise returns the calibration without
         timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
-        recordings it takes the run-to-run position scatter from 53 to 27 µm
-        (median per coordinate) at about 5–8× the time
-        (``benchmarks/RESULTS_timing.md``, "Speed"); each pass after the
-        first starts from the one before.
+        recordings it takes the run-to-run position scatter from 53 to 28 µm
+        (median per coordinate) at 2.0–2.4× the CPU time of ``timing="off"``
+        (``benchmarks/RESULTS_timing.md``, "Speed of a timed calibrate"); each
+        pass after the first starts from the one before.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
@@ -245,7 +249,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_, start=None, final=True):
+        def run(lg, trim_, start=None, final=True, defer_sandwich=False):
             # the timing's intermediate passes start from the previous
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
@@ -255,20 +259,25 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               covariance=covariance if final else "white",
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
-                              trim=trim_, start=start, axis_masks=axis_masks)
+                              trim=trim_, start=start, axis_masks=axis_masks,
+                              defer_sandwich=defer_sandwich)
 
         if mode == "off":
             return run(log_, trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
-        # last pass, after the timing terms are out of the residuals
-        first = run(log_, None)
+        # last pass, after the timing terms are out of the residuals. Its
+        # sandwich only when it is the result (the timing left out).
+        first, finish = run(log_, None, defer_sandwich=True)
         out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim)
-        return run(log_, trim) if out is first and trim is not None else out
+        if out is not first:
+            return out
+        return run(log_, trim) if trim is not None else finish()
 
 
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
-               trim=None, axis_masks=True, start=None, sample_weights=None):
+               trim=None, axis_masks=True, start=None, sample_weights=None,
+               defer_sandwich=False):
     """One calibration of ``log_`` (see :func:`calibrate`); ``start``: a
     :class:`Calibration` of the same board in the same gauge (the previous
     pass of the read-out timing's iteration) whose positions and intrinsics
@@ -276,7 +285,12 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     checked. ``sample_weights``: experimental, full model and Gauss–Newton
     only, no ``trim``: ``(accel, gyro)``, each of shape (n_samples,) of the
     log, the factor on the inverse variance of every accelerometer
-    (gyroscope) reading of a sample (:class:`.problem.Data`)."""
+    (gyroscope) reading of a sample (:class:`.problem.Data`).
+
+    ``defer_sandwich``: return ``(cal, finish)`` instead, ``cal`` with the
+    white-noise σ and ``finish()`` the calibration as ``covariance`` asks
+    (the same as without ``defer_sandwich``), for a caller that may not
+    need the sandwich (the read-out timing's first pass)."""
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -311,10 +325,15 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
         tol=tol, progress=progress, seg_id=seg_id, n_seg=n_seg, from_residuals=from_residuals,
         trim=trim, workers=workers)
     # 6. uncertainty and excitation
-    return _result(log_, data, st, rep, layout, model=model, method=method, reference=reference,
-                   covariance=covariance, seg_id=seg_id, n_seg=n_seg, seg_length_s=seg_length_s,
-                   threshold=excitation_threshold, names=names, workers=workers,
-                   from_residuals=from_residuals, trimmed=trimmed)
+    def result(cov):
+        return _result(log_, data, st, rep, layout, model=model, method=method,
+                       reference=reference, covariance=cov, seg_id=seg_id, n_seg=n_seg,
+                       seg_length_s=seg_length_s, threshold=excitation_threshold, names=names,
+                       workers=workers, from_residuals=from_residuals, trimmed=trimmed)
+
+    if defer_sandwich:
+        return result("white"), (lambda: result(covariance))
+    return result(covariance)
 
 
 def _check_arguments(log_, *, model, method, covariance, reference, max_iter, workers, trim,
@@ -618,9 +637,13 @@ def _result(log_, data, st, rep, layout, *, model, method, reference, covariance
     full = layout.full
     K, G = layout.K, layout.G
     acc = rep.accumulation
-    if acc is None or acc.scores is None:
-        acc = solvers.accumulate(data, st, layout, full=full, score_segment=seg_id,
-                                 n_segments=n_seg, workers=workers)
+    if acc is None or (covariance == "sandwich" and acc.scores is None):
+        # the reduced scores per time segment only for the sandwich, at the
+        # optimum (they cost about twice the rest of an accumulation)
+        sandwich = covariance == "sandwich"
+        acc = solvers.accumulate(data, st, layout, full=full,
+                                 score_segment=seg_id if sandwich else None,
+                                 n_segments=n_seg if sandwich else 0, workers=workers)
     exc = excitation_report(acc.S, layout, threshold=threshold, names=names)
     _refuse_unexcited(exc, threshold)
     cov_white = reduced_covariance(acc.S, layout)
@@ -712,9 +735,10 @@ def _solve(data, prm, g, layout, method, full, reference, max_iter, tol, callbac
     solvers.forget_structured(data)  # masks or noise levels may have changed
     st = solvers.State(prm, x0, g)
     if method == "gauss-newton":
+        # no reduced scores per segment in the iterations: only the sandwich
+        # needs them, at the optimum (:func:`_result`)
         st, rep = solvers.gauss_newton(data, st, layout, full=full, max_iter=max_iter, tol=tol,
-                                       callback=callback, score_segment=seg_id,
-                                       n_segments=segments[1], workers=workers)
+                                       callback=callback, workers=workers)
         return st, rep, seg_id
     scheme = solvers.alternating_full if full else solvers.alternating
     st, rep = scheme(data, st, layout, reference=reference, max_iter=max_iter, tol=tol,

@@ -1,25 +1,48 @@
 """The read-out timing's fast paths give the results of the direct ones:
-the beat search in blocks equals the full periodogram grid, and a
-calibration started from an earlier one (the timing's passes) reaches the
-same optimum as one from the closed form."""
+the beat search in blocks equals the full periodogram grid (its refinement
+too), a calibration started from an earlier one (the timing's passes)
+reaches the same optimum as one from the closed form, the first pass's
+deferred sandwich is the sandwich, and the sandwich from the scores
+accumulated once at the optimum is that of scores accumulated in every
+iteration."""
 
 import importlib
 
 import numpy as np
 import pytest
 
+from imuarray.calibration import solvers
 from imuarray.calibration import timing as tmod
+
+cm = importlib.import_module("imuarray.calibration.calibrate")
+
+
+def _direct_fit_tone(t, tau, w, *, period, lo, hi, step):
+    """The tone fit with every periodogram value summed directly."""
+    nus = np.arange(lo, hi + step / 2, step)
+    j = int(np.argmax(np.abs(tmod.tone_periodogram(t, tau, w, nus, period=period))))
+    fine = np.linspace(nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)], 201)
+    pf = tmod.tone_periodogram(t, tau, w, fine, period=period)
+    k = int(np.argmax(np.abs(pf)))
+    return fine[k], (np.angle(pf[k]) / (2 * np.pi)) % 1.0
+
+
+def _tone_series(rng, n, *, span, beat_max, noise):
+    """A chip's noisy sawtooth ages (s) at n random times over ``span`` s,
+    weights (a fifth zero), and the beat (Hz) and phase (cycles) drawn."""
+    t = np.sort(rng.uniform(0, span, n))
+    nu, ph = rng.uniform(-beat_max, beat_max), rng.uniform()
+    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, noise, n)
+    w = rng.uniform(0, 2, n) * (rng.uniform(size=n) > 0.2)
+    return t, tau, w, nu, ph
 
 
 @pytest.mark.parametrize("seed", [41, 42, 43])
 def test_beat_search_in_blocks_equals_the_full_grid(seed):
-    rng = np.random.default_rng(seed)
-    n = 3000
-    t = np.sort(rng.uniform(0, 200, n))
-    nu, ph = rng.uniform(-2.9, 2.9), rng.uniform()
-    tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 2e-4, n)
-    w = (rng.uniform(size=n) > 0.3).astype(float)
-    full = tmod._fit_tone(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
+    t, tau, w, nu, _ = _tone_series(np.random.default_rng(seed), 3000, span=200.0,
+                                    beat_max=2.9, noise=2e-4)
+    w = (w > 0).astype(float)
+    full = _direct_fit_tone(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     a, b = tmod._tone_peak(t, tau, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3)
     fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=a, hi=b, step=2e-3)
     assert abs(full[0] - fast[0]) < 1e-12 and abs(full[1] - fast[1]) < 1e-9
@@ -29,6 +52,79 @@ def test_beat_search_in_blocks_equals_the_full_grid(seed):
     p = np.abs(tmod.tone_periodogram(t, tau, w, nus, period=1e-3))
     j = int(np.argmax(p))
     assert (a, b) == (nus[j - 1], nus[j + 1])
+    # with the grid's exponentials computed once for several series
+    tables = tmod._grid_tables(t, -3.0, 2e-3, nus.size)
+    for shift in (0.0, 3e-4):
+        x = (tau + shift) % 1e-3
+        assert tmod._tone_peak(t, x, w, period=1e-3, lo=-3.0, hi=3.0, step=2e-3,
+                               tables=tables) == tmod._tone_peak(t, x, w, period=1e-3, lo=-3.0,
+                                                                 hi=3.0, step=2e-3)
+
+
+@pytest.mark.parametrize("seed", [46, 47])
+def test_tone_refinement_in_blocks_equals_the_direct_sums(seed):
+    # the 201-point refinement between the grid peak's neighbours, as the
+    # timing fit calls it (a bracket of three grid points), and at the
+    # grid's edge (two)
+    t, tau, w, nu, ph = _tone_series(np.random.default_rng(seed), 4000, span=300.0,
+                                     beat_max=2.5, noise=1e-4)
+    step = 1e-4
+    a = np.round(nu / step) * step - step
+    for lo, hi in ((a, a + 2 * step), (a + step, a + 2 * step), (a, a)):
+        fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step)
+        slow = _direct_fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step)
+        assert fast[0] == slow[0]
+        assert abs((fast[1] - slow[1] + 0.5) % 1 - 0.5) < 1e-12
+    assert abs(fast[0] - nu) < 2 * step and abs((fast[1] - ph + 0.5) % 1 - 0.5) < 0.05
+
+
+def _full_log(seed):
+    from imuarray.datasets import mimu4444, simulate
+
+    return simulate(mimu4444(corners=True), duration=4.0, rate=100.0, seed=seed, n_poses=12)
+
+
+def test_deferred_sandwich_is_the_sandwich():
+    log_ = _full_log(48)
+    kw = dict(model="full", method="gauss-newton", reference=0, initial=None, accel_std=None,
+              gyro_std=None, max_iter=30, tol=1e-10, progress=False, gravity=9.81,
+              segment_seconds=0.5, excitation_threshold=1e-3, workers=1)
+    direct = cm._calibrate(log_, covariance="sandwich", **kw)
+    white = cm._calibrate(log_, covariance="white", **kw)
+    first, finish = cm._calibrate(log_, covariance="sandwich", defer_sandwich=True, **kw)
+    assert first == white and finish() == direct
+    assert "sandwich" in direct.sigma and "white" in first.sigma
+    ratio = direct.position_std[1:] / first.position_std[1:]
+    assert np.all(np.isfinite(ratio)) and np.abs(ratio - 1).max() > 1e-3  # not the same σ
+
+
+def test_sandwich_from_scores_at_the_optimum_equals_scores_in_every_iteration(monkeypatch):
+    # Gauss–Newton's iterations accumulate no reduced scores; the sandwich
+    # takes them from one accumulation at the optimum. Against the solver
+    # accumulating them in every iteration and handing back the last:
+    log_ = _full_log(49)
+    at_optimum = cm.calibrate(log_, model="full", timing="off", workers=1)
+    seen = {}
+    segments = cm._segments
+
+    def recorded(n, rate, seconds, minimum=30):
+        seen["seg"] = segments(n, rate, seconds, minimum)
+        return seen["seg"]
+
+    def scoring(data, st, layout, **kw):
+        seg, n_seg = seen["seg"]
+        assert seg.shape == (data.n,)  # no sample left out
+        return gauss_newton(data, st, layout, score_segment=seg, n_segments=n_seg, **kw)
+
+    gauss_newton = solvers.gauss_newton
+    monkeypatch.setattr(cm, "_segments", recorded)
+    monkeypatch.setattr(solvers, "gauss_newton", scoring)
+    every = cm.calibrate(log_, model="full", timing="off", workers=1)
+    np.testing.assert_array_equal(every.positions, at_optimum.positions)
+    np.testing.assert_allclose(every.position_cov, at_optimum.position_cov, rtol=1e-10,
+                               atol=1e-10 * np.abs(at_optimum.position_cov).max())
+    np.testing.assert_allclose(every.accel_gain_std, at_optimum.accel_gain_std, rtol=1e-9)
+    assert "leverage-corrected" in every.sigma and every.sigma == at_optimum.sigma
 
 
 def test_calibration_from_an_earlier_one_reaches_the_same_optimum():
@@ -47,3 +143,27 @@ def test_calibration_from_an_earlier_one_reaches_the_same_optimum():
     assert np.abs(warm.positions - cold.positions).max() < 1e-3 * sd[1:].min()
     np.testing.assert_allclose(warm.accel_gain, cold.accel_gain, atol=1e-9)
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+
+
+def test_timing_fit_without_sigma_is_the_same_fit():
+    # an estimate that only starts the next pass skips its σ: the fit itself
+    # is unchanged, its σ NaN
+    from test_timing import simulate_timed
+
+    t, acc, gyr, r, motion, _ = simulate_timed(23, duration=8.0)
+    n, K = acc.shape[:2]
+    eye, zero = np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3))
+    ones = np.ones((n, K), bool)
+    pb = tmod.TimingData(t, acc, gyr, ones, ones, eye, zero, eye, zero, r, np.full(K, 0.04),
+                         np.full(K, 0.0035))
+    full, z, tau = tmod.estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3)
+    bare, z2, tau2 = tmod.estimate_timing(pb, motion, period=1e-3, remainder_std=0.06e-3,
+                                          sigma=False)
+    for f in ("phase", "beat", "lag", "remainder_rms", "explained"):
+        np.testing.assert_array_equal(getattr(bare, f), getattr(full, f))
+    np.testing.assert_array_equal(z2, z)
+    np.testing.assert_array_equal(tau2, tau)
+    assert np.all(np.isnan(bare.phase_std)) and np.all(np.isnan(bare.beat_std))
+    assert np.isnan(bare.lag_std)
+    assert np.all(np.isfinite(full.phase_std) & (full.phase_std > 0))
+    assert np.isfinite(full.lag_std) and full.lag_std > 0
