@@ -46,6 +46,7 @@ Run::
         --sim-seeds 0 1 --json size_effect.json
     python benchmarks/study_size_effect.py --runs --sim-seeds 3 --duration 300 \
         --inject-um 500 --rounds 3
+    python benchmarks/study_size_effect.py --weights
 
 (about 40 s a real run and about a minute a simulated 600 s log on the 2-core
 development machine; the real runs are read from ``../shared/data/mimu4444``
@@ -272,6 +273,54 @@ def report(rows, label):
     return out
 
 
+def with_misfit_weights(logs, axes="xyz"):
+    """On each real run: the default calibration's last pass again on its
+    timing-corrected log with the one-step offsets removed (``size``), with
+    the per-sample misfit weights of ``benchmarks/study_misfit_weights.py``
+    (``bins``: the mean squared residual in 10 × 10 quantile bins of |ω|,
+    |ω̇|), and with both (``size+bins``); the scatter of each over the runs
+    and its common shift from the default (RMS over the coordinates of the
+    mean difference). ``axes``: the board axes whose offsets are removed
+    (the others' offsets are taken as zero)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_timing_real import scatter
+    from study_misfit_weights import default_calibration, weights_for
+
+    from imuarray.fusion._threads import one_blas_thread
+
+    res = {k: [] for k in ("default", "size", "bins", "size+bins")}
+    for name, log_ in logs:
+        t0 = time.perf_counter()
+        with one_blas_thread():
+            cal, lg, again = default_calibration(log_)
+            fit = axis_point_offsets(log_, cal)
+            keep = np.array([ax in axes for ax in "xyz"], dtype=float)
+            lg2 = with_offsets_removed(lg, fit, fit["delta"] * keep[None, :, None])
+            c_s = again(lg2, None, start=cal, final=True)
+            c_b = again(lg, None, start=cal, final=True, weights=weights_for(lg, cal, "bins")[0])
+            c_sb = again(lg2, None, start=c_s, final=True,
+                         weights=weights_for(lg2, c_s, "bins")[0])
+        for k, c in zip(res, (cal, c_s, c_b, c_sb)):
+            res[k].append((c.positions, c.position_std))
+        print(f"weights {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    P0 = np.stack([p for p, _ in res["default"]])
+    out = {}
+    for k, v in res.items():
+        P, S = np.stack([p for p, _ in v]), np.stack([q for _, q in v])
+        sc = scatter(P, S)
+        d = (P - P[:, :1]) - (P0 - P0[:, :1])
+        sc["common_shift_um"] = float(np.sqrt(np.mean(d.mean(axis=0)[1:] ** 2)) * 1e6)
+        sc.pop("per_coordinate_um")
+        out[k] = sc
+        print(f"{k:10s} scatter median {sc['median_um']:.1f} µm, RMS {sc['rms_um']:.1f}, max "
+              f"{sc['max_um']:.1f}; σ/scatter {sc['sigma_over_scatter_median']:.2f} (median), "
+              f"{sc['sigma_over_scatter_rms']:.2f} (RMS), {sc['within_2x']}/21 within 2×; common "
+              f"shift {sc['common_shift_um']:.1f} µm", flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, nargs="*", default=[1, 2, 3, 4, 5])
@@ -282,6 +331,11 @@ def main(argv=None):
     ap.add_argument("--inject-um", type=float, default=0.0,
                     help="on the simulator, add this along-axis offset (µm) to the x and y "
                          "axes of the bottom-side triads (odd indices), as the real board shows")
+    ap.add_argument("--weights", action="store_true",
+                    help="on the real runs, the offsets with and without per-sample misfit "
+                         "weights (benchmarks/study_misfit_weights.py) instead of the report")
+    ap.add_argument("--axes", default="xyz",
+                    help="with --weights: the board axes whose offsets are removed")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     out = {"machine": os.uname().nodename, "load_start": os.getloadavg()[0]}
@@ -292,7 +346,10 @@ def main(argv=None):
         if not root.is_dir():
             raise SystemExit(f"no real data at {root}: set IMUARRAY_MIMU4444 or pass --runs")
         logs = ((f"exp_{r}", load_mimu4444(root / f"exp_{r}" / "data.bin")) for r in a.runs)
-        out["real"] = report(study(logs, "real", a.rounds), "real")
+        if a.weights:
+            out["weights"] = with_misfit_weights(logs, a.axes)
+        else:
+            out["real"] = report(study(logs, "real", a.rounds), "real")
     if a.sim_seeds:
         from imuarray.datasets import mimu4444
         from imuarray.datasets.simulator import Regime
