@@ -137,5 +137,4 @@ class SegmentSandwich:
         V = X.T @ U
         P = X.T @ self._Lh @ X
         C = (1.0 - lam) * (V @ V.T + P) + lam * (c * X[cols] - (c - 1.0) * P)
-        C = C + self._lag_covariance(X)
         return 0.5 * (C + C.T)

@@ -207,9 +207,8 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     X[np.arange(6 * K), 6 + chip] = Dt * inv_w
     X = X.reshape(2, K, 3, 6 + K)
     info = np.r_[np.zeros(6), np.full(K, iv)]
-    gyro_lag = np.einsum("kij,j->ki", Tg, z[12:15]) * (wg > 0)[:, None]
     return da, dg, z, tau_meas, sdd, h_c, s_c, TimingNuisance(X[0], X[1], info,
-                                                              np.r_[np.zeros(6), -rem], gyro_lag)
+                                                              np.r_[np.zeros(6), -rem])
 
 
 @dataclass(frozen=True)
@@ -229,16 +228,12 @@ class TimingNuisance:
     prior_info : ndarray, shape (6 + K,) — 1/s² for ``ε``, zero for the rest
     prior_residual : ndarray, shape (6 + K,) — prior mean minus the fitted
         value (``−ε̂`` for the remainders, wrap branch removed), zero for the rest
-    gyro_lag : ndarray, shape (K, 3) — d(gyroscope reading)/dc, rad/s per s
-        (``T_g ω̇_g``; zero for a triad left out): how the corrected readings
-        would change with the lag ``c`` the correction holds
     """
 
     accel: np.ndarray
     gyro: np.ndarray
     prior_info: np.ndarray
     prior_residual: np.ndarray
-    gyro_lag: np.ndarray
 
 
 def timing_dof(av, gv):
@@ -308,9 +303,6 @@ class OnlineTiming:
         self.lag = self._t_lag0
         self._t_h = 0.0  # Σ information on c (white scale)
         self._t_eta = 0.0  # Σ (h c_lin + score)
-        # Σ information between θ and the held c of the corrected readings
-        # (white scale): θ's sensitivity to c is Λ⁻¹ of it over κ̄
-        self._t_lagc = np.zeros(self._lay.n)
         self._t_buf = []
         self._t_snap = None
         self._t_fast = 0
@@ -338,28 +330,10 @@ class OnlineTiming:
         """σ of the beats, Hz (the tracker's; None before the lock)."""
         return None if self._tracker is None else np.sqrt(self._tracker.P[:, 1, 1])
 
-    @property
-    def lag_std(self):
-        """σ of the lag ``c``, s: from its prior and the buffered samples of
-        the lock (their information divided by the misfit scale κ̄ then), as
-        :attr:`lag`; the prior's before the lock."""
-        if self._t_state == "on":
-            return self._t_lag_sd
-        return self._t_lag_std
-
     def _lag_now(self):
         k = self.misfit_scale
         lam = 1.0 / self._t_lag_std ** 2 + self._t_h / k
         return (self._t_lag0 / self._t_lag_std ** 2 + self._t_eta / k) / lam
-
-    def _lag_covariance(self, X):
-        """What the held lag's uncertainty adds to the covariance of ``θ``'s
-        columns ``X = Λ⁻¹ E`` (n, c): ``σ_c² s sᵀ`` with ``s = Xᵀ L_θc / κ̄``
-        the estimate's sensitivity to ``c``; zero before the lock."""
-        if self._t_state != "on":
-            return 0.0
-        sens = X.T @ self._t_lagc / self.misfit_scale
-        return self.lag_std ** 2 * np.outer(sens, sens)
 
     # ---------------------------------------------------- the dispatch --
     def _timing_update(self, ya, yg, t, av, gv):
@@ -560,10 +534,7 @@ class OnlineTiming:
             self._t_buf = buf
         self._t_buf = []
         self._t_state = "on"
-        # c is one constant of the board: taken from the buffer, a batch over
-        # the lock's fast samples, and held (see the module)
         self.lag = self._lag_now()
-        self._t_lag_sd = (1.0 / self._t_lag_std ** 2 + self._t_h / self.misfit_scale) ** -0.5
         t_end = acq["t_end"]
         self._tracker = ReadoutTracker((acq["phase"] + acq["beat"] * t_end) % 1.0, acq["beat"],
                                        t_end, period=self._t_period, noise=acq["noise"])
@@ -581,7 +552,7 @@ class OnlineTiming:
         r, Ta, ba, Tg, bg = self._params()
         m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
         saw = self._tracker.predict(t)
-        c = self.lag
+        c = self._lag_now()
         ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
         da, dg, z, tau_meas, info, h_c, s_c, nuis = timed_fit(
             ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, c,
@@ -591,5 +562,8 @@ class OnlineTiming:
         if np.linalg.norm(z[6:9]) > DW_MIN:
             ok = gv & (info > 0)
             self._tracker.update(common_level(tau_meas, saw, ok / vg), ok)
+        self._t_h += h_c
+        self._t_eta += h_c * c + s_c
+        self.lag = self._lag_now()
         return (np.where(av[:, None], ya - da, ya), np.where(gv[:, None], yg - dg, yg),
                 timing_dof(av, gv), nuis)

@@ -509,11 +509,6 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         Xs = np.linalg.solve(Nm, Ntm.T)  # (9 + timing unknowns, nu)
         dL = HuW.T @ Hu - Ntm @ Xs
         dg = HuW.T @ e - Xs.T @ gm
-        if nuisance is not None:
-            # the corrected readings' information between θ and the lag the
-            # correction holds, the motion and ζ eliminated
-            hc = np.concatenate([np.zeros(3 * ia.size), nuisance.gyro_lag[ig].ravel()])
-            self._t_lagc[used] += HuW.T @ hc - Xs.T @ (HmW.T @ hc)
         chi = float(e @ (Wt * e) + chi_prior - gm @ np.linalg.solve(Nm, gm))
         dof = nr - 9 - int(extra_dof)
         # a new sandwich segment begins every segment_seconds
