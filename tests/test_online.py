@@ -143,7 +143,8 @@ def test_position_nees_in_the_95_band_on_the_realistic_regime(handheld_runs):
 
     Measured (seeds 0–3, 60 checkpoints): 54 in the band (90.0 %, no
     margin), median NEES 18.4; seeds 4 and 5, not run here (CI time), give
-    28 of 31. The test can fail: with every σ 20 % too small (NEES × 1.44)
+    28 of 31. Every miss lies within 12 s after the timing locks, on both
+    sides (benchmarks/RESULTS_ekf_real.md). The test can fail: with every σ 20 % too small (NEES × 1.44)
     the same checkpoints give 47 of 60 (78.3 %); with the timing unknowns
     of the correction taken as known instead of eliminated with the motion,
     30 of 60 (50 %, median NEES 34.8)."""

@@ -203,8 +203,10 @@ def test_handheld_regime_recovers_the_simulated_beats(handheld):
 
 
 @pytest.mark.xfail(strict=True, reason="the online lag drifts after the lock on the hand-held "
-                   "regime: 1.53 ms at the lock, 1.16 ms at the end for the simulated 1.5 ms "
-                   "(docs/online_filter.md, Limits)")
+                   "regime: 1.53 ms at the lock, 1.16 ms at the end for the simulated 1.5 ms, "
+                   "absorbing the tracked ages' relative errors; held at the lock's value it "
+                   "stays (1.58 ms) but the real runs end further from the batch "
+                   "(docs/online_filter.md, Limits; benchmarks/RESULTS_ekf_real.md)")
 def test_handheld_regime_recovers_the_simulated_lag(handheld):
     """The lag ``c`` within 0.1 ms of the simulated 1.5 ms, as the batch
     calibration recovers it on this regime (1.55 ± 0.07 ms, 1.51 ± 0.03 ms
