@@ -101,7 +101,7 @@ class StructuredFull:
     :func:`pose_blocks`). Interface as :class:`StructuredPositions`."""
 
     def __init__(self, data, layout):
-        from imuarray.fusion.motion import jacobian_basis
+        from imuarray.fusion.motion_information import jacobian_basis
 
         self.data, self.layout = data, layout
         # mask patterns per triad, or per axis where the data have axis masks:

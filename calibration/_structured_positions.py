@@ -68,7 +68,7 @@ class StructuredPositions:
         # rates). So U = Ĵᵀ Mom Ĵ is a quadratic form in ω̃ and
         # Z = [J_αᵀ Ā]_α bilinear in ω̃ and Ā: per sample, one row of one
         # GEMM each, with the constant maps below.
-        from imuarray.fusion.motion import jacobian_basis
+        from imuarray.fusion.motion_information import jacobian_basis
 
         J = jacobian_basis(np.concatenate([np.zeros((1, 3)), np.eye(3)])).reshape(4, 12, 9)
         self._L = np.concatenate([J[:1], J[1:] - J[:1]])  # (4, 12, 9)

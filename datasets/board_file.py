@@ -118,8 +118,8 @@ def board_to_yaml(board):
       T_b_i:
         - [1.0, 0.0, 0.0, 0.0315]
     """
-    lines = [f"# imuarray board description: one block per IMU, T_b_i maps IMU axes "
-             f"to the board frame (positions in m)",
+    lines = ["# imuarray board description: one block per IMU, T_b_i maps IMU axes "
+             "to the board frame (positions in m)",
              f"board_format: {BOARD_FORMAT}", f"name: {_str(board.name)}"]
     gyros_of = [np.flatnonzero(board.gyro_imu == k) for k in range(board.n_accel)]
     for k in range(board.n_accel):

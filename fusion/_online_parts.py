@@ -97,7 +97,7 @@ def pose_information(lay, r, Ta, ba, Tg, bg, accel_var, gyro_var, ya, na, yg, ng
     dL : ndarray, shape (c, c) — its reduced information over those columns
     dg : ndarray, shape (c,) — its reduced score at the current parameters
     """
-    K, G = lay.K, lay.G
+    G = lay.G
     va, vg = accel_var, gyro_var
     ok = na > 0
     # gravity of the pose: the mean over triads of the corrected readings,

@@ -174,7 +174,6 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
                 best, eps_new = np.where(take, cost, best), np.where(take, e_b, eps_new)
         eps = eps_new
     res, A, Dt, Dc, ta, tg = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag)
-    tau = saw + eps
     # the measured age: ε from the data alone
     r0 = res + Dt * eps[chip]
     sdr = np.bincount(chip, Dt * r0, K)
