@@ -274,14 +274,17 @@ def report(rows, label):
 
 
 def with_misfit_weights(logs, axes="xyz"):
-    """On each real run: the default calibration's last pass again on its
-    timing-corrected log with the one-step offsets removed (``size``), with
-    the per-sample misfit weights of ``benchmarks/study_misfit_weights.py``
-    (``bins``: the mean squared residual in 10 × 10 quantile bins of |ω|,
-    |ω̇|), and with both (``size+bins``); the scatter of each over the runs
-    and its common shift from the default (RMS over the coordinates of the
-    mean difference). ``axes``: the board axes whose offsets are removed
-    (the others' offsets are taken as zero)."""
+    """On each real run, the default calibration's last pass solved again
+    on its timing-corrected log: with the run's own one-step offsets removed
+    from the readings (``size``), with the mean offsets of the *other* runs
+    removed (``size, others'``: the offsets as a property of the board,
+    measured on other recordings, leave-one-out), with the per-sample misfit
+    weights of ``benchmarks/study_misfit_weights.py`` (``bins``: the mean
+    squared residual in 10 × 10 quantile bins of |ω|, |ω̇|), and with the
+    offsets and the weights together. The scatter of each over the runs and
+    its common shift from the default (RMS over the coordinates of the mean
+    difference). ``axes``: the board axes whose offsets are removed (the
+    others' offsets are taken as zero)."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -290,21 +293,33 @@ def with_misfit_weights(logs, axes="xyz"):
 
     from imuarray.fusion._threads import one_blas_thread
 
-    res = {k: [] for k in ("default", "size", "bins", "size+bins")}
+    keep = np.array([ax in axes for ax in "xyz"], dtype=float)[None, :, None]
+    runs = []
     for name, log_ in logs:
         t0 = time.perf_counter()
         with one_blas_thread():
             cal, lg, again = default_calibration(log_)
             fit = axis_point_offsets(log_, cal)
-            keep = np.array([ax in axes for ax in "xyz"], dtype=float)
-            lg2 = with_offsets_removed(lg, fit, fit["delta"] * keep[None, :, None])
-            c_s = again(lg2, None, start=cal, final=True)
-            c_b = again(lg, None, start=cal, final=True, weights=weights_for(lg, cal, "bins")[0])
-            c_sb = again(lg2, None, start=c_s, final=True,
-                         weights=weights_for(lg2, c_s, "bins")[0])
-        for k, c in zip(res, (cal, c_s, c_b, c_sb)):
+        runs.append((cal, lg, again, fit))
+        print(f"weights {name}: default and offsets, {time.perf_counter() - t0:.0f} s", flush=True)
+    D = np.array([r[3]["delta"] for r in runs]) * keep
+    names = ("default", "size", "size, others'", "bins", "size + bins", "size, others' + bins")
+    res = {k: [] for k in names}
+    for j, (cal, lg, again, fit) in enumerate(runs):
+        t0 = time.perf_counter()
+        with one_blas_thread():
+            lg_own = with_offsets_removed(lg, fit, D[j])
+            lg_loo = with_offsets_removed(lg, fit, np.delete(D, j, axis=0).mean(axis=0))
+            c_own = again(lg_own, None, start=cal, final=True)
+            c_loo = again(lg_loo, None, start=cal, final=True)
+            out = [cal, c_own, c_loo]
+            for lg_, start in ((lg, cal), (lg_own, c_own), (lg_loo, c_loo)):
+                out.append(again(lg_, None, start=start, final=True,
+                                 weights=weights_for(lg_, start, "bins")[0]))
+        for k, c in zip(names, out):
             res[k].append((c.positions, c.position_std))
-        print(f"weights {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+        print(f"weights run {j + 1} of {len(runs)}: variants, {time.perf_counter() - t0:.0f} s",
+              flush=True)
     P0 = np.stack([p for p, _ in res["default"]])
     out = {}
     for k, v in res.items():
@@ -312,12 +327,12 @@ def with_misfit_weights(logs, axes="xyz"):
         sc = scatter(P, S)
         d = (P - P[:, :1]) - (P0 - P0[:, :1])
         sc["common_shift_um"] = float(np.sqrt(np.mean(d.mean(axis=0)[1:] ** 2)) * 1e6)
-        sc.pop("per_coordinate_um")
         out[k] = sc
-        print(f"{k:10s} scatter median {sc['median_um']:.1f} µm, RMS {sc['rms_um']:.1f}, max "
-              f"{sc['max_um']:.1f}; σ/scatter {sc['sigma_over_scatter_median']:.2f} (median), "
-              f"{sc['sigma_over_scatter_rms']:.2f} (RMS), {sc['within_2x']}/21 within 2×; common "
-              f"shift {sc['common_shift_um']:.1f} µm", flush=True)
+        print(f"{k:22s} scatter median {sc['median_um']:.1f} µm, RMS {sc['rms_um']:.1f}, max "
+              f"{sc['max_um']:.1f}; σ median {sc['sigma_median_um']:.1f} µm, σ/scatter "
+              f"{sc['sigma_over_scatter_median']:.2f} (median), {sc['sigma_over_scatter_rms']:.2f} "
+              f"(RMS), {sc['within_2x']}/21 within 2×; common shift {sc['common_shift_um']:.1f} µm",
+              flush=True)
     return out
 
 
