@@ -4,24 +4,36 @@
 The numpy solve works on (n, ·) arrays: a few dozen array operations per
 Gauss–Newton step, each a pass over memory with (n, 6K) and (n, 15, 15)
 temporaries and a batched LAPACK call. This loop (numba, compiled on first
-use and cached on disk) does one sample at a time in registers and small
-work arrays: the residuals of every chip, the structured normal equations,
-a 15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
-with its wrap branches. It computes the same iterates as the numpy solve,
-which stays the reference it is tested against
+use and cached on disk) solves :data:`LANES` samples side by side, one SIMD
+lane each, in small work arrays: the structured normal equations, a
+15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
+with its wrap branches. It computes the same iterates as the numpy solve
+(to rounding), which stays the reference it is tested against
 (:mod:`imuarray.fusion.timed_motion`) and the path taken without numba or
 with ``NUMBA_DISABLE_JIT=1``.
 
-Two savings over the numpy solve, neither changing the result: the blocks
-``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` and their gyroscope counterparts
-depend on the ages only, which stay fixed within a round, so they are formed
-once a round instead of once a Gauss–Newton step; and only their upper
-triangles are summed.
+Where it saves work over the numpy solve, none of it changing the result:
+
+- The blocks ``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` (p = 0, 1, 2) and
+  their gyroscope counterparts depend on the ages only, which stay fixed
+  within a round: formed once a round (upper triangles), not once a step.
+- A Gauss–Newton step visits no chip. The model is linear in
+  ``Ū = [s, C, −ṡ, −D]``, so ``Aᵀr = Gᵀ(Σ_k ρ_k ⊗ L_kᵀ y_k − 𝕄 vec Ū)``:
+  the readings enter through ``Y_p = Σ_k τ_k^p ρ0_k ⊗ L_kᵀ y_k``
+  (p = 0 once a block, p = 1 once a round), the motion through four 12 × 12
+  products with the blocks. Only the update of ε (once a round) and the
+  final cost go over the chips' residuals.
+- ``G = dŪ/dz`` is sparse and structured (:func:`_sym_times`): with
+  ``X[i, j] = x[3j + i]``, ``Gcᵀx = [(X + Xᵀ − 2 tr X I) ω, skew part of X]``
+  and ``Gdᵀx = [(X + Xᵀ − 2 tr X I) ω̇, (X + Xᵀ − 2 tr X I) ω]``, so every
+  product with it is a few symmetric 3 × 3 products instead of a dense
+  9 × 6 one.
 
 Notation as in :mod:`imuarray.fusion.timed_motion`: per sample
 ``z = [s, ω, ω̇, ṡ, ω̇_g]``; per chip ``k`` the whitened gains ``L_k`` (3 × 3,
 accelerometer) and ``Lg_k`` (gyroscope), the position ``r_k`` and
-``ρ0_k = [1, r_k]``.
+``ρ0_k = [1, r_k]``; the 12 entries of ``vec [s, C]`` (and of the blocks'
+rows and columns) ordered ``(a, i) → 3a + i``, ``a`` the entry of ``ρ0``.
 """
 
 from __future__ import annotations
@@ -36,99 +48,7 @@ _FAST = {"reassoc", "contract"}
 
 #: Samples solved side by side, one SIMD lane each (the innermost index of
 #: every work array).
-LANES = 32
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _cd(z, C, D):
-    """``C = [ω]×² + [ω̇]×`` and ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` (3, 3, B)."""
-    for b in range(LANES):
-        ww = z[3, b] * z[3, b] + z[4, b] * z[4, b] + z[5, b] * z[5, b]
-        wd = z[3, b] * z[6, b] + z[4, b] * z[7, b] + z[5, b] * z[8, b]
-        for i in range(3):
-            for j in range(3):
-                C[i, j, b] = z[3 + i, b] * z[3 + j, b]
-                D[i, j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
-            C[i, i, b] -= ww
-            D[i, i, b] -= 2.0 * wd
-        C[0, 1, b] -= z[8, b]
-        C[0, 2, b] += z[7, b]
-        C[1, 0, b] += z[8, b]
-        C[1, 2, b] -= z[6, b]
-        C[2, 0, b] -= z[7, b]
-        C[2, 1, b] += z[6, b]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _residuals(z, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg):
-    """Whitened residuals ``ra``, ``rg`` (K, 3, B) and, into ``dta``,
-    ``dtg``, their model's derivative in each chip's age."""
-    K = r.shape[0]
-    _cd(z, C, D)
-    for k in range(K):
-        r0, r1, r2 = r[k, 0], r[k, 1], r[k, 2]
-        a00, a01, a02 = La[k, 0, 0], La[k, 0, 1], La[k, 0, 2]
-        a10, a11, a12 = La[k, 1, 0], La[k, 1, 1], La[k, 1, 2]
-        a20, a21, a22 = La[k, 2, 0], La[k, 2, 1], La[k, 2, 2]
-        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
-        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
-        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
-        for b in range(LANES):
-            u0 = z[0, b] + (C[0, 0, b] * r0 + C[0, 1, b] * r1 + C[0, 2, b] * r2)
-            u1 = z[1, b] + (C[1, 0, b] * r0 + C[1, 1, b] * r1 + C[1, 2, b] * r2)
-            u2 = z[2, b] + (C[2, 0, b] * r0 + C[2, 1, b] * r1 + C[2, 2, b] * r2)
-            v0 = z[9, b] + (D[0, 0, b] * r0 + D[0, 1, b] * r1 + D[0, 2, b] * r2)
-            v1 = z[10, b] + (D[1, 0, b] * r0 + D[1, 1, b] * r1 + D[1, 2, b] * r2)
-            v2 = z[11, b] + (D[2, 0, b] * r0 + D[2, 1, b] * r1 + D[2, 2, b] * r2)
-            tk = tau[k, b]
-            a = va[k, b]
-            gv = vg[k, b]
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
-            q0 = a00 * v0 + a01 * v1 + a02 * v2
-            q1 = a10 * v0 + a11 * v1 + a12 * v2
-            q2 = a20 * v0 + a21 * v1 + a22 * v2
-            ra[k, 0, b] = a * (ya[k, 0, b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
-            ra[k, 1, b] = a * (ya[k, 1, b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
-            ra[k, 2, b] = a * (ya[k, 2, b] - (a20 * u0 + a21 * u1 + a22 * u2) + tk * q2)
-            dta[k, 0, b] = -a * q0
-            dta[k, 1, b] = -a * q1
-            dta[k, 2, b] = -a * q2
-            d0 = g00 * e0 + g01 * e1 + g02 * e2
-            d1 = g10 * e0 + g11 * e1 + g12 * e2
-            d2 = g20 * e0 + g21 * e1 + g22 * e2
-            gl = lag - tk
-            rg[k, 0, b] = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
-            rg[k, 1, b] = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
-            rg[k, 2, b] = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2) - gl * d2)
-            dtg[k, 0, b] = -gv * d0
-            dtg[k, 1, b] = -gv * d1
-            dtg[k, 2, b] = -gv * d2
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _blocks(tau, lag, va, vg, Fu, Fg, Wt, L):
-    """The upper triangles of ``M_p = Σ_k v_k τ_k^p F_k`` (p = 0, 1, 2) as
-    one matrix product, returned (78, 3, B) (row ``UPPER[q, c]``), and into
-    ``L[p]`` (3, 3, B) the gyroscopes' ``Σ_k v_k γ_k^p Fg_k`` with
-    ``γ_k = c − τ_k`` (upper triangles). ``Fu`` (78, K): the upper
-    triangles of the ``F_k``; ``Wt`` (K, 3B) work space."""
-    K = tau.shape[0]
-    L[:] = 0.0
-    for k in range(K):
-        for b in range(LANES):
-            Wt[k, b] = va[k, b]
-            Wt[k, LANES + b] = va[k, b] * tau[k, b]
-            Wt[k, 2 * LANES + b] = va[k, b] * tau[k, b] ** 2
-        for i in range(3):
-            for j in range(i, 3):
-                f = Fg[k, 3 * i + j]
-                for b in range(LANES):
-                    g1 = vg[k, b] * (lag - tau[k, b])
-                    L[0, i, j, b] += vg[k, b] * f
-                    L[1, i, j, b] += g1 * f
-                    L[2, i, j, b] += g1 * (lag - tau[k, b]) * f
-    return np.dot(Fu, Wt).reshape((Fu.shape[0], 3, LANES))
+LANES = 16
 
 
 def upper_index():
@@ -147,120 +67,270 @@ UPPER = upper_index()
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _jacobian_blocks(z, Gc, Gd):
-    """``Gc``, ``Gd`` (9, 6, B): rows ``(j, i)``, ``d(C e_j)_i`` and
-    ``d(D e_j)_i`` in ``[ω, ω̇]``; ``E(v, e_j)[i, l] = v_i δ_lj + v_j δ_il
-    − 2 δ_ij v_l``."""
-    for j in range(3):
-        for i in range(3):
-            row = 3 * j + i
-            for l in range(3):
-                for b in range(LANES):
-                    ew = -2.0 * z[3 + l, b] if i == j else 0.0
-                    ed = -2.0 * z[6 + l, b] if i == j else 0.0
-                    if l == j:
-                        ew += z[3 + i, b]
-                        ed += z[6 + i, b]
-                    if i == l:
-                        ew += z[3 + j, b]
-                        ed += z[6 + j, b]
-                    Gc[row, l, b] = ew
-                    Gd[row, l, b] = ed
-                    Gd[row, 3 + l, b] = ew
-                    Gc[row, 3 + l, b] = 0.0
-    # −skew(e_j) in the ω̇ columns of C e_j: [ω̇]× e_j = −[e_j]× ω̇
-    for b in range(LANES):
-        Gc[1, 5, b] = 1.0
-        Gc[2, 4, b] = -1.0
-        Gc[3, 5, b] = -1.0
-        Gc[5, 3, b] = 1.0
-        Gc[6, 4, b] = 1.0
-        Gc[7, 3, b] = -1.0
+def _sym_times(x0, x1, x2, x3, x4, x5, x6, x7, x8, v0, v1, v2):
+    """``(X + Xᵀ − 2 tr X I) v`` for ``X[i, j] = x[3j + i]``: the product of
+    the transpose of ``d vec(C)/dω`` (or of ``d vec(D)/dω̇``) with ``x`` at
+    ``ω = v``, and of ``d vec(D)/dω`` at ``ω̇ = v``."""
+    s01 = x1 + x3
+    s02 = x2 + x6
+    s12 = x5 + x7
+    d0 = -2.0 * (x4 + x8)
+    d1 = -2.0 * (x0 + x8)
+    d2 = -2.0 * (x0 + x4)
+    return (d0 * v0 + s01 * v1 + s02 * v2, s01 * v0 + d1 * v1 + s12 * v2,
+            s02 * v0 + s12 * v1 + d2 * v2)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _normal(z, tau, lag, r, La, Lg, ra, rg, M, ix, L, Gc, Gd, H, g, W):
+def _cd(z, C, D):
+    """``C = [ω]×² + [ω̇]×`` and ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` (3, 3, B)."""
+    nb = z.shape[1]
+    for b in range(nb):
+        ww = z[3, b] * z[3, b] + z[4, b] * z[4, b] + z[5, b] * z[5, b]
+        wd = z[3, b] * z[6, b] + z[4, b] * z[7, b] + z[5, b] * z[8, b]
+        for i in range(3):
+            for j in range(3):
+                C[i, j, b] = z[3 + i, b] * z[3 + j, b]
+                D[i, j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
+            C[i, i, b] -= ww
+            D[i, i, b] -= 2.0 * wd
+        C[0, 1, b] -= z[8, b]
+        C[0, 2, b] += z[7, b]
+        C[1, 0, b] += z[8, b]
+        C[1, 2, b] -= z[6, b]
+        C[2, 0, b] -= z[7, b]
+        C[2, 1, b] += z[6, b]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L):
+    """``M_p = Σ_k v_k τ_k^p F_k`` (p = 0, 1, 2) into ``M`` (3, 12, 12, B),
+    its upper triangles as one matrix product (``Fu`` (78, K): the upper
+    triangles of the ``F_k``, row ``UPPER[q, c]``; work space ``Wt``
+    (K, 3B), ``Mu`` (78, 3B)), and into ``L[p]`` (3, 3, B) the gyroscopes'
+    ``Σ_k v_k γ_k^p Fg_k`` with ``γ_k = c − τ_k`` (upper triangles)."""
+    nb = tau.shape[1]
+    K = tau.shape[0]
+    L[:] = 0.0
+    for k in range(K):
+        for b in range(nb):
+            w = va[k, b]
+            Wt[k, b] = w
+            Wt[k, nb + b] = w * tau[k, b]
+            Wt[k, 2 * nb + b] = w * tau[k, b] ** 2
+        for i in range(3):
+            for j in range(i, 3):
+                f = Fg[k, 3 * i + j]
+                for b in range(nb):
+                    g1 = vg[k, b] * (lag - tau[k, b])
+                    L[0, i, j, b] += vg[k, b] * f
+                    L[1, i, j, b] += g1 * f
+                    L[2, i, j, b] += g1 * (lag - tau[k, b]) * f
+    np.dot(Fu, Wt, Mu)
+    e = 0
+    for q in range(12):
+        for c in range(q, 12):
+            for p in range(3):
+                for b in range(nb):
+                    M[p, q, c, b] = Mu[e, p * nb + b]
+                    M[p, c, q, b] = Mu[e, p * nb + b]
+            e += 1
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _moved(z, zr, M, Br, dU, Bz):
+    """``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and its τ-weighted sum (``Bz`` (2, 12, B))
+    at ``z``, from those at ``zr`` (``Br``): the accelerometers' model is
+    linear in ``Ū``, so they move by the blocks times ``Ū(z) − Ū(zr)``
+    (``dU`` (2, 12, B) work space), which is formed from ``z − zr`` without
+    cancellation."""
+    nb = z.shape[1]
+    for b in range(nb):
+        w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+        a0, a1, a2 = z[6, b], z[7, b], z[8, b]
+        v0, v1, v2 = zr[3, b], zr[4, b], zr[5, b]
+        dw0, dw1, dw2 = w0 - v0, w1 - v1, w2 - v2
+        da0, da1, da2 = a0 - zr[6, b], a1 - zr[7, b], a2 - zr[8, b]
+        # C(z) − C(zr) = Δω ωᵀ + ω_r Δωᵀ − (Δω·(ω + ω_r)) I + [Δω̇]×
+        # D(z) − D(zr) = D(Δω, ω̇) + D(ω_r, Δω̇), D bilinear
+        dw = (dw0, dw1, dw2)
+        w = (w0, w1, w2)
+        v = (v0, v1, v2)
+        a = (a0, a1, a2)
+        da = (da0, da1, da2)
+        tr_c = dw0 * (w0 + v0) + dw1 * (w1 + v1) + dw2 * (w2 + v2)
+        tr_d = 2.0 * (dw0 * a0 + dw1 * a1 + dw2 * a2 + v0 * da0 + v1 * da1 + v2 * da2)
+        for i in range(3):
+            dU[0, i, b] = z[i, b] - zr[i, b]
+            dU[1, i, b] = z[9 + i, b] - zr[9 + i, b]
+            for j in range(3):
+                dU[0, 3 + 3 * j + i, b] = dw[i] * w[j] + v[i] * dw[j]
+                dU[1, 3 + 3 * j + i, b] = (dw[i] * a[j] + a[i] * dw[j] + v[i] * da[j]
+                                           + da[i] * v[j])
+            dU[0, 3 + 4 * i, b] -= tr_c
+            dU[1, 3 + 4 * i, b] -= tr_d
+        dU[0, 6, b] -= da2  # C[0, 1]
+        dU[0, 9, b] += da1  # C[0, 2]
+        dU[0, 4, b] += da2  # C[1, 0]
+        dU[0, 10, b] -= da0  # C[1, 2]
+        dU[0, 5, b] -= da1  # C[2, 0]
+        dU[0, 8, b] += da0  # C[2, 1]
+    # the accelerometers' residuals move by −(L_k ΔŪ ρ_k): B0 −= M0 Δu0 − M1 Δu1,
+    # B1 −= M1 Δu0 − M2 Δu1
+    for q in range(12):
+        for b in range(nb):
+            Bz[0, q, b] = Br[0, q, b]
+            Bz[1, q, b] = Br[1, q, b]
+        for c in range(12):
+            for b in range(nb):
+                m1 = M[1, q, c, b]
+                u0 = dU[0, c, b]
+                u1 = dU[1, c, b]
+                Bz[0, q, b] += m1 * u1 - M[0, q, c, b] * u0
+                Bz[1, q, b] += M[2, q, c, b] * u1 - m1 * u0
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _gyro_sums(z, gam, yg, vg, Lg, gy):
+    """The gyroscopes' ``Σ_k Lg_kᵀ rg_k`` and ``Σ_k γ_k Lg_kᵀ rg_k`` at
+    ``z`` into ``gy`` (2, 3, B), from every chip's residual
+    ``rg_k = yg_k − Lg_k (ω + γ_k ω̇_g)`` (``gam`` (K, B): ``γ_k = c − τ_k``).
+    From the residuals, not from the blocks: where the valid gyroscopes'
+    γ_k nearly coincide, ω and ω̇_g are nearly confounded, and the residual
+    keeps the rounding out of the direction that tells them apart."""
+    nb = z.shape[1]
+    K = gam.shape[0]
+    gy[:] = 0.0
+    for k in range(K):
+        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
+        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
+        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
+        for b in range(nb):
+            gk = gam[k, b]
+            gv = vg[k, b]
+            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
+            x0 = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2)
+                       - gk * (g00 * e0 + g01 * e1 + g02 * e2))
+            x1 = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2)
+                       - gk * (g10 * e0 + g11 * e1 + g12 * e2))
+            x2 = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2)
+                       - gk * (g20 * e0 + g21 * e1 + g22 * e2))
+            q0 = g00 * x0 + g10 * x1 + g20 * x2
+            q1 = g01 * x0 + g11 * x1 + g21 * x2
+            q2 = g02 * x0 + g12 * x1 + g22 * x2
+            gy[0, 0, b] += q0
+            gy[0, 1, b] += q1
+            gy[0, 2, b] += q2
+            gy[1, 0, b] += gk * q0
+            gy[1, 1, b] += gk * q1
+            gy[1, 2, b] += gk * q2
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _normal(z, M, L, B01, gy, H, g, P, Q):
     """Gauss–Newton matrix ``H`` (15, 15, B; upper triangle and diagonal)
     and ``Aᵀ r`` into ``g`` (15, B), as
-    ``imuarray.fusion.timed_motion._Piece.normal`` forms them; ``W``
-    (44, 6, B) work space."""
-    K = r.shape[0]
-    _jacobian_blocks(z, Gc, Gd)
-    B0 = W[0:2]  # (2, 6, B) as 12 rows: [Σ L_kᵀ r_k, Σ r_ka L_kᵀ r_k]
-    B1 = W[2:4]  # the same weighted by τ_k
-    gy = W[4]  # [Σ Lg_kᵀ rg_k, Σ (c − τ_k) Lg_kᵀ rg_k]
-    W[0:5] = 0.0
-    for k in range(K):
-        for i in range(3):
-            for b in range(LANES):
-                tk = tau[k, b]
-                qa = (La[k, 0, i] * ra[k, 0, b] + La[k, 1, i] * ra[k, 1, b]
-                      + La[k, 2, i] * ra[k, 2, b])
-                qg = (Lg[k, 0, i] * rg[k, 0, b] + Lg[k, 1, i] * rg[k, 1, b]
-                      + Lg[k, 2, i] * rg[k, 2, b])
-                B0[0, i, b] += qa
-                B1[0, i, b] += tk * qa
-                B0[0, 3 + i, b] += r[k, 0] * qa
-                B1[0, 3 + i, b] += tk * r[k, 0] * qa
-                B0[1, i, b] += r[k, 1] * qa
-                B1[1, i, b] += tk * r[k, 1] * qa
-                B0[1, 3 + i, b] += r[k, 2] * qa
-                B1[1, 3 + i, b] += tk * r[k, 2] * qa
-                gy[i, b] += qg
-                gy[3 + i, b] += (lag - tk) * qg
-    H[:] = 0.0
+    ``imuarray.fusion.timed_motion._Piece.normal`` forms them, from the
+    round's blocks ``M``, ``L`` and the chips' residuals reduced to ``B01``
+    (2, 12, B) and ``gy`` (2, 3, B) (see :func:`_moved`). Work space:
+    ``P``, ``Q`` (12, 6, B)."""
+    nb = z.shape[1]
+    # rows q of M_p[:, R] against G: P = M0 Gc − M1 Gd, Q = M1 Gc − M2 Gd
+    for q in range(12):
+        for b in range(nb):
+            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
+            x = (M[0, q, 3, b], M[0, q, 4, b], M[0, q, 5, b], M[0, q, 6, b], M[0, q, 7, b],
+                 M[0, q, 8, b], M[0, q, 9, b], M[0, q, 10, b], M[0, q, 11, b])
+            y = (M[1, q, 3, b], M[1, q, 4, b], M[1, q, 5, b], M[1, q, 6, b], M[1, q, 7, b],
+                 M[1, q, 8, b], M[1, q, 9, b], M[1, q, 10, b], M[1, q, 11, b])
+            t = (M[2, q, 3, b], M[2, q, 4, b], M[2, q, 5, b], M[2, q, 6, b], M[2, q, 7, b],
+                 M[2, q, 8, b], M[2, q, 9, b], M[2, q, 10, b], M[2, q, 11, b])
+            x_w = _sym_times(*x, w0, w1, w2)
+            y_w = _sym_times(*y, w0, w1, w2)
+            y_a = _sym_times(*y, a0, a1, a2)
+            t_w = _sym_times(*t, w0, w1, w2)
+            t_a = _sym_times(*t, a0, a1, a2)
+            P[q, 0, b] = x_w[0] - y_a[0]
+            P[q, 1, b] = x_w[1] - y_a[1]
+            P[q, 2, b] = x_w[2] - y_a[2]
+            P[q, 3, b] = (x[5] - x[7]) - y_w[0]
+            P[q, 4, b] = (x[6] - x[2]) - y_w[1]
+            P[q, 5, b] = (x[1] - x[3]) - y_w[2]
+            Q[q, 0, b] = y_w[0] - t_a[0]
+            Q[q, 1, b] = y_w[1] - t_a[1]
+            Q[q, 2, b] = y_w[2] - t_a[2]
+            Q[q, 3, b] = (y[5] - y[7]) - t_w[0]
+            Q[q, 4, b] = (y[6] - y[2]) - t_w[1]
+            Q[q, 5, b] = (y[1] - y[3]) - t_w[2]
+    # the accelerometers' rows and columns of s and ṡ
     for i in range(3):
-        for b in range(LANES):
-            g[i, b] = B0[0, i, b]
-            g[9 + i, b] = -B1[0, i, b]
-            g[12 + i, b] = gy[3 + i, b]
         for j in range(3):
-            for b in range(LANES):
-                H[i, j, b] = M[ix[i, j], 0, b]
-                H[i, 9 + j, b] = -M[ix[i, j], 1, b]
-                H[9 + i, 9 + j, b] = M[ix[i, j], 2, b]
-                H[12 + i, 12 + j, b] = L[2, min(i, j), max(i, j), b]
-                H[3 + i, 12 + j, b] = L[1, min(i, j), max(i, j), b]
-    for c in range(6):
-        g[3 + c] = 0.0
-        for q in range(9):
-            h, e = (3 + q) // 6, (3 + q) % 6
-            for b in range(LANES):
-                g[3 + c, b] += Gc[q, c, b] * B0[h, e, b] - Gd[q, c, b] * B1[h, e, b]
-    for i in range(3):
-        for b in range(LANES):
-            g[3 + i, b] += gy[i, b]
-    # sO, dO (3 × 6): the [s | ṡ] rows against Ω
-    for i in range(3):
+            for b in range(nb):
+                H[i, j, b] = M[0, i, j, b]
+                H[9 + i, 9 + j, b] = M[2, i, j, b]
+                H[i, 9 + j, b] = -M[1, i, j, b]
         for c in range(6):
-            for q in range(9):
-                e = ix[i, 3 + q]
-                for b in range(LANES):
-                    m1 = M[e, 1, b]
-                    H[i, 3 + c, b] += M[e, 0, b] * Gc[q, c, b] - m1 * Gd[q, c, b]
-                    H[3 + c, 9 + i, b] += M[e, 2, b] * Gd[q, c, b] - m1 * Gc[q, c, b]
-    # P0, P1 (9 × 6), then OO = Gcᵀ P0 − Gdᵀ P1 (6 × 6, upper triangle)
-    P0 = W[8:17]
-    P1 = W[17:26]
-    P0[:] = 0.0
-    P1[:] = 0.0
-    for q in range(9):
-        for u in range(9):
-            e = ix[3 + q, 3 + u]
-            for c in range(6):
-                for b in range(LANES):
-                    m1 = M[e, 1, b]
-                    P0[q, c, b] += M[e, 0, b] * Gc[u, c, b] - m1 * Gd[u, c, b]
-                    P1[q, c, b] += m1 * Gc[u, c, b] - M[e, 2, b] * Gd[u, c, b]
-    for e in range(6):
-        for c in range(e, 6):
-            for q in range(9):
-                for b in range(LANES):
-                    H[3 + e, 3 + c, b] += Gc[q, e, b] * P0[q, c, b] - Gd[q, e, b] * P1[q, c, b]
+            for b in range(nb):
+                H[i, 3 + c, b] = P[i, c, b]
+                H[3 + c, 9 + i, b] = -Q[i, c, b]
+    # the gyroscopes: [ω, ω̇_g] with weights 1 and γ = c − τ; ω̇_g meets no
+    # other unknown
+    for i in range(3):
+        for j in range(3):
+            for b in range(nb):
+                H[3 + i, 12 + j, b] = L[1, min(i, j), max(i, j), b]
+                H[i, 12 + j, b] = 0.0
+                H[6 + i, 12 + j, b] = 0.0
+                H[9 + i, 12 + j, b] = 0.0
+        for j in range(i, 3):
+            for b in range(nb):
+                H[12 + i, 12 + j, b] = L[2, i, j, b]
+    # ΩΩ = Gcᵀ P[R] − Gdᵀ Q[R], column by column
+    for c in range(6):
+        for b in range(nb):
+            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
+            p = (P[3, c, b], P[4, c, b], P[5, c, b], P[6, c, b], P[7, c, b], P[8, c, b],
+                 P[9, c, b], P[10, c, b], P[11, c, b])
+            u = (Q[3, c, b], Q[4, c, b], Q[5, c, b], Q[6, c, b], Q[7, c, b], Q[8, c, b],
+                 Q[9, c, b], Q[10, c, b], Q[11, c, b])
+            p_w = _sym_times(*p, w0, w1, w2)
+            u_a = _sym_times(*u, a0, a1, a2)
+            u_w = _sym_times(*u, w0, w1, w2)
+            H[3, 3 + c, b] = p_w[0] - u_a[0]
+            H[4, 3 + c, b] = p_w[1] - u_a[1]
+            H[5, 3 + c, b] = p_w[2] - u_a[2]
+            H[6, 3 + c, b] = (p[5] - p[7]) - u_w[0]
+            H[7, 3 + c, b] = (p[6] - p[2]) - u_w[1]
+            H[8, 3 + c, b] = (p[1] - p[3]) - u_w[2]
     for i in range(3):
         for j in range(i, 3):
-            for b in range(LANES):
+            for b in range(nb):
                 H[3 + i, 3 + j, b] += L[0, i, j, b]
+    # Aᵀ r
+    for b in range(nb):
+        w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+        a0, a1, a2 = z[6, b], z[7, b], z[8, b]
+        for i in range(3):
+            g[i, b] = B01[0, i, b]
+            g[9 + i, b] = -B01[1, i, b]
+            g[3 + i, b] = gy[0, i, b]
+            g[12 + i, b] = gy[1, i, b]
+        x = (B01[0, 3, b], B01[0, 4, b], B01[0, 5, b], B01[0, 6, b], B01[0, 7, b],
+             B01[0, 8, b], B01[0, 9, b], B01[0, 10, b], B01[0, 11, b])
+        y = (B01[1, 3, b], B01[1, 4, b], B01[1, 5, b], B01[1, 6, b], B01[1, 7, b],
+             B01[1, 8, b], B01[1, 9, b], B01[1, 10, b], B01[1, 11, b])
+        x_w = _sym_times(*x, w0, w1, w2)
+        y_a = _sym_times(*y, a0, a1, a2)
+        y_w = _sym_times(*y, w0, w1, w2)
+        g[3, b] += x_w[0] - y_a[0]
+        g[4, b] += x_w[1] - y_a[1]
+        g[5, b] += x_w[2] - y_a[2]
+        g[6, b] = (x[5] - x[7]) - y_w[0]
+        g[7, b] = (x[6] - x[2]) - y_w[1]
+        g[8, b] = (x[1] - x[3]) - y_w[2]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -268,47 +338,49 @@ def _solve(H, g, dz, Hf):
     """``dz = H⁻¹ g`` per lane for the upper triangle of ``H`` (15, 15, B)
     after the solver's regularisation (``1e-12`` of the diagonal plus
     ``1e-300``), by Cholesky; LU on the mirrored matrix in a lane where a
-    pivot is not positive."""
+    pivot is not positive. ``Hf`` (15, 15, B): the factor (lower triangle)
+    and, on its diagonal, the reciprocals of the factor's diagonal."""
+    nb = H.shape[2]
     n = H.shape[0]
-    ok = np.ones(LANES, np.bool_)
+    ok = np.ones(nb, np.bool_)
     for i in range(n):
-        for b in range(LANES):
+        for b in range(nb):
             H[i, i, b] += 1e-12 * H[i, i, b] + 1e-300
     # lower Cholesky factor in the lower triangle of Hf
-    d = np.empty(LANES)
+    d = np.empty(nb)
     for j in range(n):
-        for b in range(LANES):
+        for b in range(nb):
             d[b] = H[j, j, b]
         for l in range(j):
-            for b in range(LANES):
+            for b in range(nb):
                 d[b] -= Hf[j, l, b] * Hf[j, l, b]
-        for b in range(LANES):
+        for b in range(nb):
             pos = d[b] > 0.0
             ok[b] = ok[b] and pos
-            Hf[j, j, b] = np.sqrt(d[b] if pos else 1.0)
+            Hf[j, j, b] = 1.0 / np.sqrt(d[b] if pos else 1.0)
         for i in range(j + 1, n):
-            for b in range(LANES):
+            for b in range(nb):
                 d[b] = H[j, i, b]
             for l in range(j):
-                for b in range(LANES):
+                for b in range(nb):
                     d[b] -= Hf[i, l, b] * Hf[j, l, b]
-            for b in range(LANES):
-                Hf[i, j, b] = d[b] / Hf[j, j, b]
+            for b in range(nb):
+                Hf[i, j, b] = d[b] * Hf[j, j, b]
     for i in range(n):
-        for b in range(LANES):
+        for b in range(nb):
             dz[i, b] = g[i, b]
         for l in range(i):
-            for b in range(LANES):
+            for b in range(nb):
                 dz[i, b] -= Hf[i, l, b] * dz[l, b]
-        for b in range(LANES):
-            dz[i, b] /= Hf[i, i, b]
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
     for i in range(n - 1, -1, -1):
         for l in range(i + 1, n):
-            for b in range(LANES):
+            for b in range(nb):
                 dz[i, b] -= Hf[l, i, b] * dz[l, b]
-        for b in range(LANES):
-            dz[i, b] /= Hf[i, i, b]
-    for b in range(LANES):
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
+    for b in range(nb):
         if ok[b]:
             continue
         A = np.empty((n, n))
@@ -322,7 +394,8 @@ def _solve(H, g, dz, Hf):
 def _branches(srr, sdr, sdd, saw, inv_var, period, out):
     """Per lane: the ε of the least cost over ε and the wrap branch
     (τ − P, τ, τ + P), as ``imuarray.fusion.timed_motion._branch_eps``."""
-    for b in range(LANES):
+    nb = srr.shape[0]
+    for b in range(nb):
         den = sdd[b] + inv_var
         num = sdr[b]
         best_cost = srr[b] - num ** 2 / den
@@ -340,6 +413,115 @@ def _branches(srr, sdr, sdd, saw, inv_var, period, out):
                 best_cost = cost_b
                 best_eps = -period + num / den
         out[b] = best_eps
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, update, inv_var, period, X, Dt,
+           srr, sdr, sdd, eb, Br, cost):
+    """One pass over the chips at ``z``: every chip's whitened residuals at
+    its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
+    the remainder of least cost given ``z``: in closed form from three sums
+    per lane, on the cheapest wrap branch), reduced to the accelerometers'
+    ``Br`` (2, 12, B) (see :func:`_moved`) and to the squared residuals
+    ``cost`` (B,). ``X``, ``Dt`` (6, B): a chip's residuals and their
+    derivative in its age."""
+    nb = z.shape[1]
+    K = r.shape[0]
+    _cd(z, C, D)
+    Br[:] = 0.0
+    cost[:] = 0.0
+    for k in range(K):
+        r0, r1, r2 = r[k, 0], r[k, 1], r[k, 2]
+        a00, a01, a02 = La[k, 0, 0], La[k, 0, 1], La[k, 0, 2]
+        a10, a11, a12 = La[k, 1, 0], La[k, 1, 1], La[k, 1, 2]
+        a20, a21, a22 = La[k, 2, 0], La[k, 2, 1], La[k, 2, 2]
+        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
+        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
+        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
+        for b in range(nb):
+            u0 = z[0, b] + (C[0, 0, b] * r0 + C[0, 1, b] * r1 + C[0, 2, b] * r2)
+            u1 = z[1, b] + (C[1, 0, b] * r0 + C[1, 1, b] * r1 + C[1, 2, b] * r2)
+            u2 = z[2, b] + (C[2, 0, b] * r0 + C[2, 1, b] * r1 + C[2, 2, b] * r2)
+            v0 = z[9, b] + (D[0, 0, b] * r0 + D[0, 1, b] * r1 + D[0, 2, b] * r2)
+            v1 = z[10, b] + (D[1, 0, b] * r0 + D[1, 1, b] * r1 + D[1, 2, b] * r2)
+            v2 = z[11, b] + (D[2, 0, b] * r0 + D[2, 1, b] * r1 + D[2, 2, b] * r2)
+            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
+            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
+            tk = saw[k, b] + et[k, b]
+            a = va[k, b]
+            gv = vg[k, b]
+            gl = lag - tk
+            q0 = a00 * v0 + a01 * v1 + a02 * v2
+            q1 = a10 * v0 + a11 * v1 + a12 * v2
+            q2 = a20 * v0 + a21 * v1 + a22 * v2
+            X[0, b] = a * (ya[k, 0, b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
+            X[1, b] = a * (ya[k, 1, b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
+            X[2, b] = a * (ya[k, 2, b] - (a20 * u0 + a21 * u1 + a22 * u2) + tk * q2)
+            Dt[0, b] = -a * q0
+            Dt[1, b] = -a * q1
+            Dt[2, b] = -a * q2
+            d0 = g00 * e0 + g01 * e1 + g02 * e2
+            d1 = g10 * e0 + g11 * e1 + g12 * e2
+            d2 = g20 * e0 + g21 * e1 + g22 * e2
+            X[3, b] = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
+            X[4, b] = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
+            X[5, b] = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2) - gl * d2)
+            Dt[3, b] = -gv * d0
+            Dt[4, b] = -gv * d1
+            Dt[5, b] = -gv * d2
+        if update:
+            for b in range(nb):
+                e = et[k, b]
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                for m in range(6):
+                    x = X[m, b] + Dt[m, b] * e  # at ε = 0
+                    s0 += x * x
+                    s1 += Dt[m, b] * x
+                    s2 += Dt[m, b] * Dt[m, b]
+                srr[b] = s0
+                sdr[b] = s1
+                sdd[b] = s2
+            _branches(srr, sdr, sdd, saw[k], inv_var, period, eb)
+            for b in range(nb):
+                de = eb[b] - et[k, b]
+                et[k, b] = eb[b]
+                for m in range(6):
+                    X[m, b] -= Dt[m, b] * de
+        for b in range(nb):
+            tk = saw[k, b] + et[k, b]
+            x0, x1, x2 = X[0, b], X[1, b], X[2, b]
+            cost[b] += (x0 * x0 + x1 * x1 + x2 * x2
+                        + (X[3, b] * X[3, b] + X[4, b] * X[4, b] + X[5, b] * X[5, b]))
+            qa0 = a00 * x0 + a10 * x1 + a20 * x2
+            qa1 = a01 * x0 + a11 * x1 + a21 * x2
+            qa2 = a02 * x0 + a12 * x1 + a22 * x2
+            Br[0, 0, b] += qa0
+            Br[0, 1, b] += qa1
+            Br[0, 2, b] += qa2
+            Br[0, 3, b] += r0 * qa0
+            Br[0, 4, b] += r0 * qa1
+            Br[0, 5, b] += r0 * qa2
+            Br[0, 6, b] += r1 * qa0
+            Br[0, 7, b] += r1 * qa1
+            Br[0, 8, b] += r1 * qa2
+            Br[0, 9, b] += r2 * qa0
+            Br[0, 10, b] += r2 * qa1
+            Br[0, 11, b] += r2 * qa2
+            ta0, ta1, ta2 = tk * qa0, tk * qa1, tk * qa2
+            Br[1, 0, b] += ta0
+            Br[1, 1, b] += ta1
+            Br[1, 2, b] += ta2
+            Br[1, 3, b] += r0 * ta0
+            Br[1, 4, b] += r0 * ta1
+            Br[1, 5, b] += r0 * ta2
+            Br[1, 6, b] += r1 * ta0
+            Br[1, 7, b] += r1 * ta1
+            Br[1, 8, b] += r1 * ta2
+            Br[1, 9, b] += r2 * ta0
+            Br[1, 10, b] += r2 * ta1
+            Br[1, 11, b] += r2 * ta2
 
 
 @njit(cache=True, nogil=True)
@@ -373,23 +555,28 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     n, K = eps.shape
     B = LANES
     ya, yg = np.empty((K, 3, B)), np.empty((K, 3, B))
-    ra, rg = np.empty((K, 3, B)), np.empty((K, 3, B))
-    dta, dtg = np.empty((K, 3, B)), np.empty((K, 3, B))
     va, vg = np.empty((K, B)), np.empty((K, B))
     tau, et, saw = np.empty((K, B)), np.empty((K, B)), np.empty((K, B))
     C, D = np.empty((3, 3, B)), np.empty((3, 3, B))
-    L, Wt = np.empty((3, 3, 3, B)), np.empty((K, 3 * B))
+    M, L = np.empty((3, 12, 12, B)), np.empty((3, 3, 3, B))
+    Wt, Mu = np.empty((K, 3 * B)), np.empty((78, 3 * B))
     ix = UPPER
     Fu = np.empty((78, K))
     for q in range(12):
         for c in range(q, 12):
             for k in range(K):
                 Fu[ix[q, c], k] = F[k, 12 * q + c]
-    Gc, Gd = np.empty((9, 6, B)), np.empty((9, 6, B))
+    Br, Bz, dU = np.empty((2, 12, B)), np.empty((2, 12, B)), np.empty((2, 12, B))
+    gam, gy = np.empty((K, B)), np.empty((2, 3, B))
+    P, Q = np.empty((12, 6, B)), np.empty((12, 6, B))
     H, Hf = np.empty((15, 15, B)), np.empty((15, 15, B))
-    g, dz, zt = np.empty((15, B)), np.empty((15, B)), np.empty((15, B))
-    W = np.empty((26, 6, B))
-    srr, sdr, sdd, eb = np.empty(B), np.empty(B), np.empty(B), np.empty(B)
+    g, dz = np.empty((15, B)), np.empty((15, B))
+    zt, zr = np.empty((15, B)), np.empty((15, B))
+    X, Dt = np.empty((6, B)), np.empty((6, B))
+    srr, sdr, sdd, eb, cost = (np.empty(B), np.empty(B), np.empty(B), np.empty(B),
+                               np.empty(B))
+    update = inv_var >= 0.0
+    B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
     for t0 in range(0, n, B):
         m_b = min(B, n - t0)
         for b in range(B):
@@ -406,51 +593,37 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
                 saw[k, b] = sawtooth[t, k]
             for i in range(15):
                 zt[i, b] = z[t, i]
+        # the accelerometers' residuals at the start, reduced (Br); each
+        # round's steps move them by the blocks, each round ends with a pass
+        # over the chips
+        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, False, inv_var, period, X, Dt,
+               srr, sdr, sdd, eb, Br, cost)
         for _ in range(iterations):
             for k in range(K):
                 for b in range(B):
                     tau[k, b] = saw[k, b] + et[k, b]
-            M = _blocks(tau, lag, va, vg, Fu, Fg, Wt, L)
-            for _ in range(steps):
-                _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
-                _normal(zt, tau, lag, r, La, Lg, ra, rg, M, ix, L, Gc, Gd, H, g, W)
+                    gam[k, b] = lag - tau[k, b]
+            _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L)
+            for i in range(15):
+                for b in range(B):
+                    zr[i, b] = zt[i, b]
+            for step in range(steps):
+                _gyro_sums(zt, gam, yg, vg, Lg, gy)
+                if step == 0:
+                    _normal(zt, M, L, Br, gy, H, g, P, Q)
+                else:
+                    _moved(zt, zr, M, Br, dU, Bz)
+                    _normal(zt, M, L, Bz, gy, H, g, P, Q)
                 _solve(H, g, dz, Hf)
                 for i in range(15):
                     for b in range(B):
                         zt[i, b] += dz[i, b]
-            if inv_var < 0.0:
-                continue
-            _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
-            for k in range(K):
-                for b in range(B):
-                    s0 = 0.0
-                    s1 = 0.0
-                    s2 = 0.0
-                    for m in range(3):
-                        r0 = ra[k, m, b] + dta[k, m, b] * et[k, b]
-                        s0 += r0 * r0
-                        s1 += dta[k, m, b] * r0
-                        s2 += dta[k, m, b] * dta[k, m, b]
-                        r0 = rg[k, m, b] + dtg[k, m, b] * et[k, b]
-                        s0 += r0 * r0
-                        s1 += dtg[k, m, b] * r0
-                        s2 += dtg[k, m, b] * dtg[k, m, b]
-                    srr[b] = s0
-                    sdr[b] = s1
-                    sdd[b] = s2
-                _branches(srr, sdr, sdd, saw[k], inv_var, period, eb)
-                for b in range(B):
-                    et[k, b] = eb[b]
-        for k in range(K):
-            for b in range(B):
-                tau[k, b] = saw[k, b] + et[k, b]
-        _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
+            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, update, inv_var, period, X,
+                   Dt, srr, sdr, sdd, eb, Br, cost)
         for b in range(m_b):
-            c = 0.0
-            for k in range(K):
-                for m in range(3):
-                    c += ra[k, m, b] * ra[k, m, b] + rg[k, m, b] * rg[k, m, b]
-                if inv_var >= 0.0:
+            c = cost[b]
+            if update:
+                for k in range(K):
                     e = et[k, b] - period * np.rint(et[k, b] / period)
                     c += e * e * inv_var
             for i in range(15):
