@@ -82,24 +82,29 @@ def _sym_times(x0, x1, x2, x3, x4, x5, x6, x7, x8, v0, v1, v2):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _cd(z, C, D):
-    """``C = [ω]×² + [ω̇]×`` and ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` (3, 3, B)."""
+def _cd(z, Z):
+    """``Z`` (33, B): ``z`` in rows 0–14, then ``C = [ω]×² + [ω̇]×`` and
+    ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` row-major in rows 15–23 and 24–32 (one
+    array, so that a loop reading them all needs no run-time alias check to
+    vectorise)."""
     nb = z.shape[1]
     for b in range(nb):
+        for i in range(15):
+            Z[i, b] = z[i, b]
         ww = z[3, b] * z[3, b] + z[4, b] * z[4, b] + z[5, b] * z[5, b]
         wd = z[3, b] * z[6, b] + z[4, b] * z[7, b] + z[5, b] * z[8, b]
         for i in range(3):
             for j in range(3):
-                C[i, j, b] = z[3 + i, b] * z[3 + j, b]
-                D[i, j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
-            C[i, i, b] -= ww
-            D[i, i, b] -= 2.0 * wd
-        C[0, 1, b] -= z[8, b]
-        C[0, 2, b] += z[7, b]
-        C[1, 0, b] += z[8, b]
-        C[1, 2, b] -= z[6, b]
-        C[2, 0, b] -= z[7, b]
-        C[2, 1, b] += z[6, b]
+                Z[15 + 3 * i + j, b] = z[3 + i, b] * z[3 + j, b]
+                Z[24 + 3 * i + j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
+            Z[15 + 4 * i, b] -= ww
+            Z[24 + 4 * i, b] -= 2.0 * wd
+        Z[16, b] -= z[8, b]  # C[0, 1]
+        Z[17, b] += z[7, b]  # C[0, 2]
+        Z[18, b] += z[8, b]  # C[1, 0]
+        Z[20, b] -= z[6, b]  # C[1, 2]
+        Z[21, b] -= z[7, b]  # C[2, 0]
+        Z[22, b] += z[6, b]  # C[2, 1]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -139,8 +144,9 @@ def _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _moved(z, zr, M, Br, dU, Bz):
-    """``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and its τ-weighted sum (``Bz`` (2, 12, B))
-    at ``z``, from those at ``zr`` (``Br``): the accelerometers' model is
+    """``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and its τ-weighted sum (rows 0–11 and 12–23
+    of ``Bz`` (25, B)) at ``z``, from those at ``zr`` (``Br``): the
+    accelerometers' model is
     linear in ``Ū``, so they move by the blocks times ``Ū(z) − Ū(zr)``
     (``dU`` (2, 12, B) work space), which is formed from ``z − zr`` without
     cancellation."""
@@ -179,15 +185,15 @@ def _moved(z, zr, M, Br, dU, Bz):
     # B1 −= M1 Δu0 − M2 Δu1
     for q in range(12):
         for b in range(nb):
-            Bz[0, q, b] = Br[0, q, b]
-            Bz[1, q, b] = Br[1, q, b]
+            Bz[q, b] = Br[q, b]
+            Bz[12 + q, b] = Br[12 + q, b]
         for c in range(12):
             for b in range(nb):
                 m1 = M[1, q, c, b]
                 u0 = dU[0, c, b]
                 u1 = dU[1, c, b]
-                Bz[0, q, b] += m1 * u1 - M[0, q, c, b] * u0
-                Bz[1, q, b] += M[2, q, c, b] * u1 - m1 * u0
+                Bz[q, b] += m1 * u1 - M[0, q, c, b] * u0
+                Bz[12 + q, b] += M[2, q, c, b] * u1 - m1 * u0
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -233,7 +239,7 @@ def _normal(z, M, L, B01, gy, H, g, P, Q):
     and ``Aᵀ r`` into ``g`` (15, B), as
     ``imuarray.fusion.timed_motion._Piece.normal`` forms them, from the
     round's blocks ``M``, ``L`` and the chips' residuals reduced to ``B01``
-    (2, 12, B) and ``gy`` (2, 3, B) (see :func:`_moved`). Work space:
+    (25, B) and ``gy`` (2, 3, B) (see :func:`_moved`). Work space:
     ``P``, ``Q`` (12, 6, B)."""
     nb = z.shape[1]
     # rows q of M_p[:, R] against G: P = M0 Gc − M1 Gd, Q = M1 Gc − M2 Gd
@@ -314,14 +320,14 @@ def _normal(z, M, L, B01, gy, H, g, P, Q):
         w0, w1, w2 = z[3, b], z[4, b], z[5, b]
         a0, a1, a2 = z[6, b], z[7, b], z[8, b]
         for i in range(3):
-            g[i, b] = B01[0, i, b]
-            g[9 + i, b] = -B01[1, i, b]
+            g[i, b] = B01[i, b]
+            g[9 + i, b] = -B01[12 + i, b]
             g[3 + i, b] = gy[0, i, b]
             g[12 + i, b] = gy[1, i, b]
-        x = (B01[0, 3, b], B01[0, 4, b], B01[0, 5, b], B01[0, 6, b], B01[0, 7, b],
-             B01[0, 8, b], B01[0, 9, b], B01[0, 10, b], B01[0, 11, b])
-        y = (B01[1, 3, b], B01[1, 4, b], B01[1, 5, b], B01[1, 6, b], B01[1, 7, b],
-             B01[1, 8, b], B01[1, 9, b], B01[1, 10, b], B01[1, 11, b])
+        x = (B01[3, b], B01[4, b], B01[5, b], B01[6, b], B01[7, b],
+             B01[8, b], B01[9, b], B01[10, b], B01[11, b])
+        y = (B01[15, b], B01[16, b], B01[17, b], B01[18, b], B01[19, b],
+             B01[20, b], B01[21, b], B01[22, b], B01[23, b])
         x_w = _sym_times(*x, w0, w1, w2)
         y_a = _sym_times(*y, a0, a1, a2)
         y_w = _sym_times(*y, w0, w1, w2)
@@ -416,20 +422,29 @@ def _branches(srr, sdr, sdd, saw, inv_var, period, out):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, update, inv_var, period, X, Dt,
-           srr, sdr, sdd, eb, Br, cost):
+def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3, eb,
+           Br):
     """One pass over the chips at ``z``: every chip's whitened residuals at
     its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
     the remainder of least cost given ``z``: in closed form from three sums
     per lane, on the cheapest wrap branch), reduced to the accelerometers'
-    ``Br`` (2, 12, B) (see :func:`_moved`) and to the squared residuals
-    ``cost`` (B,). ``X``, ``Dt`` (6, B): a chip's residuals and their
-    derivative in its age."""
+    ``Br`` (25, B): rows 0–11 and 12–23 the sums of :func:`_moved`, row 24
+    the squared residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X``
+    (12, B) (a chip's residuals, then their derivative in its age), ``S3``
+    (3, B).
+
+    The lane loops index flat views with the row stride :data:`LANES`, a
+    constant: with the arrays' own (run-time) strides the compiler cannot
+    tell the rows apart, and would need more run-time alias checks than it
+    is willing to emit before vectorising."""
     nb = z.shape[1]
     K = r.shape[0]
-    _cd(z, C, D)
+    n = LANES
+    _cd(z, Z)
     Br[:] = 0.0
-    cost[:] = 0.0
+    Zf, Xf, Bf, Sf = Z.ravel(), X.ravel(), Br.ravel(), S3.ravel()
+    sawf, etf, vaf, vgf = saw.ravel(), et.ravel(), va.ravel(), vg.ravel()
+    yaf, ygf = ya.ravel(), yg.ravel()
     for k in range(K):
         r0, r1, r2 = r[k, 0], r[k, 1], r[k, 2]
         a00, a01, a02 = La[k, 0, 0], La[k, 0, 1], La[k, 0, 2]
@@ -438,90 +453,102 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, update, inv_var, pe
         g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
         g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
         g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
+        ck = k * n  # chip k's row of the (K, B) arrays
+        yk = 3 * k * n  # its first row of the (K, 3, B) arrays
         for b in range(nb):
-            u0 = z[0, b] + (C[0, 0, b] * r0 + C[0, 1, b] * r1 + C[0, 2, b] * r2)
-            u1 = z[1, b] + (C[1, 0, b] * r0 + C[1, 1, b] * r1 + C[1, 2, b] * r2)
-            u2 = z[2, b] + (C[2, 0, b] * r0 + C[2, 1, b] * r1 + C[2, 2, b] * r2)
-            v0 = z[9, b] + (D[0, 0, b] * r0 + D[0, 1, b] * r1 + D[0, 2, b] * r2)
-            v1 = z[10, b] + (D[1, 0, b] * r0 + D[1, 1, b] * r1 + D[1, 2, b] * r2)
-            v2 = z[11, b] + (D[2, 0, b] * r0 + D[2, 1, b] * r1 + D[2, 2, b] * r2)
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
-            tk = saw[k, b] + et[k, b]
-            a = va[k, b]
-            gv = vg[k, b]
+            # s + C r_k, ṡ + D r_k
+            u0 = Zf[b] + (Zf[15 * n + b] * r0 + Zf[16 * n + b] * r1 + Zf[17 * n + b] * r2)
+            u1 = Zf[n + b] + (Zf[18 * n + b] * r0 + Zf[19 * n + b] * r1 + Zf[20 * n + b] * r2)
+            u2 = Zf[2 * n + b] + (Zf[21 * n + b] * r0 + Zf[22 * n + b] * r1
+                                  + Zf[23 * n + b] * r2)
+            v0 = Zf[9 * n + b] + (Zf[24 * n + b] * r0 + Zf[25 * n + b] * r1
+                                  + Zf[26 * n + b] * r2)
+            v1 = Zf[10 * n + b] + (Zf[27 * n + b] * r0 + Zf[28 * n + b] * r1
+                                   + Zf[29 * n + b] * r2)
+            v2 = Zf[11 * n + b] + (Zf[30 * n + b] * r0 + Zf[31 * n + b] * r1
+                                   + Zf[32 * n + b] * r2)
+            w0, w1, w2 = Zf[3 * n + b], Zf[4 * n + b], Zf[5 * n + b]
+            e0, e1, e2 = Zf[12 * n + b], Zf[13 * n + b], Zf[14 * n + b]
+            tk = sawf[ck + b] + etf[ck + b]
+            a = vaf[ck + b]
+            gv = vgf[ck + b]
             gl = lag - tk
             q0 = a00 * v0 + a01 * v1 + a02 * v2
             q1 = a10 * v0 + a11 * v1 + a12 * v2
             q2 = a20 * v0 + a21 * v1 + a22 * v2
-            X[0, b] = a * (ya[k, 0, b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
-            X[1, b] = a * (ya[k, 1, b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
-            X[2, b] = a * (ya[k, 2, b] - (a20 * u0 + a21 * u1 + a22 * u2) + tk * q2)
-            Dt[0, b] = -a * q0
-            Dt[1, b] = -a * q1
-            Dt[2, b] = -a * q2
+            Xf[b] = a * (yaf[yk + b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
+            Xf[n + b] = a * (yaf[yk + n + b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
+            Xf[2 * n + b] = a * (yaf[yk + 2 * n + b] - (a20 * u0 + a21 * u1 + a22 * u2)
+                                 + tk * q2)
+            Xf[6 * n + b] = -a * q0
+            Xf[7 * n + b] = -a * q1
+            Xf[8 * n + b] = -a * q2
             d0 = g00 * e0 + g01 * e1 + g02 * e2
             d1 = g10 * e0 + g11 * e1 + g12 * e2
             d2 = g20 * e0 + g21 * e1 + g22 * e2
-            X[3, b] = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
-            X[4, b] = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
-            X[5, b] = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2) - gl * d2)
-            Dt[3, b] = -gv * d0
-            Dt[4, b] = -gv * d1
-            Dt[5, b] = -gv * d2
+            Xf[3 * n + b] = gv * (ygf[yk + b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
+            Xf[4 * n + b] = gv * (ygf[yk + n + b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
+            Xf[5 * n + b] = gv * (ygf[yk + 2 * n + b] - (g20 * w0 + g21 * w1 + g22 * w2)
+                                  - gl * d2)
+            Xf[9 * n + b] = -gv * d0
+            Xf[10 * n + b] = -gv * d1
+            Xf[11 * n + b] = -gv * d2
         if update:
             for b in range(nb):
-                e = et[k, b]
+                e = etf[ck + b]
                 s0 = 0.0
                 s1 = 0.0
                 s2 = 0.0
                 for m in range(6):
-                    x = X[m, b] + Dt[m, b] * e  # at ε = 0
+                    dt = Xf[(6 + m) * n + b]
+                    x = Xf[m * n + b] + dt * e  # at ε = 0
                     s0 += x * x
-                    s1 += Dt[m, b] * x
-                    s2 += Dt[m, b] * Dt[m, b]
-                srr[b] = s0
-                sdr[b] = s1
-                sdd[b] = s2
-            _branches(srr, sdr, sdd, saw[k], inv_var, period, eb)
+                    s1 += dt * x
+                    s2 += dt * dt
+                Sf[b] = s0
+                Sf[n + b] = s1
+                Sf[2 * n + b] = s2
+            _branches(S3[0], S3[1], S3[2], saw[k], inv_var, period, eb)
             for b in range(nb):
-                de = eb[b] - et[k, b]
-                et[k, b] = eb[b]
+                de = eb[b] - etf[ck + b]
+                etf[ck + b] = eb[b]
                 for m in range(6):
-                    X[m, b] -= Dt[m, b] * de
+                    Xf[m * n + b] -= Xf[(6 + m) * n + b] * de
         for b in range(nb):
-            tk = saw[k, b] + et[k, b]
-            x0, x1, x2 = X[0, b], X[1, b], X[2, b]
-            cost[b] += (x0 * x0 + x1 * x1 + x2 * x2
-                        + (X[3, b] * X[3, b] + X[4, b] * X[4, b] + X[5, b] * X[5, b]))
+            tk = sawf[ck + b] + etf[ck + b]
+            x0, x1, x2 = Xf[b], Xf[n + b], Xf[2 * n + b]
+            Bf[24 * n + b] += (x0 * x0 + x1 * x1 + x2 * x2
+                               + (Xf[3 * n + b] * Xf[3 * n + b] + Xf[4 * n + b] * Xf[4 * n + b]
+                                  + Xf[5 * n + b] * Xf[5 * n + b]))
+            # ρ0_k ⊗ L_kᵀ r_k and τ_k times it
             qa0 = a00 * x0 + a10 * x1 + a20 * x2
             qa1 = a01 * x0 + a11 * x1 + a21 * x2
             qa2 = a02 * x0 + a12 * x1 + a22 * x2
-            Br[0, 0, b] += qa0
-            Br[0, 1, b] += qa1
-            Br[0, 2, b] += qa2
-            Br[0, 3, b] += r0 * qa0
-            Br[0, 4, b] += r0 * qa1
-            Br[0, 5, b] += r0 * qa2
-            Br[0, 6, b] += r1 * qa0
-            Br[0, 7, b] += r1 * qa1
-            Br[0, 8, b] += r1 * qa2
-            Br[0, 9, b] += r2 * qa0
-            Br[0, 10, b] += r2 * qa1
-            Br[0, 11, b] += r2 * qa2
             ta0, ta1, ta2 = tk * qa0, tk * qa1, tk * qa2
-            Br[1, 0, b] += ta0
-            Br[1, 1, b] += ta1
-            Br[1, 2, b] += ta2
-            Br[1, 3, b] += r0 * ta0
-            Br[1, 4, b] += r0 * ta1
-            Br[1, 5, b] += r0 * ta2
-            Br[1, 6, b] += r1 * ta0
-            Br[1, 7, b] += r1 * ta1
-            Br[1, 8, b] += r1 * ta2
-            Br[1, 9, b] += r2 * ta0
-            Br[1, 10, b] += r2 * ta1
-            Br[1, 11, b] += r2 * ta2
+            Bf[b] += qa0
+            Bf[n + b] += qa1
+            Bf[2 * n + b] += qa2
+            Bf[3 * n + b] += r0 * qa0
+            Bf[4 * n + b] += r0 * qa1
+            Bf[5 * n + b] += r0 * qa2
+            Bf[6 * n + b] += r1 * qa0
+            Bf[7 * n + b] += r1 * qa1
+            Bf[8 * n + b] += r1 * qa2
+            Bf[9 * n + b] += r2 * qa0
+            Bf[10 * n + b] += r2 * qa1
+            Bf[11 * n + b] += r2 * qa2
+            Bf[12 * n + b] += ta0
+            Bf[13 * n + b] += ta1
+            Bf[14 * n + b] += ta2
+            Bf[15 * n + b] += r0 * ta0
+            Bf[16 * n + b] += r0 * ta1
+            Bf[17 * n + b] += r0 * ta2
+            Bf[18 * n + b] += r1 * ta0
+            Bf[19 * n + b] += r1 * ta1
+            Bf[20 * n + b] += r1 * ta2
+            Bf[21 * n + b] += r2 * ta0
+            Bf[22 * n + b] += r2 * ta1
+            Bf[23 * n + b] += r2 * ta2
 
 
 @njit(cache=True, nogil=True)
@@ -557,7 +584,6 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     ya, yg = np.empty((K, 3, B)), np.empty((K, 3, B))
     va, vg = np.empty((K, B)), np.empty((K, B))
     tau, et, saw = np.empty((K, B)), np.empty((K, B)), np.empty((K, B))
-    C, D = np.empty((3, 3, B)), np.empty((3, 3, B))
     M, L = np.empty((3, 12, 12, B)), np.empty((3, 3, 3, B))
     Wt, Mu = np.empty((K, 3 * B)), np.empty((78, 3 * B))
     ix = UPPER
@@ -566,15 +592,14 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
         for c in range(q, 12):
             for k in range(K):
                 Fu[ix[q, c], k] = F[k, 12 * q + c]
-    Br, Bz, dU = np.empty((2, 12, B)), np.empty((2, 12, B)), np.empty((2, 12, B))
+    Br, Bz, dU = np.empty((25, B)), np.empty((25, B)), np.empty((2, 12, B))
+    Z, S3 = np.empty((33, B)), np.empty((3, B))
     gam, gy = np.empty((K, B)), np.empty((2, 3, B))
     P, Q = np.empty((12, 6, B)), np.empty((12, 6, B))
     H, Hf = np.empty((15, 15, B)), np.empty((15, 15, B))
     g, dz = np.empty((15, B)), np.empty((15, B))
     zt, zr = np.empty((15, B)), np.empty((15, B))
-    X, Dt = np.empty((6, B)), np.empty((6, B))
-    srr, sdr, sdd, eb, cost = (np.empty(B), np.empty(B), np.empty(B), np.empty(B),
-                               np.empty(B))
+    X, eb = np.empty((12, B)), np.empty(B)
     update = inv_var >= 0.0
     B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
     for t0 in range(0, n, B):
@@ -596,8 +621,8 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
         # the accelerometers' residuals at the start, reduced (Br); each
         # round's steps move them by the blocks, each round ends with a pass
         # over the chips
-        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, False, inv_var, period, X, Dt,
-               srr, sdr, sdd, eb, Br, cost)
+        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, False, inv_var, period, X, S3, eb,
+               Br)
         for _ in range(iterations):
             for k in range(K):
                 for b in range(B):
@@ -618,10 +643,10 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
                 for i in range(15):
                     for b in range(B):
                         zt[i, b] += dz[i, b]
-            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, C, D, update, inv_var, period, X,
-                   Dt, srr, sdr, sdd, eb, Br, cost)
+            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3,
+                   eb, Br)
         for b in range(m_b):
-            c = cost[b]
+            c = Br[24, b]
             if update:
                 for k in range(K):
                     e = et[k, b] - period * np.rint(et[k, b] / period)

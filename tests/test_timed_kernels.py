@@ -19,11 +19,13 @@ PERIOD = 1e-3
 EPS_STD = 0.06e-3
 
 
-def _problem(seed, n=400, K=7):
+def _problem(seed, n=400, K=7, keep=397):
     """Readings of K chips whose true read-out ages wrap at the register
     period (so that near a wrap the age lies on the other branch of the
     modelled sawtooth), with gains, biases, masks (one sample with every
-    accelerometer masked) and a start near the truth."""
+    accelerometer masked) and a start near the truth; the first ``keep``
+    of ``n`` samples, no multiple of the compiled loop's lanes, so that its
+    last block is short."""
     rng = np.random.default_rng(seed)
     r = mimu4444_positions()[:K]
     r = r - r[0]
@@ -47,16 +49,21 @@ def _problem(seed, n=400, K=7):
     va[5] = False
     z0 = np.concatenate([s, w, dw, 0 * sd, dw], axis=1) + rng.normal(0, 0.05, (n, 15)) * np.repeat(
         [1, 0.1, 10, 100, 10], 3)
-    args = dict(ops=tm.timed_operators(r, Ta, sa, Tg, sg), accel_valid=va, gyro_valid=vg,
+    k = slice(0, keep)
+    args = dict(ops=tm.timed_operators(r, Ta, sa, Tg, sg), accel_valid=va[k], gyro_valid=vg[k],
                 accel_bias=ba, gyro_bias=bg, accel_std=sa, gyro_std=sg)
-    return ya, yg, dict(z=z0, eps=np.zeros((n, K)), sawtooth=tau, lag=lag, period=PERIOD,
-                        **args)
+    return ya[k], yg[k], dict(z=z0[k], eps=np.zeros((keep, K)), sawtooth=tau[k], lag=lag,
+                              period=PERIOD, **args)
 
 
 def _both(seed, **kw):
     ya, yg, args = _problem(seed)
     args.update(kw)
     return (tm._descent_compiled(ya, yg, **args), tm._descent_numpy(ya, yg, **args), args)
+
+
+def test_the_problems_end_in_a_short_block():
+    assert _problem(41)[2]["z"].shape[0] % kern.LANES != 0
 
 
 def _assert_same(a, b):
