@@ -12,7 +12,13 @@ run side by side in one process with BLAS held at one thread:
   estimate starts from the one without timing, whose time it includes;
 - the same two with the timed solve in numpy (the reference of the compiled
   loop, and the path without numba), unless ``--no-numpy``; the largest
-  difference of ω̇ between the two is printed.
+  difference of ω̇ between the two is printed;
+- with ``--kernels FILE``, the same two with the compiled loop of ``FILE``
+  instead (another version of ``fusion/_timed_kernels.py``, e.g. an earlier
+  commit's: ``git show REV:fusion/_timed_kernels.py > FILE``), so that a
+  change of the loop is timed before and after in one process; the largest
+  differences of z (in units of each column's largest value), ε and the
+  cost between the two are printed.
 
 ``--convergence`` instead runs the compiled timed solve (remainder 0.06 ms)
 from the start ``estimate_motion`` gives it for a range of rounds and
@@ -28,12 +34,15 @@ Also: the RMS error of ω̇ against the truth for each variant.
     nice python benchmarks/bench_timed_motion.py --repeat 3   # full size
     nice python benchmarks/bench_timed_motion.py --quick           # 10,000 samples
     nice python benchmarks/bench_timed_motion.py --convergence     # rounds and steps
+    nice python benchmarks/bench_timed_motion.py --no-numpy --kernels /tmp/before.py
 """
 
 import argparse
 import os
 import statistics
+import sys
 import time
+import types
 from unittest import mock
 
 import numpy as np
@@ -61,6 +70,27 @@ def numpy_solve(fn):
     """``fn`` with the timed solve in numpy (its compiled loop switched off)."""
     def run():
         with mock.patch.object(tm, "_compiled", lambda: None):
+            return fn()
+    return run
+
+
+def other_kernels(path):
+    """The compiled loop of another version of ``fusion/_timed_kernels.py``
+    (compiled here, not cached on disk)."""
+    src = open(path).read().replace("cache=True", "cache=False")
+    mod = types.ModuleType("other_timed_kernels")
+    mod.__file__ = path
+    sys.modules[mod.__name__] = mod
+    exec(compile(src, path, "exec"), mod.__dict__)
+    return mod
+
+
+def with_kernels(mod, fn):
+    """``fn`` with the timed solve's compiled loop taken from ``mod``."""
+    from imuarray.fusion import _timed_kernels
+
+    def run():
+        with mock.patch.object(_timed_kernels, "timed_descent", mod.timed_descent):
             return fn()
     return run
 
@@ -125,6 +155,7 @@ def main():
     ap.add_argument("--iterations", type=int, default=4, help="timed_iterations")
     ap.add_argument("--no-numpy", action="store_true", help="skip the numpy timed solve")
     ap.add_argument("--convergence", action="store_true")
+    ap.add_argument("--kernels", metavar="FILE", help="also time the compiled loop of FILE")
     args = ap.parse_args()
     n = 10_000 if args.quick else 100_000
     rng = np.random.default_rng(0)
@@ -156,9 +187,22 @@ def main():
     if not args.no_numpy:
         variants["timing, ages as given, numpy"] = numpy_solve(variants["timing, ages as given"])
         variants["timing, remainder, numpy"] = numpy_solve(variants["timing, remainder 0.06 ms"])
-    tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)), eps=np.zeros((8, K)), sawtooth=tau[:8],
-                    lag=lag, remainder_std=None, period=1e-3, **array_args(r, sa, sg, 8))
-    print(f"timed solve: {'compiled (numba), compiled before timing' if tm._compiled() else 'numpy'}")
+    pairs = [("timing, ages as given", "timing, ages as given, numpy"),
+             ("timing, remainder 0.06 ms", "timing, remainder, numpy")]
+    warm = [lambda: tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)), eps=np.zeros((8, K)),
+                                    sawtooth=tau[:8], lag=lag, remainder_std=rs, period=1e-3,
+                                    **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
+    if args.kernels:
+        mod = other_kernels(args.kernels)
+        name = os.path.basename(args.kernels)
+        for a in ("timing, ages as given", "timing, remainder 0.06 ms"):
+            variants[f"{a}, {name}"] = with_kernels(mod, variants[a])
+            pairs.append((a, f"{a}, {name}"))
+        warm += [with_kernels(mod, w) for w in warm]
+    for w in warm:
+        w()
+    print(f"timed solve: {'compiled (numba), compiled before timing' if tm._compiled() else 'numpy'}"
+          f"{', lanes ' + str(tm._compiled().LANES) if tm._compiled() else ''}")
     times = {k: [] for k in variants}
     out = {}
     with one_blas_thread():
@@ -176,18 +220,22 @@ def main():
         wall = statistics.median(t[0] for t in times[k])
         cpu = statistics.median(t[1] for t in times[k])
         err = np.sqrt(np.nanmean((out[k].dw - dw) ** 2))
-        print(f"  {k:30s} median {wall:6.3f} s wall ({wall / base_w:5.2f}x), {cpu:6.3f} s CPU "
+        print(f"  {k:44s} median {wall:6.3f} s wall ({wall / base_w:5.2f}x), {cpu:6.3f} s CPU "
               f"({cpu / base_c:5.2f}x); RMS error of ω̇ {err:7.2f} rad/s²")
-    for a, b in (("timing, ages as given", "timing, ages as given, numpy"),
-                 ("timing, remainder 0.06 ms", "timing, remainder, numpy")):
+    for a, b in pairs:
         if b in out:
             wa = statistics.median(t[0] for t in times[a])
             wb = statistics.median(t[0] for t in times[b])
             ca = statistics.median(t[1] for t in times[a])
             cb = statistics.median(t[1] for t in times[b])
             diff = np.nanmax(np.abs(out[a].dw - out[b].dw))
-            print(f"  {a}: numpy / compiled {wb / wa:5.1f}x wall, {cb / ca:5.1f}x CPU; "
-                  f"ω̇ differs by at most {diff:.1e} rad/s²")
+            za = np.concatenate([out[a].s, out[a].w, out[a].dw, out[a].sdot, out[a].dw_gyro], 1)
+            zb = np.concatenate([out[b].s, out[b].w, out[b].dw, out[b].sdot, out[b].dw_gyro], 1)
+            dz = np.nanmax(np.abs(za - zb) / np.nanmax(np.abs(zb), axis=0))
+            de = np.nanmax(np.abs(out[a].delay - out[b].delay))
+            print(f"  {b} / {a}: {wb / wa:5.2f}x wall, {cb / ca:5.2f}x CPU; ω̇ differs by at "
+                  f"most {diff:.1e} rad/s², z by {dz:.1e} of its column's largest value, the "
+                  f"ages by {de:.1e} s")
 
 
 if __name__ == "__main__":

@@ -17,17 +17,26 @@ Where it saves work over the numpy solve, none of it changing the result:
 - The blocks ``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` (p = 0, 1, 2) and
   their gyroscope counterparts depend on the ages only, which stay fixed
   within a round: formed once a round (upper triangles), not once a step.
-- A Gauss–Newton step visits no chip. The model is linear in
-  ``Ū = [s, C, −ṡ, −D]``, so ``Aᵀr = Gᵀ(Σ_k ρ_k ⊗ L_kᵀ y_k − 𝕄 vec Ū)``:
-  the readings enter through ``Y_p = Σ_k τ_k^p ρ0_k ⊗ L_kᵀ y_k``
-  (p = 0 once a block, p = 1 once a round), the motion through four 12 × 12
-  products with the blocks. Only the update of ε (once a round) and the
-  final cost go over the chips' residuals.
+- A Gauss–Newton step visits no accelerometer. The model is linear in
+  ``Ū = [s, C, −ṡ, −D]``, so the sums ``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and
+  ``Σ_k τ_k ρ0_k ⊗ L_kᵀ r_k`` that make ``Aᵀr`` move from one step to the
+  next by the blocks times ``Ū(z) − Ū(z_r)`` (formed from ``z − z_r``
+  without cancellation): one pass over the chips a round gives them at the
+  round's start ``z_r``, and the same pass updates ε and gives the cost.
+  Not from the readings directly (``Σ_k ρ0_k ⊗ L_kᵀ y_k − 𝕄 vec Ū``),
+  which cancels the readings' size down to the residuals' and loses, where
+  the ages are close, the digits of ṡ. The gyroscopes' sums are formed
+  from every chip's residual at every step (:func:`_gyro_sums`).
 - ``G = dŪ/dz`` is sparse and structured (:func:`_sym_times`): with
-  ``X[i, j] = x[3j + i]``, ``Gcᵀx = [(X + Xᵀ − 2 tr X I) ω, skew part of X]``
-  and ``Gdᵀx = [(X + Xᵀ − 2 tr X I) ω̇, (X + Xᵀ − 2 tr X I) ω]``, so every
-  product with it is a few symmetric 3 × 3 products instead of a dense
-  9 × 6 one.
+  ``X[i, j] = x[3j + i]``, ``Gcᵀx = [(X + Xᵀ − 2 tr X I) ω, a(X − Xᵀ)]``
+  (``a`` the axial vector) and ``Gdᵀx = [(X + Xᵀ − 2 tr X I) ω̇,
+  (X + Xᵀ − 2 tr X I) ω]``, so every product with it is a few symmetric
+  3 × 3 products instead of a dense 9 × 6 one.
+
+The loops over the lanes have a run-time trip count (a constant one is
+unrolled, and the unrolled code is not vectorised) and touch few arrays,
+or flat views with the constant row stride :data:`LANES`, so that the
+compiler vectorises them without giving up on run-time alias checks.
 
 Notation as in :mod:`imuarray.fusion.timed_motion`: per sample
 ``z = [s, ω, ω̇, ṡ, ω̇_g]``; per chip ``k`` the whitened gains ``L_k`` (3 × 3,
