@@ -48,9 +48,9 @@ rows and columns) ordered ``(a, i) → 3a + i``, ``a`` the entry of ``ρ0``.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-__all__ = ["timed_descent"]
+__all__ = ["timed_descent", "timed_descent_threads"]
 
 _FAST = {"reassoc", "contract"}
 
@@ -561,34 +561,12 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
 
 
 @njit(cache=True, nogil=True)
-def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
-                  gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
-                  iterations, steps, z_out, eps_out, cost_out):
-    """Block coordinate descent of the timed model, :data:`LANES` samples
-    at a time.
-
-    Parameters
-    ----------
-    accel, gyro : ndarray, shape (n, K, 3) — raw readings, m/s², rad/s
-    accel_valid, gyro_valid : ndarray, shape (n, K) bool
-    accel_bias, gyro_bias : ndarray, shape (K, 3)
-    accel_std, gyro_std : ndarray, shape (K,)
-    La, Lg : ndarray, shape (K, 3, 3) — whitened gains ``T_k / σ_k``
-    r : ndarray, shape (K, 3) — positions, m
-    F : ndarray, shape (K, 144) — ``ρ0_k ρ0_kᵀ ⊗ L_kᵀL_k``
-    Fg : ndarray, shape (K, 9) — ``Lg_kᵀ Lg_k``
-    z : ndarray, shape (n, 15) — start
-    eps : ndarray, shape (n, K) — start of the remainder, s
-    sawtooth : ndarray, shape (n, K) — modelled ages τ, s
-    lag : float — ``c``, s
-    inv_var : float — ``1/σ_ε²``; negative: ε stays as given
-    period : float — ``P``, s
-    iterations, steps : int
-    z_out, eps_out : ndarray, shapes (n, 15), (n, K) — filled
-    cost_out : ndarray, shape (n,) — each sample's whitened squared
-        residuals plus its remainder prior, filled
-    """
-    n, K = eps.shape
+def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
+                   gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period, iterations,
+                   steps, z_out, eps_out, cost_out):
+    """:func:`timed_descent` of the samples ``lo`` to ``hi`` (``lo`` a
+    multiple of :data:`LANES`)."""
+    K = eps.shape[1]
     B = LANES
     ya, yg = np.empty((K, 3, B)), np.empty((K, 3, B))
     va, vg = np.empty((K, B)), np.empty((K, B))
@@ -611,8 +589,8 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     X, eb = np.empty((12, B)), np.empty(B)
     update = inv_var >= 0.0
     B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
-    for t0 in range(0, n, B):
-        m_b = min(B, n - t0)
+    for t0 in range(lo, hi, B):
+        m_b = min(B, hi - t0)
         for b in range(B):
             t = t0 + min(b, m_b - 1)  # a short last block repeats its last sample
             for k in range(K):
@@ -665,3 +643,54 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
             for k in range(K):
                 eps_out[t0 + b, k] = et[k, b]
             cost_out[t0 + b] = c
+
+
+@njit(cache=True, nogil=True)
+def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
+                  gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
+                  iterations, steps, z_out, eps_out, cost_out):
+    """Block coordinate descent of the timed model, :data:`LANES` samples
+    at a time.
+
+    Parameters
+    ----------
+    accel, gyro : ndarray, shape (n, K, 3) — raw readings, m/s², rad/s
+    accel_valid, gyro_valid : ndarray, shape (n, K) bool
+    accel_bias, gyro_bias : ndarray, shape (K, 3)
+    accel_std, gyro_std : ndarray, shape (K,)
+    La, Lg : ndarray, shape (K, 3, 3) — whitened gains ``T_k / σ_k``
+    r : ndarray, shape (K, 3) — positions, m
+    F : ndarray, shape (K, 144) — ``ρ0_k ρ0_kᵀ ⊗ L_kᵀL_k``
+    Fg : ndarray, shape (K, 9) — ``Lg_kᵀ Lg_k``
+    z : ndarray, shape (n, 15) — start
+    eps : ndarray, shape (n, K) — start of the remainder, s
+    sawtooth : ndarray, shape (n, K) — modelled ages τ, s
+    lag : float — ``c``, s
+    inv_var : float — ``1/σ_ε²``; negative: ε stays as given
+    period : float — ``P``, s
+    iterations, steps : int
+    z_out, eps_out : ndarray, shapes (n, 15), (n, K) — filled
+    cost_out : ndarray, shape (n,) — each sample's whitened squared
+        residuals plus its remainder prior, filled
+    """
+    _descent_range(0, eps.shape[0], accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                   accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
+                   iterations, steps, z_out, eps_out, cost_out)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                          accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
+                          period, iterations, steps, z_out, eps_out, cost_out):
+    """:func:`timed_descent` in ``chunks`` pieces of whole blocks on numba's
+    threads. The blocks are those of :func:`timed_descent` whatever the
+    number of pieces or threads, so the result is the same bit for bit."""
+    n = eps.shape[0]
+    per = LANES * -(-n // (LANES * chunks))
+    for c in prange(chunks):
+        lo = c * per
+        hi = min(n, lo + per)
+        if lo < hi:
+            _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                           accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
+                           period, iterations, steps, z_out, eps_out, cost_out)

@@ -320,7 +320,7 @@ def timed_residuals(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gy
 
 def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
                  accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
-                 iterations=4, gauss_newton_steps=2):
+                 iterations=4, gauss_newton_steps=2, workers=1):
     """Per-sample unknowns of the timed model by block coordinate descent.
 
     Each of ``iterations`` rounds takes ``gauss_newton_steps`` Gauss–Newton
@@ -330,7 +330,11 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     loop over them (:mod:`imuarray.fusion._timed_kernels`), without it (or
     with ``NUMBA_DISABLE_JIT=1``) numpy in pieces of
     :data:`imuarray.fusion._batched.CHUNK` samples; both compute the same
-    iterates.
+    iterates. With ``workers`` > 1 the compiled loop runs on that many of
+    numba's threads (at most its ``NUMBA_NUM_THREADS``), each on whole
+    blocks of samples, with the same result bit for bit; the default, one,
+    leaves the threads to the caller (the calibrators run several solves at
+    once on their own worker threads).
 
     Parameters
     ----------
@@ -346,18 +350,22 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     remainder_std : float or None — prior σ of ε, s; None: ε stays as given
     period : float — register update period ``P``, s
     iterations, gauss_newton_steps : int
+    workers : int — threads of the compiled loop
 
     Returns
     -------
     TimedMotion — the cost never rises from the start
     """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive whole number of threads; got {workers!r}")
     kern = _compiled()
-    descent = _descent_numpy if kern is None else _descent_compiled
-    return descent(accel, gyro, ops=ops, accel_valid=accel_valid, gyro_valid=gyro_valid,
-                   accel_bias=accel_bias, gyro_bias=gyro_bias, accel_std=accel_std,
-                   gyro_std=gyro_std, z=z, eps=eps, sawtooth=sawtooth, lag=lag,
-                   remainder_std=remainder_std, period=period, iterations=iterations,
-                   gauss_newton_steps=gauss_newton_steps)
+    args = dict(ops=ops, accel_valid=accel_valid, gyro_valid=gyro_valid, accel_bias=accel_bias,
+                gyro_bias=gyro_bias, accel_std=accel_std, gyro_std=gyro_std, z=z, eps=eps,
+                sawtooth=sawtooth, lag=lag, remainder_std=remainder_std, period=period,
+                iterations=iterations, gauss_newton_steps=gauss_newton_steps)
+    if kern is None:
+        return _descent_numpy(accel, gyro, **args)
+    return _descent_compiled(accel, gyro, workers=int(workers), **args)
 
 
 def _compiled():
@@ -378,9 +386,10 @@ def _compiled():
 
 def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
                       accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
-                      iterations, gauss_newton_steps):
-    """:func:`timed_motion` by the compiled per-sample loop."""
-    from imuarray.fusion._timed_kernels import timed_descent  # lazy
+                      iterations, gauss_newton_steps, workers=1):
+    """:func:`timed_motion` by the compiled per-sample loop, on ``workers``
+    threads."""
+    from imuarray.fusion import _timed_kernels as kern  # lazy
 
     n, K = np.shape(eps)
     La = ops.Qs.reshape(3, K, 3).transpose(1, 2, 0)  # L_k[m, i] = Qs[i, (k, m)]
@@ -394,11 +403,23 @@ def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, 
 
     z_out, eps_out, cost = np.empty((n, N_TIMED)), np.empty((n, K)), np.empty(n)
     inv_var = -1.0 if remainder_std is None else 1.0 / float(remainder_std) ** 2
-    timed_descent(arr(accel), arr(gyro), arr(accel_valid, bool), arr(gyro_valid, bool),
-                  arr(accel_bias), arr(gyro_bias), arr(accel_std), arr(gyro_std), arr(La),
-                  arr(Lg), arr(r), arr(ops.F), arr(ops.Fg), arr(z), arr(eps), arr(sawtooth),
-                  float(lag), inv_var, float(period), int(iterations), int(gauss_newton_steps),
-                  z_out, eps_out, cost)
+    args = (arr(accel), arr(gyro), arr(accel_valid, bool), arr(gyro_valid, bool),
+            arr(accel_bias), arr(gyro_bias), arr(accel_std), arr(gyro_std), arr(La), arr(Lg),
+            arr(r), arr(ops.F), arr(ops.Fg), arr(z), arr(eps), arr(sawtooth), float(lag),
+            inv_var, float(period), int(iterations), int(gauss_newton_steps), z_out, eps_out,
+            cost)
+    if workers == 1:
+        kern.timed_descent(*args)
+    else:
+        from numba import config, get_num_threads, set_num_threads  # lazy
+
+        before = get_num_threads()
+        set_num_threads(min(workers, config.NUMBA_NUM_THREADS))
+        try:
+            # a few pieces a thread, so that one slow thread does not hold the rest
+            kern.timed_descent_threads(4 * workers, *args)
+        finally:
+            set_num_threads(before)
     return TimedMotion(z_out, eps_out, float(cost.sum()))
 
 
@@ -479,18 +500,19 @@ def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel
     if remainder_std is not None and not remainder_std > 0:
         raise ValueError(f"remainder_std must be a positive number of seconds or None; "
                          f"got {remainder_std!r}")
-    d = np.flatnonzero(plain.determined)
+    # the determined samples: views where that is every sample (the solve
+    # itself reads no masked reading, so the arrays need no copy)
+    d = slice(None) if np.all(plain.determined) else np.flatnonzero(plain.determined)
     ba = np.zeros((K, 3)) if accel_bias is None else accel_bias
     bg = np.zeros((K, 3)) if gyro_bias is None else gyro_bias
     args = dict(ops=timed_operators(positions, accel_gain, accel_std, gyro_gain, gyro_std),
                 accel_valid=accel_valid[d], gyro_valid=gyro_valid[d], accel_bias=ba,
                 gyro_bias=bg, accel_std=accel_std, gyro_std=gyro_std)
-    ya = np.where(accel_valid[d][..., None], accel[d], 0.0)
-    yg = np.where(gyro_valid[d][..., None], gyro[d], 0.0)
+    ya, yg = accel[d], gyro[d]
     s, w, dw = plain.s[d], plain.w[d], plain.dw[d]
     z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
-    out = timed_motion(ya, yg, z=z0, eps=np.zeros((d.size, K)), sawtooth=tau[d], lag=float(lag),
-                       remainder_std=remainder_std, period=float(period),
+    out = timed_motion(ya, yg, z=z0, eps=np.zeros((s.shape[0], K)), sawtooth=tau[d],
+                       lag=float(lag), remainder_std=remainder_std, period=float(period),
                        iterations=int(iterations), **args)
     z = np.full((n, N_TIMED), np.nan)
     z[d] = out.z

@@ -111,6 +111,17 @@ def test_timed_motion_takes_the_compiled_loop():
     _assert_same(out, ref)
 
 
+def test_threads_give_the_same_result_bit_for_bit():
+    ya, yg, args = _problem(47)
+    one = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, **args)
+    two = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=2, **args)
+    np.testing.assert_array_equal(two.z, one.z)
+    np.testing.assert_array_equal(two.eps, one.eps)
+    assert two.cost == one.cost
+    with pytest.raises(ValueError, match="workers must be a positive whole number"):
+        tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=0, **args)
+
+
 def test_solve_falls_back_to_lu_where_the_matrix_is_not_positive_definite():
     rng = np.random.default_rng(46)
     B = kern.LANES
