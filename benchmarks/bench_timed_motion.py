@@ -13,6 +13,8 @@ run side by side in one process with BLAS held at one thread:
 - the same two with the timed solve in numpy (the reference of the compiled
   loop, and the path without numba), unless ``--no-numpy``; the largest
   difference of ω̇ between the two is printed;
+- with ``--workers N``, the two timed variants with the compiled loop on
+  ``N`` threads (``timed_motion(..., workers=N)``);
 - with ``--kernels FILE``, the same two with the compiled loop of ``FILE``
   instead (another version of ``fusion/_timed_kernels.py``, e.g. an earlier
   commit's: ``git show REV:fusion/_timed_kernels.py > FILE``), so that a
@@ -38,6 +40,7 @@ Also: the RMS error of ω̇ against the truth for each variant.
 """
 
 import argparse
+import functools
 import os
 import statistics
 import sys
@@ -93,6 +96,11 @@ def with_kernels(mod, fn):
         with mock.patch.object(_timed_kernels, "timed_descent", mod.timed_descent):
             return fn()
     return run
+
+
+def _patched(obj, name, value, fn):
+    with mock.patch.object(obj, name, value):
+        return fn()
 
 
 def array_args(r, sa, sg, n):
@@ -156,6 +164,7 @@ def main():
     ap.add_argument("--no-numpy", action="store_true", help="skip the numpy timed solve")
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--kernels", metavar="FILE", help="also time the compiled loop of FILE")
+    ap.add_argument("--workers", type=int, default=1, help="also time the loop on N threads")
     args = ap.parse_args()
     n = 10_000 if args.quick else 100_000
     rng = np.random.default_rng(0)
@@ -192,6 +201,17 @@ def main():
     warm = [lambda: tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)), eps=np.zeros((8, K)),
                                     sawtooth=tau[:8], lag=lag, remainder_std=rs, period=1e-3,
                                     **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
+    if args.workers > 1:
+        threaded = functools.partial(tm.timed_motion, workers=args.workers)
+        for a in ("timing, ages as given", "timing, remainder 0.06 ms"):
+            b = f"{a}, {args.workers} threads"
+            variants[b] = (lambda fn: lambda: _patched(tm, "timed_motion", threaded, fn))(
+                variants[a])
+            pairs.append((a, b))
+        warm.append(lambda: threaded(ya[:64], yg[:64], z=np.zeros((64, 15)),
+                                     eps=np.zeros((64, K)), sawtooth=tau[:64], lag=lag,
+                                     remainder_std=None, period=1e-3,
+                                     **array_args(r, sa, sg, 64)))
     if args.kernels:
         mod = other_kernels(args.kernels)
         name = os.path.basename(args.kernels)

@@ -26,8 +26,10 @@ Where it saves work over the numpy solve, none of it changing the result:
   Not from the readings directly (``Σ_k ρ0_k ⊗ L_kᵀ y_k − 𝕄 vec Ū``),
   which cancels the readings' size down to the residuals' and loses, where
   the ages are close, the digits of ṡ. The gyroscopes' sums are formed
-  from every chip's residual at every step (:func:`_gyro_sums`).
-- ``G = dŪ/dz`` is sparse and structured (:func:`_sym_times`): with
+  from every chip's residual at every step
+  (:func:`imuarray.fusion._timed_steps.gyro_sums`).
+- ``G = dŪ/dz`` is sparse and structured
+  (:func:`imuarray.fusion._timed_steps.sym_times`): with
   ``X[i, j] = x[3j + i]``, ``Gcᵀx = [(X + Xᵀ − 2 tr X I) ω, a(X − Xᵀ)]``
   (``a`` the axial vector) and ``Gdᵀx = [(X + Xᵀ − 2 tr X I) ω̇,
   (X + Xᵀ − 2 tr X I) ω]``, so every product with it is a few symmetric
@@ -50,14 +52,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from imuarray.fusion._timed_steps import (
+    LANES,
+    gyro_sums,
+    moved_sums,
+    normal_equations,
+    solve_lanes,
+)
+
 __all__ = ["timed_descent", "timed_descent_threads"]
 
 _FAST = {"reassoc", "contract"}
-
-
-#: Samples solved side by side, one SIMD lane each (the innermost index of
-#: every work array).
-LANES = 16
 
 
 def upper_index():
@@ -73,21 +78,6 @@ def upper_index():
 
 
 UPPER = upper_index()
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _sym_times(x0, x1, x2, x3, x4, x5, x6, x7, x8, v0, v1, v2):
-    """``(X + Xᵀ − 2 tr X I) v`` for ``X[i, j] = x[3j + i]``: the product of
-    the transpose of ``d vec(C)/dω`` (or of ``d vec(D)/dω̇``) with ``x`` at
-    ``ω = v``, and of ``d vec(D)/dω`` at ``ω̇ = v``."""
-    s01 = x1 + x3
-    s02 = x2 + x6
-    s12 = x5 + x7
-    d0 = -2.0 * (x4 + x8)
-    d1 = -2.0 * (x0 + x8)
-    d2 = -2.0 * (x0 + x4)
-    return (d0 * v0 + s01 * v1 + s02 * v2, s01 * v0 + d1 * v1 + s12 * v2,
-            s02 * v0 + s12 * v1 + d2 * v2)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -152,260 +142,6 @@ def _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _moved(z, zr, M, Br, dU, Bz):
-    """``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and its τ-weighted sum (rows 0–11 and 12–23
-    of ``Bz`` (25, B)) at ``z``, from those at ``zr`` (``Br``): the
-    accelerometers' model is
-    linear in ``Ū``, so they move by the blocks times ``Ū(z) − Ū(zr)``
-    (``dU`` (2, 12, B) work space), which is formed from ``z − zr`` without
-    cancellation."""
-    nb = z.shape[1]
-    for b in range(nb):
-        w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-        a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-        v0, v1, v2 = zr[3, b], zr[4, b], zr[5, b]
-        dw0, dw1, dw2 = w0 - v0, w1 - v1, w2 - v2
-        da0, da1, da2 = a0 - zr[6, b], a1 - zr[7, b], a2 - zr[8, b]
-        # C(z) − C(zr) = Δω ωᵀ + ω_r Δωᵀ − (Δω·(ω + ω_r)) I + [Δω̇]×
-        # D(z) − D(zr) = D(Δω, ω̇) + D(ω_r, Δω̇), D bilinear
-        dw = (dw0, dw1, dw2)
-        w = (w0, w1, w2)
-        v = (v0, v1, v2)
-        a = (a0, a1, a2)
-        da = (da0, da1, da2)
-        tr_c = dw0 * (w0 + v0) + dw1 * (w1 + v1) + dw2 * (w2 + v2)
-        tr_d = 2.0 * (dw0 * a0 + dw1 * a1 + dw2 * a2 + v0 * da0 + v1 * da1 + v2 * da2)
-        for i in range(3):
-            dU[0, i, b] = z[i, b] - zr[i, b]
-            dU[1, i, b] = z[9 + i, b] - zr[9 + i, b]
-            for j in range(3):
-                dU[0, 3 + 3 * j + i, b] = dw[i] * w[j] + v[i] * dw[j]
-                dU[1, 3 + 3 * j + i, b] = (dw[i] * a[j] + a[i] * dw[j] + v[i] * da[j]
-                                           + da[i] * v[j])
-            dU[0, 3 + 4 * i, b] -= tr_c
-            dU[1, 3 + 4 * i, b] -= tr_d
-        dU[0, 6, b] -= da2  # C[0, 1]
-        dU[0, 9, b] += da1  # C[0, 2]
-        dU[0, 4, b] += da2  # C[1, 0]
-        dU[0, 10, b] -= da0  # C[1, 2]
-        dU[0, 5, b] -= da1  # C[2, 0]
-        dU[0, 8, b] += da0  # C[2, 1]
-    # the accelerometers' residuals move by −(L_k ΔŪ ρ_k): B0 −= M0 Δu0 − M1 Δu1,
-    # B1 −= M1 Δu0 − M2 Δu1
-    for q in range(12):
-        for b in range(nb):
-            Bz[q, b] = Br[q, b]
-            Bz[12 + q, b] = Br[12 + q, b]
-        for c in range(12):
-            for b in range(nb):
-                m1 = M[1, q, c, b]
-                u0 = dU[0, c, b]
-                u1 = dU[1, c, b]
-                Bz[q, b] += m1 * u1 - M[0, q, c, b] * u0
-                Bz[12 + q, b] += M[2, q, c, b] * u1 - m1 * u0
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _gyro_sums(z, gam, yg, vg, Lg, gy):
-    """The gyroscopes' ``Σ_k Lg_kᵀ rg_k`` and ``Σ_k γ_k Lg_kᵀ rg_k`` at
-    ``z`` into ``gy`` (2, 3, B), from every chip's residual
-    ``rg_k = yg_k − Lg_k (ω + γ_k ω̇_g)`` (``gam`` (K, B): ``γ_k = c − τ_k``).
-    From the residuals, not from the blocks: where the valid gyroscopes'
-    γ_k nearly coincide, ω and ω̇_g are nearly confounded, and the residual
-    keeps the rounding out of the direction that tells them apart."""
-    nb = z.shape[1]
-    K = gam.shape[0]
-    gy[:] = 0.0
-    for k in range(K):
-        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
-        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
-        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
-        for b in range(nb):
-            gk = gam[k, b]
-            gv = vg[k, b]
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
-            x0 = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2)
-                       - gk * (g00 * e0 + g01 * e1 + g02 * e2))
-            x1 = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2)
-                       - gk * (g10 * e0 + g11 * e1 + g12 * e2))
-            x2 = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2)
-                       - gk * (g20 * e0 + g21 * e1 + g22 * e2))
-            q0 = g00 * x0 + g10 * x1 + g20 * x2
-            q1 = g01 * x0 + g11 * x1 + g21 * x2
-            q2 = g02 * x0 + g12 * x1 + g22 * x2
-            gy[0, 0, b] += q0
-            gy[0, 1, b] += q1
-            gy[0, 2, b] += q2
-            gy[1, 0, b] += gk * q0
-            gy[1, 1, b] += gk * q1
-            gy[1, 2, b] += gk * q2
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _normal(z, M, L, B01, gy, H, g, P, Q):
-    """Gauss–Newton matrix ``H`` (15, 15, B; upper triangle and diagonal)
-    and ``Aᵀ r`` into ``g`` (15, B), as
-    ``imuarray.fusion.timed_motion._Piece.normal`` forms them, from the
-    round's blocks ``M``, ``L`` and the chips' residuals reduced to ``B01``
-    (25, B) and ``gy`` (2, 3, B) (see :func:`_moved`). Work space:
-    ``P``, ``Q`` (12, 6, B)."""
-    nb = z.shape[1]
-    # rows q of M_p[:, R] against G: P = M0 Gc − M1 Gd, Q = M1 Gc − M2 Gd
-    for q in range(12):
-        for b in range(nb):
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-            x = (M[0, q, 3, b], M[0, q, 4, b], M[0, q, 5, b], M[0, q, 6, b], M[0, q, 7, b],
-                 M[0, q, 8, b], M[0, q, 9, b], M[0, q, 10, b], M[0, q, 11, b])
-            y = (M[1, q, 3, b], M[1, q, 4, b], M[1, q, 5, b], M[1, q, 6, b], M[1, q, 7, b],
-                 M[1, q, 8, b], M[1, q, 9, b], M[1, q, 10, b], M[1, q, 11, b])
-            t = (M[2, q, 3, b], M[2, q, 4, b], M[2, q, 5, b], M[2, q, 6, b], M[2, q, 7, b],
-                 M[2, q, 8, b], M[2, q, 9, b], M[2, q, 10, b], M[2, q, 11, b])
-            x_w = _sym_times(*x, w0, w1, w2)
-            y_w = _sym_times(*y, w0, w1, w2)
-            y_a = _sym_times(*y, a0, a1, a2)
-            t_w = _sym_times(*t, w0, w1, w2)
-            t_a = _sym_times(*t, a0, a1, a2)
-            P[q, 0, b] = x_w[0] - y_a[0]
-            P[q, 1, b] = x_w[1] - y_a[1]
-            P[q, 2, b] = x_w[2] - y_a[2]
-            P[q, 3, b] = (x[5] - x[7]) - y_w[0]
-            P[q, 4, b] = (x[6] - x[2]) - y_w[1]
-            P[q, 5, b] = (x[1] - x[3]) - y_w[2]
-            Q[q, 0, b] = y_w[0] - t_a[0]
-            Q[q, 1, b] = y_w[1] - t_a[1]
-            Q[q, 2, b] = y_w[2] - t_a[2]
-            Q[q, 3, b] = (y[5] - y[7]) - t_w[0]
-            Q[q, 4, b] = (y[6] - y[2]) - t_w[1]
-            Q[q, 5, b] = (y[1] - y[3]) - t_w[2]
-    # the accelerometers' rows and columns of s and ṡ
-    for i in range(3):
-        for j in range(3):
-            for b in range(nb):
-                H[i, j, b] = M[0, i, j, b]
-                H[9 + i, 9 + j, b] = M[2, i, j, b]
-                H[i, 9 + j, b] = -M[1, i, j, b]
-        for c in range(6):
-            for b in range(nb):
-                H[i, 3 + c, b] = P[i, c, b]
-                H[3 + c, 9 + i, b] = -Q[i, c, b]
-    # the gyroscopes: [ω, ω̇_g] with weights 1 and γ = c − τ; ω̇_g meets no
-    # other unknown
-    for i in range(3):
-        for j in range(3):
-            for b in range(nb):
-                H[3 + i, 12 + j, b] = L[1, min(i, j), max(i, j), b]
-                H[i, 12 + j, b] = 0.0
-                H[6 + i, 12 + j, b] = 0.0
-                H[9 + i, 12 + j, b] = 0.0
-        for j in range(i, 3):
-            for b in range(nb):
-                H[12 + i, 12 + j, b] = L[2, i, j, b]
-    # ΩΩ = Gcᵀ P[R] − Gdᵀ Q[R], column by column
-    for c in range(6):
-        for b in range(nb):
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-            p = (P[3, c, b], P[4, c, b], P[5, c, b], P[6, c, b], P[7, c, b], P[8, c, b],
-                 P[9, c, b], P[10, c, b], P[11, c, b])
-            u = (Q[3, c, b], Q[4, c, b], Q[5, c, b], Q[6, c, b], Q[7, c, b], Q[8, c, b],
-                 Q[9, c, b], Q[10, c, b], Q[11, c, b])
-            p_w = _sym_times(*p, w0, w1, w2)
-            u_a = _sym_times(*u, a0, a1, a2)
-            u_w = _sym_times(*u, w0, w1, w2)
-            H[3, 3 + c, b] = p_w[0] - u_a[0]
-            H[4, 3 + c, b] = p_w[1] - u_a[1]
-            H[5, 3 + c, b] = p_w[2] - u_a[2]
-            H[6, 3 + c, b] = (p[5] - p[7]) - u_w[0]
-            H[7, 3 + c, b] = (p[6] - p[2]) - u_w[1]
-            H[8, 3 + c, b] = (p[1] - p[3]) - u_w[2]
-    for i in range(3):
-        for j in range(i, 3):
-            for b in range(nb):
-                H[3 + i, 3 + j, b] += L[0, i, j, b]
-    # Aᵀ r
-    for b in range(nb):
-        w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-        a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-        for i in range(3):
-            g[i, b] = B01[i, b]
-            g[9 + i, b] = -B01[12 + i, b]
-            g[3 + i, b] = gy[0, i, b]
-            g[12 + i, b] = gy[1, i, b]
-        x = (B01[3, b], B01[4, b], B01[5, b], B01[6, b], B01[7, b],
-             B01[8, b], B01[9, b], B01[10, b], B01[11, b])
-        y = (B01[15, b], B01[16, b], B01[17, b], B01[18, b], B01[19, b],
-             B01[20, b], B01[21, b], B01[22, b], B01[23, b])
-        x_w = _sym_times(*x, w0, w1, w2)
-        y_a = _sym_times(*y, a0, a1, a2)
-        y_w = _sym_times(*y, w0, w1, w2)
-        g[3, b] += x_w[0] - y_a[0]
-        g[4, b] += x_w[1] - y_a[1]
-        g[5, b] += x_w[2] - y_a[2]
-        g[6, b] = (x[5] - x[7]) - y_w[0]
-        g[7, b] = (x[6] - x[2]) - y_w[1]
-        g[8, b] = (x[1] - x[3]) - y_w[2]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve(H, g, dz, Hf):
-    """``dz = H⁻¹ g`` per lane for the upper triangle of ``H`` (15, 15, B)
-    after the solver's regularisation (``1e-12`` of the diagonal plus
-    ``1e-300``), by Cholesky; LU on the mirrored matrix in a lane where a
-    pivot is not positive. ``Hf`` (15, 15, B): the factor (lower triangle)
-    and, on its diagonal, the reciprocals of the factor's diagonal."""
-    nb = H.shape[2]
-    n = H.shape[0]
-    ok = np.ones(nb, np.bool_)
-    for i in range(n):
-        for b in range(nb):
-            H[i, i, b] += 1e-12 * H[i, i, b] + 1e-300
-    # lower Cholesky factor in the lower triangle of Hf
-    d = np.empty(nb)
-    for j in range(n):
-        for b in range(nb):
-            d[b] = H[j, j, b]
-        for l in range(j):
-            for b in range(nb):
-                d[b] -= Hf[j, l, b] * Hf[j, l, b]
-        for b in range(nb):
-            pos = d[b] > 0.0
-            ok[b] = ok[b] and pos
-            Hf[j, j, b] = 1.0 / np.sqrt(d[b] if pos else 1.0)
-        for i in range(j + 1, n):
-            for b in range(nb):
-                d[b] = H[j, i, b]
-            for l in range(j):
-                for b in range(nb):
-                    d[b] -= Hf[i, l, b] * Hf[j, l, b]
-            for b in range(nb):
-                Hf[i, j, b] = d[b] * Hf[j, j, b]
-    for i in range(n):
-        for b in range(nb):
-            dz[i, b] = g[i, b]
-        for l in range(i):
-            for b in range(nb):
-                dz[i, b] -= Hf[i, l, b] * dz[l, b]
-        for b in range(nb):
-            dz[i, b] *= Hf[i, i, b]
-    for i in range(n - 1, -1, -1):
-        for l in range(i + 1, n):
-            for b in range(nb):
-                dz[i, b] -= Hf[l, i, b] * dz[l, b]
-        for b in range(nb):
-            dz[i, b] *= Hf[i, i, b]
-    for b in range(nb):
-        if ok[b]:
-            continue
-        A = np.empty((n, n))
-        for i in range(n):
-            for j in range(n):
-                A[i, j] = H[min(i, j), max(i, j), b]
-        dz[:, b] = np.linalg.solve(A, np.ascontiguousarray(g[:, b]))
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
 def _branches(srr, sdr, sdd, saw, inv_var, period, out):
     """Per lane: the ε of the least cost over ε and the wrap branch
     (τ − P, τ, τ + P), as ``imuarray.fusion.timed_motion._branch_eps``."""
@@ -437,10 +173,10 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
     its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
     the remainder of least cost given ``z``: in closed form from three sums
     per lane, on the cheapest wrap branch), reduced to the accelerometers'
-    ``Br`` (25, B): rows 0–11 and 12–23 the sums of :func:`_moved`, row 24
-    the squared residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X``
-    (12, B) (a chip's residuals, then their derivative in its age), ``S3``
-    (3, B).
+    ``Br`` (25, B): rows 0–11 and 12–23 the sums of
+    :func:`imuarray.fusion._timed_steps.moved_sums`, row 24 the squared
+    residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X`` (12, B) (a
+    chip's residuals, then their derivative in its age), ``S3`` (3, B).
 
     The lane loops index flat views with the row stride :data:`LANES`, a
     constant: with the arrays' own (run-time) strides the compiler cannot
@@ -620,13 +356,13 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
                 for b in range(B):
                     zr[i, b] = zt[i, b]
             for step in range(steps):
-                _gyro_sums(zt, gam, yg, vg, Lg, gy)
+                gyro_sums(zt, gam, yg, vg, Lg, gy)
                 if step == 0:
-                    _normal(zt, M, L, Br, gy, H, g, P, Q)
+                    normal_equations(zt, M, L, Br, gy, H, g, P, Q)
                 else:
-                    _moved(zt, zr, M, Br, dU, Bz)
-                    _normal(zt, M, L, Bz, gy, H, g, P, Q)
-                _solve(H, g, dz, Hf)
+                    moved_sums(zt, zr, M, Br, dU, Bz)
+                    normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
+                solve_lanes(H, g, dz, Hf)
                 for i in range(15):
                     for b in range(B):
                         zt[i, b] += dz[i, b]

@@ -12,6 +12,7 @@ import pytest
 
 from conftest import mimu4444_positions
 from imuarray.fusion import _timed_kernels as kern
+from imuarray.fusion import _timed_steps as steps
 from imuarray.fusion import timed_motion as tm
 from imuarray.fusion.model import accel_timed, gyro_timed, readout_delay
 
@@ -133,7 +134,7 @@ def test_solve_falls_back_to_lu_where_the_matrix_is_not_positive_definite():
     g = rng.normal(size=(15, B))
     dz, Hf = np.empty((15, B)), np.empty((15, 15, B))
     # the loop reads the upper triangle and the diagonal
-    kern._solve(np.triu(H.transpose(2, 0, 1)).transpose(1, 2, 0).copy(), g, dz, Hf)
+    steps.solve_lanes(np.triu(H.transpose(2, 0, 1)).transpose(1, 2, 0).copy(), g, dz, Hf)
     for b in range(B):
         Hr = H[:, :, b] + np.diag(1e-12 * np.diag(H[:, :, b]) + 1e-300)
         np.testing.assert_allclose(dz[:, b], np.linalg.solve(Hr, g[:, b]), rtol=1e-10)
