@@ -420,7 +420,9 @@ def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bi
                           period, iterations, steps, z_out, eps_out, cost_out):
     """:func:`timed_descent` in ``chunks`` pieces of whole blocks on numba's
     threads. The blocks are those of :func:`timed_descent` whatever the
-    number of pieces or threads, so the result is the same bit for bit."""
+    number of pieces or threads, so the iterates are the same, to the
+    rounding of sums that the compiler (``reassoc``) may order differently
+    where it compiles the loop into this one."""
     n = eps.shape[0]
     per = LANES * -(-n // (LANES * chunks))
     for c in prange(chunks):

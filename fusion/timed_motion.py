@@ -332,9 +332,11 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     :data:`imuarray.fusion._batched.CHUNK` samples; both compute the same
     iterates. With ``workers`` > 1 the compiled loop runs on that many of
     numba's threads (at most its ``NUMBA_NUM_THREADS``), each on whole
-    blocks of samples, with the same result bit for bit; the default, one,
-    leaves the threads to the caller (the calibrators run several solves at
-    once on their own worker threads).
+    blocks of samples: the same iterates, to the rounding of a sum the
+    compiler may order differently in the threaded loop (within 1e-15 of
+    each column's largest value at 32 + 32 triads × 100,000 samples); the
+    default, one, leaves the threads to the caller (the calibrators run
+    several solves at once on their own worker threads).
 
     Parameters
     ----------

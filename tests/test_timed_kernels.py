@@ -112,13 +112,15 @@ def test_timed_motion_takes_the_compiled_loop():
     _assert_same(out, ref)
 
 
-def test_threads_give_the_same_result_bit_for_bit():
+def test_threads_give_the_same_result():
+    # the same blocks on either path; only the compiler's order of a sum may
+    # differ, so the bound is a few hundred roundings
     ya, yg, args = _problem(47)
     one = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, **args)
     two = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=2, **args)
-    np.testing.assert_array_equal(two.z, one.z)
-    np.testing.assert_array_equal(two.eps, one.eps)
-    assert two.cost == one.cost
+    assert np.abs((two.z - one.z) / np.abs(one.z).max(axis=0)).max() < 1e-13
+    assert np.abs(two.eps - one.eps).max() < 1e-16  # s
+    assert two.cost == pytest.approx(one.cost, rel=1e-13)
     with pytest.raises(ValueError, match="workers must be a positive whole number"):
         tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=0, **args)
 
