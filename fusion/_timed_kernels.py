@@ -4,131 +4,65 @@
 The numpy solve works on (n, ·) arrays: a few dozen array operations per
 Gauss–Newton step, each a pass over memory with (n, 6K) and (n, 15, 15)
 temporaries and a batched LAPACK call. This loop (numba, compiled on first
-use and cached on disk) does one sample at a time in registers and small
-work arrays: the residuals of every chip, the structured normal equations,
-a 15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
-with its wrap branches. It computes the same iterates as the numpy solve,
-which stays the reference it is tested against
+use and cached on disk) solves :data:`LANES` samples side by side, one SIMD
+lane each, in small work arrays: the structured normal equations, a
+15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
+with its wrap branches. It computes the same iterates as the numpy solve
+(to rounding), which stays the reference it is tested against
 (:mod:`imuarray.fusion.timed_motion`) and the path taken without numba or
 with ``NUMBA_DISABLE_JIT=1``.
 
-Two savings over the numpy solve, neither changing the result: the blocks
-``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` and their gyroscope counterparts
-depend on the ages only, which stay fixed within a round, so they are formed
-once a round instead of once a Gauss–Newton step; and only their upper
-triangles are summed.
+Where it saves work over the numpy solve, none of it changing the result:
+
+- The blocks ``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` (p = 0, 1, 2) and
+  their gyroscope counterparts depend on the ages only, which stay fixed
+  within a round: formed once a round (upper triangles), not once a step.
+- A Gauss–Newton step visits no accelerometer. The model is linear in
+  ``Ū = [s, C, −ṡ, −D]``, so the sums ``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and
+  ``Σ_k τ_k ρ0_k ⊗ L_kᵀ r_k`` that make ``Aᵀr`` move from one step to the
+  next by the blocks times ``Ū(z) − Ū(z_r)`` (formed from ``z − z_r``
+  without cancellation): one pass over the chips a round gives them at the
+  round's start ``z_r``, and the same pass updates ε and gives the cost.
+  Not from the readings directly (``Σ_k ρ0_k ⊗ L_kᵀ y_k − 𝕄 vec Ū``),
+  which cancels the readings' size down to the residuals' and loses, where
+  the ages are close, the digits of ṡ. The gyroscopes' sums are formed
+  from every chip's residual at every step
+  (:func:`imuarray.fusion._timed_steps.gyro_sums`).
+- ``G = dŪ/dz`` is sparse and structured
+  (:func:`imuarray.fusion._timed_steps.sym_times`): with
+  ``X[i, j] = x[3j + i]``, ``Gcᵀx = [(X + Xᵀ − 2 tr X I) ω, a(X − Xᵀ)]``
+  (``a`` the axial vector) and ``Gdᵀx = [(X + Xᵀ − 2 tr X I) ω̇,
+  (X + Xᵀ − 2 tr X I) ω]``, so every product with it is a few symmetric
+  3 × 3 products instead of a dense 9 × 6 one.
+
+The loops over the lanes have a run-time trip count (a constant one is
+unrolled, and the unrolled code is not vectorised) and touch few arrays,
+or flat views with the constant row stride :data:`LANES`, so that the
+compiler vectorises them without giving up on run-time alias checks.
 
 Notation as in :mod:`imuarray.fusion.timed_motion`: per sample
 ``z = [s, ω, ω̇, ṡ, ω̇_g]``; per chip ``k`` the whitened gains ``L_k`` (3 × 3,
 accelerometer) and ``Lg_k`` (gyroscope), the position ``r_k`` and
-``ρ0_k = [1, r_k]``.
+``ρ0_k = [1, r_k]``; the 12 entries of ``vec [s, C]`` (and of the blocks'
+rows and columns) ordered ``(a, i) → 3a + i``, ``a`` the entry of ``ρ0``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-__all__ = ["timed_descent"]
+from imuarray.fusion._timed_steps import (
+    LANES,
+    gyro_sums,
+    moved_sums,
+    normal_equations,
+    solve_lanes,
+)
+
+__all__ = ["timed_descent", "timed_descent_threads"]
 
 _FAST = {"reassoc", "contract"}
-
-
-#: Samples solved side by side, one SIMD lane each (the innermost index of
-#: every work array).
-LANES = 32
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _cd(z, C, D):
-    """``C = [ω]×² + [ω̇]×`` and ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` (3, 3, B)."""
-    for b in range(LANES):
-        ww = z[3, b] * z[3, b] + z[4, b] * z[4, b] + z[5, b] * z[5, b]
-        wd = z[3, b] * z[6, b] + z[4, b] * z[7, b] + z[5, b] * z[8, b]
-        for i in range(3):
-            for j in range(3):
-                C[i, j, b] = z[3 + i, b] * z[3 + j, b]
-                D[i, j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
-            C[i, i, b] -= ww
-            D[i, i, b] -= 2.0 * wd
-        C[0, 1, b] -= z[8, b]
-        C[0, 2, b] += z[7, b]
-        C[1, 0, b] += z[8, b]
-        C[1, 2, b] -= z[6, b]
-        C[2, 0, b] -= z[7, b]
-        C[2, 1, b] += z[6, b]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _residuals(z, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg):
-    """Whitened residuals ``ra``, ``rg`` (K, 3, B) and, into ``dta``,
-    ``dtg``, their model's derivative in each chip's age."""
-    K = r.shape[0]
-    _cd(z, C, D)
-    for k in range(K):
-        r0, r1, r2 = r[k, 0], r[k, 1], r[k, 2]
-        a00, a01, a02 = La[k, 0, 0], La[k, 0, 1], La[k, 0, 2]
-        a10, a11, a12 = La[k, 1, 0], La[k, 1, 1], La[k, 1, 2]
-        a20, a21, a22 = La[k, 2, 0], La[k, 2, 1], La[k, 2, 2]
-        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
-        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
-        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
-        for b in range(LANES):
-            u0 = z[0, b] + (C[0, 0, b] * r0 + C[0, 1, b] * r1 + C[0, 2, b] * r2)
-            u1 = z[1, b] + (C[1, 0, b] * r0 + C[1, 1, b] * r1 + C[1, 2, b] * r2)
-            u2 = z[2, b] + (C[2, 0, b] * r0 + C[2, 1, b] * r1 + C[2, 2, b] * r2)
-            v0 = z[9, b] + (D[0, 0, b] * r0 + D[0, 1, b] * r1 + D[0, 2, b] * r2)
-            v1 = z[10, b] + (D[1, 0, b] * r0 + D[1, 1, b] * r1 + D[1, 2, b] * r2)
-            v2 = z[11, b] + (D[2, 0, b] * r0 + D[2, 1, b] * r1 + D[2, 2, b] * r2)
-            tk = tau[k, b]
-            a = va[k, b]
-            gv = vg[k, b]
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            e0, e1, e2 = z[12, b], z[13, b], z[14, b]
-            q0 = a00 * v0 + a01 * v1 + a02 * v2
-            q1 = a10 * v0 + a11 * v1 + a12 * v2
-            q2 = a20 * v0 + a21 * v1 + a22 * v2
-            ra[k, 0, b] = a * (ya[k, 0, b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
-            ra[k, 1, b] = a * (ya[k, 1, b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
-            ra[k, 2, b] = a * (ya[k, 2, b] - (a20 * u0 + a21 * u1 + a22 * u2) + tk * q2)
-            dta[k, 0, b] = -a * q0
-            dta[k, 1, b] = -a * q1
-            dta[k, 2, b] = -a * q2
-            d0 = g00 * e0 + g01 * e1 + g02 * e2
-            d1 = g10 * e0 + g11 * e1 + g12 * e2
-            d2 = g20 * e0 + g21 * e1 + g22 * e2
-            gl = lag - tk
-            rg[k, 0, b] = gv * (yg[k, 0, b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
-            rg[k, 1, b] = gv * (yg[k, 1, b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
-            rg[k, 2, b] = gv * (yg[k, 2, b] - (g20 * w0 + g21 * w1 + g22 * w2) - gl * d2)
-            dtg[k, 0, b] = -gv * d0
-            dtg[k, 1, b] = -gv * d1
-            dtg[k, 2, b] = -gv * d2
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _blocks(tau, lag, va, vg, Fu, Fg, Wt, L):
-    """The upper triangles of ``M_p = Σ_k v_k τ_k^p F_k`` (p = 0, 1, 2) as
-    one matrix product, returned (78, 3, B) (row ``UPPER[q, c]``), and into
-    ``L[p]`` (3, 3, B) the gyroscopes' ``Σ_k v_k γ_k^p Fg_k`` with
-    ``γ_k = c − τ_k`` (upper triangles). ``Fu`` (78, K): the upper
-    triangles of the ``F_k``; ``Wt`` (K, 3B) work space."""
-    K = tau.shape[0]
-    L[:] = 0.0
-    for k in range(K):
-        for b in range(LANES):
-            Wt[k, b] = va[k, b]
-            Wt[k, LANES + b] = va[k, b] * tau[k, b]
-            Wt[k, 2 * LANES + b] = va[k, b] * tau[k, b] ** 2
-        for i in range(3):
-            for j in range(i, 3):
-                f = Fg[k, 3 * i + j]
-                for b in range(LANES):
-                    g1 = vg[k, b] * (lag - tau[k, b])
-                    L[0, i, j, b] += vg[k, b] * f
-                    L[1, i, j, b] += g1 * f
-                    L[2, i, j, b] += g1 * (lag - tau[k, b]) * f
-    return np.dot(Fu, Wt).reshape((Fu.shape[0], 3, LANES))
 
 
 def upper_index():
@@ -147,182 +81,72 @@ UPPER = upper_index()
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _jacobian_blocks(z, Gc, Gd):
-    """``Gc``, ``Gd`` (9, 6, B): rows ``(j, i)``, ``d(C e_j)_i`` and
-    ``d(D e_j)_i`` in ``[ω, ω̇]``; ``E(v, e_j)[i, l] = v_i δ_lj + v_j δ_il
-    − 2 δ_ij v_l``."""
-    for j in range(3):
+def _cd(z, Z):
+    """``Z`` (33, B): ``z`` in rows 0–14, then ``C = [ω]×² + [ω̇]×`` and
+    ``D = ω ω̇ᵀ + ω̇ ωᵀ − 2 (ω·ω̇) I`` row-major in rows 15–23 and 24–32 (one
+    array, so that a loop reading them all needs no run-time alias check to
+    vectorise)."""
+    nb = z.shape[1]
+    for b in range(nb):
+        for i in range(15):
+            Z[i, b] = z[i, b]
+        ww = z[3, b] * z[3, b] + z[4, b] * z[4, b] + z[5, b] * z[5, b]
+        wd = z[3, b] * z[6, b] + z[4, b] * z[7, b] + z[5, b] * z[8, b]
         for i in range(3):
-            row = 3 * j + i
-            for l in range(3):
-                for b in range(LANES):
-                    ew = -2.0 * z[3 + l, b] if i == j else 0.0
-                    ed = -2.0 * z[6 + l, b] if i == j else 0.0
-                    if l == j:
-                        ew += z[3 + i, b]
-                        ed += z[6 + i, b]
-                    if i == l:
-                        ew += z[3 + j, b]
-                        ed += z[6 + j, b]
-                    Gc[row, l, b] = ew
-                    Gd[row, l, b] = ed
-                    Gd[row, 3 + l, b] = ew
-                    Gc[row, 3 + l, b] = 0.0
-    # −skew(e_j) in the ω̇ columns of C e_j: [ω̇]× e_j = −[e_j]× ω̇
-    for b in range(LANES):
-        Gc[1, 5, b] = 1.0
-        Gc[2, 4, b] = -1.0
-        Gc[3, 5, b] = -1.0
-        Gc[5, 3, b] = 1.0
-        Gc[6, 4, b] = 1.0
-        Gc[7, 3, b] = -1.0
+            for j in range(3):
+                Z[15 + 3 * i + j, b] = z[3 + i, b] * z[3 + j, b]
+                Z[24 + 3 * i + j, b] = z[3 + i, b] * z[6 + j, b] + z[6 + i, b] * z[3 + j, b]
+            Z[15 + 4 * i, b] -= ww
+            Z[24 + 4 * i, b] -= 2.0 * wd
+        Z[16, b] -= z[8, b]  # C[0, 1]
+        Z[17, b] += z[7, b]  # C[0, 2]
+        Z[18, b] += z[8, b]  # C[1, 0]
+        Z[20, b] -= z[6, b]  # C[1, 2]
+        Z[21, b] -= z[7, b]  # C[2, 0]
+        Z[22, b] += z[6, b]  # C[2, 1]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _normal(z, tau, lag, r, La, Lg, ra, rg, M, ix, L, Gc, Gd, H, g, W):
-    """Gauss–Newton matrix ``H`` (15, 15, B; upper triangle and diagonal)
-    and ``Aᵀ r`` into ``g`` (15, B), as
-    ``imuarray.fusion.timed_motion._Piece.normal`` forms them; ``W``
-    (44, 6, B) work space."""
-    K = r.shape[0]
-    _jacobian_blocks(z, Gc, Gd)
-    B0 = W[0:2]  # (2, 6, B) as 12 rows: [Σ L_kᵀ r_k, Σ r_ka L_kᵀ r_k]
-    B1 = W[2:4]  # the same weighted by τ_k
-    gy = W[4]  # [Σ Lg_kᵀ rg_k, Σ (c − τ_k) Lg_kᵀ rg_k]
-    W[0:5] = 0.0
+def _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L):
+    """``M_p = Σ_k v_k τ_k^p F_k`` (p = 0, 1, 2) into ``M`` (3, 12, 12, B),
+    its upper triangles as one matrix product (``Fu`` (78, K): the upper
+    triangles of the ``F_k``, row ``UPPER[q, c]``; work space ``Wt``
+    (K, 3B), ``Mu`` (78, 3B)), and into ``L[p]`` (3, 3, B) the gyroscopes'
+    ``Σ_k v_k γ_k^p Fg_k`` with ``γ_k = c − τ_k`` (upper triangles)."""
+    nb = tau.shape[1]
+    K = tau.shape[0]
+    L[:] = 0.0
     for k in range(K):
+        for b in range(nb):
+            w = va[k, b]
+            Wt[k, b] = w
+            Wt[k, nb + b] = w * tau[k, b]
+            Wt[k, 2 * nb + b] = w * tau[k, b] ** 2
         for i in range(3):
-            for b in range(LANES):
-                tk = tau[k, b]
-                qa = (La[k, 0, i] * ra[k, 0, b] + La[k, 1, i] * ra[k, 1, b]
-                      + La[k, 2, i] * ra[k, 2, b])
-                qg = (Lg[k, 0, i] * rg[k, 0, b] + Lg[k, 1, i] * rg[k, 1, b]
-                      + Lg[k, 2, i] * rg[k, 2, b])
-                B0[0, i, b] += qa
-                B1[0, i, b] += tk * qa
-                B0[0, 3 + i, b] += r[k, 0] * qa
-                B1[0, 3 + i, b] += tk * r[k, 0] * qa
-                B0[1, i, b] += r[k, 1] * qa
-                B1[1, i, b] += tk * r[k, 1] * qa
-                B0[1, 3 + i, b] += r[k, 2] * qa
-                B1[1, 3 + i, b] += tk * r[k, 2] * qa
-                gy[i, b] += qg
-                gy[3 + i, b] += (lag - tk) * qg
-    H[:] = 0.0
-    for i in range(3):
-        for b in range(LANES):
-            g[i, b] = B0[0, i, b]
-            g[9 + i, b] = -B1[0, i, b]
-            g[12 + i, b] = gy[3 + i, b]
-        for j in range(3):
-            for b in range(LANES):
-                H[i, j, b] = M[ix[i, j], 0, b]
-                H[i, 9 + j, b] = -M[ix[i, j], 1, b]
-                H[9 + i, 9 + j, b] = M[ix[i, j], 2, b]
-                H[12 + i, 12 + j, b] = L[2, min(i, j), max(i, j), b]
-                H[3 + i, 12 + j, b] = L[1, min(i, j), max(i, j), b]
-    for c in range(6):
-        g[3 + c] = 0.0
-        for q in range(9):
-            h, e = (3 + q) // 6, (3 + q) % 6
-            for b in range(LANES):
-                g[3 + c, b] += Gc[q, c, b] * B0[h, e, b] - Gd[q, c, b] * B1[h, e, b]
-    for i in range(3):
-        for b in range(LANES):
-            g[3 + i, b] += gy[i, b]
-    # sO, dO (3 × 6): the [s | ṡ] rows against Ω
-    for i in range(3):
-        for c in range(6):
-            for q in range(9):
-                e = ix[i, 3 + q]
-                for b in range(LANES):
-                    m1 = M[e, 1, b]
-                    H[i, 3 + c, b] += M[e, 0, b] * Gc[q, c, b] - m1 * Gd[q, c, b]
-                    H[3 + c, 9 + i, b] += M[e, 2, b] * Gd[q, c, b] - m1 * Gc[q, c, b]
-    # P0, P1 (9 × 6), then OO = Gcᵀ P0 − Gdᵀ P1 (6 × 6, upper triangle)
-    P0 = W[8:17]
-    P1 = W[17:26]
-    P0[:] = 0.0
-    P1[:] = 0.0
-    for q in range(9):
-        for u in range(9):
-            e = ix[3 + q, 3 + u]
-            for c in range(6):
-                for b in range(LANES):
-                    m1 = M[e, 1, b]
-                    P0[q, c, b] += M[e, 0, b] * Gc[u, c, b] - m1 * Gd[u, c, b]
-                    P1[q, c, b] += m1 * Gc[u, c, b] - M[e, 2, b] * Gd[u, c, b]
-    for e in range(6):
-        for c in range(e, 6):
-            for q in range(9):
-                for b in range(LANES):
-                    H[3 + e, 3 + c, b] += Gc[q, e, b] * P0[q, c, b] - Gd[q, e, b] * P1[q, c, b]
-    for i in range(3):
-        for j in range(i, 3):
-            for b in range(LANES):
-                H[3 + i, 3 + j, b] += L[0, i, j, b]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve(H, g, dz, Hf):
-    """``dz = H⁻¹ g`` per lane for the upper triangle of ``H`` (15, 15, B)
-    after the solver's regularisation (``1e-12`` of the diagonal plus
-    ``1e-300``), by Cholesky; LU on the mirrored matrix in a lane where a
-    pivot is not positive."""
-    n = H.shape[0]
-    ok = np.ones(LANES, np.bool_)
-    for i in range(n):
-        for b in range(LANES):
-            H[i, i, b] += 1e-12 * H[i, i, b] + 1e-300
-    # lower Cholesky factor in the lower triangle of Hf
-    d = np.empty(LANES)
-    for j in range(n):
-        for b in range(LANES):
-            d[b] = H[j, j, b]
-        for l in range(j):
-            for b in range(LANES):
-                d[b] -= Hf[j, l, b] * Hf[j, l, b]
-        for b in range(LANES):
-            pos = d[b] > 0.0
-            ok[b] = ok[b] and pos
-            Hf[j, j, b] = np.sqrt(d[b] if pos else 1.0)
-        for i in range(j + 1, n):
-            for b in range(LANES):
-                d[b] = H[j, i, b]
-            for l in range(j):
-                for b in range(LANES):
-                    d[b] -= Hf[i, l, b] * Hf[j, l, b]
-            for b in range(LANES):
-                Hf[i, j, b] = d[b] / Hf[j, j, b]
-    for i in range(n):
-        for b in range(LANES):
-            dz[i, b] = g[i, b]
-        for l in range(i):
-            for b in range(LANES):
-                dz[i, b] -= Hf[i, l, b] * dz[l, b]
-        for b in range(LANES):
-            dz[i, b] /= Hf[i, i, b]
-    for i in range(n - 1, -1, -1):
-        for l in range(i + 1, n):
-            for b in range(LANES):
-                dz[i, b] -= Hf[l, i, b] * dz[l, b]
-        for b in range(LANES):
-            dz[i, b] /= Hf[i, i, b]
-    for b in range(LANES):
-        if ok[b]:
-            continue
-        A = np.empty((n, n))
-        for i in range(n):
-            for j in range(n):
-                A[i, j] = H[min(i, j), max(i, j), b]
-        dz[:, b] = np.linalg.solve(A, np.ascontiguousarray(g[:, b]))
+            for j in range(i, 3):
+                f = Fg[k, 3 * i + j]
+                for b in range(nb):
+                    g1 = vg[k, b] * (lag - tau[k, b])
+                    L[0, i, j, b] += vg[k, b] * f
+                    L[1, i, j, b] += g1 * f
+                    L[2, i, j, b] += g1 * (lag - tau[k, b]) * f
+    np.dot(Fu, Wt, Mu)
+    e = 0
+    for q in range(12):
+        for c in range(q, 12):
+            for p in range(3):
+                for b in range(nb):
+                    M[p, q, c, b] = Mu[e, p * nb + b]
+                    M[p, c, q, b] = Mu[e, p * nb + b]
+            e += 1
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _branches(srr, sdr, sdd, saw, inv_var, period, out):
     """Per lane: the ε of the least cost over ε and the wrap branch
     (τ − P, τ, τ + P), as ``imuarray.fusion.timed_motion._branch_eps``."""
-    for b in range(LANES):
+    nb = srr.shape[0]
+    for b in range(nb):
         den = sdd[b] + inv_var
         num = sdr[b]
         best_cost = srr[b] - num ** 2 / den
@@ -340,6 +164,221 @@ def _branches(srr, sdr, sdd, saw, inv_var, period, out):
                 best_cost = cost_b
                 best_eps = -period + num / den
         out[b] = best_eps
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3, eb,
+           Br):
+    """One pass over the chips at ``z``: every chip's whitened residuals at
+    its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
+    the remainder of least cost given ``z``: in closed form from three sums
+    per lane, on the cheapest wrap branch), reduced to the accelerometers'
+    ``Br`` (25, B): rows 0–11 and 12–23 the sums of
+    :func:`imuarray.fusion._timed_steps.moved_sums`, row 24 the squared
+    residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X`` (12, B) (a
+    chip's residuals, then their derivative in its age), ``S3`` (3, B).
+
+    The lane loops index flat views with the row stride :data:`LANES`, a
+    constant: with the arrays' own (run-time) strides the compiler cannot
+    tell the rows apart, and would need more run-time alias checks than it
+    is willing to emit before vectorising."""
+    nb = z.shape[1]
+    K = r.shape[0]
+    n = LANES
+    _cd(z, Z)
+    Br[:] = 0.0
+    Zf, Xf, Bf, Sf = Z.ravel(), X.ravel(), Br.ravel(), S3.ravel()
+    sawf, etf, vaf, vgf = saw.ravel(), et.ravel(), va.ravel(), vg.ravel()
+    yaf, ygf = ya.ravel(), yg.ravel()
+    for k in range(K):
+        r0, r1, r2 = r[k, 0], r[k, 1], r[k, 2]
+        a00, a01, a02 = La[k, 0, 0], La[k, 0, 1], La[k, 0, 2]
+        a10, a11, a12 = La[k, 1, 0], La[k, 1, 1], La[k, 1, 2]
+        a20, a21, a22 = La[k, 2, 0], La[k, 2, 1], La[k, 2, 2]
+        g00, g01, g02 = Lg[k, 0, 0], Lg[k, 0, 1], Lg[k, 0, 2]
+        g10, g11, g12 = Lg[k, 1, 0], Lg[k, 1, 1], Lg[k, 1, 2]
+        g20, g21, g22 = Lg[k, 2, 0], Lg[k, 2, 1], Lg[k, 2, 2]
+        ck = k * n  # chip k's row of the (K, B) arrays
+        yk = 3 * k * n  # its first row of the (K, 3, B) arrays
+        for b in range(nb):
+            # s + C r_k, ṡ + D r_k
+            u0 = Zf[b] + (Zf[15 * n + b] * r0 + Zf[16 * n + b] * r1 + Zf[17 * n + b] * r2)
+            u1 = Zf[n + b] + (Zf[18 * n + b] * r0 + Zf[19 * n + b] * r1 + Zf[20 * n + b] * r2)
+            u2 = Zf[2 * n + b] + (Zf[21 * n + b] * r0 + Zf[22 * n + b] * r1
+                                  + Zf[23 * n + b] * r2)
+            v0 = Zf[9 * n + b] + (Zf[24 * n + b] * r0 + Zf[25 * n + b] * r1
+                                  + Zf[26 * n + b] * r2)
+            v1 = Zf[10 * n + b] + (Zf[27 * n + b] * r0 + Zf[28 * n + b] * r1
+                                   + Zf[29 * n + b] * r2)
+            v2 = Zf[11 * n + b] + (Zf[30 * n + b] * r0 + Zf[31 * n + b] * r1
+                                   + Zf[32 * n + b] * r2)
+            w0, w1, w2 = Zf[3 * n + b], Zf[4 * n + b], Zf[5 * n + b]
+            e0, e1, e2 = Zf[12 * n + b], Zf[13 * n + b], Zf[14 * n + b]
+            tk = sawf[ck + b] + etf[ck + b]
+            a = vaf[ck + b]
+            gv = vgf[ck + b]
+            gl = lag - tk
+            q0 = a00 * v0 + a01 * v1 + a02 * v2
+            q1 = a10 * v0 + a11 * v1 + a12 * v2
+            q2 = a20 * v0 + a21 * v1 + a22 * v2
+            Xf[b] = a * (yaf[yk + b] - (a00 * u0 + a01 * u1 + a02 * u2) + tk * q0)
+            Xf[n + b] = a * (yaf[yk + n + b] - (a10 * u0 + a11 * u1 + a12 * u2) + tk * q1)
+            Xf[2 * n + b] = a * (yaf[yk + 2 * n + b] - (a20 * u0 + a21 * u1 + a22 * u2)
+                                 + tk * q2)
+            Xf[6 * n + b] = -a * q0
+            Xf[7 * n + b] = -a * q1
+            Xf[8 * n + b] = -a * q2
+            d0 = g00 * e0 + g01 * e1 + g02 * e2
+            d1 = g10 * e0 + g11 * e1 + g12 * e2
+            d2 = g20 * e0 + g21 * e1 + g22 * e2
+            Xf[3 * n + b] = gv * (ygf[yk + b] - (g00 * w0 + g01 * w1 + g02 * w2) - gl * d0)
+            Xf[4 * n + b] = gv * (ygf[yk + n + b] - (g10 * w0 + g11 * w1 + g12 * w2) - gl * d1)
+            Xf[5 * n + b] = gv * (ygf[yk + 2 * n + b] - (g20 * w0 + g21 * w1 + g22 * w2)
+                                  - gl * d2)
+            Xf[9 * n + b] = -gv * d0
+            Xf[10 * n + b] = -gv * d1
+            Xf[11 * n + b] = -gv * d2
+        if update:
+            for b in range(nb):
+                e = etf[ck + b]
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                for m in range(6):
+                    dt = Xf[(6 + m) * n + b]
+                    x = Xf[m * n + b] + dt * e  # at ε = 0
+                    s0 += x * x
+                    s1 += dt * x
+                    s2 += dt * dt
+                Sf[b] = s0
+                Sf[n + b] = s1
+                Sf[2 * n + b] = s2
+            _branches(S3[0], S3[1], S3[2], saw[k], inv_var, period, eb)
+            for b in range(nb):
+                de = eb[b] - etf[ck + b]
+                etf[ck + b] = eb[b]
+                for m in range(6):
+                    Xf[m * n + b] -= Xf[(6 + m) * n + b] * de
+        for b in range(nb):
+            tk = sawf[ck + b] + etf[ck + b]
+            x0, x1, x2 = Xf[b], Xf[n + b], Xf[2 * n + b]
+            Bf[24 * n + b] += (x0 * x0 + x1 * x1 + x2 * x2
+                               + (Xf[3 * n + b] * Xf[3 * n + b] + Xf[4 * n + b] * Xf[4 * n + b]
+                                  + Xf[5 * n + b] * Xf[5 * n + b]))
+            # ρ0_k ⊗ L_kᵀ r_k and τ_k times it
+            qa0 = a00 * x0 + a10 * x1 + a20 * x2
+            qa1 = a01 * x0 + a11 * x1 + a21 * x2
+            qa2 = a02 * x0 + a12 * x1 + a22 * x2
+            ta0, ta1, ta2 = tk * qa0, tk * qa1, tk * qa2
+            Bf[b] += qa0
+            Bf[n + b] += qa1
+            Bf[2 * n + b] += qa2
+            Bf[3 * n + b] += r0 * qa0
+            Bf[4 * n + b] += r0 * qa1
+            Bf[5 * n + b] += r0 * qa2
+            Bf[6 * n + b] += r1 * qa0
+            Bf[7 * n + b] += r1 * qa1
+            Bf[8 * n + b] += r1 * qa2
+            Bf[9 * n + b] += r2 * qa0
+            Bf[10 * n + b] += r2 * qa1
+            Bf[11 * n + b] += r2 * qa2
+            Bf[12 * n + b] += ta0
+            Bf[13 * n + b] += ta1
+            Bf[14 * n + b] += ta2
+            Bf[15 * n + b] += r0 * ta0
+            Bf[16 * n + b] += r0 * ta1
+            Bf[17 * n + b] += r0 * ta2
+            Bf[18 * n + b] += r1 * ta0
+            Bf[19 * n + b] += r1 * ta1
+            Bf[20 * n + b] += r1 * ta2
+            Bf[21 * n + b] += r2 * ta0
+            Bf[22 * n + b] += r2 * ta1
+            Bf[23 * n + b] += r2 * ta2
+
+
+@njit(cache=True, nogil=True)
+def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
+                   gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period, iterations,
+                   steps, z_out, eps_out, cost_out):
+    """:func:`timed_descent` of the samples ``lo`` to ``hi`` (``lo`` a
+    multiple of :data:`LANES`)."""
+    K = eps.shape[1]
+    B = LANES
+    ya, yg = np.empty((K, 3, B)), np.empty((K, 3, B))
+    va, vg = np.empty((K, B)), np.empty((K, B))
+    tau, et, saw = np.empty((K, B)), np.empty((K, B)), np.empty((K, B))
+    M, L = np.empty((3, 12, 12, B)), np.empty((3, 3, 3, B))
+    Wt, Mu = np.empty((K, 3 * B)), np.empty((78, 3 * B))
+    ix = UPPER
+    Fu = np.empty((78, K))
+    for q in range(12):
+        for c in range(q, 12):
+            for k in range(K):
+                Fu[ix[q, c], k] = F[k, 12 * q + c]
+    Br, Bz, dU = np.empty((25, B)), np.empty((25, B)), np.empty((2, 12, B))
+    Z, S3 = np.empty((33, B)), np.empty((3, B))
+    gam, gy = np.empty((K, B)), np.empty((2, 3, B))
+    P, Q = np.empty((12, 6, B)), np.empty((12, 6, B))
+    H, Hf = np.empty((15, 15, B)), np.empty((15, 15, B))
+    g, dz = np.empty((15, B)), np.empty((15, B))
+    zt, zr = np.empty((15, B)), np.empty((15, B))
+    X, eb = np.empty((12, B)), np.empty(B)
+    update = inv_var >= 0.0
+    B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
+    for t0 in range(lo, hi, B):
+        m_b = min(B, hi - t0)
+        for b in range(B):
+            t = t0 + min(b, m_b - 1)  # a short last block repeats its last sample
+            for k in range(K):
+                va[k, b] = 1.0 if accel_valid[t, k] else 0.0
+                vg[k, b] = 1.0 if gyro_valid[t, k] else 0.0
+                for m in range(3):
+                    ya[k, m, b] = ((accel[t, k, m] - accel_bias[k, m]) / accel_std[k]
+                                   if accel_valid[t, k] else 0.0)
+                    yg[k, m, b] = ((gyro[t, k, m] - gyro_bias[k, m]) / gyro_std[k]
+                                   if gyro_valid[t, k] else 0.0)
+                et[k, b] = eps[t, k]
+                saw[k, b] = sawtooth[t, k]
+            for i in range(15):
+                zt[i, b] = z[t, i]
+        # the accelerometers' residuals at the start, reduced (Br); each
+        # round's steps move them by the blocks, each round ends with a pass
+        # over the chips
+        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, False, inv_var, period, X, S3, eb,
+               Br)
+        for _ in range(iterations):
+            for k in range(K):
+                for b in range(B):
+                    tau[k, b] = saw[k, b] + et[k, b]
+                    gam[k, b] = lag - tau[k, b]
+            _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L)
+            for i in range(15):
+                for b in range(B):
+                    zr[i, b] = zt[i, b]
+            for step in range(steps):
+                gyro_sums(zt, gam, yg, vg, Lg, gy)
+                if step == 0:
+                    normal_equations(zt, M, L, Br, gy, H, g, P, Q)
+                else:
+                    moved_sums(zt, zr, M, Br, dU, Bz)
+                    normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
+                solve_lanes(H, g, dz, Hf)
+                for i in range(15):
+                    for b in range(B):
+                        zt[i, b] += dz[i, b]
+            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3,
+                   eb, Br)
+        for b in range(m_b):
+            c = Br[24, b]
+            if update:
+                for k in range(K):
+                    e = et[k, b] - period * np.rint(et[k, b] / period)
+                    c += e * e * inv_var
+            for i in range(15):
+                z_out[t0 + b, i] = zt[i, b]
+            for k in range(K):
+                eps_out[t0 + b, k] = et[k, b]
+            cost_out[t0 + b] = c
 
 
 @njit(cache=True, nogil=True)
@@ -370,91 +409,26 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     cost_out : ndarray, shape (n,) — each sample's whitened squared
         residuals plus its remainder prior, filled
     """
-    n, K = eps.shape
-    B = LANES
-    ya, yg = np.empty((K, 3, B)), np.empty((K, 3, B))
-    ra, rg = np.empty((K, 3, B)), np.empty((K, 3, B))
-    dta, dtg = np.empty((K, 3, B)), np.empty((K, 3, B))
-    va, vg = np.empty((K, B)), np.empty((K, B))
-    tau, et, saw = np.empty((K, B)), np.empty((K, B)), np.empty((K, B))
-    C, D = np.empty((3, 3, B)), np.empty((3, 3, B))
-    L, Wt = np.empty((3, 3, 3, B)), np.empty((K, 3 * B))
-    ix = UPPER
-    Fu = np.empty((78, K))
-    for q in range(12):
-        for c in range(q, 12):
-            for k in range(K):
-                Fu[ix[q, c], k] = F[k, 12 * q + c]
-    Gc, Gd = np.empty((9, 6, B)), np.empty((9, 6, B))
-    H, Hf = np.empty((15, 15, B)), np.empty((15, 15, B))
-    g, dz, zt = np.empty((15, B)), np.empty((15, B)), np.empty((15, B))
-    W = np.empty((26, 6, B))
-    srr, sdr, sdd, eb = np.empty(B), np.empty(B), np.empty(B), np.empty(B)
-    for t0 in range(0, n, B):
-        m_b = min(B, n - t0)
-        for b in range(B):
-            t = t0 + min(b, m_b - 1)  # a short last block repeats its last sample
-            for k in range(K):
-                va[k, b] = 1.0 if accel_valid[t, k] else 0.0
-                vg[k, b] = 1.0 if gyro_valid[t, k] else 0.0
-                for m in range(3):
-                    ya[k, m, b] = ((accel[t, k, m] - accel_bias[k, m]) / accel_std[k]
-                                   if accel_valid[t, k] else 0.0)
-                    yg[k, m, b] = ((gyro[t, k, m] - gyro_bias[k, m]) / gyro_std[k]
-                                   if gyro_valid[t, k] else 0.0)
-                et[k, b] = eps[t, k]
-                saw[k, b] = sawtooth[t, k]
-            for i in range(15):
-                zt[i, b] = z[t, i]
-        for _ in range(iterations):
-            for k in range(K):
-                for b in range(B):
-                    tau[k, b] = saw[k, b] + et[k, b]
-            M = _blocks(tau, lag, va, vg, Fu, Fg, Wt, L)
-            for _ in range(steps):
-                _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
-                _normal(zt, tau, lag, r, La, Lg, ra, rg, M, ix, L, Gc, Gd, H, g, W)
-                _solve(H, g, dz, Hf)
-                for i in range(15):
-                    for b in range(B):
-                        zt[i, b] += dz[i, b]
-            if inv_var < 0.0:
-                continue
-            _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
-            for k in range(K):
-                for b in range(B):
-                    s0 = 0.0
-                    s1 = 0.0
-                    s2 = 0.0
-                    for m in range(3):
-                        r0 = ra[k, m, b] + dta[k, m, b] * et[k, b]
-                        s0 += r0 * r0
-                        s1 += dta[k, m, b] * r0
-                        s2 += dta[k, m, b] * dta[k, m, b]
-                        r0 = rg[k, m, b] + dtg[k, m, b] * et[k, b]
-                        s0 += r0 * r0
-                        s1 += dtg[k, m, b] * r0
-                        s2 += dtg[k, m, b] * dtg[k, m, b]
-                    srr[b] = s0
-                    sdr[b] = s1
-                    sdd[b] = s2
-                _branches(srr, sdr, sdd, saw[k], inv_var, period, eb)
-                for b in range(B):
-                    et[k, b] = eb[b]
-        for k in range(K):
-            for b in range(B):
-                tau[k, b] = saw[k, b] + et[k, b]
-        _residuals(zt, tau, lag, ya, yg, va, vg, La, Lg, r, C, D, ra, rg, dta, dtg)
-        for b in range(m_b):
-            c = 0.0
-            for k in range(K):
-                for m in range(3):
-                    c += ra[k, m, b] * ra[k, m, b] + rg[k, m, b] * rg[k, m, b]
-                if inv_var >= 0.0:
-                    e = et[k, b] - period * np.rint(et[k, b] / period)
-                    c += e * e * inv_var
-            for i in range(15):
-                z_out[t0 + b, i] = zt[i, b]
-            for k in range(K):
-                eps_out[t0 + b, k] = et[k, b]
-            cost_out[t0 + b] = c
+    _descent_range(0, eps.shape[0], accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                   accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
+                   iterations, steps, z_out, eps_out, cost_out)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                          accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
+                          period, iterations, steps, z_out, eps_out, cost_out):
+    """:func:`timed_descent` in ``chunks`` pieces of whole blocks on numba's
+    threads. The blocks are those of :func:`timed_descent` whatever the
+    number of pieces or threads, so the iterates are the same, to the
+    rounding of sums that the compiler (``reassoc``) may order differently
+    where it compiles the loop into this one."""
+    n = eps.shape[0]
+    per = LANES * -(-n // (LANES * chunks))
+    for c in prange(chunks):
+        lo = c * per
+        hi = min(n, lo + per)
+        if lo < hi:
+            _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
+                           accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
+                           period, iterations, steps, z_out, eps_out, cost_out)

@@ -12,6 +12,7 @@ import pytest
 
 from conftest import mimu4444_positions
 from imuarray.fusion import _timed_kernels as kern
+from imuarray.fusion import _timed_steps as steps
 from imuarray.fusion import timed_motion as tm
 from imuarray.fusion.model import accel_timed, gyro_timed, readout_delay
 
@@ -19,11 +20,13 @@ PERIOD = 1e-3
 EPS_STD = 0.06e-3
 
 
-def _problem(seed, n=400, K=7):
+def _problem(seed, n=400, K=7, keep=397):
     """Readings of K chips whose true read-out ages wrap at the register
     period (so that near a wrap the age lies on the other branch of the
     modelled sawtooth), with gains, biases, masks (one sample with every
-    accelerometer masked) and a start near the truth."""
+    accelerometer masked) and a start near the truth; the first ``keep``
+    of ``n`` samples, no multiple of the compiled loop's lanes, so that its
+    last block is short."""
     rng = np.random.default_rng(seed)
     r = mimu4444_positions()[:K]
     r = r - r[0]
@@ -47,16 +50,21 @@ def _problem(seed, n=400, K=7):
     va[5] = False
     z0 = np.concatenate([s, w, dw, 0 * sd, dw], axis=1) + rng.normal(0, 0.05, (n, 15)) * np.repeat(
         [1, 0.1, 10, 100, 10], 3)
-    args = dict(ops=tm.timed_operators(r, Ta, sa, Tg, sg), accel_valid=va, gyro_valid=vg,
+    k = slice(0, keep)
+    args = dict(ops=tm.timed_operators(r, Ta, sa, Tg, sg), accel_valid=va[k], gyro_valid=vg[k],
                 accel_bias=ba, gyro_bias=bg, accel_std=sa, gyro_std=sg)
-    return ya, yg, dict(z=z0, eps=np.zeros((n, K)), sawtooth=tau, lag=lag, period=PERIOD,
-                        **args)
+    return ya[k], yg[k], dict(z=z0[k], eps=np.zeros((keep, K)), sawtooth=tau[k], lag=lag,
+                              period=PERIOD, **args)
 
 
 def _both(seed, **kw):
     ya, yg, args = _problem(seed)
     args.update(kw)
     return (tm._descent_compiled(ya, yg, **args), tm._descent_numpy(ya, yg, **args), args)
+
+
+def test_the_problems_end_in_a_short_block():
+    assert _problem(41)[2]["z"].shape[0] % kern.LANES != 0
 
 
 def _assert_same(a, b):
@@ -104,6 +112,19 @@ def test_timed_motion_takes_the_compiled_loop():
     _assert_same(out, ref)
 
 
+def test_threads_give_the_same_result():
+    # the same blocks on either path; only the compiler's order of a sum may
+    # differ, so the bound is a few hundred roundings
+    ya, yg, args = _problem(47)
+    one = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, **args)
+    two = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=2, **args)
+    assert np.abs((two.z - one.z) / np.abs(one.z).max(axis=0)).max() < 1e-13
+    assert np.abs(two.eps - one.eps).max() < 1e-16  # s
+    assert two.cost == pytest.approx(one.cost, rel=1e-13)
+    with pytest.raises(ValueError, match="workers must be a positive whole number"):
+        tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=2, workers=0, **args)
+
+
 def test_solve_falls_back_to_lu_where_the_matrix_is_not_positive_definite():
     rng = np.random.default_rng(46)
     B = kern.LANES
@@ -115,7 +136,7 @@ def test_solve_falls_back_to_lu_where_the_matrix_is_not_positive_definite():
     g = rng.normal(size=(15, B))
     dz, Hf = np.empty((15, B)), np.empty((15, 15, B))
     # the loop reads the upper triangle and the diagonal
-    kern._solve(np.triu(H.transpose(2, 0, 1)).transpose(1, 2, 0).copy(), g, dz, Hf)
+    steps.solve_lanes(np.triu(H.transpose(2, 0, 1)).transpose(1, 2, 0).copy(), g, dz, Hf)
     for b in range(B):
         Hr = H[:, :, b] + np.diag(1e-12 * np.diag(H[:, :, b]) + 1e-300)
         np.testing.assert_allclose(dz[:, b], np.linalg.solve(Hr, g[:, b]), rtol=1e-10)
