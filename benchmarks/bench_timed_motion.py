@@ -14,7 +14,7 @@ run side by side in one process with BLAS held at one thread:
   loop, and the path without numba), unless ``--no-numpy``; the largest
   difference of ω̇ between the two is printed;
 - with ``--workers N``, the two timed variants with the compiled loop on
-  ``N`` threads (``timed_motion(..., workers=N)``);
+  ``N`` threads (``estimate_motion(..., workers=N)``);
 - with ``--kernels FILE``, the same two with the compiled loop of ``FILE``
   instead (another version of ``fusion/_timed_kernels.py``, e.g. an earlier
   commit's: ``git show REV:fusion/_timed_kernels.py > FILE``), so that a
@@ -203,10 +203,11 @@ def main():
                                     **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
     if args.workers > 1:
         threaded = functools.partial(tm.timed_motion, workers=args.workers)
-        for a in ("timing, ages as given", "timing, remainder 0.06 ms"):
+        for a, rs in (("timing, ages as given", None), ("timing, remainder 0.06 ms", 0.06e-3)):
             b = f"{a}, {args.workers} threads"
-            variants[b] = (lambda fn: lambda: _patched(tm, "timed_motion", threaded, fn))(
-                variants[a])
+            variants[b] = (lambda rs_: lambda: estimate_motion(
+                ya, yg, r, accel_std=sa, gyro_std=sg, delay=tau, lag=lag, remainder_std=rs_,
+                timed_iterations=args.iterations, workers=args.workers))(rs)
             pairs.append((a, b))
         warm.append(lambda: threaded(ya[:64], yg[:64], z=np.zeros((64, 15)),
                                      eps=np.zeros((64, K)), sawtooth=tau[:64], lag=lag,

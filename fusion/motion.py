@@ -461,7 +461,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
                     accel_valid=None, gyro_valid=None, reference=0,
                     accel_gain=None, accel_bias=None, gyro_gain=None,
                     gyro_bias=None, w_init=None, max_iter=30, tol=1e-12, delay=None,
-                    lag=0.0, remainder_std=None, period=1e-3, timed_iterations=4):
+                    lag=0.0, remainder_std=None, period=1e-3, timed_iterations=4, workers=1):
     """Maximum-likelihood ``s, ω, ω̇`` at every sample, given the positions
     (and, optionally, the intrinsics ``y = T u + b`` of every triad).
 
@@ -507,6 +507,11 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
         ``period`` (s) the register update period (the wrap of the
         sawtooth), ``timed_iterations`` the rounds of its block coordinate
         descent.
+    workers : int, keyword-only
+        Threads of the timed solve's compiled loop (with ``delay``; the
+        samples are independent, and the result is the same to rounding:
+        1e-15 of each unknown's scale). One by default, as the calibrators
+        run their solves on threads of their own.
 
     Returns
     -------
@@ -567,7 +572,8 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     return with_timing(plain, accel, gyro, r, accel_valid=av, gyro_valid=gv, accel_gain=Ta,
                        accel_bias=ba, gyro_gain=Tg, gyro_bias=bg, accel_std=1.0 / a_ws,
                        gyro_std=1.0 / np.sqrt(g_w), delay=delay, lag=lag,
-                       remainder_std=remainder_std, period=period, iterations=timed_iterations)
+                       remainder_std=remainder_std, period=period, iterations=timed_iterations,
+                       workers=workers)
 
 
 def _estimate_piece(accel, gyro, av, gv, accel_ops, g_w, gyro_ops, ba, bg, w_init,

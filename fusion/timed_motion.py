@@ -481,14 +481,15 @@ def timed_information(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, 
 
 def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel_gain,
                 accel_bias, gyro_gain, gyro_bias, accel_std, gyro_std, delay, lag,
-                remainder_std, period, iterations):
+                remainder_std, period, iterations, workers=1):
     """The motion of :func:`imuarray.fusion.motion.estimate_motion` with
     read-out timing: the timed model's ``z`` started from the motion
     ``plain`` without timing (``ṡ = 0``, ``ω̇_g = ω̇``, ``ε = 0``) on its
     determined samples. Arguments checked by the caller; biases may be None.
     Returns a :class:`imuarray.fusion.motion.Motion` with ``sdot``,
     ``dw_gyro`` and ``delay`` set, ``cov`` that of ``[s, ω, ω̇]`` (given the
-    fitted ages) assembled at the first read."""
+    fitted ages) assembled at the first read. ``workers``: threads of the
+    compiled loop (:func:`timed_motion`)."""
     from imuarray.fusion.motion import Motion
 
     n, K = accel.shape[:2]
@@ -515,7 +516,7 @@ def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel
     z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     out = timed_motion(ya, yg, z=z0, eps=np.zeros((s.shape[0], K)), sawtooth=tau[d],
                        lag=float(lag), remainder_std=remainder_std, period=float(period),
-                       iterations=int(iterations), **args)
+                       iterations=int(iterations), workers=workers, **args)
     z = np.full((n, N_TIMED), np.nan)
     z[d] = out.z
     age = np.full((n, K), np.nan)

@@ -183,6 +183,13 @@ def test_estimate_motion_with_timing_recovers_the_motion_and_matches_calibration
                                  iterations=3)
     np.testing.assert_allclose(zc[:, 3:6], timed.w, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(zc[:, 9:12], timed.sdot, rtol=1e-12, atol=1e-9)
+    # on two threads of the compiled loop: the same to rounding
+    two = estimate_motion(ya, yg, p["r"], delay=tau, lag=p["lag"], timed_iterations=3,
+                          workers=2, **kw)
+    for a, b in ((two.w, timed.w), (two.dw, timed.dw), (two.sdot, timed.sdot)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+    with pytest.raises(ValueError, match="workers must be a positive whole number"):
+        estimate_motion(ya, yg, p["r"], delay=tau, workers=0, **kw)
 
 
 def test_estimate_motion_timing_refuses_bad_ages():
