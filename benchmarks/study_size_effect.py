@@ -273,7 +273,7 @@ def report(rows, label):
     return out
 
 
-def with_misfit_weights(logs, axes="xyz"):
+def with_misfit_weights(logs, axes="xyz", kind="bins"):
     """On each real run, the default calibration's last pass solved again
     on its timing-corrected log: with the run's own one-step offsets removed
     from the readings (``size``), with the mean offsets of the *other* runs
@@ -284,7 +284,9 @@ def with_misfit_weights(logs, axes="xyz"):
     offsets and the weights together. The scatter of each over the runs and
     its common shift from the default (RMS over the coordinates of the mean
     difference). ``axes``: the board axes whose offsets are removed (the
-    others' offsets are taken as zero)."""
+    others' offsets are taken as zero); ``kind``: the variance model of the
+    weights (``study_misfit_weights.weights_for``: "bins", "poly",
+    "bins@0.5", ...)."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -303,7 +305,7 @@ def with_misfit_weights(logs, axes="xyz"):
         runs.append((cal, lg, again, fit))
         print(f"weights {name}: default and offsets, {time.perf_counter() - t0:.0f} s", flush=True)
     D = np.array([r[3]["delta"] for r in runs]) * keep
-    names = ("default", "size", "size, others'", "bins", "size + bins", "size, others' + bins")
+    names = ("default", "size", "size, others'", kind, f"size + {kind}", f"size, others' + {kind}")
     res = {k: [] for k in names}
     for j, (cal, lg, again, fit) in enumerate(runs):
         t0 = time.perf_counter()
@@ -315,7 +317,7 @@ def with_misfit_weights(logs, axes="xyz"):
             out = [cal, c_own, c_loo]
             for lg_, start in ((lg, cal), (lg_own, c_own), (lg_loo, c_loo)):
                 out.append(again(lg_, None, start=start, final=True,
-                                 weights=weights_for(lg_, start, "bins")[0]))
+                                 weights=weights_for(lg_, start, kind)[0]))
         for k, c in zip(names, out):
             res[k].append((c.positions, c.position_std))
         print(f"weights run {j + 1} of {len(runs)}: variants, {time.perf_counter() - t0:.0f} s",
@@ -351,6 +353,8 @@ def main(argv=None):
                          "weights (benchmarks/study_misfit_weights.py) instead of the report")
     ap.add_argument("--axes", default="xyz",
                     help="with --weights: the board axes whose offsets are removed")
+    ap.add_argument("--kind", default="bins",
+                    help="with --weights: the weights' variance model (study_misfit_weights)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     out = {"machine": os.uname().nodename, "load_start": os.getloadavg()[0]}
@@ -362,7 +366,7 @@ def main(argv=None):
             raise SystemExit(f"no real data at {root}: set IMUARRAY_MIMU4444 or pass --runs")
         logs = ((f"exp_{r}", load_mimu4444(root / f"exp_{r}" / "data.bin")) for r in a.runs)
         if a.weights:
-            out["weights"] = with_misfit_weights(logs, a.axes)
+            out["weights"] = with_misfit_weights(logs, a.axes, a.kind)
         else:
             out["real"] = report(study(logs, "real", a.rounds), "real")
     if a.sim_seeds:
