@@ -11,7 +11,6 @@ sensor-frame readings, and what an exporter to per-sensor frames undoes.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -204,6 +203,7 @@ class Board:
 
         Examples
         --------
+        >>> import json
         >>> b = mimu4444(corners=True)
         >>> Board.from_dict(json.loads(json.dumps(b.to_dict()))) == b
         True
