@@ -37,8 +37,9 @@ times each chip's age, so one step finds only part of them). With
 ``--sim-seeds`` the same on the
 simulator's hand-held regime (``Regime.preset("mimu4444-handheld")``), which
 has one sensing point per triad: the control, where the offsets must come
-out at the noise and remove almost nothing; with ``--inject-um`` the simulator's readings get
-offsets like the real board's, which the fit must find.
+out at the noise and remove almost nothing; with ``--inject-um`` the simulator reads the bottom
+triads' x and y axes at offset points like the real board's
+(``simulate(axis_offsets=)``), which the fit must find.
 
 Run::
 
@@ -65,7 +66,7 @@ import numpy as np
 
 from imuarray.calibration import calibrate
 from imuarray.calibration.timing import READINGS_ROUNDS, determined_timing_data, timed_motion
-from imuarray.fusion.model import accel_timed, gyro_timed, skew
+from imuarray.fusion.model import accel_timed, axis_offset_accel, centripetal_matrix, gyro_timed
 
 CHUNK = 4096
 
@@ -124,7 +125,7 @@ def axis_point_offsets(log_, cal):
             zp[sl, j] += h
             A[:, :, j] = (e - _whitened(pb, zp, ages, tm.lag, sl)) / h
         # d model / d δ_ka: axis a of triad k moves by e_aᵀ C δ (C = [ω̇]× + [ω]×²), through T_k
-        C = skew(dw[sl]) + skew(w[sl]) @ skew(w[sl])
+        C = centripetal_matrix(w[sl], dw[sl])
         B = np.zeros((m, 6 * K, K, 3, 3))
         for k in range(K):
             wk = pb.accel_valid[sl, k, None] / pb.sa[k]
@@ -157,8 +158,7 @@ def with_offsets_removed(log_, fit, delta):
     motion the calibration determines; at rest the offsets add nothing)."""
     from imuarray.datasets import ArrayLog
 
-    C = skew(fit["dw"]) + skew(fit["w"]) @ skew(fit["w"])
-    u = np.einsum("nab,kab->nka", C, delta)
+    u = axis_offset_accel(fit["w"], fit["dw"], delta)
     accel = np.array(log_.accel, dtype=float)
     accel[fit["idx"]] -= np.einsum("kij,nkj->nki", fit["Ta"], u) * log_.accel_valid[fit["idx"], :, None]
     return ArrayLog(log_.time, accel, log_.gyro, board=log_.board, accel_valid=log_.accel_valid,
@@ -183,19 +183,13 @@ def joint_fit(log_, rounds):
     return cal, first, fit, delta
 
 
-def injected(log_, along):
-    """A simulated ``log_`` whose bottom-side triads (odd indices) read
-    their x and y axes ``along`` m further along the axis (the true motion
-    at each frame's time; ``truth.positions`` unchanged)."""
-    if along == 0.0:
-        return log_
-    tr = log_.truth
-    delta = np.zeros((log_.n_accel, 3, 3))
+def injected_offsets(K, along):
+    """Offsets (K, 3, 3) m that put the x and y axes of the bottom-side
+    triads (odd indices) ``along`` m further along their own axis, as the
+    real board shows."""
+    delta = np.zeros((K, 3, 3))
     delta[1::2, 0, 0] = delta[1::2, 1, 1] = along
-    fit = dict(idx=np.arange(log_.n_samples), w=tr.w, dw=tr.dw, Ta=tr.accel_gain)
-    out = with_offsets_removed(log_, fit, -delta)
-    out.injected_delta = delta
-    return out
+    return delta
 
 
 def _scatter_um(points):
@@ -226,7 +220,7 @@ def study(logs, label, rounds=1):
             g = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain,
                                tr.gyro_bias)
             est = cal.positions[:, None, :] + delta
-            true = g.r[:, None, :] + np.asarray(getattr(log_, "injected_delta", 0.0))
+            true = g.r[:, None, :] + (0.0 if tr.axis_offsets is None else tr.axis_offsets)
             fit["point_error"] = (est - est[:1]) - (true - true[:1])
         rows.append((name, fit))
         print(f"{label} {name}: {fit['n']} samples, the offsets remove "
@@ -373,9 +367,14 @@ def main(argv=None):
         from imuarray.datasets import mimu4444
         from imuarray.datasets.simulator import Regime
 
+        import dataclasses
+
         regime, board = Regime.preset("mimu4444-handheld"), mimu4444(corners=True)
-        logs = ((f"seed {s}", injected(regime.simulate(board, duration=a.duration, seed=s),
-                                       a.inject_um * 1e-6)) for s in a.sim_seeds)
+        if a.inject_um:
+            regime = dataclasses.replace(
+                regime, axis_offsets=injected_offsets(board.n_accel, a.inject_um * 1e-6))
+        logs = ((f"seed {s}", regime.simulate(board, duration=a.duration, seed=s))
+                for s in a.sim_seeds)
         out["sim"] = report(study(logs, "sim", a.rounds), "sim")
     out["load_end"] = os.getloadavg()[0]
     if a.json:

@@ -89,6 +89,11 @@ class Truth:
         position of the simulated board's triad 0), ``w`` and ``dw`` at any
         time ``t`` of the log, s. None when the simulator evaluated the
         motion at the frame times only.
+    axis_offsets : ndarray, shape (K, 3, 3), optional
+        Per-axis sensing points, m, board frame ``[triad, board axis, xyz]``:
+        axis ``a`` of triad ``k`` senses at ``positions[k] + axis_offsets[k,
+        a]`` (:func:`imuarray.fusion.model.axis_offset_accel`). None: one
+        point per triad.
     """
 
     positions: np.ndarray
@@ -108,6 +113,7 @@ class Truth:
     beat_frequency: np.ndarray | None = None
     accel_delay: float | None = None
     motion: object | None = None
+    axis_offsets: np.ndarray | None = None
 
     @property
     def n_samples(self):
@@ -128,6 +134,8 @@ class Truth:
             timing = dict(readout_offset=self.readout_offset[:, accel_index],
                           readout_phase=self.readout_phase[accel_index],
                           beat_frequency=self.beat_frequency[accel_index])
+        if self.axis_offsets is not None:
+            timing["axis_offsets"] = self.axis_offsets[accel_index]
         return dataclasses.replace(
             self, positions=r[accel_index], accel_gain=self.accel_gain[accel_index],
             accel_bias=self.accel_bias[accel_index], accel_std=self.accel_std[accel_index],
@@ -239,6 +247,8 @@ def _check_truth(truth, n, K, G):
                 "dw": (n, 3), "accel_std": (K,), "gyro_std": (G,), "pose": (n,)}
     if truth.readout_offset is not None:
         expected.update(readout_offset=(n, K), readout_phase=(K,), beat_frequency=(K,))
+    if truth.axis_offsets is not None:
+        expected.update(axis_offsets=(K, 3, 3))
     for field, shape in expected.items():
         got = np.shape(getattr(truth, field))
         if got != shape:

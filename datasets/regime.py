@@ -60,6 +60,7 @@ class Regime:
     timing: ReadoutTiming | None
     peak_rate: float = np.deg2rad(1000.0)
     linear_accel: float = 2.0
+    axis_offsets: np.ndarray | None = None
 
     @classmethod
     def preset(cls, name):

@@ -94,7 +94,8 @@ from imuarray.datasets.regime import REGIMES, MotionStatistics, Regime, motion_s
 from imuarray.datasets.trajectory import (MIN_GRID_RATE, HandheldMotion, Trajectory,
                                           handheld_nodes, rigid_body_nodes)
 from imuarray.fusion._checks import nonnegative
-from imuarray.fusion.model import GRAVITY, ArrayModel, accel_physical, apply_intrinsics
+from imuarray.fusion.model import (GRAVITY, ArrayModel, accel_physical, apply_intrinsics,
+                                   axis_offset_accel)
 
 __all__ = ["simulate", "GRAVITY", "quat_multiply", "quat_exp", "quat_to_matrix",
            "fibonacci_sphere", "ReadoutTiming", "Regime", "HandheldMotion", "REGIMES",
@@ -445,7 +446,8 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
              gyro_bias_std=np.deg2rad(1.0), accel_noise_density=ACCEL_NOISE_DENSITY,
              gyro_noise_density=GYRO_NOISE_DENSITY, accel_range=16 * GRAVITY,
              gyro_range=np.deg2rad(2000.0), motion="random", drop_prob=0.0,
-             time_jitter=0.0, linear_accel=2.0, handheld=None, timing=None):
+             time_jitter=0.0, linear_accel=2.0, handheld=None, timing=None,
+             axis_offsets=None):
     """Simulate a recording of an inertial sensor array (see the module docstring).
 
     Parameters
@@ -500,6 +502,13 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         motion (:class:`~imuarray.datasets.trajectory.Trajectory`). None, or
         a timing whose offsets are all zero (``timing.is_zero``): every
         reading at its frame's time, the log bit for bit as without timing.
+    axis_offsets : array_like, shape (K, 3, 3), optional
+        Per-axis sensing points, m, board frame, ``[triad, board axis,
+        xyz]``: axis ``a`` of accelerometer triad ``k`` senses at its true
+        position plus ``axis_offsets[k, a]``
+        (:func:`imuarray.fusion.model.axis_offset_accel`, at the reading's
+        own instant), as the accelerometer axes of a real chip do. None or
+        zeros: one point per triad, the log bit for bit as without them.
 
     Returns
     -------
@@ -536,6 +545,17 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         raise ValueError(f"timing must be a ReadoutTiming or None; got {type(timing).__name__}")
     if motion == "handheld" and handheld is None:
         handheld = HandheldMotion()
+    if axis_offsets is not None:
+        axis_offsets = np.array(axis_offsets, dtype=float)
+        if axis_offsets.shape != (board.n_accel, 3, 3) or not np.all(np.isfinite(axis_offsets)):
+            raise ValueError(f"axis_offsets must be finite offsets in m of shape "
+                             f"({board.n_accel}, 3, 3) (triad, board axis, xyz); got shape "
+                             f"{axis_offsets.shape}")
+        if np.abs(axis_offsets).max() > 0.01:
+            raise ValueError("axis_offsets beyond 1 cm are not a chip's sensing points; "
+                             "give them in metres")
+        if not axis_offsets.any():
+            axis_offsets = None
     for name, value in dict(position_std=position_std, accel_gain_std=accel_gain_std,
                             accel_bias_std=accel_bias_std, gyro_gain_std=gyro_gain_std,
                             gyro_bias_std=gyro_bias_std, accel_noise_density=accel_noise_density,
@@ -612,12 +632,14 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     if timed:
         tau, phase, beat = timing.draw(rngs["timing"], n, K, rate)
         accel, gyro = _timed_readings(model, trajectory, board, t, rate, tau,
-                                      timing.accel_delay)
+                                      timing.accel_delay, axis_offsets)
         timing_truth = dict(readout_offset=tau, readout_period=float(timing.period),
                             readout_phase=phase, beat_frequency=beat,
                             accel_delay=float(timing.accel_delay))
     else:
         accel = model.accel(s, w, dw)
+        if axis_offsets is not None:
+            accel += np.einsum("kij,nkj->nki", accel_gain, axis_offset_accel(w, dw, axis_offsets))
         gyro = model.gyro(w, G)
     if trajectory is not None:
         trajectory.origin = positions[0].copy()
@@ -641,7 +663,7 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
     truth = Truth(positions=positions, accel_gain=accel_gain, accel_bias=accel_bias,
                   gyro_gain=gyro_gain, gyro_bias=gyro_bias, s=s[keep], w=w[keep],
                   dw=dw[keep], accel_std=accel_std, gyro_std=gyro_std, pose=pose[keep],
-                  motion=trajectory,
+                  motion=trajectory, axis_offsets=axis_offsets,
                   **{k: (v[keep] if k == "readout_offset" else v)
                      for k, v in timing_truth.items()})
     metadata = {"simulate": {
@@ -658,6 +680,8 @@ def simulate(board, *, duration, rate, seed, peak_rate=np.deg2rad(1000.0), n_pos
         metadata["simulate"]["handheld"] = handheld.as_dict()
     if timing is not None:
         metadata["simulate"]["timing"] = timing.as_dict()
+    if axis_offsets is not None:
+        metadata["simulate"]["axis_offsets"] = axis_offsets.tolist()
     metadata["simulate"] = {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                             for k, v in metadata["simulate"].items()}
     return ArrayLog(time[keep], accel[keep], gyro[keep], board=board,
@@ -768,10 +792,11 @@ def _at_offsets(trajectory, t, rate, offset, want_s=True):
     return s, w, dw
 
 
-def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
+def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay, axis_offsets=None):
     """Noiseless readings, each at its own instant: gyroscope of IMU k at
     ``t_i + τ_k(i)``, accelerometer at ``t_i + τ_k(i) − c``, through the
-    shared model (Eq. 1 and the intrinsics), one triad at a time."""
+    shared model (Eq. 1, the per-axis sensing points if any, and the
+    intrinsics), one triad at a time."""
     n, K, G = t.shape[0], board.n_accel, board.n_gyro
     r = model.positions  # relative to triad 0, where the trajectory's s is
 
@@ -782,6 +807,8 @@ def _timed_readings(model, trajectory, board, t, rate, tau, accel_delay):
     for k in range(K):
         s, w, dw = _at_offsets(trajectory, t, rate, tau[:, k] - accel_delay)
         u = accel_physical(s, w, dw, r[k:k + 1])
+        if axis_offsets is not None:
+            u = u + axis_offset_accel(w, dw, axis_offsets[k:k + 1])
         accel[k] = apply_intrinsics(u, *triad(model.accel_gain, model.accel_bias, k))[:, 0]
     gyro = np.empty((G, n, 3))
     for g in range(G):

@@ -36,6 +36,7 @@ __all__ = [
     "skew",
     "centripetal_matrix",
     "accel_physical",
+    "axis_offset_accel",
     "accel_jacobian_motion",
     "accel_jacobian_position",
     "accel_linearization",
@@ -184,6 +185,38 @@ def accel_physical(s, w, dw, positions):
     A = centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))  # (n, 3, 3)
     # (n, K, 3) = s[:, None, :] + A @ r_k for every k, as one batched product
     return s[:, None, :] + np.swapaxes(A @ positions.T, 1, 2)
+
+
+def axis_offset_accel(w, dw, offsets):
+    """What per-axis sensing points add to Eq. 1: axis ``a`` of triad ``k``
+    senses at ``r_k + δ_ka`` instead of ``r_k`` (the accelerometer size
+    effect: a chip's three proof masses do not sit at one point; P. G.
+    Savage, "Strapdown Analytics", Strapdown Associates, 2000), so its
+    reading gains ``e_aᵀ (ω̇ × δ_ka + ω × (ω × δ_ka))``.
+
+    Parameters
+    ----------
+    w : array_like, shape (n, 3) — angular velocity, rad/s, board frame
+    dw : array_like, shape (n, 3) — angular acceleration, rad/s², board frame
+    offsets : array_like, shape (K, 3, 3)
+        ``δ_ka`` in m, board frame, indexed ``[triad, board axis, xyz]``.
+
+    Returns
+    -------
+    ndarray, shape (n, K, 3) — m/s², to add to :func:`accel_physical`
+
+    Examples
+    --------
+    Spinning at 10 rad/s about z, an x axis that senses 1 mm further out
+    along x reads 0.1 m/s² more towards the axis; its y and z axes nothing:
+
+    >>> import numpy as np
+    >>> d = np.zeros((1, 3, 3)); d[0, 0, 0] = 1e-3
+    >>> np.round(axis_offset_accel([[0, 0, 10.0]], np.zeros((1, 3)), d)[0, 0], 12)
+    array([-0.1,  0. ,  0. ])
+    """
+    A = centripetal_matrix(np.atleast_2d(w), np.atleast_2d(dw))  # (n, 3, 3)
+    return np.einsum("nab,kab->nka", A, np.asarray(offsets, dtype=float))
 
 
 def accel_jacobian_motion(w, positions):

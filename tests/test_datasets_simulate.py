@@ -170,3 +170,65 @@ def test_static_phase_filling_the_log(board8):
 def test_argument_errors(board8, kwargs, match):
     with pytest.raises(ValueError, match=match):
         simulate(board8, duration=10.0, rate=100.0, seed=0, **kwargs)
+
+
+def _offsets(K):
+    """Along-axis offsets of the x and y axes of the odd triads (as the real
+    MIMU4444's bottom-side chips show) plus a cross term, m."""
+    d = np.zeros((K, 3, 3))
+    d[1::2, 0, 0] = d[1::2, 1, 1] = 5e-4
+    d[1::2, 2, 0] = -3e-4
+    return d
+
+
+def test_axis_offsets_are_each_axis_read_at_its_own_point(board8):
+    """Axis a of triad k reads Eq. 1 at ``r_k + δ_ka`` (noiseless, exact
+    intrinsics); zeros give the log without offsets bit for bit."""
+    kw = dict(duration=6.0, rate=100.0, n_poses=0, seed=4, **EXACT)
+    plain = simulate(board8, **kw)
+    zero = simulate(board8, axis_offsets=np.zeros((8, 3, 3)), **kw)
+    assert np.array_equal(plain.accel, zero.accel) and zero.truth.axis_offsets is None
+    d = _offsets(8)
+    log = simulate(board8, axis_offsets=d, **kw)
+    tr = log.truth
+    assert np.array_equal(tr.axis_offsets, d) and np.array_equal(log.gyro, plain.gyro)
+    from imuarray.fusion.model import accel_physical
+
+    for k in range(8):
+        for a in range(3):
+            u = accel_physical(tr.s, tr.w, tr.dw, (tr.positions[k] + d[k, a] - tr.positions[0])[None])
+            np.testing.assert_allclose(log.accel[:, k, a], u[:, 0, a], rtol=0, atol=1e-12)
+    # the odd triads' x axes differ from the plain log by ~ω² × 0.5 mm, the even ones not at all
+    assert np.array_equal(log.accel[:, ::2], plain.accel[:, ::2])
+    assert np.abs(log.accel[:, 1::2, 0] - plain.accel[:, 1::2, 0]).max() > 1e-3
+    # selecting IMUs keeps each triad's offsets
+    assert np.array_equal(log.select_imus([3, 2]).truth.axis_offsets, d[[3, 2]])
+
+
+def test_axis_offsets_with_read_out_timing_and_bad_input(board8):
+    from imuarray.datasets.simulator import Regime
+
+    r = Regime.preset("mimu4444-handheld")
+    plain = r.simulate(board8, duration=30.0, seed=2)
+    zero = simulate(board8, duration=30.0, seed=2, axis_offsets=np.zeros((8, 3, 3)),
+                    **{f: getattr(r, f) for f in ("rate", "n_poses", "pose_duration",
+                                                  "transition_duration", "position_std",
+                                                  "accel_gain_std", "accel_bias_std",
+                                                  "gyro_gain_std", "gyro_bias_std",
+                                                  "accel_noise_density", "gyro_noise_density",
+                                                  "accel_range", "gyro_range", "motion",
+                                                  "handheld", "timing")})
+    assert np.array_equal(plain.accel, zero.accel, equal_nan=True)
+    import dataclasses
+
+    off = dataclasses.replace(r, axis_offsets=_offsets(8)).simulate(board8, duration=30.0,
+                                                                    seed=2)
+    assert np.array_equal(off.gyro, plain.gyro, equal_nan=True)
+    moved = np.abs(np.nan_to_num(off.accel - plain.accel))
+    assert moved[:, ::2].max() == 0 and moved[:, 1::2, :2].max() > 0.1  # m/s², fast spins
+    assert off.metadata["simulate"]["axis_offsets"][1][0][0] == 5e-4
+    with pytest.raises(ValueError, match=r"axis_offsets must be finite offsets in m of shape \(8, 3, 3\)"):
+        simulate(board8, duration=2.0, rate=50.0, seed=0, n_poses=0, axis_offsets=np.zeros((8, 3)))
+    with pytest.raises(ValueError, match="beyond 1 cm"):
+        simulate(board8, duration=2.0, rate=50.0, seed=0, n_poses=0,
+                 axis_offsets=np.full((8, 3, 3), 0.5))
