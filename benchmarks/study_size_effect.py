@@ -114,16 +114,17 @@ def axis_point_offsets(log_, cal):
     g = np.zeros(p)
     cost = accel_cost = 0.0
     n_readings = 0
+    steps = 1e-6 * np.maximum(1.0, np.abs(z).max(axis=0))  # finite-difference steps
+    zp = z.copy()
     for a0 in range(0, n, CHUNK):
         sl = slice(a0, min(a0 + CHUNK, n))
         e = _whitened(pb, z, ages, tm.lag, sl)
         m = e.shape[0]
         A = np.empty((m, 6 * K, 15))
         for j in range(15):
-            h = 1e-6 * max(1.0, float(np.abs(z[:, j]).max()))
-            zp = z.copy()
-            zp[sl, j] += h
-            A[:, :, j] = (e - _whitened(pb, zp, ages, tm.lag, sl)) / h
+            zp[sl, j] += steps[j]
+            A[:, :, j] = (e - _whitened(pb, zp, ages, tm.lag, sl)) / steps[j]
+            zp[sl, j] = z[sl, j]
         # d model / d δ_ka: axis a of triad k moves by e_aᵀ C δ (C = [ω̇]× + [ω]×²), through T_k
         C = centripetal_matrix(w[sl], dw[sl])
         B = np.zeros((m, 6 * K, K, 3, 3))
