@@ -237,7 +237,8 @@ def report(rows, label):
     np.set_printoptions(suppress=True, precision=0, linewidth=140)
     print(f"\n{label}: offsets δ_ka, µm, [triad][board axis x, y, z][x y z], mean over the runs")
     print(D.mean(axis=0) * 1e6)
-    out = dict(delta_mean_um=(D.mean(axis=0) * 1e6).tolist(),
+    out = dict(delta_um=(D * 1e6).tolist(), sigma_um=(S * 1e6).tolist(),
+               delta_mean_um=(D.mean(axis=0) * 1e6).tolist(),
                removed_share_accel=[f["removed"] / f["accel_cost"] for _, f in rows],
                sigma_misfit_scaled_median_um=float(np.median(S[:, 1:]) * 1e6))
     if len(rows) > 1:

@@ -37,6 +37,8 @@ from imuarray.calibration._inputs import noise_levels, problem_data, split_poses
 from imuarray.calibration._motion_blocks import motion_from_partial_gyros
 from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
+from imuarray.calibration.axis_points import (check_weights, report_axis_offsets,
+                                              resolve_axis_offsets, with_axis_offsets)
 from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import Layout, Params, reduced_covariance
 from imuarray.calibration.result import MODELS, Calibration, CalibrationError
@@ -72,7 +74,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
               excitation_threshold=1e-3, workers=None, trim=None, timing="auto",
-              axis_masks=False):
+              axis_masks=False, axis_offsets="board", weights="auto"):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -212,7 +214,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_, start=None, final=True, defer_sandwich=False):
+        def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None):
             # the timing's intermediate passes start from the previous
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
@@ -223,17 +225,25 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
                               trim=trim_, start=start, axis_masks=axis_masks,
-                              defer_sandwich=defer_sandwich)
+                              defer_sandwich=defer_sandwich, sample_weights=sample_weights)
 
+        offsets, offset_std = resolve_axis_offsets(log_, axis_offsets)
+        use_weights = check_weights(weights, model=model, method=method, trim=trim)
         if mode == "off":
-            return run(log_, trim)
+            if offsets is None:
+                return run(log_, trim)
+            first = run(log_, None, final=False)
+            return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
         # last pass, after the timing terms are out of the residuals. Its
         # sandwich only when it is the result (the timing left out).
         first, finish = run(log_, None, defer_sandwich=True)
-        out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim)
+        out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim, axis_offsets=offsets,
+                                    axis_offset_std=offset_std, weights=use_weights)
         if out is not first:
-            return out
+            return report_axis_offsets(out, offsets, offset_std)
+        if offsets is not None:
+            return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         return run(log_, trim) if trim is not None else finish()
 
 

@@ -59,6 +59,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.calibration._timing_sigma import timing_sigma
+from imuarray.calibration.axis_points import (axis_offset_terms, misfit_weights,
+                                              offset_position_sensitivity,
+                                              with_offset_uncertainty)
 from imuarray.fusion._readout_tracker import explained_share, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
@@ -523,7 +526,8 @@ def determined_timing_data(log_, cal):
 
 
 def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
-                          remainder_std=0.06e-3, iterations=None):
+                          remainder_std=0.06e-3, iterations=None, axis_offsets=None,
+                          axis_offset_std=None, weights=False):
     """The calibration ``first`` (without timing) refined with per-chip
     read-out timing: estimate the timing from the moving samples, subtract
     the timing terms from the readings (first order), calibrate again;
@@ -543,6 +547,18 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     above 200 rad/s², or the
     sawtooth explains less than :data:`EXPLAINED_MIN` of the gyroscope
     residual variance beyond a null test (readings taken at one instant).
+
+    ``axis_offsets`` (K, 3, 3) m: per-axis sensing points
+    (:mod:`imuarray.calibration.axis_points`), whose terms every pass removes
+    from the readings with the timing's, at the same motion; the timing is
+    fitted to readings without them. With their σ ``axis_offset_std`` (K,
+    3, 3) m, what that σ moves the positions by is reported
+    (:func:`~imuarray.calibration.axis_points.with_offset_uncertainty`: a systematic part,
+    reported apart from σ). ``weights``:
+    the last pass weights every moving sample by its misfit
+    (:func:`~imuarray.calibration.axis_points.misfit_weights`, from the pass
+    before on the last pass's readings; ``recalibrate`` then takes
+    ``sample_weights=``); not with ``trim``.
     """
     from dataclasses import replace
 
@@ -580,6 +596,10 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     for it in range(iterations):
         if it:
             idx, pb, motion = moving_timing_data(logged, cal, pose)
+        if axis_offsets is not None:
+            # the timing is fitted to readings without the offsets' terms
+            # (at the motion without timing; the timed motion refines it)
+            pb = _without_offsets(pb, motion, axis_offsets)
         # the σ only of the estimate that is reported: the others start the next
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
                                      initial=tm, sigma=it == iterations - 1)
@@ -589,18 +609,44 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
                      tm.explained, EXPLAINED_MIN)
             return first
         da, dg = timing_corrections(pb, z, tau, tm.lag)
+        if axis_offsets is not None:
+            da = da + axis_offset_terms(pb.Ta, z[:, 3:6], z[:, 6:9], axis_offsets)
         accel = np.array(log_.accel, dtype=float)
         gyro = np.array(log_.gyro, dtype=float)
         accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
         gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
         corrected = _replace_readings(logged, accel, gyro)
         last = it == iterations - 1
-        cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
+        wa = None
+        if last and weights and trim is None:
+            i2, pb2, m2 = moving_timing_data(corrected, cal, pose)
+            wa, wg, winfo = misfit_weights(i2, pb2, m2, log_.n_samples)
+            cal = recalibrate(corrected, None, start=cal, final=True, sample_weights=(wa, wg))
+            cal = replace(cal, metadata={**cal.metadata, "misfit_weights": winfo})
+        else:
+            cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
+    if axis_offsets is not None and axis_offset_std is not None:
+        G = offset_position_sensitivity(z[:, 3:6], z[:, 6:9], cal.positions, pb.accel_valid,
+                                        cal.accel_std, reference=cal.reference,
+                                        weights=None if wa is None else wa[idx], ages=tau)
+        cal = with_offset_uncertainty(cal, G, axis_offset_std)
     meta = dict(cal.metadata)
     meta["timing"] = {"iterations": iterations, "period_s": period,
                       "remainder_prior_s": remainder_std,
                       "correction": "first order; readings corrected and calibrated again"}
     return replace(cal, timing=tm, metadata=meta)
+
+
+def _without_offsets(pb, motion, offsets):
+    """``pb`` with the terms of the per-axis sensing points ``offsets`` at
+    ``motion`` removed from its accelerometer readings (where finite)."""
+    from dataclasses import replace
+
+    w, dw = motion[1], motion[2]
+    ok = np.all(np.isfinite(np.concatenate([w, dw], axis=1)), axis=1)
+    da = axis_offset_terms(pb.Ta, np.where(ok[:, None], w, 0.0), np.where(ok[:, None], dw, 0.0),
+                           offsets)
+    return replace(pb, accel=pb.accel - np.where(pb.accel_valid[..., None], da, 0.0))
 
 
 def _replace_readings(log_, accel, gyro):
