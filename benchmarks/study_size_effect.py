@@ -65,10 +65,9 @@ from pathlib import Path
 import numpy as np
 
 from imuarray.calibration import calibrate
-from imuarray.calibration.timing import READINGS_ROUNDS, determined_timing_data, timed_motion
-from imuarray.fusion.model import accel_timed, axis_offset_accel, centripetal_matrix, gyro_timed
-
-CHUNK = 4096
+from imuarray.calibration.axis_points import estimate_axis_offsets
+from imuarray.calibration.timing import determined_timing_data
+from imuarray.fusion.model import axis_offset_accel
 
 
 def _data_dir():
@@ -76,81 +75,21 @@ def _data_dir():
     return Path(env) if env else Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mimu4444"
 
 
-def _whitened(pb, z, tau, lag, sl):
-    """Whitened residuals (m, 6K) of the timed model at the samples ``sl``:
-    accelerometer rows (triad-major, 3 a triad), then gyroscope rows."""
-    s, w, dw, sd, dwg = (z[sl, j:j + 3] for j in range(0, 15, 3))
-    ya = np.einsum("kij,nkj->nki", pb.Ta, accel_timed(s, w, dw, sd, pb.r, tau[sl])) + pb.ba
-    yg = np.einsum("kij,nkj->nki", pb.Tg, gyro_timed(w, dwg, tau[sl], lag)) + pb.bg
-    ea = (pb.accel[sl] - ya) / pb.sa[None, :, None] * pb.accel_valid[sl, :, None]
-    eg = (pb.gyro[sl] - yg) / pb.sg[None, :, None] * pb.gyro_valid[sl, :, None]
-    m = ea.shape[0]
-    return np.concatenate([ea.reshape(m, -1), eg.reshape(m, -1)], axis=1)
-
-
 def axis_point_offsets(log_, cal):
-    """The per-axis sensing-point offsets of ``cal`` on ``log_`` (see the
-    module docstring).
+    """The per-axis sensing-point offsets of ``cal`` on ``log_``
+    (:func:`imuarray.calibration.axis_points.estimate_axis_offsets`, the
+    module docstring's fit).
 
     Returns a dict: ``delta`` (K, 3, 3) m, ``[triad, board axis, xyz]``,
-    the reference triad's zero; ``sigma`` (K, 3, 3) m, the Gauss–Newton σ
-    with the noise scaled by the residual misfit after the fit (a white-noise
-    σ, not a sandwich: read the run-to-run std instead); ``accel_cost`` and
-    ``cost`` (whitened sums of squares before the fit), ``removed`` (the
-    cost the fit removes), ``n`` samples.
+    the reference triad's zero; ``sigma`` (K, 3, 3) m, the misfit-scaled
+    white-noise σ (read the run-to-run std instead); ``removed_share`` (of
+    the accelerometer cost), ``n`` samples; and the motion the offsets'
+    terms are evaluated at (``idx``, ``w``, ``dw``, ``Ta``).
     """
-    tm = cal.timing
-    if tm is None:
-        raise ValueError("the calibration has no read-out timing; calibrate with timing='auto'")
+    fit = estimate_axis_offsets(log_, cal)
     idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
-    tau = tm.delay(pb.time)
-    z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
-    z, eps, _ = timed_motion(pb, z0, np.zeros_like(tau), tau, tm.lag, tm.remainder_std,
-                             period=tm.period, iterations=READINGS_ROUNDS)
-    ages = tau + eps
-    n, K = z.shape[0], pb.r.shape[0]
-    p = 9 * (K - 1)
-    N = np.zeros((p, p))
-    g = np.zeros(p)
-    cost = accel_cost = 0.0
-    n_readings = 0
-    steps = 1e-6 * np.maximum(1.0, np.abs(z).max(axis=0))  # finite-difference steps
-    zp = z.copy()
-    for a0 in range(0, n, CHUNK):
-        sl = slice(a0, min(a0 + CHUNK, n))
-        e = _whitened(pb, z, ages, tm.lag, sl)
-        m = e.shape[0]
-        A = np.empty((m, 6 * K, 15))
-        for j in range(15):
-            zp[sl, j] += steps[j]
-            A[:, :, j] = (e - _whitened(pb, zp, ages, tm.lag, sl)) / steps[j]
-            zp[sl, j] = z[sl, j]
-        # d model / d δ_ka: axis a of triad k moves by e_aᵀ C δ (C = [ω̇]× + [ω]×²), through T_k
-        C = centripetal_matrix(w[sl], dw[sl])
-        B = np.zeros((m, 6 * K, K, 3, 3))
-        for k in range(K):
-            wk = pb.accel_valid[sl, k, None] / pb.sa[k]
-            for a in range(3):
-                for i in range(3):
-                    B[:, 3 * k + i, k, a, :] = pb.Ta[k][i, a] * C[:, a, :] * wk
-        B = B.reshape(m, 6 * K, 9 * K)[:, :, 9:]
-        AtA = np.einsum("nri,nrj->nij", A, A) + 1e-12 * np.eye(15)
-        AtB = np.einsum("nri,nrj->nij", A, B)
-        Ate = np.einsum("nri,nr->ni", A, e)
-        X = np.linalg.solve(AtA, np.concatenate([AtB, Ate[..., None]], axis=2))
-        N += np.einsum("nri,nrj->ij", B, B) - np.einsum("nki,nkj->ij", AtB, X[..., :-1])
-        g += np.einsum("nri,nr->i", B, e) - np.einsum("nki,nk->i", AtB, X[..., -1])
-        cost += float((e ** 2).sum())
-        accel_cost += float((e[:, :3 * K] ** 2).sum())
-        n_readings += int(3 * (pb.accel_valid[sl].sum() + pb.gyro_valid[sl].sum()))
-    d = np.linalg.solve(N, g)
-    removed = float(g @ d)
-    scale = (cost - removed) / max(n_readings - 15 * n - p, 1)
-    sig = np.sqrt(np.diag(np.linalg.inv(N)) * scale)
-    delta, sigma = np.zeros((K, 3, 3)), np.zeros((K, 3, 3))
-    delta[1:], sigma[1:] = d.reshape(K - 1, 3, 3), sig.reshape(K - 1, 3, 3)
-    return dict(delta=delta, sigma=sigma, cost=cost, accel_cost=accel_cost, removed=removed, n=n,
-                idx=idx, w=z[:, 3:6], dw=z[:, 6:9], Ta=pb.Ta)
+    return dict(delta=fit.offsets, sigma=fit.std, removed_share=fit.removed_share,
+                n=fit.n_samples, idx=idx, w=w, dw=dw, Ta=pb.Ta)
 
 
 def with_offsets_removed(log_, fit, delta):
@@ -173,12 +112,12 @@ def joint_fit(log_, rounds):
     found so far removed, then fit the offsets' increment at that
     calibration. Returns ``(cal, fit, delta)`` of the last round, ``fit``
     the first round's (its ``removed`` share is the one-step figure)."""
-    cal = calibrate(log_, model="full", progress=False)
+    cal = calibrate(log_, model="full", progress=False, axis_offsets="off", weights="off")
     fit = first = axis_point_offsets(log_, cal)
     delta = fit["delta"].copy()
     for _ in range(rounds - 1):
         lg = with_offsets_removed(log_, fit, delta)
-        cal = calibrate(lg, model="full", progress=False)
+        cal = calibrate(lg, model="full", progress=False, axis_offsets="off", weights="off")
         fit = axis_point_offsets(lg, cal)
         delta = delta + fit["delta"]
     return cal, first, fit, delta
@@ -211,7 +150,7 @@ def study(logs, label, rounds=1):
         cal, fit, last, delta = joint_fit(log_, rounds)
         if rounds > 1:
             print(f"{label} {name}: round {rounds} removes a further "
-                  f"{last['removed'] / last['accel_cost']:.1%} of its accelerometer cost", flush=True)
+                  f"{last['removed_share']:.1%} of its accelerometer cost", flush=True)
         fit = dict(fit, delta=delta, sigma=last["sigma"])
         fit["positions"] = cal.positions
         if log_.truth is not None:
@@ -225,9 +164,8 @@ def study(logs, label, rounds=1):
             fit["point_error"] = (est - est[:1]) - (true - true[:1])
         rows.append((name, fit))
         print(f"{label} {name}: {fit['n']} samples, the offsets remove "
-              f"{fit['removed'] / fit['accel_cost']:.1%} of the accelerometer cost "
-              f"({fit['removed'] / fit['cost']:.1%} of all), {time.perf_counter() - t0:.0f} s",
-              flush=True)
+              f"{fit['removed_share']:.1%} of the accelerometer cost, "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
     return rows
 
 
@@ -239,7 +177,7 @@ def report(rows, label):
     print(D.mean(axis=0) * 1e6)
     out = dict(delta_um=(D * 1e6).tolist(), sigma_um=(S * 1e6).tolist(),
                delta_mean_um=(D.mean(axis=0) * 1e6).tolist(),
-               removed_share_accel=[f["removed"] / f["accel_cost"] for _, f in rows],
+               removed_share_accel=[f["removed_share"] for _, f in rows],
                sigma_misfit_scaled_median_um=float(np.median(S[:, 1:]) * 1e6))
     if len(rows) > 1:
         print(f"{label}: their run-to-run std, µm")
