@@ -11,13 +11,14 @@ sensor-frame readings, and what an exporter to per-sensor frames undoes.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from imuarray.datasets.imu_spec import ImuSpec
 
-__all__ = ["Board", "mimu4444", "MIMU4444_C_BOTTOM", "MIMU4444_CORNERS"]
+__all__ = ["Board", "mimu4444", "MIMU4444_C_BOTTOM", "MIMU4444_CORNERS", "MAX_AXIS_OFFSET"]
 
 #: Axis map of the bottom-side IMUs of the MIMU4444 (board = C · sensor),
 #: the same for accelerometer and gyroscope.
@@ -26,6 +27,10 @@ MIMU4444_C_BOTTOM = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.
 #: The 8 corner IMUs streamed in the real recordings, 0-based in the 32-IMU
 #: numbering, in the order of ``IMU_positions.csv``.
 MIMU4444_CORNERS = (2, 3, 4, 5, 26, 27, 28, 29)
+
+#: Largest distance of an axis's sensing point from its triad's position, m:
+#: beyond it the offset is not a chip's proof-mass geometry.
+MAX_AXIS_OFFSET = 0.01
 
 
 def _rotation_stack(C, count, what):
@@ -40,6 +45,41 @@ def _rotation_stack(C, count, what):
         raise ValueError(
             f"{what}[{bad[0]}] is not orthonormal (|C Cᵀ − I| = {err[bad[0]]:.3g})")
     return C
+
+
+def _axis_offset_arrays(offsets, std, K):
+    """``(offsets, std)`` as float arrays of shape (K, 3, 3), checked; None
+    stays None."""
+    if offsets is None:
+        if std is not None:
+            raise ValueError("axis_offset_std given without axis_offsets; pass the offsets "
+                             "too, or neither")
+        return None, None
+    d = np.array(offsets, dtype=float)
+    if d.shape != (K, 3, 3):
+        raise ValueError(f"axis_offsets must have shape ({K}, 3, 3) in metres "
+                         f"[triad, board axis, xyz]; got {d.shape}")
+    if not np.all(np.isfinite(d)):
+        k = int(np.flatnonzero(~np.isfinite(d).all(axis=(1, 2)))[0])
+        raise ValueError(f"axis_offsets[{k}] contains NaN or inf; pass finite metres")
+    norm = np.linalg.norm(d, axis=-1)
+    if norm.max() > MAX_AXIS_OFFSET:
+        k, a = np.unravel_index(int(np.argmax(norm)), norm.shape)
+        raise ValueError(f"axis_offsets[{k}, {a}] is {norm[k, a] * 1e3:.4g} mm from the "
+                         f"triad's position, beyond {MAX_AXIS_OFFSET * 1e3:g} mm: not a "
+                         f"chip's sensing point; pass offsets in metres")
+    if std is None:
+        return d, None
+    s = np.array(std, dtype=float)
+    if s.shape != (K, 3, 3):
+        raise ValueError(f"axis_offset_std must have the shape of axis_offsets ({K}, 3, 3), "
+                         f"m; got {s.shape}")
+    bad = ~(np.isfinite(s) & (s >= 0))
+    if bad.any():
+        k, a, i = np.argwhere(bad)[0]
+        raise ValueError(f"axis_offset_std[{k}, {a}, {i}] = {float(s[k, a, i])!r}; a σ is "
+                         f"finite and >= 0 (m)")
+    return d, s
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,6 +102,27 @@ class Board:
     imus : sequence of ImuSpec, length K, optional
         Name, ROS topic, noise densities and ranges of every IMU, as a board
         file (:meth:`load`) gives them; None when unknown.
+    axis_offsets : array_like, shape (K, 3, 3), optional
+        Per-axis sensing points of the accelerometers, m, board frame,
+        ``[triad, board axis, xyz]``: board axis ``a`` of triad ``k`` senses
+        the specific force at ``positions[k] + axis_offsets[k, a]`` (the
+        accelerometer size effect: P. G. Savage, "Strapdown Analytics",
+        Strapdown Associates, 2000; the model is
+        :func:`imuarray.fusion.model.axis_offset_accel`). A common offset of
+        one axis over all triads is not observable (it is that axis's
+        per-sample specific force), so the values are relative to one
+        triad: by convention the first, whose offsets are zero (not
+        enforced; a :meth:`select` that drops it keeps the others as they
+        are). Each offset is at most :data:`MAX_AXIS_OFFSET` long. None: one
+        sensing point per triad.
+    axis_offset_std : array_like, shape (K, 3, 3), optional
+        Standard deviation of every entry of ``axis_offsets``, m (finite,
+        >= 0); None when not known. Needs ``axis_offsets``.
+
+    Raises
+    ------
+    ValueError
+        Naming the field of a wrong shape or value.
 
     Examples
     --------
@@ -76,6 +137,8 @@ class Board:
     C_board_gyro: np.ndarray
     gyro_imu: np.ndarray
     imus: tuple | None = None
+    axis_offsets: np.ndarray | None = None
+    axis_offset_std: np.ndarray | None = None
 
     def __post_init__(self):
         r = np.asarray(self.positions, dtype=float)
@@ -105,6 +168,9 @@ class Board:
             if len(set(names)) != K:
                 raise ValueError(f"IMU names must be unique; got {names}")
             object.__setattr__(self, "imus", imus)
+        d, s = _axis_offset_arrays(self.axis_offsets, self.axis_offset_std, K)
+        object.__setattr__(self, "axis_offsets", d)
+        object.__setattr__(self, "axis_offset_std", s)
 
     @classmethod
     def load(cls, path):
@@ -149,8 +215,48 @@ class Board:
         """Number of gyroscope triads G."""
         return self.gyro_imu.shape[0]
 
+    @property
+    def has_axis_offsets(self):
+        """True when the board gives per-axis sensing points (``axis_offsets``)."""
+        return self.axis_offsets is not None
+
+    def with_axis_offsets(self, offsets, std=None):
+        """The same board with other per-axis sensing points.
+
+        Parameters
+        ----------
+        offsets : array_like, shape (K, 3, 3), or None
+            m, board frame, ``[triad, board axis, xyz]`` (see the class);
+            None removes the offsets and their σ.
+        std : array_like, shape (K, 3, 3), optional
+            Their standard deviations, m.
+
+        Returns
+        -------
+        Board
+            A new board; this one is not changed.
+
+        Examples
+        --------
+        The bottom-side chips of the MIMU4444 sense x and y about 0.5 mm
+        further along those axes than the top-side ones:
+
+        >>> import numpy as np
+        >>> b = mimu4444(corners=True)
+        >>> d = np.zeros((8, 3, 3))
+        >>> d[1::2, 0, 0] = d[1::2, 1, 1] = 5e-4
+        >>> b2 = b.with_axis_offsets(d)
+        >>> b2.has_axis_offsets, b.has_axis_offsets, b2.with_axis_offsets(None) == b
+        (True, False, True)
+        """
+        return dataclasses.replace(self, axis_offsets=offsets, axis_offset_std=std)
+
     def select(self, indices):
         """The board restricted to some IMUs (accelerometers and their gyros).
+
+        The kept IMUs keep their rows of ``axis_offsets`` and
+        ``axis_offset_std`` as they are (relative to the triad they were
+        given relative to, which may be one that is dropped).
 
         Parameters
         ----------
@@ -184,7 +290,9 @@ class Board:
         keep = keep[np.argsort(new_of_old[self.gyro_imu[keep]], kind="stable")]
         board = Board(self.name, self.positions[idx], self.C_board_accel[idx],
                       self.C_board_gyro[keep], new_of_old[self.gyro_imu[keep]],
-                      None if self.imus is None else tuple(self.imus[i] for i in idx))
+                      None if self.imus is None else tuple(self.imus[i] for i in idx),
+                      None if self.axis_offsets is None else self.axis_offsets[idx],
+                      None if self.axis_offset_std is None else self.axis_offset_std[idx])
         return board, keep
 
     def to_dict(self):
@@ -195,6 +303,10 @@ class Board:
              "gyro_imu": self.gyro_imu.tolist()}
         if self.imus is not None:
             d["imus"] = [s.to_dict() for s in self.imus]
+        if self.axis_offsets is not None:
+            d["axis_offsets_m"] = self.axis_offsets.tolist()
+        if self.axis_offset_std is not None:
+            d["axis_offset_std_m"] = self.axis_offset_std.tolist()
         return d
 
     @classmethod
@@ -211,7 +323,7 @@ class Board:
         try:
             return cls(d["name"], d["positions_m"], d["C_board_accel"],
                        d["C_board_gyro"], np.asarray(d["gyro_imu"], dtype=np.int64),
-                       d.get("imus"))
+                       d.get("imus"), d.get("axis_offsets_m"), d.get("axis_offset_std_m"))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a board description: missing or bad {exc}") from None
 
@@ -221,12 +333,20 @@ class Board:
         return (self.name == other.name
                 and all(np.array_equal(getattr(self, f), getattr(other, f))
                         for f in ("positions", "C_board_accel", "C_board_gyro", "gyro_imu"))
-                and self.imus == other.imus)
+                and self.imus == other.imus
+                and all(_optional_equal(getattr(self, f), getattr(other, f))
+                        for f in ("axis_offsets", "axis_offset_std")))
 
     __hash__ = None
 
     def __repr__(self):
         return f"Board(name={self.name!r}, n_accel={self.n_accel}, n_gyro={self.n_gyro})"
+
+
+def _optional_equal(a, b):
+    if a is None or b is None:
+        return a is None and b is None
+    return np.array_equal(a, b)
 
 
 def mimu4444(corners=False):

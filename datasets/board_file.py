@@ -2,7 +2,8 @@
 array sits, how its axes map into the board frame and which gyroscope
 belongs to it, in the style of Kalibr's ``imu.yaml``.
 
-Format (``board_format: 1``)::
+Format (``board_format: 1``, or ``2`` when the file gives per-axis sensing
+points)::
 
     board_format: 1                  # refuse to read a newer one
     name: my-array                   # the board's name
@@ -26,6 +27,24 @@ Format (``board_format: 1``)::
       accelerometer_range: 156.9            # optional, full scale ±, m/s²
       gyroscope_range: 34.9                 # optional, full scale ±, rad/s
       update_rate: 200.0                    # optional, Hz
+      accelerometer_axis_offsets:           # format 2, optional: where each board
+        - [0.0005, 0.0, 0.0]                #   axis x, y, z (a row each) of the
+        - [0.0, 0.0005, 0.0]                #   accelerometer senses, m, board
+        - [0.0, 0.0, 0.0]                   #   frame, from the position in T_b_i
+      accelerometer_axis_offsets_std:       # format 2, optional: their σ, m
+        - [2.0e-5, 2.0e-5, 2.0e-5]
+        - [2.0e-5, 2.0e-5, 2.0e-5]
+        - [2.0e-5, 2.0e-5, 2.0e-5]
+
+The per-axis sensing points (:attr:`Board.axis_offsets
+<imuarray.datasets.Board>`, the accelerometer size effect) are given for
+every IMU or for none, and so are their σ, which need the offsets. They are
+relative to one triad (by convention imu0, whose offsets are zero): a common
+offset of one axis over all IMUs is not observable. A board with them is
+written as ``board_format: 2``, one without as ``board_format: 1``, so that
+readers of format 1 (which refuse unknown fields) still read every file
+without offsets; this imuarray reads both, and refuses the offsets in a file
+that says ``board_format: 1``.
 
 Kalibr names transforms ``T_x_y`` (maps coordinates in frame ``y`` to frame
 ``x``), so ``T_b_i`` takes IMU coordinates to board coordinates; Kalibr's own
@@ -53,14 +72,27 @@ import numpy as np
 import yaml
 
 from imuarray._atomic import atomic_write
+from imuarray.datasets.board import MAX_AXIS_OFFSET, Board
 from imuarray.datasets.imu_spec import SPEC_UNITS, ImuSpec
 from imuarray.errors import SchemaError
 
-__all__ = ["BOARD_FORMAT", "BUILTIN_BOARDS", "load_board", "save_board", "board_to_yaml",
-           "board_from_yaml", "builtin_board", "resolve_board"]
+__all__ = ["BOARD_FORMAT", "BOARD_FORMAT_PLAIN", "BUILTIN_BOARDS", "load_board", "save_board",
+           "board_to_yaml", "board_from_yaml", "builtin_board", "resolve_board"]
 
-#: Version of the board file format this imuarray writes and reads.
-BOARD_FORMAT = 1
+#: Newest version of the board file format this imuarray reads; it writes
+#: this one for a board with per-axis sensing points, else
+#: :data:`BOARD_FORMAT_PLAIN`.
+BOARD_FORMAT = 2
+
+#: The format of a board without per-axis sensing points (what readers of
+#: format 1 read).
+BOARD_FORMAT_PLAIN = 1
+
+#: Per-IMU fields that need ``board_format: 2``: file field -> Board attribute.
+_AXIS_FIELDS = {
+    "accelerometer_axis_offsets": "axis_offsets",
+    "accelerometer_axis_offsets_std": "axis_offset_std",
+}
 
 #: Names of the boards shipped with the package, for ``--board NAME``.
 BUILTIN_BOARDS = ("mimu4444", "mimu4444-corners")
@@ -75,7 +107,8 @@ _SPEC_FIELDS = {
     "gyroscope_range": "gyro_range",
     "update_rate": "update_rate",
 }
-_IMU_FIELDS = ("name", "rostopic", "T_b_i", "T_i_b", "gyroscope", "C_b_g", *_SPEC_FIELDS)
+_IMU_FIELDS = ("name", "rostopic", "T_b_i", "T_i_b", "gyroscope", "C_b_g", *_SPEC_FIELDS,
+               *_AXIS_FIELDS)
 _TOP_FIELDS = ("board_format", "name")
 
 
@@ -120,7 +153,8 @@ def board_to_yaml(board):
     """
     lines = ["# imuarray board description: one block per IMU, T_b_i maps IMU axes "
              "to the board frame (positions in m)",
-             f"board_format: {BOARD_FORMAT}", f"name: {_str(board.name)}"]
+             f"board_format: {BOARD_FORMAT if board.has_axis_offsets else BOARD_FORMAT_PLAIN}",
+             f"name: {_str(board.name)}"]
     gyros_of = [np.flatnonzero(board.gyro_imu == k) for k in range(board.n_accel)]
     for k in range(board.n_accel):
         spec = None if board.imus is None else board.imus[k]
@@ -154,6 +188,11 @@ def board_to_yaml(board):
                 v = getattr(spec, attr)
                 if v is not None:
                     lines.append(f"  {key}: {_num(v)}  # {SPEC_UNITS[attr]}")
+        for key, attr in _AXIS_FIELDS.items():
+            a = getattr(board, attr)
+            if a is not None:
+                lines.append(f"  {key}:  # m, board frame; rows: board axes x, y, z")
+                lines += [f"    - {_row(r)}" for r in a[k]]
     return "\n".join(lines) + "\n"
 
 
@@ -249,8 +288,6 @@ def board_from_yaml(text, *, source="board file"):
     ...
     imuarray.errors.SchemaError: board file: imu0.T_b_i: missing (the IMU's pose in the board frame, 4 × 4)
     """
-    from imuarray.datasets.board import Board
-
     try:
         d = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
@@ -284,6 +321,7 @@ def board_from_yaml(text, *, source="board file"):
         top.fail("imu0", "missing; a board has at least one IMU")
 
     positions, C_accel, specs, gyro_of = [], [], [], {}
+    axis = {key: [] for key in _AXIS_FIELDS}  # per IMU: its 3 × 3 block, or None
     for k in range(n):
         key = f"imu{k}"
         f = _Fields(source, key)
@@ -351,6 +389,27 @@ def board_from_yaml(text, *, source="board file"):
         if topic is not None and (not isinstance(topic, str) or not topic):
             f.fail("rostopic", f"must be a topic name such as /imu0/data; got {topic!r}")
         specs.append(ImuSpec(spec_name, rostopic=topic, **values))
+        for fkey in _AXIS_FIELDS:
+            given = fkey in block and block[fkey] is not None
+            if given and version < BOARD_FORMAT:
+                f.fail(fkey, f"needs board_format: {BOARD_FORMAT} (readers of format "
+                             f"{version} do not know the field); write board_format: "
+                             f"{BOARD_FORMAT}")
+            axis[fkey].append(f.matrix(fkey, block[fkey], 3, 3) if given else None)
+        offsets, std = (axis[fkey][-1] for fkey in _AXIS_FIELDS)
+        if std is not None and offsets is None:
+            f.fail("accelerometer_axis_offsets_std", "given without "
+                   "accelerometer_axis_offsets; give the offsets too, or neither")
+        if offsets is not None:
+            norm = np.linalg.norm(offsets, axis=1)
+            if norm.max() > MAX_AXIS_OFFSET:
+                f.fail("accelerometer_axis_offsets",
+                       f"board axis {'xyz'[int(np.argmax(norm))]} senses {norm.max() * 1e3:.4g} "
+                       f"mm from the position, beyond {MAX_AXIS_OFFSET * 1e3:g} mm; write "
+                       f"the offsets in metres")
+        if std is not None and np.any(std < 0):
+            f.fail("accelerometer_axis_offsets_std", f"a σ must be >= 0 (m); got "
+                                                     f"{std.tolist()}")
 
     G = len(gyro_of)
     if sorted(gyro_of) != list(range(G)):
@@ -363,13 +422,21 @@ def board_from_yaml(text, *, source="board file"):
         k = names.index(dup[0], names.index(dup[0]) + 1)
         _Fields(source, f"imu{k}").fail("name", f"{dup[0]!r} is already the name of "
                                                 f"imu{names.index(dup[0])}")
+    axis_arrays = {}
+    for fkey, attr in _AXIS_FIELDS.items():
+        given = [a is not None for a in axis[fkey]]
+        if any(given) and not all(given):
+            _Fields(source, f"imu{given.index(False)}").fail(
+                fkey, f"missing, but imu{given.index(True)} gives it; give it for every IMU "
+                      f"or for none")
+        axis_arrays[attr] = np.array(axis[fkey]) if all(given) else None
     gyro_imu = np.array([gyro_of[g][0] for g in range(G)], dtype=np.int64)
     C_gyro = np.array([gyro_of[g][1] for g in range(G)]).reshape(G, 3, 3)
     described = {"name", "rostopic", *_SPEC_FIELDS}
     if not any(described & set(d[f"imu{k}"]) for k in range(n)):
         specs = None  # geometry only: what Board.from_positions and friends hold
     return Board(name, np.array(positions), np.array(C_accel), C_gyro, gyro_imu,
-                 None if specs is None else tuple(specs))
+                 None if specs is None else tuple(specs), **axis_arrays)
 
 
 def load_board(path):
@@ -421,7 +488,9 @@ def builtin_board(name):
     b = _parsed_builtin(name)
     # a new Board of fresh arrays per call: the caller may write to them
     return type(b)(b.name, b.positions.copy(), b.C_board_accel.copy(), b.C_board_gyro.copy(),
-                   b.gyro_imu.copy(), b.imus)
+                   b.gyro_imu.copy(), b.imus,
+                   None if b.axis_offsets is None else b.axis_offsets.copy(),
+                   None if b.axis_offset_std is None else b.axis_offset_std.copy())
 
 
 @functools.lru_cache(maxsize=None)

@@ -69,15 +69,28 @@ def boards(draw):
     else:
         imus = None
     name = draw(st.text(min_size=1, max_size=12).filter(lambda s: s.strip() == s and s))
-    return Board(name, positions, C_accel, C_gyro.reshape(-1, 3, 3), gyro_imu, imus)
+    offsets = std = None
+    if draw(st.booleans()):  # per-axis sensing points, within 1 cm of the position
+        small = st.floats(-5e-3, 5e-3, allow_nan=False, allow_subnormal=True)
+        offsets = np.array(draw(st.lists(small, min_size=9 * K, max_size=9 * K))).reshape(K, 3, 3)
+        if draw(st.booleans()):
+            sigma = st.floats(0.0, 1e-3, allow_nan=False, allow_subnormal=True)
+            std = np.array(draw(st.lists(sigma, min_size=9 * K, max_size=9 * K))).reshape(K, 3, 3)
+    return Board(name, positions, C_accel, C_gyro.reshape(-1, 3, 3), gyro_imu, imus,
+                 offsets, std)
 
 
 @settings(max_examples=60, deadline=None)
 @given(boards())
 def test_round_trip_bit_for_bit(board):
-    back = board_from_yaml(board_to_yaml(board))
+    text = board_to_yaml(board)
+    back = board_from_yaml(text)
     assert back == board
     assert (back.imus is None) == (board.imus is None)
+    for f in ("positions", "axis_offsets", "axis_offset_std"):  # bit for bit, -0.0 included
+        a, b = getattr(board, f), getattr(back, f)
+        assert (a is None and b is None) or a.tobytes() == b.tobytes()
+    assert ("board_format: 2" in text) == (board.axis_offsets is not None)
 
 
 def test_save_load_and_resolve(tmp_path):
@@ -119,7 +132,7 @@ imu1:
 
 
 @pytest.mark.parametrize("old, new, pattern", [
-    ("board_format: 1", "board_format: 2", r"board_format: written by a newer imuarray"),
+    ("board_format: 1", "board_format: 3", r"board_format: written by a newer imuarray"),
     ("board_format: 1\n", "", r"board_format: missing"),
     ("  gyroscope: 1\n", "", r"imu1\.gyroscope: missing"),
     ("  gyroscope: 1\n", "  gyroscope: 0\n", r"imu1\.gyroscope: gyroscope 0 already belongs "
