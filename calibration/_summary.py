@@ -1,6 +1,7 @@
 """The summary table of a :class:`~imuarray.calibration.result.Calibration`
-(what ``str(cal)`` prints): positions with σ and deviations, the
-intrinsics, and the read-out timing with where its ages came from."""
+(what ``str(cal)`` prints): positions with σ and deviations, the per-axis
+sensing points when the calibration used them, the intrinsics, and the
+read-out timing with where its ages came from."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import math
 
 import numpy as np
 
-__all__ = ["summary_lines", "intrinsics_rows", "timing_lines", "AGES_HEADINGS"]
+__all__ = ["summary_lines", "intrinsics_rows", "timing_lines", "axis_offsets_line",
+           "AGES_HEADINGS"]
 
 #: The heading of the timing block, by where the read-out ages came from
 #: (:func:`imuarray.calibration.reading_times.ages_source`); ``{period}`` in ms.
@@ -47,6 +49,34 @@ def timing_lines(tm, source):
         lines.append(f"{k:>4} {tm.phase[k]:7.4f} {_num(tm.phase_std[k], '6.4f')}   "
                      f"{tm.beat[k]:8.4f} {_num(tm.beat_std[k] * 1e3, '7.2f')}")
     return lines
+
+
+def axis_offsets_line(offsets, std=None):
+    """One line on the per-axis sensing points the calibration used: the
+    largest offset of an axis's sensing point from its triad's position
+    (which is then the triad's reference point) and the largest σ.
+
+    Parameters
+    ----------
+    offsets : ndarray, shape (K, 3, 3) — m, ``[triad, board axis, xyz]``
+    std : ndarray, shape (K, 3, 3), optional — m
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> d = np.zeros((2, 3, 3)); d[1, 0] = [6.8e-4, 0, 0]
+    >>> print(axis_offsets_line(d, np.full((2, 3, 3), 1.5e-4)))
+    axis sensing points: from the board, |δ| up to 0.68 mm (σ up to 0.15 mm)
+    """
+    text = f"axis sensing points: from the board, |δ| up to " \
+           f"{np.linalg.norm(offsets, axis=-1).max() * 1e3:.3g} mm"
+    if std is not None:
+        text += f" (σ up to {std.max() * 1e3:.3g} mm)"
+    return text
 
 
 def intrinsics_rows(bias, bias_std, gain, scale, unit):
@@ -107,6 +137,8 @@ def summary_lines(cal, ages_source=None):
         s = " ".join(f"{v * 1e6:7.2f}" for v in std[k])
         mark = " (reference)" if k == ref else ""
         lines.append(f"{k:>4} {pos}   {d}   {s}   {cal.residual_rms_accel[k]:9.4f}{mark}")
+    if cal.axis_offsets is not None:
+        lines += ["", axis_offsets_line(cal.axis_offsets, cal.axis_offset_std)]
     if cal.accel_bias is not None or cal.accel_gain is not None:
         lines += ["", "accelerometer intrinsics (bias m/s², gain diagonal, "
                       "largest |off-diagonal|):"]

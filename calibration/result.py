@@ -201,6 +201,16 @@ class Calibration:
         sawtooth, the accelerometer lag ``c``, with σ) when the calibration
         estimated it (:func:`~imuarray.calibration.calibrate`, ``timing=``);
         None otherwise.
+    axis_offsets : array_like, shape (K, 3, 3), optional
+        The per-axis sensing-point offsets the calibration used (from the
+        board, :attr:`imuarray.datasets.Board.axis_offsets`), m, board frame,
+        ``[triad, board axis, xyz]``, relative to each triad's position:
+        board axis ``a`` of triad ``k`` senses at ``positions[k] +
+        axis_offsets[k, a]``, and the positions are then each triad's
+        reference point. None: one sensing point per triad.
+    axis_offset_std : array_like, shape (K, 3, 3), optional
+        Standard deviation of every entry of ``axis_offsets``, m; None when
+        not known. Needs ``axis_offsets``.
 
     Raises
     ------
@@ -269,6 +279,8 @@ class Calibration:
     n_poses: int = 0
     metadata: dict = field(default_factory=dict)
     timing: TimingEstimate | None = None
+    axis_offsets: np.ndarray | None = None
+    axis_offset_std: np.ndarray | None = None
 
     # ------------------------------------------------------------ validation
     def __post_init__(self):
@@ -299,8 +311,16 @@ class Calibration:
                             ("accel_gain_std", (K, 3, 3)), ("accel_bias", (K, 3)),
                             ("accel_bias_std", (K, 3)), ("gyro_gain", (G, 3, 3)),
                             ("gyro_gain_std", (G, 3, 3)), ("gyro_bias", (G, 3)),
-                            ("gyro_bias_std", (G, 3))):
+                            ("gyro_bias_std", (G, 3)), ("axis_offsets", (K, 3, 3)),
+                            ("axis_offset_std", (K, 3, 3))):
             set_(self, name, _frozen_array(getattr(self, name), name, shape, optional=True))
+        if self.axis_offsets is None and self.axis_offset_std is not None:
+            raise ValueError("axis_offset_std given without axis_offsets; pass the offsets "
+                             "too, or neither")
+        if self.axis_offsets is not None and not np.all(np.isfinite(self.axis_offsets)):
+            raise ValueError("axis_offsets contain NaN or inf; pass finite metres")
+        if self.axis_offset_std is not None:
+            nonnegative(self.axis_offset_std, "axis_offset_std")
         if not np.all(np.isfinite(self.positions)):
             raise ValueError("positions contain NaN or inf; a calibration holds finite metres")
         if np.any(self.positions[self.reference] != 0):
@@ -489,7 +509,10 @@ class Calibration:
         ``positions + log.board.positions[reference]``: the origin of the
         board frame stays where the board's nominal layout puts it, and the
         reference triad stays at its nominal place (the calibration cannot
-        tell where it really is). ``metadata["calibration"]`` says what was
+        tell where it really is). Its per-axis sensing points are the
+        calibration's ``axis_offsets`` and ``axis_offset_std`` (None when
+        the calibration used none, whatever the input board gives): they
+        are relative to the calibrated positions. ``metadata["calibration"]`` says what was
         applied. Time, pose labels and truth are kept; the truth, if any,
         still describes the raw sensors (its intrinsics are those of the
         readings before correction).
@@ -540,7 +563,8 @@ class Calibration:
         b = log_.board
         origin = b.positions[self.reference]
         board = Board(b.name, self.positions + origin, b.C_board_accel, b.C_board_gyro,
-                      b.gyro_imu)
+                      b.gyro_imu, axis_offsets=self.axis_offsets,
+                      axis_offset_std=self.axis_offset_std)
         meta = dict(log_.metadata)
         meta["calibration"] = {
             "schema_version": SCHEMA_VERSION,

@@ -16,7 +16,8 @@ the same content::
     excitation: {threshold, ok, weak}
     imus:                        # one entry per IMU (accelerometer triad k)
       - {imu: k, position, position_std, position_cov, nominal_position,
-         predicted_std, noise_std, residual_rms, gain, gain_std, bias, bias_std}
+         predicted_std, noise_std, residual_rms, gain, gain_std, bias, bias_std,
+         axis_offsets, axis_offset_std}    # the last two optional, see below
     gyros:                       # one entry per gyroscope triad g
       - {gyro: g, noise_std, residual_rms, gain, gain_std, bias, bias_std}
     timing:                      # schema 2; null without read-out timing
@@ -26,6 +27,13 @@ the same content::
 
 Version-1 files (no ``timing`` field, no ``units.timing``) load with
 ``timing = None``.
+
+``axis_offsets`` and ``axis_offset_std`` (3 × 3 each, m, rows = board axes
+x, y, z: where each axis of the IMU's accelerometer senses, from its
+position) are written only for a calibration that used per-axis sensing
+points, in every IMU entry, with their units in ``units.imus``; without them
+the file has neither key (so every file of schema 2 without them reads as
+before), and a file that lacks them loads with both None.
 
 Floats are written with ``repr`` precision, so :meth:`Calibration.load`
 returns every array bit for bit. ``position_std`` is written for the reader
@@ -68,6 +76,14 @@ UNITS = {
                "beat_std": "Hz", "lag": "s", "lag_std": "s", "remainder_std": "s",
                "remainder_rms": "s", "explained": "1"},
 }
+
+#: Per-IMU entry fields written only when the calibration has them, in every
+#: entry, with their units (absent otherwise): (Calibration field, entry
+#: field, shape per entry, unit).
+IMU_WHEN_GIVEN = (
+    ("axis_offsets", "axis_offsets", (3, 3), "m"),
+    ("axis_offset_std", "axis_offset_std", (3, 3), "m"),
+)
 
 #: Unit groups that a file of schema 1 does not have.
 NEW_IN_2 = ("timing",)
@@ -125,6 +141,13 @@ def to_dict(cal):
     order = ("imu", "position", "position_std", "position_cov", "nominal_position",
              "predicted_std", "noise_std", "residual_rms")
     imus = [{**{key: e[key] for key in order}, **e} for e in imus]  # readable order
+    units = {k: dict(v) for k, v in UNITS.items()}
+    for attr, key, _, unit in IMU_WHEN_GIVEN:
+        a = getattr(cal, attr)
+        if a is not None:
+            for k, e in enumerate(imus):
+                e[key] = a[k].tolist()
+            units["imus"][key] = unit
     gyros = entries(cal.n_gyro, "gyro", GYRO_ARRAYS, GYRO_OPTIONAL, lambda g: {})
     ex = cal.excitation
     return {
@@ -141,7 +164,7 @@ def to_dict(cal):
         "cost_history": list(cal.cost_history),
         "n_dynamic": cal.n_dynamic,
         "n_poses": cal.n_poses,
-        "units": {k: dict(v) for k, v in UNITS.items()},
+        "units": units,
         "excitation": {"threshold": ex.threshold, "ok": ex.ok, "weak": list(ex.weak)},
         "imus": imus,
         "gyros": gyros,
@@ -317,6 +340,21 @@ def fields_from_dict(d, source):
                  f"Calibration.save")
     predicted = np.array([array(e["predicted_std"], f"imus[{i}].predicted_std", (3,))
                           for i, e in enumerate(d["imus"])])
+    for attr, key, shape, unit in IMU_WHEN_GIVEN:
+        present = [e.get(key) is not None for e in d["imus"]]
+        imus[attr] = None
+        if not any(present):
+            continue
+        if not all(present):
+            fail(f"field 'imus[{present.index(False)}].{key}' is missing or null but "
+                 f"'imus[{present.index(True)}].{key}' is not; give it for every entry or for "
+                 f"none")
+        have = units["imus"].get(key) if isinstance(units.get("imus"), dict) else None
+        if have != unit:
+            fail(f"field 'units.imus.{key}' is {have!r}, expected {unit!r}; convert the file "
+                 f"to SI units")
+        imus[attr] = np.array([array(e[key], f"imus[{i}].{key}", shape)
+                               for i, e in enumerate(d["imus"])])
     gyros = stack("gyros", "gyro", list(GYRO_ARRAYS), list(GYRO_OPTIONAL))
     ex = d["excitation"]
     if not isinstance(ex, dict) or any(k not in ex for k in ("threshold", "ok", "weak")):
