@@ -314,15 +314,29 @@ def check_weights(weights, *, model, method, trim):
 
 def report_axis_offsets(cal, offsets, std):
     """``cal`` with the offsets it used (None: unchanged)."""
-    from dataclasses import fields, replace
+    from dataclasses import replace
 
     if offsets is None:
         return cal
     meta = {**cal.metadata, "axis_offsets": "removed from the readings at every pass's motion"}
-    if "axis_offsets" in {f.name for f in fields(cal)}:
-        return replace(cal, axis_offsets=np.array(offsets), metadata=meta,
-                       axis_offset_std=None if std is None else np.array(std))
-    return replace(cal, metadata=meta)
+    return replace(cal, axis_offsets=np.array(offsets), metadata=meta,
+                   axis_offset_std=None if std is None else np.array(std))
+
+
+def readings_without_offsets(log_, cal):
+    """The accelerometer readings (n, K, 3) of ``log_`` without what the
+    per-axis sensing points of ``cal`` (``cal.axis_offsets``) add, at the ML
+    motion of every sample that ``cal`` determines; the others as they are.
+    A copy."""
+    from imuarray.calibration.timing import determined_timing_data
+
+    accel = np.array(log_.accel, dtype=float)
+    if cal.axis_offsets is None:
+        return accel
+    idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
+    da = axis_offset_terms(pb.Ta, w, dw, cal.axis_offsets)
+    accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+    return accel
 
 
 def with_axis_offsets(log_, first, recalibrate, offsets, std, *, trim):

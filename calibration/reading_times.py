@@ -30,7 +30,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from imuarray.calibration.axis_points import axis_offset_terms
 from imuarray.calibration.timing import (TimingEstimate, moving_timing_data, readings_at_ages,
+                                         without_offsets,
                                          timed_motion, timing_corrections, tone_periodogram)
 from imuarray.fusion.model import readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
@@ -187,13 +189,16 @@ def _with_readings(log_, accel, gyro):
 
 
 def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period=1e-3,
-                                 iterations=3, lag0=1.5e-3, remainder_std=None):
+                                 iterations=3, lag0=1.5e-3, remainder_std=None,
+                                 axis_offsets=None):
     """The calibration ``first`` (without timing) refined with the known
     read-out ages ``ages`` (n, K) s (:func:`known_ages`): estimate ``c`` and
     the timed per-sample motion, subtract the timing terms from the readings
     (first order), calibrate again; ``iterations`` times, each ``c`` started
     from the one before. ``recalibrate(log, trim, start=, final=)`` as in
-    :func:`~imuarray.calibration.timing.calibrate_with_timing`.
+    :func:`~imuarray.calibration.timing.calibrate_with_timing`, and
+    ``axis_offsets`` (K, 3, 3) m as there: their terms removed with the
+    timing's.
 
     Returns
     -------
@@ -208,11 +213,15 @@ def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period
     cal, tm, lag = first, None, float(lag0)
     for it in range(iterations):
         idx, pb, motion = moving_timing_data(logged, cal, pose)
+        if axis_offsets is not None:
+            pb = without_offsets(pb, motion, axis_offsets)
         tm, z, tau = estimate_lag_known_ages(pb, motion, centred_ages(ages[idx], pb.gyro_valid),
                                              period=period, lag0=lag,
                                              remainder_std=remainder_std)
         lag = tm.lag
         da, dg = timing_corrections(pb, z, tau, tm.lag)
+        if axis_offsets is not None:
+            da = da + axis_offset_terms(pb.Ta, z[:, 3:6], z[:, 6:9], axis_offsets)
         accel = np.array(log_.accel, dtype=float)
         gyro = np.array(log_.gyro, dtype=float)
         accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)

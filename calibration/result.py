@@ -23,6 +23,7 @@ from imuarray.calibration._summary import summary_lines
 from imuarray.calibration.reading_times import ages_source, known_age_readings, known_ages
 from imuarray.calibration.schema import SCHEMA_VERSION
 from imuarray.calibration.timing import TimingEstimate, timed_readings
+from imuarray.calibration.axis_points import readings_without_offsets
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import remove_intrinsics
@@ -509,11 +510,12 @@ class Calibration:
         ``positions + log.board.positions[reference]``: the origin of the
         board frame stays where the board's nominal layout puts it, and the
         reference triad stays at its nominal place (the calibration cannot
-        tell where it really is). Its per-axis sensing points are the
-        calibration's ``axis_offsets`` and ``axis_offset_std`` (None when
-        the calibration used none, whatever the input board gives): they
-        are relative to the calibrated positions. ``metadata["calibration"]`` says what was
-        applied. Time, pose labels and truth are kept; the truth, if any,
+        tell where it really is). Where the calibration used per-axis
+        sensing points (``axis_offsets``), what they add is removed from the
+        accelerometer readings at each sample's ML motion (with the timing's
+        terms where there is timing), so that every triad reads at its one
+        point: the returned board has no per-axis offsets.
+        ``metadata["calibration"]`` says what was applied. Time, pose labels and truth are kept; the truth, if any,
         still describes the raw sensors (its intrinsics are those of the
         readings before correction).
 
@@ -558,13 +560,14 @@ class Calibration:
             else:
                 timing_ages = "reading_time"
                 raw_a, raw_g = known_age_readings(log_, self, ages)
+        elif self.axis_offsets is not None:
+            raw_a = readings_without_offsets(log_, self)
         accel = _correct(raw_a, log_.accel_valid, self.accel_gain, self.accel_bias)
         gyro = _correct(raw_g, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
         b = log_.board
         origin = b.positions[self.reference]
         board = Board(b.name, self.positions + origin, b.C_board_accel, b.C_board_gyro,
-                      b.gyro_imu, axis_offsets=self.axis_offsets,
-                      axis_offset_std=self.axis_offset_std)
+                      b.gyro_imu)
         meta = dict(log_.metadata)
         meta["calibration"] = {
             "schema_version": SCHEMA_VERSION,
@@ -579,6 +582,8 @@ class Calibration:
             "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
             "timing": None if self.timing is None else self.timing.to_dict(),
             "timing_ages": timing_ages,
+            "axis_offsets": None if self.axis_offsets is None else
+            "their terms removed from the accelerometer readings at each sample's motion",
             "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
             "positions": "calibrated, board frame, shifted by the board's nominal position "
                          f"of the reference IMU {self.reference}",

@@ -73,7 +73,7 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "determined_tim
            "estimate_timing",
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
-           "timed_readings", "readings_at_ages",
+           "timed_readings", "readings_at_ages", "without_offsets",
            "timed_motion", "timing_corrections", "BEAT_INSTABILITY", "TIMING_PASSES",
            "ESTIMATE_ROUNDS", "READINGS_ROUNDS", "GAUSS_NEWTON_STEPS"]
 
@@ -570,9 +570,11 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     from imuarray.calibration import reading_times
     ages = reading_times.known_ages(log_)
     if ages is not None:
-        return reading_times.calibrate_with_reading_times(log_, first, recalibrate, ages,
-                                                          trim=trim, period=period,
-                                                          iterations=iterations)
+        cal = reading_times.calibrate_with_reading_times(log_, first, recalibrate, ages,
+                                                         trim=trim, period=period,
+                                                         iterations=iterations,
+                                                         axis_offsets=axis_offsets)
+        return cal
     K, G = log_.n_accel, log_.n_gyro
     if K != G:
         if mode == "on":
@@ -599,7 +601,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
         if axis_offsets is not None:
             # the timing is fitted to readings without the offsets' terms
             # (at the motion without timing; the timed motion refines it)
-            pb = _without_offsets(pb, motion, axis_offsets)
+            pb = without_offsets(pb, motion, axis_offsets)
         # the σ only of the estimate that is reported: the others start the next
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
                                      initial=tm, sigma=it == iterations - 1)
@@ -637,7 +639,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     return replace(cal, timing=tm, metadata=meta)
 
 
-def _without_offsets(pb, motion, offsets):
+def without_offsets(pb, motion, offsets):
     """``pb`` with the terms of the per-axis sensing points ``offsets`` at
     ``motion`` removed from its accelerometer readings (where finite)."""
     from dataclasses import replace
@@ -696,11 +698,16 @@ def readings_at_ages(log_, cal, ages_of, *, remainder_std, motion_rounds=None):
     s of the samples whose motion ``cal`` determines
     (:func:`determined_timing_data`); the others as they are. With
     ``remainder_std`` each age gets a fitted remainder, with None it is used
-    as given. Returns ``(accel, gyro)``, copies."""
+    as given. Where ``cal`` has per-axis sensing points (``axis_offsets``)
+    their terms go too, at the same motion. Returns ``(accel, gyro)``,
+    copies."""
     tm = cal.timing
     accel = np.array(log_.accel, dtype=float)
     gyro = np.array(log_.gyro, dtype=float)
     idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
+    offsets = getattr(cal, "axis_offsets", None)
+    if offsets is not None:
+        pb = without_offsets(pb, (s, w, dw), offsets)
     tau = ages_of(idx, pb)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z, eps, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, remainder_std,
@@ -708,6 +715,8 @@ def readings_at_ages(log_, cal, ages_of, *, remainder_std, motion_rounds=None):
                              iterations=READINGS_ROUNDS if motion_rounds is None
                              else int(motion_rounds))
     da, dg = timing_corrections(pb, z, tau + eps, tm.lag)
+    if offsets is not None:
+        da = da + axis_offset_terms(pb.Ta, z[:, 3:6], z[:, 6:9], offsets)
     accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
     gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
     return accel, gyro

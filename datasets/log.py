@@ -574,6 +574,17 @@ class ArrayLog:
         """
         return self._replace(reading_time=reading_time)
 
+    def with_board(self, board):
+        """The same log described by another board of as many IMUs and
+        gyroscopes (e.g. with measured per-axis sensing points,
+        :meth:`~imuarray.datasets.Board.with_axis_offsets`).
+
+        Parameters
+        ----------
+        board : imuarray.datasets.Board
+        """
+        return self._replace(board=board)
+
     def with_pose(self, pose):
         """The same log with other pose labels (e.g. from :func:`segment_static`).
 
