@@ -203,7 +203,8 @@ def fuse(log, calibration, *, point=None, method="ml", jerk_density=1e5, timing=
 def nominal_calibration(board, *, accel_std, gyro_std, reference=0):
     """A positions-only "calibration" that holds a board's nominal layout:
     what :func:`fuse` uses when no calibration is at hand (no gains, no
-    biases, the design positions).
+    biases, the design positions, and the board's per-axis sensing points
+    where it has them).
 
     Parameters
     ----------
@@ -235,7 +236,8 @@ def nominal_calibration(board, *, accel_std, gyro_std, reference=0):
                        sigma="none (nominal layout)", iterations=0, converged=True,
                        cost_history=(), residual_rms_accel=a, residual_rms_gyro=g,
                        excitation=Excitation(np.zeros((K, 3)), [], 1.0, True),
-                       nominal_positions=r, board_name=board.name)
+                       nominal_positions=r, board_name=board.name,
+                       axis_offsets=board.axis_offsets, axis_offset_std=board.axis_offset_std)
 
 
 def residual_spread(log, calibration, fused, *, statistic="rms", timing="auto", readings=None):

@@ -135,3 +135,24 @@ def test_bad_axis_offsets_are_refused():
         resolve_axis_offsets(log_, "boards")
     with pytest.raises(ValueError, match="weights must be one of"):
         calibrate(log_, weights="on")
+
+
+def test_apply_removes_what_the_offsets_add():
+    """The same simulated motion and noise read at per-axis points and at one
+    point per triad: after apply() with the offsets the two corrected logs
+    agree to a small part of what the offsets add."""
+    board = mimu4444(corners=True)
+    kw = dict(duration=30.0, rate=100.0, seed=6, n_poses=12)
+    d = _bottom_offsets(board.n_accel, 1e-3)
+    log_, plain = simulate(board, axis_offsets=d, **kw), simulate(board, **kw)
+    cal = calibrate(log_, model="full", timing="off", axis_offsets=d)
+    one_point = dataclasses.replace(cal, axis_offsets=None, axis_offset_std=None)
+    out, ref = cal.apply(log_), one_point.apply(plain)
+    assert out.board.axis_offsets is None
+    ok = log_.accel_valid & plain.accel_valid
+    added = np.sqrt(np.mean((log_.accel - plain.accel)[ok] ** 2))
+    left = np.sqrt(np.mean((out.accel - ref.accel)[ok] ** 2))
+    untouched = np.sqrt(np.mean((one_point.apply(log_).accel - ref.accel)[ok] ** 2))
+    assert added > 0.02  # m/s² (0.031 measured): about the white noise
+    assert untouched > 0.9 * added
+    assert left < 0.03 * added, (left, added)  # 0.7 % measured

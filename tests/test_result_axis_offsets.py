@@ -177,18 +177,17 @@ def _log(rng, offsets=None):
                     board=board)
 
 
-def test_apply_gives_the_board_the_calibrations_offsets():
+def test_apply_leaves_the_board_without_offsets():
+    """apply() removes the offsets' terms from the readings (tested against
+    the motion in tests/test_axis_points.py): the corrected log's triads each
+    read at one point, whatever the input board or the calibration gave."""
     rng = np.random.default_rng(8)
     cal = _with_offsets(8, full=False, G=K)
-    out = cal.apply(_log(rng))
-    assert np.array_equal(out.board.axis_offsets, cal.axis_offsets)
-    assert np.array_equal(out.board.axis_offset_std, cal.axis_offset_std)
-    # the board's own offsets belong to its nominal positions, not to calibrated ones
-    other = _offsets(9)[0]
-    out = make_calibration(8, full=False, G=K).apply(_log(rng, other))
-    assert out.board.axis_offsets is None and out.board.axis_offset_std is None
-    out = cal.apply(_log(rng, other))
-    assert np.array_equal(out.board.axis_offsets, cal.axis_offsets)
+    for c, lg in ((cal, _log(rng)), (make_calibration(8, full=False, G=K), _log(rng, _offsets(9)[0])),
+                  (cal, _log(rng, _offsets(9)[0]))):
+        out = c.apply(lg)
+        assert out.board.axis_offsets is None and out.board.axis_offset_std is None
+        assert (out.metadata["calibration"]["axis_offsets"] is None) == (c.axis_offsets is None)
 
 
 def test_summary_line():
