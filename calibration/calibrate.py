@@ -189,6 +189,30 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         (``timing="off"``): scatter unchanged (51 against 53 µm median), every
         run's positions moved by a common ~55 µm, as fast samples move them
         under a model without read-out timing (``benchmarks/RESULTS_axis_masks.md``).
+    axis_offsets : {"board", "off"} or array_like, shape (K, 3, 3)
+        Per-axis sensing points (:mod:`imuarray.calibration.axis_points`):
+        axis ``a`` of accelerometer triad ``k`` senses at ``r_k + δ_ka``
+        (the accelerometer size effect). ``"board"`` (default) takes the
+        board's (``log.board.axis_offsets``; none when it has none, and the
+        calibration is then the one without them, bit for bit); ``"off"``
+        none; an array (m, board frame, ``[triad, board axis, xyz]``) those.
+        What they add is removed from the readings at every pass's motion
+        (after a first pass without them when the timing is off or not
+        identifiable); the positions are then each triad's reference point.
+        ``cal.axis_offsets`` reports them; with the board's σ,
+        ``metadata["axis_offset_position_std_m"]`` (K, 3) gives what that σ
+        moves the positions by, a systematic error common to every
+        recording calibrated with the same board data, which ``position_cov``
+        (this recording's) leaves out. The real MIMU4444 loader's board
+        carries the offsets measured over the shared recordings
+        (``benchmarks/RESULTS_axis_offsets.md``).
+    weights : {"auto", "off"}
+        Per-sample misfit weights (:func:`~imuarray.calibration.axis_points.misfit_weights`):
+        ``"auto"`` (default) weights the last pass of a calibration with
+        read-out timing (full model, Gauss–Newton, no ``trim``) by the
+        inverse of each sample's misfit, averaged over samples of like
+        ``|ω|``, ``|ω̇|``; ``"off"`` never. ``metadata["misfit_weights"]``
+        gives their range.
 
     Returns
     -------

@@ -349,7 +349,7 @@ def _optional_equal(a, b):
     return np.array_equal(a, b)
 
 
-def mimu4444(corners=False):
+def mimu4444(corners=False, *, measured=False):
     """The MIMU4444 board: 32 MPU-9150 IMUs, a 4 × 4 grid at 6.3 mm pitch
     with one IMU on each side (z = ±1 mm) at every grid point.
 
@@ -366,6 +366,13 @@ def mimu4444(corners=False):
     corners : bool
         If True, only the 8 corner IMUs of the real recordings, in the order
         of ``IMU_positions.csv`` (32-IMU indices 2, 3, 4, 5, 26, 27, 28, 29).
+    measured : bool, keyword-only
+        With ``corners``: the board of the real recordings, whose
+        accelerometer axes sense at their measured points
+        (:attr:`Board.axis_offsets` with σ, ``boards/mimu4444-corners-measured.yaml``,
+        measured over the five shared recordings by
+        ``benchmarks/bench_axis_offsets_real.py``); the layout is the
+        nominal one. What :func:`~imuarray.datasets.load_mimu4444` gives.
 
     Returns
     -------
@@ -382,4 +389,8 @@ def mimu4444(corners=False):
     """
     from imuarray.datasets.board_file import builtin_board
 
-    return builtin_board("mimu4444-corners" if corners else "mimu4444")
+    if measured and not corners:
+        raise ValueError("the axis offsets are measured for the 8 corner IMUs of the real "
+                         "recordings only: pass corners=True")
+    return builtin_board("mimu4444-corners-measured" if measured else
+                         "mimu4444-corners" if corners else "mimu4444")

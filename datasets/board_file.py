@@ -95,7 +95,7 @@ _AXIS_FIELDS = {
 }
 
 #: Names of the boards shipped with the package, for ``--board NAME``.
-BUILTIN_BOARDS = ("mimu4444", "mimu4444-corners")
+BUILTIN_BOARDS = ("mimu4444", "mimu4444-corners", "mimu4444-corners-measured")
 
 #: File field -> ImuSpec attribute (Kalibr's names in the file).
 _SPEC_FIELDS = {

@@ -105,7 +105,10 @@ def decode_mimu4444(buf, *, source="<bytes>"):
     Returns
     -------
     ArrayLog
-        Board :func:`mimu4444` ``(corners=True)``; time from 0 s; readings
+        Board :func:`mimu4444` ``(corners=True, measured=True)``: the
+        nominal layout with the accelerometer axes' sensing points measured
+        on the board of the shared recordings (``log.board.with_axis_offsets(None)``
+        for the nominal board without them); time from 0 s; readings
         in m/s² and rad/s, board frame; saturated readings flagged per
         board axis in ``accel_axis_valid`` / ``gyro_axis_valid`` (a raw
         count at ±32767 or −32768 is at the rail) and their triads masked.
@@ -155,7 +158,7 @@ def decode_mimu4444(buf, *, source="<bytes>"):
 
     raw = rec["imu"].astype(np.int64)  # (n, 8, 6)
     sat = np.abs(raw) >= _SATURATED
-    board = mimu4444(corners=True)
+    board = mimu4444(corners=True, measured=True)
     accel = np.einsum("kij,nkj->nki", board.C_board_accel, raw[:, :, :3] * ACCEL_SCALE)
     gyro = np.einsum("kij,nkj->nki", board.C_board_gyro, raw[:, :, 3:] * GYRO_SCALE)
     if n_bad:
