@@ -150,6 +150,41 @@ def summarise(res):
     return out
 
 
+def simulated(seeds, duration, along=5e-4):
+    """The hand-held preset with the bottom triads' x and y axes ``along`` m
+    further along their own axis: RMS error of the 21 coordinates against
+    the truth, the default calibration with the true offsets and without,
+    with and without the weights, and σ."""
+    import dataclasses
+
+    from imuarray.calibration import calibrate
+    from imuarray.calibration.solvers import truth_in_gauge
+    from imuarray.datasets import mimu4444
+    from imuarray.datasets.simulator import Regime
+
+    board = mimu4444(corners=True)
+    d = np.zeros((board.n_accel, 3, 3))
+    d[1::2, 0, 0] = d[1::2, 1, 1] = along
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), axis_offsets=d)
+    out = []
+    for seed in seeds:
+        lg = regime.simulate(board, duration=duration, seed=seed)
+        tr = lg.truth
+        g = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
+        true = g.r[1:] - g.r[:1]
+        row = {"seed": seed}
+        for w in ("auto", "off"):
+            for name, off in (("offsets", d), ("no offsets", "off")):
+                c = calibrate(lg, model="full", axis_offsets=off, weights=w)
+                err = (c.positions[1:] - c.positions[:1]) - true
+                row[f"{name}, weights {w}"] = {
+                    "error_rms_um": float(np.sqrt(np.mean(err ** 2)) * 1e6),
+                    "sigma_rms_um": float(np.sqrt(np.mean(c.position_std[1:] ** 2)) * 1e6)}
+        out.append(row)
+        print("simulated", json.dumps(row), flush=True)
+    return out
+
+
 def main():
     from imuarray.datasets import load_mimu4444
 
@@ -159,7 +194,15 @@ def main():
     ap.add_argument("--json", type=Path)
     ap.add_argument("--board-out", type=Path,
                     help="write the board (8 corner IMUs) with the offsets over all runs")
+    ap.add_argument("--sim-seeds", type=int, nargs="*", default=[],
+                    help="instead: the simulator's hand-held preset with offsets, these seeds")
+    ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds")
     a = ap.parse_args()
+    if a.sim_seeds:
+        res = simulated(a.sim_seeds, a.duration)
+        if a.json:
+            a.json.write_text(json.dumps(res, indent=1))
+        return
     if not DATA.is_dir():
         raise SystemExit(f"no real data at {DATA}: set IMUARRAY_MIMU4444")
     out = {"machine": f"{platform.node()} {os.cpu_count()} cores, {platform.python_version()}",

@@ -344,7 +344,7 @@ def with_axis_offsets(log_, first, recalibrate, offsets, std, *, trim):
     again with the terms of the per-axis sensing points ``offsets`` removed
     from the readings at ``first``'s ML motion; ``recalibrate`` as in
     :func:`imuarray.calibration.timing.calibrate_with_timing`."""
-    from imuarray.calibration.timing import _replace_readings, moving_timing_data
+    from imuarray.calibration.timing import moving_timing_data
     from imuarray.datasets import segment_static
 
     pose = np.asarray(log_.pose if log_.pose is not None else segment_static(log_).pose)
@@ -355,7 +355,7 @@ def with_axis_offsets(log_, first, recalibrate, offsets, std, *, trim):
                            offsets)
     accel = np.array(log_.accel, dtype=float)
     accel[idx] -= np.where(pb.accel_valid[..., None] & ok[:, None, None], da, 0.0)
-    corrected = _replace_readings(logged, accel, np.asarray(log_.gyro, dtype=float))
+    corrected = logged.with_readings(accel=accel)
     cal = recalibrate(corrected, trim, start=first, final=True)
     if std is not None:
         G = offset_position_sensitivity(w[ok], dw[ok], cal.positions, pb.accel_valid[ok],

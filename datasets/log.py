@@ -574,6 +574,18 @@ class ArrayLog:
         """
         return self._replace(reading_time=reading_time)
 
+    def with_readings(self, accel=None, gyro=None):
+        """The same log with other readings (None keeps them), e.g. corrected
+        for a term the model holds; masks, times and the rest are kept.
+
+        Parameters
+        ----------
+        accel : array_like, shape (n, K, 3), optional — m/s²
+        gyro : array_like, shape (n, G, 3), optional — rad/s
+        """
+        return self._replace(accel=self.accel if accel is None else accel,
+                             gyro=self.gyro if gyro is None else gyro)
+
     def with_board(self, board):
         """The same log described by another board of as many IMUs and
         gyroscopes (e.g. with measured per-axis sensing points,

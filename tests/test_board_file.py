@@ -35,7 +35,11 @@ def test_builtin_boards_are_the_layout_of_the_data_readme():
     # the corners board is the full board's selection
     sub, _ = full.select(CORNERS)
     assert np.array_equal(sub.positions, corners.positions) and sub.imus == corners.imus
-    assert [builtin_board(n).n_accel for n in BUILTIN_BOARDS] == [32, 8]
+    assert [builtin_board(n).n_accel for n in BUILTIN_BOARDS] == [32, 8, 8]
+    # the measured board is the corners' layout with its axes' sensing points
+    measured = mimu4444(corners=True, measured=True)
+    assert measured.has_axis_offsets and not corners.has_axis_offsets
+    assert measured.with_axis_offsets(None) == corners
 
 
 def test_builtin_returns_fresh_arrays():

@@ -44,7 +44,8 @@ def test_scaling_rotation_and_time():
     assert np.allclose(log.gyro[:, 1], np.column_stack([-sensor[:, 1], -sensor[:, 0],
                                                         -sensor[:, 2]]))
     assert GYRO_SCALE == pytest.approx(np.deg2rad(1 / 16.4))
-    assert log.metadata["n_bad_frames"] == 0 and log.board == mimu4444(corners=True)
+    assert log.metadata["n_bad_frames"] == 0
+    assert log.board == mimu4444(corners=True, measured=True)
 
 
 def test_timestamp_and_counter_wrap():

@@ -61,15 +61,17 @@ RATIO = 3.0
 
 def test_shocks_are_what_limits_the_first_order_model():
     """Seeded 10 s of the hand-held preset (read-out timing on), the
-    default calibration, with and without the shocks: without them the
-    position error against the truth is several times smaller."""
+    default calibration without the misfit weights (the first-order model
+    alone), with and without the shocks: without them the position error
+    against the truth is several times smaller. (The default's weights take
+    half the shocks' error away: 73 against 29 µm at seed 1.)"""
     base = Regime.preset("mimu4444-handheld")
     calm = dataclasses.replace(base, handheld=dataclasses.replace(base.handheld, shock_rate=0.0))
     board = mimu4444(corners=True)
     err = {}
     for name, regime in (("shocks", base), ("calm", calm)):
         log_ = regime.simulate(board, duration=DURATION, seed=1)
-        cal = calibrate(log_, model="full", progress=False)
+        cal = calibrate(log_, model="full", progress=False, weights="off")
         assert cal.timing is not None, f"{name}: the read-out timing was not turned on"
         err[name] = _error_um(cal, log_.truth)
     assert err["calm"] * RATIO < err["shocks"], err
