@@ -1,6 +1,8 @@
 """Read-out timing on the real MIMU4444 runs: the default ``calibrate(log,
 model="full")`` (read-out timing on where identifiable) against
-``timing="off"``, side by side in one process.
+``timing="off"`` (and, where the library has them, ``axis_offsets="off",
+weights="off"``: the calibration without the real board's terms), side by
+side in one process.
 
 For each of the five runs ``../shared/data/mimu4444/exp_{1..5}/data.bin``:
 time per run (wall and CPU) and the ratio default / ``timing="off"``,
@@ -88,11 +90,18 @@ def measure(run, trim, *, warm_up=False):
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444
 
+    import inspect
+
     log_ = load_mimu4444(DATA / f"exp_{run}" / "data.bin")
+    # "off": the calibration without any of the real board's terms (where
+    # the library has per-axis offsets and misfit weights, without them too)
+    bare = {k: "off" for k in ("axis_offsets", "weights")
+            if k in inspect.signature(calibrate).parameters}
     row = {}
     for mode in MODES:
         t0, c0 = time.perf_counter(), time.process_time()
-        cal = calibrate(log_, model="full", trim=trim, timing=mode)
+        cal = calibrate(log_, model="full", trim=trim, timing=mode,
+                        **(bare if mode == "off" else {}))
         row[mode] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
                      "accel_rms": float(np.sqrt(np.mean(cal.residual_rms_accel ** 2))),
                      "gyro_rms_deg": float(np.rad2deg(np.sqrt(np.mean(cal.residual_rms_gyro ** 2)))),
