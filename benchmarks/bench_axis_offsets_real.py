@@ -194,6 +194,9 @@ def main():
     ap.add_argument("--json", type=Path)
     ap.add_argument("--board-out", type=Path,
                     help="write the board (8 corner IMUs) with the offsets over all runs")
+    ap.add_argument("--boards-from", type=Path,
+                    help="take the boards of each leave-one-out set from an earlier --json "
+                         "and only calibrate")
     ap.add_argument("--sim-seeds", type=int, nargs="*", default=[],
                     help="instead: the simulator's hand-held preset with offsets, these seeds")
     ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds")
@@ -210,7 +213,19 @@ def main():
     logs = [load_mimu4444(DATA / f"exp_{r}" / "data.bin") for r in a.runs]
     # the logs' own board without offsets: what is measured here
     logs = [lg.with_board(lg.board.with_axis_offsets(None)) for lg in logs]
+    if a.boards_from:
+        saved = json.loads(a.boards_from.read_text())
+        boards = {(k if k == "all" else int(k)): (np.asarray(v[0]) * 1e-6, np.asarray(v[1]) * 1e-6)
+                  for k, v in saved["boards_um"].items()}
+        out["boards_from"] = str(a.boards_from)
+        out["leave_one_out"] = summarise(leave_one_out(logs, boards))
+        out["load_end"] = os.getloadavg()[0]
+        if a.json:
+            a.json.write_text(json.dumps(out, indent=1))
+        return
     D1, fits, boards = measure(logs, a.rounds)
+    out["boards_um"] = {str(k): ((v[0] * 1e6).tolist(), (v[1] * 1e6).tolist())
+                        for k, v in boards.items()}
     d, sd = boards["all"]
     out["round1_offsets_um"] = (D1 * 1e6).round(1).tolist()
     out["offsets_um"] = (np.stack([fits["all"][k].offsets for k in range(len(logs))])

@@ -423,14 +423,13 @@ def offset_position_sensitivity(w, dw, r, accel_valid, accel_std, *, reference, 
 
     n, K = accel_valid.shape
     free = np.array([k for k in range(K) if k != reference])
-    f = free.size
-    H = np.zeros((3 * f, 3 * f))
-    C = np.zeros((3 * f, 9 * K))
+    H = np.zeros((3 * K, 3 * K))
+    C = np.zeros((3 * K, 9 * K))
     eye = np.eye(3)
     skew = np.zeros((K, 3, 3))
     skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
     skew -= np.swapaxes(skew, 1, 2)  # [r_k]×
-    X0 = np.concatenate([np.broadcast_to(eye, (K, 3, 3)), -skew], axis=2).reshape(3 * K, 6)
+    X0 = np.concatenate([np.broadcast_to(eye, (K, 3, 3)), -skew], axis=2)  # (K, 3, 6)
     q = 6 if ages is None else 9
     for a0 in range(0, n, _CHUNK):
         sl = slice(a0, min(a0 + _CHUNK, n))
@@ -439,26 +438,29 @@ def offset_position_sensitivity(w, dw, r, accel_valid, accel_std, *, reference, 
         wt = accel_valid[sl].astype(float) / accel_std[None, :] ** 2  # (m, K)
         if weights is not None:
             wt = wt * weights[sl, None]
-        W = np.repeat(wt, 3, axis=1)  # (m, 3K)
-        X = np.broadcast_to(X0, (m, 3 * K, 6))
+        # per-sample unknowns' design of triad k's rows: (m, K, 3, q)
+        X = np.broadcast_to(X0, (m, K, 3, 6))
         if ages is not None:
-            X = np.concatenate([X, (ages[sl, :, None, None] * eye).reshape(m, 3 * K, 3)], axis=2)
-        XtW = np.swapaxes(X, 1, 2) * W[:, None, :]  # (m, q, 3K)
-        XtWX = XtW @ X + 1e-12 * np.eye(q)
-        # D: (m, 3K, 3f) block-diagonal A in the free triads' columns
-        D = np.zeros((m, K, 3, f, 3))
-        D[:, free, :, np.arange(f), :] = A[None]  # advanced indices first: (f, m, 3, 3)
-        D = D.reshape(m, 3 * K, 3 * f)
-        # E: row (k, a) gets row a of A in the columns of δ_ka
-        E = np.zeros((m, K, 3, K, 3, 3))
-        for a in range(3):
-            E[:, np.arange(K), a, np.arange(K), a, :] = A[:, None, a, :]
-        E = E.reshape(m, 3 * K, 9 * K)
-        WD, WE = W[..., None] * D, W[..., None] * E
-        XtWD, XtWE = XtW @ D, XtW @ E
-        S = np.linalg.solve(XtWX, np.concatenate([XtWD, XtWE], axis=2))
-        H += np.einsum("nri,nrj->ij", D, WD) - np.einsum("nki,nkj->ij", XtWD, S[..., :3 * f])
-        C += np.einsum("nri,nrj->ij", D, WE) - np.einsum("nki,nkj->ij", XtWD, S[..., 3 * f:])
+            X = np.concatenate([X, ages[sl, :, None, None] * eye], axis=3)
+        WX = (wt[:, :, None, None] * X).reshape(m, 3 * K, q)
+        M = np.swapaxes(WX, 1, 2) @ X.reshape(m, 3 * K, q) + 1e-12 * np.eye(q)
+        B = np.einsum("nkrq,nrc->nqkc", WX.reshape(m, K, 3, q), A).reshape(m, q, 3 * K)  # XᵀWD
+        P = np.linalg.inv(M) @ B  # (m, q, 3K)
+        H -= B.reshape(m * q, 3 * K).T @ P.reshape(m * q, 3 * K)
+        # Xᵀ W E has column (k, a, c) = w_k X_k[a]ᵀ A[a, c]: Pᵀ XᵀWE through
+        # Q = Pᵀ (Xᵀ W) (m, 3K, 3K), its column (k, a) times A[a, c]
+        Q = np.swapaxes(P, 1, 2) @ np.swapaxes(WX, 1, 2)
+        Arep = np.tile(A, (1, K, 1))  # (m, 3K, 3): row (k, a) is A[a]
+        C -= np.einsum("nij,njc->ijc", Q, Arep).reshape(3 * K, 9 * K)
+        AtA = np.einsum("nk,nrc,nrd->kcd", wt, A, A)  # Dᵀ W D per triad
+        for k in range(K):
+            H[3 * k:3 * k + 3, 3 * k:3 * k + 3] += AtA[k]
+        aa = np.einsum("nk,nac,nad->kacd", wt, A, A)  # Dᵀ W E per triad and axis
+        for k in range(K):
+            for a in range(3):
+                C[3 * k:3 * k + 3, 9 * k + 3 * a:9 * k + 3 * a + 3] += aa[k, a]
+    rows = (3 * free[:, None] + np.arange(3)).ravel()
+    H, C = H[np.ix_(rows, rows)], C[rows]
     G = np.zeros((3 * K, 9 * K))
     rows = (3 * free[:, None] + np.arange(3)).ravel()
     G[rows] = -np.linalg.solve(H, C)

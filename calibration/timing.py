@@ -621,8 +621,12 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
         last = it == iterations - 1
         wa = None
         if last and weights and trim is None:
-            i2, pb2, m2 = moving_timing_data(corrected, cal, pose)
-            wa, wg, winfo = misfit_weights(i2, pb2, m2, log_.n_samples)
+            # the corrected readings of the moving samples at the timed motion
+            # (the ML motion of the corrected log to first order)
+            pbc = replace(pb, accel=np.where(pb.accel_valid[..., None], accel[idx], 0.0),
+                          gyro=np.where(pb.gyro_valid[..., None], gyro[idx], 0.0))
+            wa, wg, winfo = misfit_weights(idx, pbc, (z[:, 0:3], z[:, 3:6], z[:, 6:9]),
+                                           log_.n_samples)
             cal = recalibrate(corrected, None, start=cal, final=True, sample_weights=(wa, wg))
             cal = replace(cal, metadata={**cal.metadata, "misfit_weights": winfo})
         else:
