@@ -13,7 +13,15 @@ there (YAML, outside the repository) and reuses them.
 Usage::
 
     python benchmarks/bench_ekf_real.py [--data ../shared/data/mimu4444] [--runs 1 2 3 4 5]
-        [--cache DIR] [--timing auto|off]
+        [--cache DIR] [--timing auto|off] [--starts nominal init]
+        [--axis-offsets FILE [--offsets-form exact|corrected]]
+
+``--axis-offsets FILE``: each start is run twice, without and with every
+accelerometer axis's sensing point (``OnlineCalibrator(axis_offsets=)``),
+the offsets ``real.delta_mean_um`` of ``benchmarks/study_size_effect.py
+--json FILE`` (K, 3, 3) µm. ``--offsets-form corrected`` leaves the
+offsets' term out of the motion Jacobian (the readings corrected at each
+sample's iterated motion) to compare with the exact term.
 
 Per run and start: RMS and max distance of the 21 non-reference position
 coordinates to the batch, reported σ over the batch σ (median, min, max),
@@ -48,7 +56,20 @@ def main(argv=None):
     ap.add_argument("--cache", default=None, help="directory for the batch calibrations")
     ap.add_argument("--timing", default="auto", choices=["auto", "off"],
                     help="the online filter's timing (default auto)")
+    ap.add_argument("--starts", nargs="+", default=["nominal", "init"],
+                    choices=["nominal", "init"])
+    ap.add_argument("--axis-offsets", type=Path, default=None,
+                    help="study_size_effect.py's JSON: also run with its five-run mean offsets")
+    ap.add_argument("--offsets-form", default="exact", choices=["exact", "corrected"])
     a = ap.parse_args(argv)
+    variants = [None]
+    if a.axis_offsets is not None:
+        import json
+
+        variants.append(np.array(json.loads(a.axis_offsets.read_text())["real"]["delta_mean_um"])
+                        * 1e-6)
+        if a.offsets_form == "corrected":
+            without_offset_jacobian()
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, {platform.python_version()}; "
           f"load average {os.getloadavg()[0]:.2f}")
     logs, cals, offs = {}, {}, {}
@@ -64,16 +85,19 @@ def main(argv=None):
                 if path is not None:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     store[n].save(path)
-    print("| run | start | RMS vs batch (µm) | max (µm) | RMS vs timing-off batch (µm) | "
+    print("| run | start | offsets | RMS vs batch (µm) | max (µm) | RMS vs timing-off batch (µm) | "
           "σ / batch σ median [min, max] | NIS/dof | down-weighted | to nothing | κ | "
           "ms per moving sample (CPU) | locked | beats vs batch RMS (Hz) | c (ms) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for i, n in enumerate(a.runs):
         other = a.runs[(i + 1) % len(a.runs)]
-        for label, init in (("nominal", None), (f"init exp_{other}", other)):
+        starts = [s for s in (("nominal", None), (f"init exp_{other}", other))
+                  if s[0].split()[0] in a.starts]
+        for (label, init), delta in ((s, d) for s in starts for d in variants):
             lg, cal = logs[n], cals[n]
             if init is None:
-                f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=a.timing)
+                f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=a.timing,
+                                     axis_offsets=delta)
             else:
                 c = cals[init]
                 tm = c.timing
@@ -81,7 +105,8 @@ def main(argv=None):
                                      accel_gain=c.accel_gain, accel_bias=c.accel_bias,
                                      gyro_gain=c.gyro_gain, gyro_bias=c.gyro_bias, timing=a.timing,
                                      timing_beat=None if tm is None else tm.beat,
-                                     timing_lag=None if tm is None else tm.lag)
+                                     timing_lag=None if tm is None else tm.lag,
+                                     axis_offsets=delta)
             t0 = time.process_time()
             res = f.run(lg)
             cpu = time.process_time() - t0
@@ -94,13 +119,30 @@ def main(argv=None):
                 db = f.readout_beat - cal.timing.beat
                 beats = f"{np.sqrt(np.mean((db - db.mean()) ** 2)):.4f} (shift {db.mean():+.4f})"
                 lag = f"{1e3 * f.lag:.3f} (batch {1e3 * cal.timing.lag:.3f})"
-            print(f"| {n} | {label} | {np.sqrt(np.mean(d ** 2)):.1f} | {np.abs(d).max():.0f} | "
+            form = "—" if delta is None else a.offsets_form
+            print(f"| {n} | {label} | {form} | {np.sqrt(np.mean(d ** 2)):.1f} | {np.abs(d).max():.0f} | "
                   f"{np.sqrt(np.mean(d_off ** 2)):.1f} | "
                   f"{np.median(r):.2f} [{r.min():.2f}, {r.max():.2f}] | {res.mean_nis_dof:.2f} | "
                   f"{100 * res.downweighted_share:.2f} % | {100 * res.nothing_share:.2f} % | "
                   f"{res.misfit_scale:.0f} | {1e3 * cpu / max(res.n_used, 1):.2f} | "
                   f"{'yes' if f.timing_locked else 'no'} | {beats} | {lag} |", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
+
+
+def without_offset_jacobian():
+    """The online filter with the offsets' term in its readings' model but
+    not in their motion Jacobian: the readings corrected at every sample's
+    iterated motion, the variant that ``--offsets-form corrected`` measures
+    against the exact term."""
+    from imuarray.fusion import _online_parts, _online_timed, online
+    from imuarray.fusion.model import axis_offset_linearization
+
+    def value_only(w, dw, offsets):
+        u, J = axis_offset_linearization(w, dw, offsets)
+        return u, np.zeros_like(J)
+
+    for module in (online, _online_parts, _online_timed):
+        module.axis_offset_linearization = value_only
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""Validation of the arguments every estimator shares: noise levels and
-sensor positions. One behaviour everywhere: a σ must be positive and finite
+"""Validation of the arguments every estimator shares: noise levels,
+sensor positions and each accelerometer axis's sensing point. One behaviour everywhere: a σ must be positive and finite
 (``inf`` and ``nan`` are refused, as is 0), positions finite metres of shape
 (K, 3). Internal API of :mod:`imuarray.fusion` and
 :mod:`imuarray.calibration`.
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["noise_std", "nonnegative"]
+__all__ = ["noise_std", "nonnegative", "axis_offsets_array"]
 
 
 def noise_std(std, count, name, *, per_axis=False):
@@ -101,3 +101,43 @@ def nonnegative(value, name):
         raise ValueError(f"{name} must be finite and >= 0; {name}[{', '.join(map(str, idx))}] = "
                          f"{a[idx].item()!r}")
     return a
+
+
+def axis_offsets_array(offsets, count):
+    """Per-axis sensing-point offsets checked, or None when there are none.
+
+    Parameters
+    ----------
+    offsets : array_like, shape (count, 3, 3), or None
+        ``δ_ka`` in m, board frame, ``[triad, board axis, xyz]``: axis ``a``
+        of triad ``k`` senses at ``r_k + δ_ka``
+        (:func:`imuarray.fusion.model.axis_offset_accel`).
+    count : int — number of accelerometer triads
+
+    Returns
+    -------
+    ndarray, shape (count, 3, 3), or None
+        None for None or all zeros: the estimators then run their model
+        without the term, exactly as without offsets.
+
+    Raises
+    ------
+    ValueError
+        If the shape does not fit or an entry is not finite.
+
+    Examples
+    --------
+    >>> axis_offsets_array(np.zeros((2, 3, 3)), 2) is None
+    True
+    >>> axis_offsets_array(np.zeros((2, 3)), 2)
+    Traceback (most recent call last):
+    ...
+    ValueError: axis_offsets must be finite offsets in m of shape (2, 3, 3) ([triad, board axis, xyz]); got shape (2, 3)
+    """
+    if offsets is None:
+        return None
+    d = np.array(offsets, dtype=float)
+    if d.shape != (count, 3, 3) or not np.all(np.isfinite(d)):
+        raise ValueError(f"axis_offsets must be finite offsets in m of shape ({count}, 3, 3) "
+                         f"([triad, board axis, xyz]); got shape {d.shape}")
+    return d if d.any() else None

@@ -36,7 +36,7 @@ from scipy.linalg.lapack import dpotrf, dpotri
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
-from imuarray.fusion.model import MOTION_SLICES, accel_linearization
+from imuarray.fusion.model import MOTION_SLICES, accel_linearization, axis_offset_linearization
 
 __all__ = ["InformationState", "spd_inverse_from_factor", "per_triad_var",
            "prior_position_cov"]
@@ -90,8 +90,11 @@ class InformationState:
     (``_x`` and ``_set_pending``).
     """
 
-    def __init__(self, n_accel, reference, estimate_accel_bias):
+    def __init__(self, n_accel, reference, estimate_accel_bias, axis_offsets=None):
         K = int(n_accel)
+        # (K, 3, 3) m or None: each accelerometer axis's sensing point
+        # relative to its triad's (see linearize)
+        self.axis_offsets = axis_offsets
         reference = int(reference)
         self.n_accel = K
         self.reference = reference
@@ -221,6 +224,11 @@ class InformationState:
             triad (plus the bias states, if any), m/s²
         J_motion : ndarray, shape (K, 3, 9) — d a_k / d[s, w, dw]
         J_position : ndarray, shape (3, 3) — d a_k / d r_k, the same for all k
+
+        With :attr:`axis_offsets`, axis ``a`` of triad ``k`` is Eq. 1 at
+        ``r_k + δ_ka``: its value and motion Jacobian gain the offset's term
+        (:func:`~imuarray.fusion.model.axis_offset_linearization`), its
+        position Jacobian is unchanged.
         """
         x = self._x
         if self.reference == 0:  # the non-reference rows are one slice
@@ -228,6 +236,10 @@ class InformationState:
         else:
             self._r_t[self._nonref] = x[self._pos].reshape(-1, 3)
         a_pred, J, C = accel_linearization(x[_S], x[_W], x[_DW], self._r_t)
+        if self.axis_offsets is not None:
+            a_off, J_off = axis_offset_linearization(x[_W], x[_DW], self.axis_offsets)
+            a_pred += a_off
+            J += J_off
         if self._bias is not None:
             a_pred += x[self._own[:, 3:6]]
         return a_pred, J, C

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from imuarray.fusion.model import accel_linearization
+from imuarray.fusion.model import accel_linearization, axis_offset_linearization
 
 __all__ = ["INTRINSICS", "Layout", "pose_information", "motion_start", "tangent", "ROW9",
            "COL9"]
@@ -160,7 +160,7 @@ def pose_information(lay, r, Ta, ba, Tg, bg, accel_var, gyro_var, ya, na, yg, ng
     return cols_all, dL, dg
 
 
-def motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg):
+def motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, axis_offsets=None):
     """A sample's motion ``[s, ω, ω̇]`` (9,) to start Gauss–Newton from: ω
     the valid gyroscopes' mean, ``[s, ω̇]`` linear least squares given it.
 
@@ -170,13 +170,20 @@ def motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg):
     av, gv : ndarray of bool, shapes (K,), (G,) — valid triads
     r : ndarray, shape (K, 3) — positions, m
     Ta, ba, Tg, bg : ndarray — intrinsics, shapes (K, 3, 3), (K, 3), (G, 3, 3), (G, 3)
+    axis_offsets : ndarray, shape (K, 3, 3), optional — each axis's sensing
+        point relative to its triad's, m (its term is linear in ``ω̇`` too)
     """
     ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
     wg = np.linalg.solve(Tg[ig], (yg[ig] - bg[ig])[..., None])[..., 0]
     w = wg.mean(axis=0)
     ua = np.linalg.solve(Ta[ia], (ya[ia] - ba[ia])[..., None])[..., 0]
     _, J0, A0 = accel_linearization(np.zeros(3), w, np.zeros(3), r[ia])
+    Y = ua - r[ia] @ A0.T
+    if axis_offsets is not None:
+        u_off, J_off = axis_offset_linearization(w, np.zeros(3), axis_offsets[ia])
+        J0 = J0 + J_off
+        Y = Y - u_off
     X = np.concatenate([J0[:, :, 0:3], J0[:, :, 6:9]], axis=2).reshape(-1, 6)
-    Y = (ua - r[ia] @ A0.T).ravel()
+    Y = Y.ravel()
     sol = np.linalg.lstsq(X, Y, rcond=None)[0]
     return np.concatenate([sol[:3], w, sol[3:]])

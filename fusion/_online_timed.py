@@ -62,7 +62,8 @@ from imuarray.fusion._readout_tracker import (
     gyro_delays,
     sawtooth,
 )
-from imuarray.fusion.model import accel_timed_jacobian
+from imuarray.fusion.model import (accel_timed_jacobian, axis_offset_accel,
+                                   axis_offset_linearization)
 
 __all__ = ["TIMING", "OnlineTiming", "TimingNuisance", "timed_fit", "common_level"]
 
@@ -82,7 +83,7 @@ INIT_BAND = 0.3
 REPLAY_PASSES = 2
 
 
-def _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, tau, lag):
+def _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, tau, lag, offsets=None):
     """Whitened residuals (6K,) of one sample under the timed model,
     d(model)/dz (6K, 15), d(model)/dτ' (6K,), d(model)/dc (6K,), and the
     timing terms of the model's accelerometer and gyroscope values (K, 3).
@@ -90,12 +91,20 @@ def _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, tau, lag):
     The model's values come from the Jacobians of
     :func:`~imuarray.fusion.model.accel_timed`: it is ``s + J_r r − τ ṡ``
     exactly (``J_ω(ω, r) ω̇`` is linear in ``r``), its timing term
-    ``τ · d a/dτ``."""
+    ``τ · d a/dτ``. With ``offsets`` (K, 3, 3) each axis is at its own point:
+    the term and its Jacobian in ``[s, ω, ω̇]`` are added
+    (:func:`~imuarray.fusion.model.axis_offset_linearization`; their timing
+    terms, of order ``τ δ``, are left out)."""
     K = r.shape[0]
     s, w, dw, sd, dwg = z[None, 0:3], z[None, 3:6], z[None, 6:9], z[None, 9:12], z[None, 12:15]
     Jm, Jt, Jr = accel_timed_jacobian(w, dw, sd, r, tau[None])
     Jm, Jt, Jr = Jm[0], Jt[0], Jr[0]
     ua = s + np.einsum("kij,kj->ki", Jr, r) - tau[:, None] * sd
+    if offsets is not None:
+        u_off, J_off = axis_offset_linearization(w[0], dw[0], offsets)
+        ua = ua + u_off
+        Jm = Jm.copy()
+        Jm[:, :, 0:9] += J_off
     ta = tau[:, None] * Jt  # accel_timed − accel_physical
     tg = (lag - tau)[:, None] * dwg  # gyro_timed − ω
     ra = (ya - np.einsum("kij,kj->ki", Ta, ua) - ba) * wa[:, None]
@@ -111,7 +120,7 @@ def _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, tau, lag):
 
 
 def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remainder_std,
-              iterations=2, nuisance=False):
+              iterations=2, nuisance=False, axis_offsets=None):
     """One sample's motion under the first-order timed model, its timing
     terms and what it says about the ages and the lag.
 
@@ -127,6 +136,8 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     period, remainder_std : float — P and the prior σ of ``ε``, s
     iterations : int — rounds of (two Gauss–Newton steps, ε in closed form)
     nuisance : bool — also return the :class:`TimingNuisance` of the fit
+    axis_offsets : ndarray, shape (K, 3, 3), optional — each accelerometer
+        axis's sensing point relative to its triad's, m
 
     Returns
     -------
@@ -149,11 +160,13 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
     iv = 1.0 / remainder_std ** 2
     for _ in range(iterations):
         for _ in range(2):
-            res, A, _, _, _, _ = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag)
+            res, A, _, _, _, _ = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag,
+                                       axis_offsets)
             H = A.T @ A
             H[np.diag_indices(15)] += 1e-12 * np.diag(H) + 1e-300
             z = z + np.linalg.solve(H, A.T @ res)
-        res, _, Dt, _, _, _ = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag)
+        res, _, Dt, _, _, _ = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag,
+                                    axis_offsets)
         r0 = res + Dt * eps[chip]  # residual at ε = 0
         sdr = np.bincount(chip, Dt * r0, K)
         sdd = np.bincount(chip, Dt * Dt, K)
@@ -173,7 +186,8 @@ def timed_fit(ya, yg, wa, wg, Ta, ba, Tg, bg, r, m, saw, lag, *, period, remaind
                 take = cost < best
                 best, eps_new = np.where(take, cost, best), np.where(take, e_b, eps_new)
         eps = eps_new
-    res, A, Dt, Dc, ta, tg = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag)
+    res, A, Dt, Dc, ta, tg = _rows(ya, yg, wa, wg, Ta, ba, Tg, bg, r, z, saw + eps, lag,
+                                   axis_offsets)
     # the measured age: ε from the data alone
     r0 = res + Dt * eps[chip]
     sdr = np.bincount(chip, Dt * r0, K)
@@ -397,9 +411,17 @@ class OnlineTiming:
         va, vg = self._noise()
         r, Ta, ba, Tg, bg = self._params()
         ya0, yg0 = np.where(av[..., None], ya, 0.0), np.where(gv[..., None], yg, 0.0)
-        mo = estimate_motion(ya0, yg0, r, accel_std=np.sqrt(va), gyro_std=np.sqrt(vg),
-                             accel_valid=av, gyro_valid=gv, reference=self.reference,
-                             accel_gain=Ta, accel_bias=ba, gyro_gain=Tg, gyro_bias=bg)
+        kw = dict(accel_std=np.sqrt(va), gyro_std=np.sqrt(vg), accel_valid=av, gyro_valid=gv,
+                  reference=self.reference, accel_gain=Ta, accel_bias=ba, gyro_gain=Tg,
+                  gyro_bias=bg)
+        mo = estimate_motion(ya0, yg0, r, **kw)
+        if self.axis_offsets is not None:
+            # each axis at its own point: the readings corrected at that
+            # motion, and the motion again
+            du = axis_offset_accel(mo.w, mo.dw, self.axis_offsets)
+            du = np.where(np.isfinite(du), du, 0.0)
+            ya1 = np.where(av[..., None], ya0 - np.einsum("kij,nkj->nki", Ta, du), 0.0)
+            mo = estimate_motion(ya1, yg0, r, **kw)
         fin = np.all(np.isfinite(np.c_[mo.s, mo.w, mo.dw]), axis=1)
         t, ya0, yg0, av, gv = t[fin], ya0[fin], yg0[fin], av[fin], gv[fin]
         s, w, dw = mo.s[fin], mo.w[fin], mo.dw[fin]
@@ -442,7 +464,8 @@ class OnlineTiming:
             for j, i in enumerate(fast):
                 m = np.r_[s[i], w[i], dw[i]]
                 out = timed_fit(ya0[i], yg0[i], wa_ * av[i], wg_ * gv[i], Ta, ba, Tg, bg, r, m,
-                                saw[i], c, period=P, remainder_std=self._t_eps_std)
+                                saw[i], c, period=P, remainder_std=self._t_eps_std,
+                                axis_offsets=self.axis_offsets)
                 if np.isfinite(out[5]) and np.isfinite(out[6]):
                     H += out[5]
                     S += out[6]
@@ -490,12 +513,13 @@ class OnlineTiming:
             if not (gv.any() and av[self.reference] and av.sum() >= 3):
                 out.append(None)
                 continue
-            m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+            m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, self.axis_offsets)
             saw = sawtooth(np.array([t]), phase, beat, self._t_period)[0]
             ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
             da, dg, _, _, _, h, sc, nuis = timed_fit(
                 ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, lag,
-                period=self._t_period, remainder_std=self._t_eps_std, nuisance=True)
+                period=self._t_period, remainder_std=self._t_eps_std, nuisance=True,
+                axis_offsets=self.axis_offsets)
             if not np.all(np.isfinite(np.r_[da.ravel(), dg.ravel(), h, sc])):
                 out.append(None)
                 continue
@@ -549,13 +573,14 @@ class OnlineTiming:
             return ya, yg, 0, None
         va, vg = self._noise()
         r, Ta, ba, Tg, bg = self._params()
-        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, self.axis_offsets)
         saw = self._tracker.predict(t)
         c = self._lag_now()
         ya0, yg0 = np.where(av[:, None], ya, 0.0), np.where(gv[:, None], yg, 0.0)
         da, dg, z, tau_meas, info, h_c, s_c, nuis = timed_fit(
             ya0, yg0, av / np.sqrt(va), gv / np.sqrt(vg), Ta, ba, Tg, bg, r, m, saw, c,
-            period=self._t_period, remainder_std=self._t_eps_std, nuisance=True)
+            period=self._t_period, remainder_std=self._t_eps_std, nuisance=True,
+            axis_offsets=self.axis_offsets)
         if not (np.isfinite(da).all() and np.isfinite(dg).all()):
             return ya, yg, 0, None
         if np.linalg.norm(z[6:9]) > DW_MIN:

@@ -92,12 +92,13 @@ import math
 
 import numpy as np
 
+from imuarray.fusion._checks import axis_offsets_array
 from imuarray.fusion.model import positions_array
 from imuarray.fusion._ekf_state import InformationState, per_triad_var, prior_position_cov
 from imuarray.fusion._ekf_update import (KERNELS, GatedUpdate, check_mask, chi2_ppf,
                                          load_kernels, update_buffers)
 from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
-                                   gain_inverse, remove_intrinsics)
+                                   axis_offset_linearization, gain_inverse, remove_intrinsics)
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
 from imuarray.fusion.process import discretize_motion, motion_noise, motion_state_space
 from imuarray.fusion.results import FilterResult, UpdateResult
@@ -176,6 +177,11 @@ class ArrayEKF(InformationState, GatedUpdate):
         on); ``"track"`` its beats and lag, the phases acquired from the
         log and tracked; ``"auto"`` (default, or True) the acquired phases
         decide between the two; ``"off"`` (or False) no correction.
+    axis_offsets : array_like, shape (K, 3, 3), optional, keyword-only
+        Each accelerometer axis's sensing point, m, board frame, indexed
+        ``[triad, board axis, xyz]``: axis ``a`` of triad ``k`` is Eq. 1
+        at ``r_k + δ_ka`` (see the module). None or zeros: one point per
+        triad (the filter is then the one without offsets, bit for bit).
 
     Examples
     --------
@@ -201,9 +207,10 @@ class ArrayEKF(InformationState, GatedUpdate):
                  omega_std=10.0, domega_std=1000.0, specific_force_std=30.0,
                  gate_probability=0.9999, accel_gain=None, accel_bias=None,
                  gyro_gain=None, gyro_bias=None, kernels="auto", readout_timing=None,
-                 timing="auto"):
+                 timing="auto", axis_offsets=None):
         r = positions_array(positions, reference)
         K = r.shape[0]
+        offsets = axis_offsets_array(axis_offsets, K)
         if kernels not in KERNELS:
             raise ValueError(f"kernels must be one of {KERNELS}; got {kernels!r}")
         self.kernels = kernels
@@ -233,7 +240,7 @@ class ArrayEKF(InformationState, GatedUpdate):
         self._gain_inv = tuple(None if g is None else gain_inverse(g)
                                for g in (self._intrinsics[0], self._intrinsics[2]))
 
-        InformationState.__init__(self, K, reference, accel_bias_std is not None)
+        InformationState.__init__(self, K, reference, accel_bias_std is not None, offsets)
         n = self.n_states
         rel = r - r[self.reference]
         x = np.zeros(n)
@@ -307,6 +314,9 @@ class ArrayEKF(InformationState, GatedUpdate):
             As for :class:`ArrayEKF`, ``cal.timing`` the read-out timing
             (a calibration without one gives the filter without timing).
 
+        The calibration's ``axis_offsets`` (each accelerometer axis's sensing
+        point, (K, 3, 3) m), if it has them, are the filter's.
+
         Returns
         -------
         ArrayEKF
@@ -346,7 +356,8 @@ class ArrayEKF(InformationState, GatedUpdate):
                    accel_bias=getattr(cal, "accel_bias", None),
                    gyro_gain=getattr(cal, "gyro_gain", None),
                    gyro_bias=getattr(cal, "gyro_bias", None),
-                   readout_timing=getattr(cal, "timing", None), timing=timing)
+                   readout_timing=getattr(cal, "timing", None), timing=timing,
+                   axis_offsets=getattr(cal, "axis_offsets", None))
 
     # ----------------------------------------------------------- discretise --
     def discretize(self, dt):
@@ -584,11 +595,16 @@ class ArrayEKF(InformationState, GatedUpdate):
             y = accel[av] - accel_physical(np.zeros((1, 3)), w, np.zeros((1, 3)), r)[0]
             if self._bias is not None:
                 y = y - self.accel_bias_estimate[av]
+            if self.axis_offsets is not None:
+                a_off, J_off = axis_offset_linearization(w[0], np.zeros(3), self.axis_offsets[av])
+                y = y - a_off
             if av.sum() < 3:  # dw is not determined: set s only
                 self._x[_S] = y.mean(axis=0)
             else:
                 # y_k = s + dw x r_k is linear in [s, dw]: least squares
                 Jm = accel_jacobian_motion(w, r)[0]
+                if self.axis_offsets is not None:
+                    Jm = Jm + J_off  # the offsets' term is linear in dw too
                 M = np.concatenate([Jm[..., _S], Jm[..., _DW]], axis=2).reshape(-1, 6)
                 sol = np.linalg.lstsq(M, y.ravel(), rcond=None)[0]
                 self._x[_S] = sol[:3]

@@ -37,6 +37,7 @@ __all__ = [
     "centripetal_matrix",
     "accel_physical",
     "axis_offset_accel",
+    "axis_offset_linearization",
     "accel_jacobian_motion",
     "accel_jacobian_position",
     "accel_linearization",
@@ -347,6 +348,8 @@ def _linearization_basis():
 _LIN_BASIS = _linearization_basis()
 _ONE = np.ones(1)
 _E3 = np.eye(3)
+_ZERO3 = np.zeros(3)
+_AXES = np.arange(3)
 
 
 def accel_linearization(s, w, dw, positions):
@@ -391,6 +394,50 @@ def accel_linearization(s, w, dw, positions):
     C = np.ascontiguousarray(M[:, 18:].T)
     return a, J, C
 
+
+
+def axis_offset_linearization(w, dw, offsets):
+    """:func:`axis_offset_accel` at one sample and its Jacobian in the
+    motion, for every triad: what the streaming filters add to
+    :func:`accel_linearization` when each axis senses at its own point.
+
+    Axis ``a`` of triad ``k`` reads Eq. 1 at ``r_k + δ_ka``; the term is row
+    ``a`` of Eq. 1's rotational part at the point ``δ_ka``, so both come
+    from :func:`accel_linearization` at the ``3 K`` points ``δ_ka``. The
+    term does not depend on ``s`` (its columns are zero) nor on ``r_k``
+    (the position Jacobian of Eq. 1 is unchanged).
+
+    Parameters
+    ----------
+    w : array_like, shape (3,) — angular velocity, rad/s, board frame
+    dw : array_like, shape (3,) — angular acceleration, rad/s², board frame
+    offsets : array_like, shape (K, 3, 3)
+        ``δ_ka`` in m, board frame, indexed ``[triad, board axis, xyz]``.
+
+    Returns
+    -------
+    a : ndarray, shape (K, 3) — m/s², to add to Eq. 1's value
+    J_motion : ndarray, shape (K, 3, 9) — ``d a / d[s, w, dw]``, to add to
+        Eq. 1's (``s`` columns zero)
+
+    Examples
+    --------
+    Spinning at 10 rad/s about z, an x axis 1 mm further out along x reads
+    0.1 m/s² more towards the axis, and 0.02 m/s² more per rad/s of ω_z:
+
+    >>> import numpy as np
+    >>> d = np.zeros((1, 3, 3)); d[0, 0, 0] = 1e-3
+    >>> a, J = axis_offset_linearization([0, 0, 10.0], [0, 0, 0], d)
+    >>> np.round(a[0], 12), np.round(J[0, 0, 3:6], 12)
+    (array([-0.1,  0. ,  0. ]), array([ 0.  ,  0.  , -0.02]))
+    """
+    d = np.asarray(offsets, dtype=float)
+    K = d.shape[0]
+    a, J, _ = accel_linearization(_ZERO3, w, dw, d.reshape(3 * K, 3))
+    a = a.reshape(K, 3, 3)[:, _AXES, _AXES]  # row a of the point of axis a
+    J = J.reshape(K, 3, 3, 9)[:, _AXES, _AXES]  # (K, 3, 9), a copy
+    J[:, :, 0:3] = 0.0
+    return a, J
 
 
 # ---------------------------------------------------------------------------

@@ -109,14 +109,14 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from imuarray.errors import FilterDivergence
-from imuarray.fusion._checks import noise_std
+from imuarray.fusion._checks import axis_offsets_array, noise_std
 from imuarray.fusion._online_parts import (
     COL9, INTRINSICS, ROW9, Layout, motion_start)
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
 from imuarray.fusion._online_static import StaticPoses
 from imuarray.fusion._online_timed import OnlineTiming
-from imuarray.fusion.model import GRAVITY, accel_linearization
+from imuarray.fusion.model import GRAVITY, accel_linearization, axis_offset_linearization
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
 __all__ = ["OnlineCalibrator", "OnlineUpdate", "OnlineResult", "INTRINSICS"]
@@ -181,6 +181,13 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
     timing_period : float — register update period P, s (default 1 ms)
     timing_beat_range : (float, float) — beats searched without ``timing_beat``, Hz
     timing_remainder_std : float — prior σ of each age's per-sample remainder, s
+    axis_offsets : array_like, shape (K, 3, 3), optional
+        Each accelerometer axis's sensing point, m, board frame, indexed
+        ``[triad, board axis, xyz]``: axis ``a`` of triad ``k`` reads Eq. 1
+        at ``r_k + δ_ka`` (the accelerometer size effect; e.g. a board's
+        ``axis_offsets``), in every sample's motion fit and its Jacobian
+        (see the module); the positions ``r_k`` stay the triads'. None or
+        zeros: one point per triad, the filter as without them bit for bit.
 
     Examples
     --------
@@ -206,12 +213,16 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
                  segment_seconds=0.5, motion_iterations=3, gravity=GRAVITY,
                  gauge_weight=1e12, min_rate=0.0, timing="auto", timing_beat=None,
                  timing_lag=None, timing_lag_std=5e-3, timing_period=1e-3,
-                 timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3):
+                 timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3,
+                 axis_offsets=None):
         r = np.asarray(positions, dtype=float)
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
                              f"got shape {r.shape}")
         K, G = r.shape[0], int(n_gyro)
+        #: (K, 3, 3) m or None: each accelerometer axis's sensing point
+        #: relative to its triad's
+        self.axis_offsets = axis_offsets_array(axis_offsets, K)
         if G < 1:
             raise ValueError(f"n_gyro must be >= 1; got {n_gyro}")
         if isinstance(reference, bool) or not 0 <= int(reference) < K:
@@ -444,14 +455,19 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         ia, ig = np.flatnonzero(av), np.flatnonzero(gv)
         # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
         # squares, then Gauss–Newton on all nine (iterated to the sample)
-        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg)
+        m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, self.axis_offsets)
         self._excitation(float(time), m[3:6], ia)
         W0 = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
         Hg_m = np.zeros((3 * ig.size, 9))
         Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
+        d = None if self.axis_offsets is None else self.axis_offsets[ia]
         for it in range(self.motion_iterations + 1):
             u, J, A = accel_linearization(m[0:3], m[3:6], m[6:9], r[ia])
+            if d is not None:  # each axis at its own point: in u (T's rows too) and J
+                u_off, J_off = axis_offset_linearization(m[3:6], m[6:9], d)
+                u = u + u_off
+                J = J + J_off
             ea = ya[ia] - np.einsum("kij,kj->ki", Ta[ia], u) - ba[ia]
             eg = yg[ig] - np.einsum("gij,j->gi", Tg[ig], m[3:6]) - bg[ig]
             e = np.concatenate([ea.ravel(), eg.ravel()])
