@@ -21,7 +21,8 @@ accelerometer axis's sensing point (``OnlineCalibrator(axis_offsets=)``),
 the offsets ``real.delta_mean_um`` of ``benchmarks/study_size_effect.py
 --json FILE`` (K, 3, 3) µm. ``--offsets-form corrected`` leaves the
 offsets' term out of the motion Jacobian (the readings corrected at each
-sample's iterated motion) to compare with the exact term.
+sample's iterated motion; ``bench_axis_offsets_sim.py``) to compare with
+the exact term.
 
 Per run and start: RMS and max distance of the 21 non-reference position
 coordinates to the batch, reported σ over the batch σ (median, min, max),
@@ -61,15 +62,21 @@ def main(argv=None):
     ap.add_argument("--axis-offsets", type=Path, default=None,
                     help="study_size_effect.py's JSON: also run with its five-run mean offsets")
     ap.add_argument("--offsets-form", default="exact", choices=["exact", "corrected"])
+    ap.add_argument("--offsets-only", action="store_true",
+                    help="with --axis-offsets: only the runs with them")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="write every run's final positions (m) there")
     a = ap.parse_args(argv)
-    variants = [None]
+    variants = [] if a.offsets_only and a.axis_offsets is not None else [None]
     if a.axis_offsets is not None:
         import json
 
         variants.append(np.array(json.loads(a.axis_offsets.read_text())["real"]["delta_mean_um"])
                         * 1e-6)
         if a.offsets_form == "corrected":
-            without_offset_jacobian()
+            from bench_axis_offsets_sim import offset_jacobian_left_out
+
+            offset_jacobian_left_out().__enter__()  # for the whole run
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, {platform.python_version()}; "
           f"load average {os.getloadavg()[0]:.2f}")
     logs, cals, offs = {}, {}, {}
@@ -85,6 +92,7 @@ def main(argv=None):
                 if path is not None:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     store[n].save(path)
+    finals = {}  # (start kind, offsets) -> {run: final positions}
     print("| run | start | offsets | RMS vs batch (µm) | max (µm) | RMS vs timing-off batch (µm) | "
           "σ / batch σ median [min, max] | NIS/dof | down-weighted | to nothing | κ | "
           "ms per moving sample (CPU) | locked | beats vs batch RMS (Hz) | c (ms) |")
@@ -112,6 +120,7 @@ def main(argv=None):
             cpu = time.process_time() - t0
             d = (res.final_positions - cal.positions)[1:].ravel() * 1e6
             d_off = (res.final_positions - offs[n].positions)[1:].ravel() * 1e6
+            finals.setdefault((label.split()[0], delta is not None), {})[n] = res.final_positions
             sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
             r = sd / np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
             beats, lag = "—", "—"
@@ -126,23 +135,35 @@ def main(argv=None):
                   f"{100 * res.downweighted_share:.2f} % | {100 * res.nothing_share:.2f} % | "
                   f"{res.misfit_scale:.0f} | {1e3 * cpu / max(res.n_used, 1):.2f} | "
                   f"{'yes' if f.timing_locked else 'no'} | {beats} | {lag} |", flush=True)
+    summarise(finals, {n: cals[n].positions for n in a.runs}, a.offsets_form)
+    if a.json is not None:
+        import json
+
+        a.json.write_text(json.dumps({f"{k[0]} {'offsets' if k[1] else 'none'}":
+                                      {str(n): p.tolist() for n, p in v.items()}
+                                      for k, v in finals.items()}, indent=1))
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
-def without_offset_jacobian():
-    """The online filter with the offsets' term in its readings' model but
-    not in their motion Jacobian: the readings corrected at every sample's
-    iterated motion, the variant that ``--offsets-form corrected`` measures
-    against the exact term."""
-    from imuarray.fusion import _online_parts, _online_timed, online
-    from imuarray.fusion.model import axis_offset_linearization
+def summarise(finals, batch, form):
+    """Run-to-run scatter of the final positions (std over the runs, RMS over
+    the 21 non-reference coordinates), the batch's alongside, and the RMS
+    over the coordinates of the mean shift that the offsets make."""
+    def scatter(P):
+        return float(np.sqrt(np.mean(np.std(np.stack(P)[:, 1:], axis=0, ddof=1) ** 2)) * 1e6)
 
-    def value_only(w, dw, offsets):
-        u, J = axis_offset_linearization(w, dw, offsets)
-        return u, np.zeros_like(J)
-
-    for module in (online, _online_parts, _online_timed):
-        module.axis_offset_linearization = value_only
+    if len(batch) > 1:
+        print(f"run-to-run scatter, RMS over the coordinates: batch {scatter(list(batch.values())):.1f} µm")
+    for (start, with_d), v in finals.items():
+        if len(v) > 1:
+            print(f"  online from {start}, offsets {form if with_d else 'none'}: "
+                  f"{scatter(list(v.values())):.1f} µm")
+        plain = finals.get((start, False)) if with_d else None
+        if plain:
+            common = [n for n in v if n in plain]
+            d = np.mean([v[n] - plain[n] for n in common], axis=0)[1:]
+            print(f"  from {start}: mean shift with the offsets, RMS over the coordinates "
+                  f"{np.sqrt(np.mean(d ** 2)) * 1e6:.1f} µm ({len(common)} runs)")
 
 
 if __name__ == "__main__":

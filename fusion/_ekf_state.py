@@ -36,7 +36,8 @@ from scipy.linalg.lapack import dpotrf, dpotri
 
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import noise_std
-from imuarray.fusion.model import MOTION_SLICES, accel_linearization, axis_offset_linearization
+from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_linearization,
+                                   accel_physical, axis_offset_linearization)
 
 __all__ = ["InformationState", "spd_inverse_from_factor", "per_triad_var",
            "prior_position_cov"]
@@ -243,6 +244,49 @@ class InformationState:
         if self._bias is not None:
             a_pred += x[self._own[:, 3:6]]
         return a_pred, J, C
+
+    def initialize(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
+        """Set the motion states from one sample, keeping the covariance.
+
+        ``w`` becomes the mean of the valid gyroscope triads; ``s`` and
+        ``dw`` the least-squares solution of Eq. 1 at the current positions
+        given that ``w``. Positions and biases are left alone.
+
+        Parameters
+        ----------
+        accel : array_like, shape (K, 3) — m/s²
+        gyro : array_like, shape (G, 3) — rad/s
+        accel_valid, gyro_valid : array_like of bool, optional
+        """
+        accel = np.asarray(accel, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        av = np.ones(accel.shape[0], bool) if accel_valid is None else np.asarray(accel_valid, bool)
+        gv = np.ones(gyro.shape[0], bool) if gyro_valid is None else np.asarray(gyro_valid, bool)
+        av = av & np.all(np.isfinite(accel), axis=1)
+        gv = gv & np.all(np.isfinite(gyro), axis=1)
+        accel, gyro = self._correct(accel, gyro)
+        if gv.any():
+            self._x[_W] = gyro[gv].mean(axis=0)
+        if av.any():
+            r = self.positions[av]
+            w = self._x[None, _W]
+            y = accel[av] - accel_physical(np.zeros((1, 3)), w, np.zeros((1, 3)), r)[0]
+            if self._bias is not None:
+                y = y - self.accel_bias_estimate[av]
+            if self.axis_offsets is not None:
+                a_off, J_off = axis_offset_linearization(w[0], np.zeros(3), self.axis_offsets[av])
+                y = y - a_off
+            if av.sum() < 3:  # dw is not determined: set s only
+                self._x[_S] = y.mean(axis=0)
+            else:
+                # y_k = s + dw x r_k is linear in [s, dw]: least squares
+                Jm = accel_jacobian_motion(w, r)[0]
+                if self.axis_offsets is not None:
+                    Jm = Jm + J_off  # the offsets' term is linear in dw too
+                M = np.concatenate([Jm[..., _S], Jm[..., _DW]], axis=2).reshape(-1, 6)
+                sol = np.linalg.lstsq(M, y.ravel(), rcond=None)[0]
+                self._x[_S] = sol[:3]
+                self._x[_DW] = sol[3:]
 
     def measurement_matrix(self, gyro_count=1):
         """The dense Jacobian ``H`` of all triads at the current state, for

@@ -182,12 +182,9 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
     timing_beat_range : (float, float) — beats searched without ``timing_beat``, Hz
     timing_remainder_std : float — prior σ of each age's per-sample remainder, s
     axis_offsets : array_like, shape (K, 3, 3), optional
-        Each accelerometer axis's sensing point, m, board frame, indexed
-        ``[triad, board axis, xyz]``: axis ``a`` of triad ``k`` reads Eq. 1
-        at ``r_k + δ_ka`` (the accelerometer size effect; e.g. a board's
-        ``axis_offsets``), in every sample's motion fit and its Jacobian
-        (see the module); the positions ``r_k`` stay the triads'. None or
-        zeros: one point per triad, the filter as without them bit for bit.
+        ``δ_ka``, m, ``[triad, board axis, xyz]``: axis ``a`` of triad ``k``
+        reads Eq. 1 at ``r_k + δ_ka`` (e.g. a board's ``axis_offsets``; see
+        the module). None or zeros: the filter without them, bit for bit.
 
     Examples
     --------
@@ -220,9 +217,7 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
                              f"got shape {r.shape}")
         K, G = r.shape[0], int(n_gyro)
-        #: (K, 3, 3) m or None: each accelerometer axis's sensing point
-        #: relative to its triad's
-        self.axis_offsets = axis_offsets_array(axis_offsets, K)
+        self.axis_offsets = axis_offsets_array(axis_offsets, K)  # (K, 3, 3) m or None
         if G < 1:
             raise ValueError(f"n_gyro must be >= 1; got {n_gyro}")
         if isinstance(reference, bool) or not 0 <= int(reference) < K:

@@ -118,7 +118,8 @@ def _run_online(args, log_, cal, UserError):
     if cal is None:
         f = OnlineCalibrator(log_.board.positions, n_gyro=log_.n_gyro, reference=args.reference,
                              position_std=args.position_std, intrinsics=intrinsics,
-                             accel_std=accel_std, gyro_std=gyro_std)
+                             accel_std=accel_std, gyro_std=gyro_std,
+                             axis_offsets=getattr(log_.board, "axis_offsets", None))
     else:
         cov = np.array(cal.position_cov, float)
         cov[cal.reference] = np.eye(3) * 1e-6  # the gauge: not a state
@@ -129,7 +130,8 @@ def _run_online(args, log_, cal, UserError):
                              gyro_gain=cal.gyro_gain, gyro_bias=cal.gyro_bias,
                              accel_std=accel_std, gyro_std=gyro_std,
                              timing_beat=None if tm is None else tm.beat,
-                             timing_lag=None if tm is None else tm.lag)
+                             timing_lag=None if tm is None else tm.lag,
+                             axis_offsets=getattr(cal, "axis_offsets", None))
     start = f.positions
     res = f.run(log_, decimate=args.decimate, progress=not args.no_progress)
     return res, f, start
@@ -148,7 +150,8 @@ def _run_ekf(args, log_, cal, UserError):
                             "(m/s²) and --gyro-std (rad/s)")
         ekf = ArrayEKF(log_.board.positions, accel_std=args.accel_std,
                        gyro_std=args.gyro_std, position_std=args.position_std,
-                       jerk_density=args.jerk_density, reference=args.reference)
+                       jerk_density=args.jerk_density, reference=args.reference,
+                       axis_offsets=getattr(log_.board, "axis_offsets", None))
     start = ekf.positions
     res = ekf.run(log_, progress=not args.no_progress, decimate=args.decimate)
     return res, (start, ekf.reference)
