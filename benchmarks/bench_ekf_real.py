@@ -36,6 +36,7 @@ common shift removed) and the lag ``c``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import time
@@ -68,6 +69,7 @@ def main(argv=None):
                     help="write every run's final positions (m) there")
     a = ap.parse_args(argv)
     variants = [] if a.offsets_only and a.axis_offsets is not None else [None]
+    stack = contextlib.ExitStack()
     if a.axis_offsets is not None:
         import json
 
@@ -76,7 +78,7 @@ def main(argv=None):
         if a.offsets_form == "corrected":
             from bench_axis_offsets_sim import offset_jacobian_left_out
 
-            offset_jacobian_left_out().__enter__()  # for the whole run
+            stack.enter_context(offset_jacobian_left_out())  # for the whole run
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, {platform.python_version()}; "
           f"load average {os.getloadavg()[0]:.2f}")
     logs, cals, offs = {}, {}, {}

@@ -1,8 +1,8 @@
 """Validation of the arguments every estimator shares: noise levels,
-sensor positions and each accelerometer axis's sensing point. One behaviour everywhere: a σ must be positive and finite
-(``inf`` and ``nan`` are refused, as is 0), positions finite metres of shape
-(K, 3). Internal API of :mod:`imuarray.fusion` and
-:mod:`imuarray.calibration`.
+sensor positions and each accelerometer axis's sensing point. One behaviour
+everywhere: a σ must be positive and finite (``inf`` and ``nan`` are
+refused, as is 0), positions finite metres of shape (K, 3). Internal API
+of :mod:`imuarray.fusion` and :mod:`imuarray.calibration`.
 """
 
 from __future__ import annotations
@@ -129,10 +129,10 @@ def axis_offsets_array(offsets, count):
     --------
     >>> axis_offsets_array(np.zeros((2, 3, 3)), 2) is None
     True
-    >>> axis_offsets_array(np.zeros((2, 3)), 2)
+    >>> axis_offsets_array(np.zeros((2, 3)), 2)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: axis_offsets must be finite offsets in m of shape (2, 3, 3) ([triad, board axis, xyz]); got shape (2, 3)
+    ValueError: axis_offsets must be finite offsets in m of shape (2, 3, 3) ... got shape (2, 3)
     """
     if offsets is None:
         return None

@@ -81,6 +81,18 @@ are acquired from the first fast samples and tracked. ``timing="auto"``
 tells the two apart by the acquired phases; ``timing=False`` switches the
 correction off (the filter is then the one without timing, bit for bit).
 
+Per-axis sensing points (``axis_offsets``, the accelerometer size effect):
+axis ``a`` of triad ``k`` is Eq. 1 at ``r_k + δ_ka``, its term and motion
+Jacobian added to the prediction and ``H`` at the state
+(:func:`~imuarray.fusion.model.axis_offset_linearization`); the position
+Jacobian is unchanged. Chosen over correcting the readings at the predicted
+motion (the term without its Jacobian), at the same cost: on 30 s at
+62.5 Hz with the bottom triads' x and y axes 0.5 mm out both end 13–32 µm
+from the truth (without the offsets 129–165 µm, seeds 0–3), their errors
+within 0.5 µm of each other; in the online filter with read-out timing the
+exact term ends 7–13 µm closer (``benchmarks/RESULTS_ekf_real.md``). The
+read-out timing correction fits each sample without them.
+
 This module imports numpy and scipy; numba, python-control, threadpoolctl and
 tqdm are imported only by the functions that need them.
 """

@@ -95,6 +95,11 @@ per-sample unknowns eliminated with the motion
 readings taken at one instant leave it off and the result unchanged.
 Figures and limits: ``docs/online_filter.md``.
 
+Per-axis sensing points (``axis_offsets``): axis ``a`` of triad ``k`` is Eq. 1
+at ``r_k + δ_ka`` in every sample's motion fit, Jacobian and timed fit; on the
+real runs (five-run mean offsets) κ̄ falls by 13–22 % and the run-to-run
+scatter of the positions from 30.3 to 24.8 µm (``benchmarks/RESULTS_ekf_real.md``).
+
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
 the sphere of known radius as the nuisance, eliminated pose by pose.
