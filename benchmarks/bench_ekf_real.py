@@ -62,6 +62,9 @@ def main(argv=None):
                     choices=["nominal", "init"])
     ap.add_argument("--axis-offsets", type=Path, default=None,
                     help="study_size_effect.py's JSON: also run with its five-run mean offsets")
+    ap.add_argument("--board-offsets", action="store_true",
+                    help="the online filter with the log's board offsets only (the loader's "
+                         "measured board; the batch uses them by default)")
     ap.add_argument("--offsets-form", default="exact", choices=["exact", "corrected"])
     ap.add_argument("--offsets-only", action="store_true",
                     help="with --axis-offsets: only the runs with them")
@@ -69,6 +72,8 @@ def main(argv=None):
                     help="write every run's final positions (m) there")
     a = ap.parse_args(argv)
     variants = [] if a.offsets_only and a.axis_offsets is not None else [None]
+    if a.board_offsets:
+        variants = ["board"]
     stack = contextlib.ExitStack()
     if a.axis_offsets is not None:
         import json
@@ -105,6 +110,8 @@ def main(argv=None):
                   if s[0].split()[0] in a.starts]
         for (label, init), delta in ((s, d) for s in starts for d in variants):
             lg, cal = logs[n], cals[n]
+            if isinstance(delta, str):
+                delta = lg.board.axis_offsets
             if init is None:
                 f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=a.timing,
                                      axis_offsets=delta)

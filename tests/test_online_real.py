@@ -28,7 +28,8 @@ def real_slice():
                   accel_valid=log_.accel_valid[idx], gyro_valid=log_.gyro_valid[idx],
                   pose=seg.pose[idx])
     # without the read-out timing: compare with the batch of that model
-    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro, timing="off")
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro, timing="off",
+                         axis_offsets=sl.board.axis_offsets)
     res = f.run(sl)
     return sl, f, res, calibrate(sl, model="full", timing="off")
 
@@ -36,7 +37,8 @@ def real_slice():
 @pytest.fixture(scope="module")
 def real_slice_timed(real_slice):
     sl = real_slice[0]
-    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro)  # timing="auto"
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro,  # timing="auto"
+                         axis_offsets=sl.board.axis_offsets)
     return f, f.run(sl)
 
 
