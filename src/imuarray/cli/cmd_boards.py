@@ -42,12 +42,13 @@ def run(args):
     if args.board is None:
         if args.save:
             raise ValueError("--save needs the board to write: imuarray boards NAME --save FILE")
-        print(f"{'name':<18} {'IMUs':>4} {'gyros':>5}  extent (mm)")
+        print(f"{'name':<27} {'IMUs':>4} {'gyros':>5}  extent (mm)        axis sensing points")
         for name in BUILTIN_BOARDS:
             b = builtin_board(name)
             ext = (b.positions.max(axis=0) - b.positions.min(axis=0)) * 1e3
-            print(f"{name:<18} {b.n_accel:>4} {b.n_gyro:>5}  "
-                  f"{ext[0]:.1f} x {ext[1]:.1f} x {ext[2]:.1f}")
+            points = "measured" if b.has_axis_offsets else "one per IMU"
+            print(f"{name:<27} {b.n_accel:>4} {b.n_gyro:>5}  "
+                  f"{ext[0]:.1f} x {ext[1]:.1f} x {ext[2]:.1f}     {points}")
         print("\nimuarray boards NAME --save my_board.yaml writes one as a file to edit")
         return 0
     board = resolve_board(args.board)
@@ -59,6 +60,16 @@ def run(args):
         gyros = ",".join(str(g) for g in np.flatnonzero(board.gyro_imu == k)) or "-"
         print(f"{k:>4} {spec.name if spec else '':<12} {x:8.3f} {y:8.3f} {z:8.3f}  "
               f"{gyros:>4}  {(spec.rostopic or '') if spec else ''}")
+    if board.has_axis_offsets:
+        print("\nper-axis sensing points, mm from the IMU's position (board frame), "
+              "each axis along its own direction:")
+        print(f"{'IMU':>4} {'x axis':>8} {'y axis':>8} {'z axis':>8}   largest |δ| (mm)   σ up to (mm)")
+        for k in range(board.n_accel):
+            d = board.axis_offsets[k] * 1e3
+            sd = ("" if board.axis_offset_std is None
+                  else f"{board.axis_offset_std[k].max() * 1e3:.3f}")
+            print(f"{k:>4} {d[0, 0]:8.3f} {d[1, 1]:8.3f} {d[2, 2]:8.3f}   "
+                  f"{np.linalg.norm(d, axis=1).max():16.3f}   {sd:>12}")
     if args.save:
         path = board.save(args.save, overwrite=args.force)
         print(f"wrote {path}")
