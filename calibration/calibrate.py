@@ -171,10 +171,12 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         and the sawtooth explains at least a fifth of the gyroscope residual
         beyond a null test) and otherwise returns the calibration without
         timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
-        recordings it takes the run-to-run position scatter from 53 to 28 µm
-        (median per coordinate) at 2.0–2.4× the CPU time of ``timing="off"``
-        (``benchmarks/RESULTS_timing.md``, "Speed of a timed calibrate"); each
-        pass after the first starts from the one before.
+        recordings, without the offsets and the weights, it takes the
+        run-to-run position scatter from 53 to 28 µm (median per coordinate;
+        ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
+        at 2.3× the CPU time of the calibration without any of the three
+        (``benchmarks/RESULTS_axis_offsets.md``). Each pass after the first
+        starts from the one before.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
