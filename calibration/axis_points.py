@@ -32,9 +32,11 @@ import numpy as np
 from imuarray.fusion.model import (accel_physical, accel_timed, axis_offset_accel,
                                    centripetal_matrix, gyro_timed)
 
-__all__ = ["AxisOffsetFit", "AXIS_OFFSET_MODES", "WEIGHT_MODES", "axis_offset_terms", "board_axis_offsets", "check_weights",
-           "estimate_axis_offsets", "misfit_weights", "resolve_axis_offsets",
-           "WEIGHT_BINS"]
+__all__ = ["AXIS_OFFSET_MODES", "AxisOffsetFit", "WEIGHT_BINS", "WEIGHT_MODES",
+           "axis_offset_terms", "board_axis_offsets", "check_weights", "estimate_axis_offsets",
+           "misfit_weights", "offset_position_sensitivity", "readings_without_offsets",
+           "report_axis_offsets", "resolve_axis_offsets", "with_axis_offsets",
+           "with_offset_uncertainty"]
 
 #: What ``calibrate(axis_offsets=...)`` takes besides an array.
 AXIS_OFFSET_MODES = ("board", "off")

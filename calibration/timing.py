@@ -552,13 +552,12 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     (:mod:`imuarray.calibration.axis_points`), whose terms every pass removes
     from the readings with the timing's, at the same motion; the timing is
     fitted to readings without them. With their σ ``axis_offset_std`` (K,
-    3, 3) m, what that σ moves the positions by is reported
-    (:func:`~imuarray.calibration.axis_points.with_offset_uncertainty`: a systematic part,
-    reported apart from σ). ``weights``:
-    the last pass weights every moving sample by its misfit
-    (:func:`~imuarray.calibration.axis_points.misfit_weights`, from the pass
-    before on the last pass's readings; ``recalibrate`` then takes
-    ``sample_weights=``); not with ``trim``.
+    3, 3) m, what that σ moves the positions by is reported apart from σ
+    (:func:`~imuarray.calibration.axis_points.with_offset_uncertainty`).
+    ``weights``: the last pass weights every moving sample by its misfit
+    (:func:`~imuarray.calibration.axis_points.misfit_weights`, of the last
+    pass's corrected readings at the timed motion; ``recalibrate`` then
+    takes ``sample_weights=``); not with ``trim``.
     """
     from dataclasses import replace
 
