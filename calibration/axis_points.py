@@ -33,7 +33,7 @@ from imuarray.fusion.model import (accel_physical, accel_timed, axis_offset_acce
                                    centripetal_matrix, gyro_timed)
 
 __all__ = ["AXIS_OFFSET_MODES", "AxisOffsetFit", "WEIGHT_BINS", "WEIGHT_MODES",
-           "axis_offset_terms", "board_axis_offsets", "check_weights", "estimate_axis_offsets",
+           "axis_offset_terms", "board_axis_offsets", "masked_offset_terms", "check_weights", "estimate_axis_offsets",
            "misfit_weights", "offset_position_sensitivity", "readings_without_offsets",
            "report_axis_offsets", "resolve_axis_offsets", "with_axis_offsets",
            "with_offset_uncertainty"]
@@ -80,6 +80,17 @@ def axis_offset_terms(Ta, w, dw, offsets):
     """What the offsets add to the accelerometer readings at the motion
     ``(w, dw)`` (n, 3): ``T_k (axis_offset_accel)``, (n, K, 3) m/s²."""
     return np.einsum("kij,nkj->nki", Ta, axis_offset_accel(w, dw, offsets))
+
+
+def masked_offset_terms(pb, w, dw, offsets):
+    """:func:`axis_offset_terms` for the samples ``pb``
+    (:class:`~imuarray.calibration.timing.TimingData`) at their motion
+    ``(w, dw)``, zero on invalid readings and on samples whose motion is not
+    finite: what to subtract from their accelerometer readings."""
+    ok = np.all(np.isfinite(np.concatenate([w, dw], axis=1)), axis=1)
+    da = axis_offset_terms(pb.Ta, np.where(ok[:, None], w, 0.0), np.where(ok[:, None], dw, 0.0),
+                           offsets)
+    return np.where(pb.accel_valid[..., None] & ok[:, None, None], da, 0.0)
 
 
 def _bins(x, y, v, nb):
@@ -223,7 +234,7 @@ def estimate_axis_offsets(log_, cal, *, offsets=None):
     K = pb.r.shape[0]
     base = np.zeros((K, 3, 3)) if offsets is None else np.asarray(offsets, float)
     if offsets is not None:
-        accel = pb.accel - axis_offset_terms(pb.Ta, w, dw, base) * pb.accel_valid[..., None]
+        accel = pb.accel - masked_offset_terms(pb, w, dw, base)
         pb = TimingData(pb.time, accel, pb.gyro, pb.accel_valid, pb.gyro_valid, pb.Ta, pb.ba,
                         pb.Tg, pb.bg, pb.r, pb.sa, pb.sg)
     tau = tm.delay(pb.time)
@@ -336,8 +347,7 @@ def readings_without_offsets(log_, cal):
     if cal.axis_offsets is None:
         return accel
     idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
-    da = axis_offset_terms(pb.Ta, w, dw, cal.axis_offsets)
-    accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
+    accel[idx] -= masked_offset_terms(pb, w, dw, cal.axis_offsets)
     return accel
 
 
@@ -353,10 +363,8 @@ def with_axis_offsets(log_, first, recalibrate, offsets, std, *, trim):
     logged = log_ if log_.pose is not None else log_.with_pose(pose)
     idx, pb, (s, w, dw) = moving_timing_data(logged, first, pose)
     ok = np.all(np.isfinite(np.concatenate([w, dw], axis=1)), axis=1)
-    da = axis_offset_terms(pb.Ta, np.where(ok[:, None], w, 0.0), np.where(ok[:, None], dw, 0.0),
-                           offsets)
     accel = np.array(log_.accel, dtype=float)
-    accel[idx] -= np.where(pb.accel_valid[..., None] & ok[:, None, None], da, 0.0)
+    accel[idx] -= masked_offset_terms(pb, w, dw, offsets)
     corrected = logged.with_readings(accel=accel)
     cal = recalibrate(corrected, trim, start=first, final=True)
     if std is not None:

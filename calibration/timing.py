@@ -59,7 +59,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.calibration._timing_sigma import timing_sigma
-from imuarray.calibration.axis_points import (axis_offset_terms, misfit_weights,
+from imuarray.calibration.axis_points import (axis_offset_terms, masked_offset_terms,
+                                              misfit_weights,
                                               offset_position_sensitivity,
                                               with_offset_uncertainty)
 from imuarray.fusion._readout_tracker import explained_share, gyro_delays
@@ -647,11 +648,7 @@ def without_offsets(pb, motion, offsets):
     ``motion`` removed from its accelerometer readings (where finite)."""
     from dataclasses import replace
 
-    w, dw = motion[1], motion[2]
-    ok = np.all(np.isfinite(np.concatenate([w, dw], axis=1)), axis=1)
-    da = axis_offset_terms(pb.Ta, np.where(ok[:, None], w, 0.0), np.where(ok[:, None], dw, 0.0),
-                           offsets)
-    return replace(pb, accel=pb.accel - np.where(pb.accel_valid[..., None], da, 0.0))
+    return replace(pb, accel=pb.accel - masked_offset_terms(pb, motion[1], motion[2], offsets))
 
 
 def _replace_readings(log_, accel, gyro):
