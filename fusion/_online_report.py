@@ -95,9 +95,10 @@ class OnlineReport:
         reference): the sandwich, exact at the current state."""
         return self.position_stats()[0]
 
-    def _excitation(self, t, w, ia):
+    def _excitation(self, t, w, ia, weight=1.0):
         """Add the position information this sample's gyroscope motion gives
-        (``Aᵀ A`` over twice the noise and misfit variance, ``A`` the
+        (``Aᵀ A`` times the accelerometers' misfit ``weight`` over twice the
+        noise and the local misfit variance, ``A`` the
         centripetal matrix at ω and the difference quotient of ω, the
         reading differenced against the reference)."""
         prev, self._w_prev = self._w_prev, (t, w)
@@ -105,7 +106,8 @@ class OnlineReport:
             return
         A = centripetal_matrix(w, (w - prev[1]) / (t - prev[0]))
         va = self._noise()[0]
-        self._exc[ia] += (A.T @ A)[None] / (2.0 * self.local_misfit * va[ia, None, None])
+        self._exc[ia] += (weight * A.T @ A)[None] / (2.0 * self.local_misfit
+                                                     * va[ia, None, None])
 
     def excitation_std(self):
         """σ of every position coordinate that the gyroscopes' motion so

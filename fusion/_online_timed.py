@@ -306,7 +306,8 @@ class OnlineTiming:
             raise ValueError(f"read-out timing needs one gyroscope per accelerometer (a chip "
                              f"each); the filter has {K} and {G}: pass timing='off'")
         self.timing = timing if K == G else "off"
-        self._t_state = "off" if self.timing == "off" else "acquire"
+        self._t_state = (("warmup" if self._cells is not None else "off") if self.timing == "off"
+                         else "acquire")
         self._t_beat0 = beat
         self._t_period = float(period)
         self._t_band = tuple(float(b) for b in beat_range)
@@ -344,7 +345,7 @@ class OnlineTiming:
         return None if self._tracker is None else np.sqrt(self._tracker.P[:, 1, 1])
 
     def _lag_now(self):
-        k = self.misfit_scale
+        k = self.white_misfit  # the lag's information is white-weighted
         lam = 1.0 / self._t_lag_std ** 2 + self._t_h / k
         return (self._t_lag0 / self._t_lag_std ** 2 + self._t_eta / k) / lam
 
@@ -355,6 +356,7 @@ class OnlineTiming:
         if self._t_state == "on":
             ya_c, yg_c, extra, nuis = self._correct(ya, yg, t, av, gv)
             return self._update(ya_c, yg_c, t, av, gv, extra, nuis)
+        # "acquire" (the sawtooth) or "warmup" (the misfit weights): buffered
         if not self._t_buf:
             self._t_snap = self._state_copy()
         self._t_buf.append(("move", ya, yg, t, av, gv))
@@ -363,10 +365,20 @@ class OnlineTiming:
             self._t_fast += 1
         n_move = sum(1 for e in self._t_buf if e[0] == "move")
         if self._t_fast >= ACQUIRE_FAST or n_move >= ACQUIRE_MAX:
-            if self._acquire():
-                return self._replay()
-            self._t_buf, self._t_snap = [], None
+            return self._end_buffer() or res
         return res
+
+    def _end_buffer(self):
+        """The buffer is full (or the recording ended): the timing acquired
+        and the buffer taken again with it, or (no timing) again with the
+        misfit weights it taught (:meth:`_replay_plain`), or let go."""
+        if self._t_state == "acquire" and self._acquire():
+            return self._replay()
+        if self._cells is not None:
+            return self._replay_plain()
+        self._t_buf, self._t_snap = [], None
+        self._t_state = "off"
+        return None
 
     def settle_timing(self):
         """Decide on the read-out timing with the samples buffered so far (the
@@ -378,16 +390,13 @@ class OnlineTiming:
         -------
         OnlineUpdate or None — of the last buffered sample when replayed
         """
-        if self._t_state != "acquire" or not self._t_buf:
+        if self._t_state not in ("acquire", "warmup") or not self._t_buf:
             return None
-        if self._acquire():
-            return self._replay()
-        self._t_buf, self._t_snap = [], None
-        return None
+        return self._end_buffer()
 
     def _timing_pose(self, args):
         """A static pose arrives: buffered while acquiring (after the first moving sample)."""
-        if self._t_state == "acquire" and self._t_buf and self._t_snap is not None:
+        if self._t_state in ("acquire", "warmup") and self._t_buf and self._t_snap is not None:
             self._t_buf.append(("pose",) + tuple(args))
 
     def _state_copy(self):
@@ -539,7 +548,9 @@ class OnlineTiming:
         res = None
         for _ in range(REPLAY_PASSES):
             corr, H, S = self._buffer_corrections(acq["phase"], acq["beat"], acq["lag"])
+            cells = None if self._cells is None else self._cells.frozen_copy()
             self.__dict__.update(copy.deepcopy(snap))
+            self._cells = cells
             self._t_buf, self._t_snap = [], None
             self.timing_explained = explained
             self._t_state = "replay"
@@ -555,6 +566,8 @@ class OnlineTiming:
                     res = self._update(ya, yg, t, av, gv, extra, nuis)
             self._t_h, self._t_eta = H, H * acq["lag"] + S
             self._t_buf = buf
+        if self._cells is not None:
+            self._cells.thaw()
         self._t_buf = []
         self._t_state = "on"
         self.lag = self._lag_now()

@@ -100,6 +100,14 @@ at ``r_k + δ_ka`` in every sample's motion fit, Jacobian and timed fit; on the
 real runs (five-run mean offsets) κ̄ falls by 13–22 % and the run-to-run
 scatter of the positions from 30.3 to 24.8 µm (``benchmarks/RESULTS_ekf_real.md``).
 
+Misfit weights (``misfit_weights="cells"``, opt-in): each moving sample
+weighted by one over the misfit the samples before it showed in its cell of
+``|ω|``, ``|ω̇|`` (the batch calibrator's weights, streamed;
+:mod:`imuarray.fusion._online_weights`). Not the default: on the real runs
+σ falls to 1.25–1.91 times the weighted batch's, but on the simulator's
+hand-held regime σ comes out too small, as the weighted batch's does
+(``docs/online_filter.md``, "Misfit weights").
+
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
 their mean readings ``ȳ_k = T_k g + b_k`` with the pose's gravity ``g`` on
 the sphere of known radius as the nuisance, eliminated pose by pose.
@@ -121,6 +129,7 @@ from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
 from imuarray.fusion._online_static import StaticPoses
 from imuarray.fusion._online_timed import OnlineTiming
+from imuarray.fusion._online_weights import MisfitCells, MisfitWarmup
 from imuarray.fusion.model import GRAVITY, accel_linearization, axis_offset_linearization
 from imuarray.fusion.online_results import OnlineResult, OnlineUpdate
 
@@ -132,7 +141,7 @@ _RELINEARISE_EVERY = 10  # segments between two relinearisations of the static p
 _SEGMENT_DOUBLES = 2 ** 23
 
 
-class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming):
+class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming, MisfitWarmup):
     """Streaming self-calibration of an inertial sensor array (see the module).
 
     Parameters
@@ -190,6 +199,12 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         ``δ_ka``, m, ``[triad, board axis, xyz]``: axis ``a`` of triad ``k``
         reads Eq. 1 at ``r_k + δ_ka`` (e.g. a board's ``axis_offsets``; see
         the module). None or zeros: the filter without them, bit for bit.
+    misfit_weights : {"off", "cells"}
+        ``"cells"``: each moving sample's accelerometer and gyroscope rows
+        weighted by one over the misfit that the samples before it showed
+        in its cell of ``|ω|`` and ``|ω̇|`` (the batch calibrator's weights,
+        streamed; see the module, "Misfit weights"). Default ``"off"``: the
+        white-noise weights and one misfit scale.
 
     Examples
     --------
@@ -216,13 +231,18 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
                  gauge_weight=1e12, min_rate=0.0, timing="auto", timing_beat=None,
                  timing_lag=None, timing_lag_std=5e-3, timing_period=1e-3,
                  timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3,
-                 axis_offsets=None):
+                 axis_offsets=None, misfit_weights="off"):
         r = np.asarray(positions, dtype=float)
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
                              f"got shape {r.shape}")
         K, G = r.shape[0], int(n_gyro)
         self.axis_offsets = axis_offsets_array(axis_offsets, K)  # (K, 3, 3) m or None
+        if misfit_weights not in ("cells", "off"):
+            raise ValueError(f"misfit_weights must be 'cells' or 'off'; got {misfit_weights!r}")
+        self._cells = MisfitCells() if misfit_weights == "cells" else None
+        self.white_misfit = float(initial_misfit)
+        self._chi_white = 0.0
         if G < 1:
             raise ValueError(f"n_gyro must be >= 1; got {n_gyro}")
         if isinstance(reference, bool) or not 0 <= int(reference) < K:
@@ -456,8 +476,13 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         # the sample's motion: ω from the gyroscopes, [s, ω̇] linear least
         # squares, then Gauss–Newton on all nine (iterated to the sample)
         m = motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, self.axis_offsets)
-        self._excitation(float(time), m[3:6], ia)
-        W0 = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
+        wa = wg = 1.0
+        if self._cells is not None:
+            cell = self._cells.cell(m[3:6], m[6:9])
+            wa, wg = self._cells.weights(cell)
+        self._excitation(float(time), m[3:6], ia, wa)
+        Wwhite = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
+        W0 = np.concatenate([np.repeat(wa / va[ia], 3), np.repeat(wg / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
         Hg_m = np.zeros((3 * ig.size, 9))
         Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
@@ -541,6 +566,12 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
         self._eta_w[used] += dL @ th_lin[used] + dg
         self._solve()
         dth = self._th[used] - th_lin[used]
+        # the residual at the updated θ (and the motion refitted to it), white scale
+        e_post = e - Hu @ dth - Hm @ np.linalg.solve(Nm, gm - Ntm.T @ dth)
+        na3 = 3 * ia.size
+        if self._cells is not None:
+            self._cells.add(cell, float(np.mean(e_post[:na3] ** 2 * Wwhite[:na3])),
+                            float(np.mean(e_post[na3:] ** 2 * Wwhite[na3:])))
         # misfit scales (each term clipped at 25 κ): κ_t from the innovation,
         # κ̄ from the posterior residual (the positions' transient left out)
         # NIS against the innovation covariance R + H P Hᵀ (the parameters'
@@ -554,6 +585,12 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming)
             self._chi_sum += chi_post if first else min(chi_post, 25.0 * self.misfit_scale * dof)
             self._dof_sum += dof
             self.misfit_scale = max(self._chi_sum / self._dof_sum, 1e-12)
+            if self._cells is None:
+                self.white_misfit = self.misfit_scale
+            else:
+                chi_w = float(e_post @ (Wwhite * e_post))
+                self._chi_white += chi_w if first else min(chi_w, 25.0 * self.white_misfit * dof)
+                self.white_misfit = max(self._chi_white / self._dof_sum, 1e-12)
             if self._dof_sum == dof:  # the first sample replaces the initial guess
                 self.local_misfit = max(chi / dof, 1e-12)
             else:
