@@ -50,6 +50,9 @@ def register(subparsers):
     p.add_argument("--filter", choices=("online", "ekf"), default="online",
                    help="online: the self-calibrating filter (default); ekf: the "
                    "motion-model EKF with known intrinsics")
+    p.add_argument("--misfit-weights", choices=("off", "cells"), default="off",
+                   help="online filter: weight each sample by the misfit of its cell of |ω|, "
+                        "|ω̇| (cells; the batch's weights, streamed) or not (default off)")
     p.add_argument("--known-intrinsics", action="store_true",
                    help="with --init: keep the calibration's gains and biases fixed")
     p.add_argument("--decimate", type=int, default=1,
@@ -119,7 +122,8 @@ def _run_online(args, log_, cal, UserError):
         f = OnlineCalibrator(log_.board.positions, n_gyro=log_.n_gyro, reference=args.reference,
                              position_std=args.position_std, intrinsics=intrinsics,
                              accel_std=accel_std, gyro_std=gyro_std,
-                             axis_offsets=getattr(log_.board, "axis_offsets", None))
+                             axis_offsets=getattr(log_.board, "axis_offsets", None),
+                             misfit_weights=args.misfit_weights)
     else:
         cov = np.array(cal.position_cov, float)
         cov[cal.reference] = np.eye(3) * 1e-6  # the gauge: not a state
@@ -131,7 +135,8 @@ def _run_online(args, log_, cal, UserError):
                              accel_std=accel_std, gyro_std=gyro_std,
                              timing_beat=None if tm is None else tm.beat,
                              timing_lag=None if tm is None else tm.lag,
-                             axis_offsets=getattr(cal, "axis_offsets", None))
+                             axis_offsets=getattr(cal, "axis_offsets", None),
+                             misfit_weights=args.misfit_weights)
     start = f.positions
     res = f.run(log_, decimate=args.decimate, progress=not args.no_progress)
     return res, f, start
