@@ -66,6 +66,8 @@ def main(argv=None):
                     help="the online filter with the log's board offsets only (the loader's "
                          "measured board; the batch uses them by default)")
     ap.add_argument("--offsets-form", default="exact", choices=["exact", "corrected"])
+    ap.add_argument("--misfit-weights", default="off", choices=["off", "cells"],
+                    help="the online filter's misfit_weights (default off)")
     ap.add_argument("--offsets-only", action="store_true",
                     help="with --axis-offsets: only the runs with them")
     ap.add_argument("--json", type=Path, default=None,
@@ -114,7 +116,7 @@ def main(argv=None):
                 delta = lg.board.axis_offsets
             if init is None:
                 f = OnlineCalibrator(lg.board.positions, n_gyro=lg.n_gyro, timing=a.timing,
-                                     axis_offsets=delta)
+                                     axis_offsets=delta, misfit_weights=a.misfit_weights)
             else:
                 c = cals[init]
                 tm = c.timing
@@ -123,7 +125,7 @@ def main(argv=None):
                                      gyro_gain=c.gyro_gain, gyro_bias=c.gyro_bias, timing=a.timing,
                                      timing_beat=None if tm is None else tm.beat,
                                      timing_lag=None if tm is None else tm.lag,
-                                     axis_offsets=delta)
+                                     axis_offsets=delta, misfit_weights=a.misfit_weights)
             t0 = time.process_time()
             res = f.run(lg)
             cpu = time.process_time() - t0

@@ -1,0 +1,82 @@
+"""Misfit weights on the simulator's hand-held regime: the online filter
+with ``misfit_weights="cells"`` and ``"off"``, and the batch calibrator with
+``weights="auto"`` and ``"off"``, against the truth (60 s records, 12 static
+poses, default read-out timing).
+
+For every seed and estimator: the RMS position error over the 21
+non-reference coordinates (in the batch calibrator's gauge), the median σ,
+and the RMS of error/σ (1 for an honest σ).
+
+Usage::
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights_sim.py --seeds 0 1 2 \\
+        [--batch-seeds 0 1 2 3 4] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from imuarray.calibration import calibrate
+from imuarray.calibration.solvers import truth_in_gauge
+from imuarray.datasets import mimu4444
+from imuarray.datasets.simulator import Regime
+from imuarray.fusion.online import OnlineCalibrator
+
+
+def _record(seed):
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
+    log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
+    tr = log.truth
+    t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
+    return log, t.r
+
+
+def _figures(r, cov, truth):
+    e = (np.asarray(r) - truth)[1:].ravel()
+    sd = np.sqrt(np.diag(np.asarray(cov).reshape(21, 21)) if np.size(cov) == 441
+                 else np.diagonal(cov, axis1=1, axis2=2)[1:].ravel())
+    return {"error_um": float(np.sqrt(np.mean(e ** 2)) * 1e6),
+            "sigma_um": float(np.median(sd) * 1e6),
+            "z_rms": float(np.sqrt(np.mean((e / sd) ** 2)))}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--batch-seeds", type=int, nargs="+", default=None,
+                    help="seeds of the batch (default: --seeds)")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    print(f"machine: {platform.node()}, {os.cpu_count()} cores, "
+          f"{platform.python_version()}; load {os.getloadavg()[0]:.2f}")
+    out = {}
+    for seed in sorted(set(a.seeds) | set(a.batch_seeds or a.seeds)):
+        log, truth = _record(seed)
+        row = {}
+        if seed in a.seeds:
+            for w in ("cells", "off"):
+                f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, misfit_weights=w)
+                res = f.run(log)
+                row[f"filter {w}"] = _figures(res.final_positions, res.final_position_cov, truth)
+        if seed in (a.batch_seeds or a.seeds):
+            for w in ("auto", "off"):
+                cal = calibrate(log, model="full", weights=w)
+                row[f"batch {w}"] = _figures(cal.positions, cal.position_cov, truth)
+        out[seed] = row
+        for k, v in row.items():
+            print(f"seed {seed} {k:12s} error {v['error_um']:6.1f} µm  σ {v['sigma_um']:6.1f} µm"
+                  f"  error/σ RMS {v['z_rms']:.2f}", flush=True)
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
