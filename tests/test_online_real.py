@@ -72,3 +72,29 @@ def test_online_timing_locks_and_explains_the_misfit(real_slice, real_slice_time
     assert res.misfit_scale < res_off.misfit_scale / 3, (res.misfit_scale, res_off.misfit_scale)
     assert 0.7 <= res.mean_nis_dof <= 1.5
     assert res.nothing_share < 0.02 and res.downweighted_share < 0.02
+
+
+@needs_data
+def test_misfit_weights_bring_the_timed_filter_to_the_weighted_batch(real_slice,
+                                                                    real_slice_timed):
+    """With the read-out timing, ``misfit_weights="cells"`` ends nearer the
+    default (timed, weighted) batch of the slice than the uniform weights
+    and with a σ nearer the batch's. Measured: 20.9 µm and σ 2.00 times the
+    batch's (median), against 29.4 µm and 3.07
+    (``benchmarks/study_online_weights.py --real-slice 45``)."""
+    sl = real_slice[0]
+    _, res_u = real_slice_timed
+    cal = calibrate(sl, model="full")
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro,
+                         axis_offsets=sl.board.axis_offsets, misfit_weights="cells")
+    res = f.run(sl)
+    assert f.timing_locked
+    sd_b = np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
+    rms, ratio = {}, {}
+    for k, r in (("cells", res), ("uniform", res_u)):
+        rms[k] = np.sqrt(np.mean((r.final_positions - cal.positions)[1:] ** 2))
+        ratio[k] = np.median(np.sqrt(np.diag(r.final_position_cov.reshape(21, 21))) / sd_b)
+    assert rms["cells"] < 0.8 * rms["uniform"], rms
+    assert ratio["cells"] < 0.75 * ratio["uniform"], ratio
+    assert 0.7 <= res.mean_nis_dof <= 1.5
+    assert res.nothing_share < 0.02 and res.downweighted_share < 0.02

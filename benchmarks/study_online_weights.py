@@ -7,10 +7,16 @@ For every seed and estimator: the RMS position error over the 21
 non-reference coordinates (in the batch calibrator's gauge), the median σ,
 and the RMS of error/σ (1 for an honest σ).
 
+``--real-slice SECONDS...``: instead, exp_1's static poses and first
+SECONDS of motion (as in ``tests/test_online_real.py``), the filter weighted
+and not, with and without the read-out timing, against the batch of the
+same timing: RMS distance and median σ ratio.
+
 Usage::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights_sim.py --seeds 0 1 2 \\
+    OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights.py --seeds 0 1 2 \\
         [--batch-seeds 0 1 2 3 4] [--json out.json]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights.py --real-slice 45 90
 """
 
 from __future__ import annotations
@@ -48,15 +54,47 @@ def _figures(r, cov, truth):
             "z_rms": float(np.sqrt(np.mean((e / sd) ** 2)))}
 
 
+def _real_slices(seconds, data):
+    from imuarray.datasets import ArrayLog, load_mimu4444, segment_static
+
+    log_ = load_mimu4444(Path(data) / "exp_1" / "data.bin")
+    seg = segment_static(log_)
+    a = seg.dynamic[0]
+    for secs in seconds:
+        idx = np.r_[np.flatnonzero(seg.pose >= 0), a:a + int(secs * log_.rate)]
+        sl = ArrayLog(log_.time[idx], log_.accel[idx], log_.gyro[idx], board=log_.board,
+                      accel_valid=log_.accel_valid[idx], gyro_valid=log_.gyro_valid[idx],
+                      pose=seg.pose[idx])
+        for timing in ("off", "auto"):
+            cal = calibrate(sl, model="full", timing=timing)
+            sd_b = np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
+            for w in ("off", "cells"):
+                f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro, timing=timing,
+                                     axis_offsets=sl.board.axis_offsets, misfit_weights=w)
+                res = f.run(sl)
+                d = (res.final_positions - cal.positions)[1:].ravel()
+                sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
+                print(f"{secs:g} s, timing {timing:4s}, weights {w:5s}: "
+                      f"{np.sqrt(np.mean(d ** 2)) * 1e6:5.1f} µm from the batch, σ / batch σ "
+                      f"{np.median(sd / sd_b):.2f} [{(sd / sd_b).min():.2f}, "
+                      f"{(sd / sd_b).max():.2f}], NIS/dof {res.mean_nis_dof:.2f}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--batch-seeds", type=int, nargs="+", default=None,
                     help="seeds of the batch (default: --seeds)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--real-slice", type=float, nargs="+", default=None, metavar="SECONDS")
+    ap.add_argument("--data", default=os.environ.get("IMUARRAY_MIMU4444",
+                                                     "../shared/data/mimu4444"))
     a = ap.parse_args()
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, "
           f"{platform.python_version()}; load {os.getloadavg()[0]:.2f}")
+    if a.real_slice:
+        _real_slices(a.real_slice, a.data)
+        return
     out = {}
     for seed in sorted(set(a.seeds) | set(a.batch_seeds or a.seeds)):
         log, truth = _record(seed)
