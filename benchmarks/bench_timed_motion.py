@@ -15,12 +15,14 @@ run side by side in one process with BLAS held at one thread:
   difference of ω̇ between the two is printed;
 - with ``--workers N``, the two timed variants with the compiled loop on
   ``N`` threads (``estimate_motion(..., workers=N)``);
-- with ``--kernels FILE``, the same two with the compiled loop of ``FILE``
-  instead (another version of ``fusion/_timed_kernels.py``, e.g. an earlier
-  commit's: ``git show REV:fusion/_timed_kernels.py > FILE``), so that a
-  change of the loop is timed before and after in one process; the largest
-  differences of z (in units of each column's largest value), ε and the
-  cost between the two are printed.
+- with ``--baseline REV``, the same two with the timed solve of the commit
+  ``REV`` (its ``fusion/timed_motion.py``, ``_timed_kernels.py`` and
+  ``_timed_steps.py``, read with ``git show`` and compiled here, not cached
+  on disk) in place of this tree's, so that a change of the solve is timed
+  before and after in one process; the largest differences of z (in units
+  of each column's largest value and of each unknown's σ, the baseline's
+  Gauss–Newton information at its fitted ages) and of the ages (also in
+  units of the remainder's prior σ) between the two are printed.
 
 ``--convergence`` instead runs the compiled timed solve (remainder 0.06 ms)
 from the start ``estimate_motion`` gives it for a range of rounds and
@@ -36,13 +38,14 @@ Also: the RMS error of ω̇ against the truth for each variant.
     nice python benchmarks/bench_timed_motion.py --repeat 3   # full size
     nice python benchmarks/bench_timed_motion.py --quick           # 10,000 samples
     nice python benchmarks/bench_timed_motion.py --convergence     # rounds and steps
-    nice python benchmarks/bench_timed_motion.py --no-numpy --kernels /tmp/before.py
+    nice python benchmarks/bench_timed_motion.py --no-numpy --baseline main
 """
 
 import argparse
 import functools
 import os
 import statistics
+import subprocess
 import sys
 import time
 import types
@@ -77,25 +80,45 @@ def numpy_solve(fn):
     return run
 
 
-def other_kernels(path):
-    """The compiled loop of another version of ``fusion/_timed_kernels.py``
-    (compiled here, not cached on disk)."""
-    src = open(path).read().replace("cache=True", "cache=False")
-    mod = types.ModuleType("other_timed_kernels")
-    mod.__file__ = path
-    sys.modules[mod.__name__] = mod
-    exec(compile(src, path, "exec"), mod.__dict__)
-    return mod
+def baseline_solve(rev):
+    """The timed solve of commit ``rev`` as a module (its ``with_timing``,
+    ``timed_motion``, ...), with its own compiled loop (compiled here, not
+    cached on disk)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    mods = {}
+    for name in ("_timed_steps", "_timed_kernels", "timed_motion"):
+        src = subprocess.run(["git", "-C", root, "show", f"{rev}:fusion/{name}.py"], check=True,
+                             capture_output=True, text=True).stdout
+        src = (src.replace("cache=True", "cache=False")
+               .replace("from imuarray.fusion._timed_steps import", "from baseline_timed_steps import")
+               .replace("from imuarray.fusion import _timed_kernels as kern",
+                        "import baseline_timed_kernels as kern")
+               .replace("from imuarray.fusion import _timed_kernels",
+                        "import baseline_timed_kernels as _timed_kernels"))
+        mod = types.ModuleType(f"baseline{name}" if name[0] == "_" else f"baseline_{name}")
+        mod.__file__ = f"{rev}:fusion/{name}.py"
+        sys.modules[mod.__name__] = mod
+        exec(compile(src, mod.__file__, "exec"), mod.__dict__)
+        mods[name] = mod
+    return mods["timed_motion"]
 
 
-def with_kernels(mod, fn):
-    """``fn`` with the timed solve's compiled loop taken from ``mod``."""
-    from imuarray.fusion import _timed_kernels
-
+def with_baseline(base, fn):
+    """``fn`` with ``estimate_motion``'s timed solve taken from ``base``."""
     def run():
-        with mock.patch.object(_timed_kernels, "timed_descent", mod.timed_descent):
+        with mock.patch.object(tm, "with_timing", base.with_timing):
             return fn()
     return run
+
+
+def sigma_of(out, ya, yg, r, sa, sg, lag):
+    """σ of every unknown (n, 15) given the ages of ``out`` (a Motion with
+    timing), from the Gauss–Newton information of the timed model."""
+    n = ya.shape[0]
+    z = np.concatenate([out.s, out.w, out.dw, out.sdot, out.dw_gyro], axis=1)
+    H = tm.timed_information(ya, yg, z=z, delay=out.delay, lag=lag, **array_args(r, sa, sg, n))
+    H += np.eye(15)[None] * (1e-12 * np.diagonal(H, axis1=1, axis2=2)[:, None, :] + 1e-300)
+    return np.sqrt(np.diagonal(np.linalg.inv(H), axis1=1, axis2=2))
 
 
 def _patched(obj, name, value, fn):
@@ -163,7 +186,7 @@ def main():
     ap.add_argument("--iterations", type=int, default=4, help="timed_iterations")
     ap.add_argument("--no-numpy", action="store_true", help="skip the numpy timed solve")
     ap.add_argument("--convergence", action="store_true")
-    ap.add_argument("--kernels", metavar="FILE", help="also time the compiled loop of FILE")
+    ap.add_argument("--baseline", metavar="REV", help="also time the timed solve of commit REV")
     ap.add_argument("--workers", type=int, default=1, help="also time the loop on N threads")
     args = ap.parse_args()
     n = 10_000 if args.quick else 100_000
@@ -213,13 +236,15 @@ def main():
                                      eps=np.zeros((64, K)), sawtooth=tau[:64], lag=lag,
                                      remainder_std=None, period=1e-3,
                                      **array_args(r, sa, sg, 64)))
-    if args.kernels:
-        mod = other_kernels(args.kernels)
-        name = os.path.basename(args.kernels)
+    base = None
+    if args.baseline:
+        base = baseline_solve(args.baseline)
         for a in ("timing, ages as given", "timing, remainder 0.06 ms"):
-            variants[f"{a}, {name}"] = with_kernels(mod, variants[a])
-            pairs.append((a, f"{a}, {name}"))
-        warm += [with_kernels(mod, w) for w in warm]
+            variants[f"{a}, {args.baseline}"] = with_baseline(base, variants[a])
+            pairs.append((a, f"{a}, {args.baseline}"))
+        warm += [with_baseline(base, lambda rs=rs: estimate_motion(
+            ya[:64], yg[:64], r, accel_std=sa, gyro_std=sg, delay=tau[:64], lag=lag,
+            remainder_std=rs)) for rs in (None, 1e-4)]
     for w in warm:
         w()
     print(f"timed solve: {'compiled (numba), compiled before timing' if tm._compiled() else 'numpy'}"
@@ -257,7 +282,13 @@ def main():
             print(f"  {b} / {a}: {wb / wa:5.2f}x wall, {cb / ca:5.2f}x CPU; ω̇ differs by at "
                   f"most {diff:.1e} rad/s², z by {dz:.1e} of its column's largest value, the "
                   f"ages by {de:.1e} s")
-
+            if base is not None and b.endswith(f", {args.baseline}"):
+                sig = sigma_of(out[b], ya, yg, r, sa, sg, lag)
+                d = np.abs(za - zb) / sig
+                print("    in units of σ (the baseline's information), largest |Δ|/σ of "
+                      "s, ω, ω̇, ṡ, ω̇_g: " + ", ".join(f"{d[:, i:i + 3].max():.1e}"
+                                                       for i in range(0, 15, 3))
+                      + f"; the ages by {de / 0.06e-3:.1e} of the remainder's prior σ")
 
 if __name__ == "__main__":
     main()

@@ -56,8 +56,10 @@ from imuarray.fusion._timed_steps import (
     LANES,
     gyro_sums,
     moved_sums,
+    factor_timed,
     normal_equations,
-    solve_lanes,
+    normal_gradient,
+    substitute_timed,
 )
 
 __all__ = ["timed_descent", "timed_descent_threads"]
@@ -108,75 +110,105 @@ def _cd(z, Z):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L):
-    """``M_p = Σ_k v_k τ_k^p F_k`` (p = 0, 1, 2) into ``M`` (3, 12, 12, B),
-    its upper triangles as one matrix product (``Fu`` (78, K): the upper
-    triangles of the ``F_k``, row ``UPPER[q, c]``; work space ``Wt``
-    (K, 3B), ``Mu`` (78, 3B)), and into ``L[p]`` (3, 3, B) the gyroscopes'
-    ``Σ_k v_k γ_k^p Fg_k`` with ``γ_k = c − τ_k`` (upper triangles)."""
+    """``M_p = Σ_k v_k τ_k^p F_k`` into ``M`` (3, 12, 12, B), its upper
+    triangles as one matrix product (``Fu`` (78, K): the upper triangles of
+    the ``F_k``, row ``UPPER[q, c]``; work space ``Wt`` (K, mB), ``Mu``
+    (78, mB)), and into ``L[p]`` (3, 3, B) the gyroscopes'
+    ``Σ_k v_k γ_k^p Fg_k`` with ``γ_k = c − τ_k`` (upper triangles). With
+    ``m`` = 3 every power p = 0, 1, 2; with ``m`` = 2 only p = 1, 2 (the
+    p = 0 blocks depend on the masks alone: they stay from the first
+    round)."""
     nb = tau.shape[1]
     K = tau.shape[0]
-    L[:] = 0.0
+    m = Wt.shape[1] // nb
+    p0 = 3 - m
+    for p in range(p0, 3):
+        L[p] = 0.0
     for k in range(K):
         for b in range(nb):
             w = va[k, b]
-            Wt[k, b] = w
-            Wt[k, nb + b] = w * tau[k, b]
-            Wt[k, 2 * nb + b] = w * tau[k, b] ** 2
+            if p0 == 0:
+                Wt[k, b] = w
+            Wt[k, (1 - p0) * nb + b] = w * tau[k, b]
+            Wt[k, (2 - p0) * nb + b] = w * tau[k, b] ** 2
         for i in range(3):
             for j in range(i, 3):
                 f = Fg[k, 3 * i + j]
+                if p0 == 0:
+                    for b in range(nb):
+                        L[0, i, j, b] += vg[k, b] * f
                 for b in range(nb):
                     g1 = vg[k, b] * (lag - tau[k, b])
-                    L[0, i, j, b] += vg[k, b] * f
                     L[1, i, j, b] += g1 * f
                     L[2, i, j, b] += g1 * (lag - tau[k, b]) * f
     np.dot(Fu, Wt, Mu)
     e = 0
     for q in range(12):
         for c in range(q, 12):
-            for p in range(3):
+            for p in range(p0, 3):
                 for b in range(nb):
-                    M[p, q, c, b] = Mu[e, p * nb + b]
-                    M[p, c, q, b] = Mu[e, p * nb + b]
+                    M[p, q, c, b] = Mu[e, (p - p0) * nb + b]
+                    M[p, c, q, b] = Mu[e, (p - p0) * nb + b]
             e += 1
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _branches(srr, sdr, sdd, saw, inv_var, period, out):
-    """Per lane: the ε of the least cost over ε and the wrap branch
-    (τ − P, τ, τ + P), as ``imuarray.fusion.timed_motion._branch_eps``."""
-    nb = srr.shape[0]
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _update_remainder(Xf, etf, sawf, ck, nb, inv_var, period, de):
+    """One chip's remainder ε of least cost given ``z``, in every lane:
+    from its residuals and their derivative in its age (rows 0–5 and 6–11
+    of ``Xf``, the flat view of :func:`_chips`' ``X``) the three sums of
+    the cost at ε = 0, the closed-form ε of each wrap branch (τ − P, τ,
+    τ + P; the outer two only near a wrap) and the cheapest, as
+    ``imuarray.fusion.timed_motion._branch_eps``; then the residuals moved
+    to it. ``etf``, ``sawf``: flat views of the (K, B) remainders and ages,
+    chip ``k``'s row at ``ck``; ``de`` (B,) work space. Loops over the
+    lanes without branches (and numpy's error model: no test of the
+    divisor), so that the compiler vectorises them."""
+    n = LANES
     for b in range(nb):
-        den = sdd[b] + inv_var
-        num = sdr[b]
-        best_cost = srr[b] - num ** 2 / den
-        best_eps = num / den
-        if saw[b] < 0.25 * period:
-            num = sdr[b] - period * sdd[b]
-            cost_b = srr[b] - 2 * period * sdr[b] + period * period * sdd[b] - num ** 2 / den
-            if cost_b < best_cost:
-                best_cost = cost_b
-                best_eps = period + num / den
-        if saw[b] > 0.75 * period:
-            num = sdr[b] + period * sdd[b]
-            cost_b = srr[b] + 2 * period * sdr[b] + period * period * sdd[b] - num ** 2 / den
-            if cost_b < best_cost:
-                best_cost = cost_b
-                best_eps = -period + num / den
-        out[b] = best_eps
+        e = etf[ck + b]
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for m in range(6):
+            dt = Xf[(6 + m) * n + b]
+            x = Xf[m * n + b] + dt * e  # at ε = 0
+            s0 += x * x
+            s1 += dt * x
+            s2 += dt * dt
+        iden = 1.0 / (s2 + inv_var)
+        best_cost = s0 - s1 * s1 * iden
+        best_eps = s1 * iden
+        saw = sawf[ck + b]
+        num = s1 - period * s2
+        cost_b = s0 - 2 * period * s1 + period * period * s2 - num * num * iden
+        take = (saw < 0.25 * period) & (cost_b < best_cost)
+        best_cost = cost_b if take else best_cost
+        best_eps = period + num * iden if take else best_eps
+        num = s1 + period * s2
+        cost_b = s0 + 2 * period * s1 + period * period * s2 - num * num * iden
+        take = (saw > 0.75 * period) & (cost_b < best_cost)
+        best_eps = -period + num * iden if take else best_eps
+        de[b] = best_eps
+    for b in range(nb):
+        e = de[b]
+        de[b] = e - etf[ck + b]
+        etf[ck + b] = e
+    for m in range(6):
+        for b in range(nb):
+            Xf[m * n + b] -= Xf[(6 + m) * n + b] * de[b]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3, eb,
-           Br):
+def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, de, Br):
     """One pass over the chips at ``z``: every chip's whitened residuals at
     its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
     the remainder of least cost given ``z``: in closed form from three sums
-    per lane, on the cheapest wrap branch), reduced to the accelerometers'
+    per lane, on the cheapest wrap branch: :func:`_update_remainder`), reduced to the accelerometers'
     ``Br`` (25, B): rows 0–11 and 12–23 the sums of
     :func:`imuarray.fusion._timed_steps.moved_sums`, row 24 the squared
     residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X`` (12, B) (a
-    chip's residuals, then their derivative in its age), ``S3`` (3, B).
+    chip's residuals, then their derivative in its age), ``de`` (B,).
 
     The lane loops index flat views with the row stride :data:`LANES`, a
     constant: with the arrays' own (run-time) strides the compiler cannot
@@ -187,7 +219,7 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
     n = LANES
     _cd(z, Z)
     Br[:] = 0.0
-    Zf, Xf, Bf, Sf = Z.ravel(), X.ravel(), Br.ravel(), S3.ravel()
+    Zf, Xf, Bf = Z.ravel(), X.ravel(), Br.ravel()
     sawf, etf, vaf, vgf = saw.ravel(), et.ravel(), va.ravel(), vg.ravel()
     yaf, ygf = ya.ravel(), yg.ravel()
     for k in range(K):
@@ -239,26 +271,7 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
             Xf[10 * n + b] = -gv * d1
             Xf[11 * n + b] = -gv * d2
         if update:
-            for b in range(nb):
-                e = etf[ck + b]
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
-                for m in range(6):
-                    dt = Xf[(6 + m) * n + b]
-                    x = Xf[m * n + b] + dt * e  # at ε = 0
-                    s0 += x * x
-                    s1 += dt * x
-                    s2 += dt * dt
-                Sf[b] = s0
-                Sf[n + b] = s1
-                Sf[2 * n + b] = s2
-            _branches(S3[0], S3[1], S3[2], saw[k], inv_var, period, eb)
-            for b in range(nb):
-                de = eb[b] - etf[ck + b]
-                etf[ck + b] = eb[b]
-                for m in range(6):
-                    Xf[m * n + b] -= Xf[(6 + m) * n + b] * de
+            _update_remainder(Xf, etf, sawf, ck, nb, inv_var, period, de)
         for b in range(nb):
             tk = sawf[ck + b] + etf[ck + b]
             x0, x1, x2 = Xf[b], Xf[n + b], Xf[2 * n + b]
@@ -299,7 +312,7 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
 @njit(cache=True, nogil=True)
 def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
                    gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period, iterations,
-                   steps, z_out, eps_out, cost_out):
+                   steps, stop_tol, chord_tol, z_out, eps_out, cost_out):
     """:func:`timed_descent` of the samples ``lo`` to ``hi`` (``lo`` a
     multiple of :data:`LANES`)."""
     K = eps.shape[1]
@@ -309,6 +322,7 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
     tau, et, saw = np.empty((K, B)), np.empty((K, B)), np.empty((K, B))
     M, L = np.empty((3, 12, 12, B)), np.empty((3, 3, 3, B))
     Wt, Mu = np.empty((K, 3 * B)), np.empty((78, 3 * B))
+    Wt2, Mu2 = np.empty((K, 2 * B)), np.empty((78, 2 * B))
     ix = UPPER
     Fu = np.empty((78, K))
     for q in range(12):
@@ -316,14 +330,17 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
             for k in range(K):
                 Fu[ix[q, c], k] = F[k, 12 * q + c]
     Br, Bz, dU = np.empty((25, B)), np.empty((25, B)), np.empty((2, 12, B))
-    Z, S3 = np.empty((33, B)), np.empty((3, B))
+    Z = np.empty((33, B))
     gam, gy = np.empty((K, B)), np.empty((2, 3, B))
     P, Q = np.empty((12, 6, B)), np.empty((12, 6, B))
     H, Hf = np.empty((15, 15, B)), np.empty((15, 15, B))
     g, dz = np.empty((15, B)), np.empty((15, B))
     zt, zr = np.empty((15, B)), np.empty((15, B))
-    X, eb = np.empty((12, B)), np.empty(B)
+    X, de = np.empty((12, B)), np.empty(B)
+    ok, size = np.empty(B, np.bool_), np.empty(B)
     update = inv_var >= 0.0
+    stop2 = stop_tol * stop_tol if stop_tol >= 0.0 else -1.0
+    chord2 = chord_tol * chord_tol if chord_tol >= 0.0 else -1.0
     B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
     for t0 in range(lo, hi, B):
         m_b = min(B, hi - t0)
@@ -344,30 +361,47 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
         # the accelerometers' residuals at the start, reduced (Br); each
         # round's steps move them by the blocks, each round ends with a pass
         # over the chips
-        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, False, inv_var, period, X, S3, eb,
-               Br)
-        for _ in range(iterations):
-            for k in range(K):
-                for b in range(B):
-                    tau[k, b] = saw[k, b] + et[k, b]
-                    gam[k, b] = lag - tau[k, b]
-            _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L)
+        _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, False, inv_var, period, X, de, Br)
+        for it in range(iterations):
+            if it == 0 or update:
+                for k in range(K):
+                    for b in range(B):
+                        tau[k, b] = saw[k, b] + et[k, b]
+                        gam[k, b] = lag - tau[k, b]
+                if it == 0:
+                    _blocks(tau, lag, va, vg, Fu, Fg, Wt, Mu, M, L)
+                else:
+                    _blocks(tau, lag, va, vg, Fu, Fg, Wt2, Mu2, M, L)
             for i in range(15):
                 for b in range(B):
                     zr[i, b] = zt[i, b]
+            last = np.inf  # the largest squared size of the block's last step
+            done = False
             for step in range(steps):
                 gyro_sums(zt, gam, yg, vg, Lg, gy)
                 if step == 0:
                     normal_equations(zt, M, L, Br, gy, H, g, P, Q)
+                    factor_timed(H, Hf, ok)
                 else:
                     moved_sums(zt, zr, M, Br, dU, Bz)
-                    normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
-                solve_lanes(H, g, dz, Hf)
-                for i in range(15):
-                    for b in range(B):
+                    if last < chord2:
+                        normal_gradient(zt, Bz, gy, g)
+                    else:
+                        normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
+                        factor_timed(H, Hf, ok)
+                substitute_timed(H, Hf, ok, g, dz, size)
+                last = 0.0
+                for b in range(B):
+                    last = max(last, size[b])
+                    for i in range(15):
                         zt[i, b] += dz[i, b]
-            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, S3,
-                   eb, Br)
+                if last < stop2:
+                    done = not update  # the ages as given: the descent has converged
+                    break
+            _chips(zt, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, period, X, de,
+                   Br)
+            if done:
+                break
         for b in range(m_b):
             c = Br[24, b]
             if update:
@@ -384,7 +418,7 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
 @njit(cache=True, nogil=True)
 def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
                   gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
-                  iterations, steps, z_out, eps_out, cost_out):
+                  iterations, steps, stop_tol, chord_tol, z_out, eps_out, cost_out):
     """Block coordinate descent of the timed model, :data:`LANES` samples
     at a time.
 
@@ -411,13 +445,14 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     """
     _descent_range(0, eps.shape[0], accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                    accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
-                   iterations, steps, z_out, eps_out, cost_out)
+                   iterations, steps, stop_tol, chord_tol, z_out, eps_out, cost_out)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                           accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
-                          period, iterations, steps, z_out, eps_out, cost_out):
+                          period, iterations, steps, stop_tol, chord_tol, z_out, eps_out,
+                          cost_out):
     """:func:`timed_descent` in ``chunks`` pieces of whole blocks on numba's
     threads. The blocks are those of :func:`timed_descent` whatever the
     number of pieces or threads, so the iterates are the same, to the
@@ -431,4 +466,5 @@ def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bi
         if lo < hi:
             _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                            accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
-                           period, iterations, steps, z_out, eps_out, cost_out)
+                           period, iterations, steps, stop_tol, chord_tol, z_out, eps_out,
+                           cost_out)

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["LANES", "sym_times", "moved_sums", "gyro_sums", "normal_equations", "solve_lanes"]
+__all__ = ["LANES", "sym_times", "moved_sums", "gyro_sums", "normal_equations", "normal_gradient",
+           "factor_lanes", "substitute_lanes", "solve_lanes", "factor_timed", "substitute_timed"]
 
 _FAST = {"reassoc", "contract"}
 
@@ -213,7 +214,16 @@ def normal_equations(z, M, L, B01, gy, H, g, P, Q):
         for j in range(i, 3):
             for b in range(nb):
                 H[3 + i, 3 + j, b] += L[0, i, j, b]
-    # Aᵀ r
+    normal_gradient(z, B01, gy, g)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def normal_gradient(z, B01, gy, g):
+    """``Aᵀ r`` into ``g`` (15, B) at ``z`` from the chips' residuals
+    reduced to ``B01`` (25, B) and ``gy`` (2, 3, B): the right-hand side of
+    :func:`normal_equations` without its matrix (a chord step reuses the
+    matrix of the round's first step)."""
+    nb = z.shape[1]
     for b in range(nb):
         w0, w1, w2 = z[3, b], z[4, b], z[5, b]
         a0, a1, a2 = z[6, b], z[7, b], z[8, b]
@@ -237,16 +247,18 @@ def normal_equations(z, M, L, B01, gy, H, g, P, Q):
         g[8, b] = (x[1] - x[3]) - y_w[2]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def solve_lanes(H, g, dz, Hf):
-    """``dz = H⁻¹ g`` per lane for the upper triangle of ``H`` (15, 15, B)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def factor_lanes(H, Hf, ok):
+    """Cholesky factor per lane of the upper triangle of ``H`` (15, 15, B)
     after the solver's regularisation (``1e-12`` of the diagonal plus
-    ``1e-300``), by Cholesky; LU on the mirrored matrix in a lane where a
-    pivot is not positive. ``Hf`` (15, 15, B): the factor (lower triangle)
-    and, on its diagonal, the reciprocals of the factor's diagonal."""
+    ``1e-300``, added to ``H`` in place) into ``Hf`` (15, 15, B): the
+    factor in the lower triangle and, on the diagonal, the reciprocals of
+    the factor's diagonal. ``ok`` (B,) bool: False in a lane where a pivot
+    is not positive (:func:`substitute_lanes` solves it by LU)."""
     nb = H.shape[2]
     n = H.shape[0]
-    ok = np.ones(nb, np.bool_)
+    for b in range(nb):
+        ok[b] = True
     for i in range(n):
         for b in range(nb):
             H[i, i, b] += 1e-12 * H[i, i, b] + 1e-300
@@ -270,6 +282,20 @@ def solve_lanes(H, g, dz, Hf):
                     d[b] -= Hf[i, l, b] * Hf[j, l, b]
             for b in range(nb):
                 Hf[i, j, b] = d[b] * Hf[j, j, b]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def substitute_lanes(H, Hf, ok, g, dz, size):
+    """``dz = H⁻¹ g`` per lane from the factor of :func:`factor_lanes`
+    (``H`` as regularised there: read by LU in a lane that is not ``ok``),
+    and into ``size`` (B,) the step's squared norm in the metric of ``H``,
+    ``dzᵀ H dz = |Hf⁻¹ g|²``: it bounds every unknown's move,
+    ``|dz_i| ≤ √(H⁻¹)_ii · √size``, that is in units of its σ given the
+    others (infinite in a lane solved by LU)."""
+    nb = H.shape[2]
+    n = H.shape[0]
+    for b in range(nb):
+        size[b] = 0.0
     for i in range(n):
         for b in range(nb):
             dz[i, b] = g[i, b]
@@ -278,6 +304,7 @@ def solve_lanes(H, g, dz, Hf):
                 dz[i, b] -= Hf[i, l, b] * dz[l, b]
         for b in range(nb):
             dz[i, b] *= Hf[i, i, b]
+            size[b] += dz[i, b] * dz[i, b]
     for i in range(n - 1, -1, -1):
         for l in range(i + 1, n):
             for b in range(nb):
@@ -292,3 +319,152 @@ def solve_lanes(H, g, dz, Hf):
             for j in range(n):
                 A[i, j] = H[min(i, j), max(i, j), b]
         dz[:, b] = np.linalg.solve(A, np.ascontiguousarray(g[:, b]))
+        size[b] = np.inf
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def solve_lanes(H, g, dz, Hf):
+    """``dz = H⁻¹ g`` per lane for the upper triangle of ``H`` (15, 15, B)
+    after the solver's regularisation (``1e-12`` of the diagonal plus
+    ``1e-300``), by Cholesky; LU on the mirrored matrix in a lane where a
+    pivot is not positive. ``Hf`` (15, 15, B): the factor (lower triangle)
+    and, on its diagonal, the reciprocals of the factor's diagonal
+    (:func:`factor_lanes`, :func:`substitute_lanes`)."""
+    nb = H.shape[2]
+    ok = np.empty(nb, np.bool_)
+    size = np.empty(nb)
+    factor_lanes(H, Hf, ok)
+    substitute_lanes(H, Hf, ok, g, dz, size)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def factor_timed(H, Hf, ok):
+    """:func:`factor_lanes` for the timed solve's matrix, whose ``ω̇_g``
+    (rows 12–14) meets only ``ω`` (rows 3–5): ``ω̇_g`` is factored first
+    (3 × 3), then the 12 × 12 Schur complement of the rest, so the factor
+    takes about half the work of a dense 15 × 15 one. ``Hf``: the 3 × 3
+    factor in ``Hf[12:, 12:]`` (lower triangle), its coupling to ``ω`` in
+    ``Hf[3:6, 12:]``, the 12 × 12 factor in ``Hf[:12, :12]``, reciprocals
+    of the factors' diagonals on the diagonal. The zero blocks of ``H``
+    are not read. ``ok`` as in :func:`factor_lanes`."""
+    nb = H.shape[2]
+    for b in range(nb):
+        ok[b] = True
+    for i in range(15):
+        for b in range(nb):
+            H[i, i, b] += 1e-12 * H[i, i, b] + 1e-300
+    d = np.empty(nb)
+    # ω̇_g
+    for j in range(12, 15):
+        for b in range(nb):
+            d[b] = H[j, j, b]
+        for l in range(12, j):
+            for b in range(nb):
+                d[b] -= Hf[j, l, b] * Hf[j, l, b]
+        for b in range(nb):
+            pos = d[b] > 0.0
+            ok[b] = ok[b] and pos
+            Hf[j, j, b] = 1.0 / np.sqrt(d[b] if pos else 1.0)
+        for i in range(j + 1, 15):
+            for b in range(nb):
+                d[b] = H[j, i, b]
+            for l in range(12, j):
+                for b in range(nb):
+                    d[b] -= Hf[i, l, b] * Hf[j, l, b]
+            for b in range(nb):
+                Hf[i, j, b] = d[b] * Hf[j, j, b]
+    # ω against ω̇_g
+    for i in range(3, 6):
+        for j in range(12, 15):
+            for b in range(nb):
+                d[b] = H[i, j, b]
+            for l in range(12, j):
+                for b in range(nb):
+                    d[b] -= Hf[i, l, b] * Hf[j, l, b]
+            for b in range(nb):
+                Hf[i, j, b] = d[b] * Hf[j, j, b]
+    # the Schur complement of the rest: the ω block less Hf[ω, ω̇_g] Hf[ω, ω̇_g]ᵀ
+    for j in range(12):
+        for b in range(nb):
+            d[b] = H[j, j, b]
+        if 3 <= j < 6:
+            for l in range(12, 15):
+                for b in range(nb):
+                    d[b] -= Hf[j, l, b] * Hf[j, l, b]
+        for l in range(j):
+            for b in range(nb):
+                d[b] -= Hf[j, l, b] * Hf[j, l, b]
+        for b in range(nb):
+            pos = d[b] > 0.0
+            ok[b] = ok[b] and pos
+            Hf[j, j, b] = 1.0 / np.sqrt(d[b] if pos else 1.0)
+        for i in range(j + 1, 12):
+            for b in range(nb):
+                d[b] = H[j, i, b]
+            if 3 <= j < 6 and i < 6:
+                for l in range(12, 15):
+                    for b in range(nb):
+                        d[b] -= Hf[i, l, b] * Hf[j, l, b]
+            for l in range(j):
+                for b in range(nb):
+                    d[b] -= Hf[i, l, b] * Hf[j, l, b]
+            for b in range(nb):
+                Hf[i, j, b] = d[b] * Hf[j, j, b]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def substitute_timed(H, Hf, ok, g, dz, size):
+    """:func:`substitute_lanes` for the factor of :func:`factor_timed`
+    (``H`` read by LU, its zero blocks included, in a lane that is not
+    ``ok``)."""
+    nb = H.shape[2]
+    for b in range(nb):
+        size[b] = 0.0
+    # forward, ω̇_g first
+    for i in range(12, 15):
+        for b in range(nb):
+            dz[i, b] = g[i, b]
+        for l in range(12, i):
+            for b in range(nb):
+                dz[i, b] -= Hf[i, l, b] * dz[l, b]
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
+            size[b] += dz[i, b] * dz[i, b]
+    for i in range(12):
+        for b in range(nb):
+            dz[i, b] = g[i, b]
+        if 3 <= i < 6:
+            for l in range(12, 15):
+                for b in range(nb):
+                    dz[i, b] -= Hf[i, l, b] * dz[l, b]
+        for l in range(i):
+            for b in range(nb):
+                dz[i, b] -= Hf[i, l, b] * dz[l, b]
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
+            size[b] += dz[i, b] * dz[i, b]
+    # backward
+    for i in range(11, -1, -1):
+        for l in range(i + 1, 12):
+            for b in range(nb):
+                dz[i, b] -= Hf[l, i, b] * dz[l, b]
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
+    for i in range(14, 11, -1):
+        for l in range(i + 1, 15):
+            for b in range(nb):
+                dz[i, b] -= Hf[l, i, b] * dz[l, b]
+        for m in range(3, 6):
+            for b in range(nb):
+                dz[i, b] -= Hf[m, i, b] * dz[m, b]
+        for b in range(nb):
+            dz[i, b] *= Hf[i, i, b]
+    for b in range(nb):
+        if ok[b]:
+            continue
+        A = np.empty((15, 15))
+        for i in range(15):
+            for j in range(15):
+                A[i, j] = H[min(i, j), max(i, j), b]
+        dz[:, b] = np.linalg.solve(A, np.ascontiguousarray(g[:, b]))
+        size[b] = np.inf

@@ -43,10 +43,23 @@ from imuarray.fusion._batched import CHUNK
 from imuarray.fusion.model import skew
 
 __all__ = ["TimedMotion", "TimedOperators", "timed_operators", "timed_motion",
-           "timed_residuals", "timed_information", "with_timing", "remainder", "N_TIMED"]
+           "timed_residuals", "timed_information", "with_timing", "remainder", "N_TIMED",
+           "MOTION_TOL", "CHORD_SIZE"]
 
 #: Unknowns per sample: ``[s, ω, ω̇, ṡ, ω̇_g]``.
 N_TIMED = 15
+
+#: The ``tol`` of :func:`timed_motion` that :func:`with_timing` (and so
+#: ``estimate_motion`` with read-out timing) passes, in units of σ.
+MOTION_TOL = 1e-3
+
+#: With a ``tol``, a round's steps after its first are chord steps where
+#: the first moved every sample of a block by less than this many σ (in the
+#: metric of its information): at 32 + 32 triads × 100,000 samples the
+#: result then stays within 3e-9 σ of the full steps', where chord steps
+#: after the first round's first step (some hundreds of σ) would move it by
+#: up to 3e-3 σ.
+CHORD_SIZE = 30.0
 
 
 @dataclass(frozen=True)
@@ -320,7 +333,7 @@ def timed_residuals(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gy
 
 def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
                  accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
-                 iterations=4, gauss_newton_steps=2, workers=1):
+                 iterations=4, gauss_newton_steps=2, workers=1, tol=None):
     """Per-sample unknowns of the timed model by block coordinate descent.
 
     Each of ``iterations`` rounds takes ``gauss_newton_steps`` Gauss–Newton
@@ -338,6 +351,26 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     default, one, leaves the threads to the caller (the calibrators run
     several solves at once on their own worker threads).
 
+    With a ``tol`` the compiled loop leaves out work that would move the
+    result by far less than ``tol`` σ (σ of each unknown given the others,
+    from the Gauss–Newton information), deciding for each block of
+    :data:`imuarray.fusion._timed_steps.LANES` samples at once. The size of
+    a step ``dz`` is ``√(dzᵀ H dz)`` (``H`` the information; it bounds
+    ``|dz_i|/σ_i`` for every unknown):
+
+    - a step smaller than ``tol`` ends its round's steps (the next step of
+      Gauss–Newton is smaller still, about the square of it in units of
+      σ); with the ages as given (``remainder_std=None``) the rounds are
+      one Gauss–Newton descent, which then ends;
+    - where a round's first step was smaller than :data:`CHORD_SIZE` σ, its
+      later steps reuse that step's matrix (chord steps; only the
+      right-hand side is formed anew).
+
+    The numpy solve ignores ``tol`` and takes every step (the reference).
+    With ``tol`` = :data:`MOTION_TOL` (1e-3) the unknowns of
+    ``benchmarks/bench_timed_motion.py`` stay within 2e-8 σ of those
+    without it, the ages within 1e-10 of their prior σ.
+
     Parameters
     ----------
     accel, gyro : ndarray, shape (n, K, 3) — raw readings, m/s², rad/s
@@ -353,6 +386,8 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     period : float — register update period ``P``, s
     iterations, gauss_newton_steps : int
     workers : int — threads of the compiled loop
+    tol : float or None — allowance in units of σ (above); None: every
+        round takes ``gauss_newton_steps`` full steps
 
     Returns
     -------
@@ -360,6 +395,8 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive whole number of threads; got {workers!r}")
+    if tol is not None and not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a non-negative number of σ or None; got {tol!r}")
     kern = _compiled()
     args = dict(ops=ops, accel_valid=accel_valid, gyro_valid=gyro_valid, accel_bias=accel_bias,
                 gyro_bias=gyro_bias, accel_std=accel_std, gyro_std=gyro_std, z=z, eps=eps,
@@ -367,7 +404,8 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
                 iterations=iterations, gauss_newton_steps=gauss_newton_steps)
     if kern is None:
         return _descent_numpy(accel, gyro, **args)
-    return _descent_compiled(accel, gyro, workers=int(workers), **args)
+    return _descent_compiled(accel, gyro, workers=int(workers), stop_tol=tol,
+                             chord_tol=None if tol is None else CHORD_SIZE, **args)
 
 
 def _compiled():
@@ -388,9 +426,12 @@ def _compiled():
 
 def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
                       accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
-                      iterations, gauss_newton_steps, workers=1):
+                      iterations, gauss_newton_steps, workers=1, stop_tol=None, chord_tol=None):
     """:func:`timed_motion` by the compiled per-sample loop, on ``workers``
-    threads."""
+    threads; ``stop_tol``, ``chord_tol`` (σ, or None: never): the step size
+    that ends a round's steps, and the size of a round's first step below
+    which its later steps are chord steps (``tol`` and :data:`CHORD_SIZE`
+    in :func:`timed_motion`)."""
     from imuarray.fusion import _timed_kernels as kern  # lazy
 
     n, K = np.shape(eps)
@@ -408,8 +449,9 @@ def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, 
     args = (arr(accel), arr(gyro), arr(accel_valid, bool), arr(gyro_valid, bool),
             arr(accel_bias), arr(gyro_bias), arr(accel_std), arr(gyro_std), arr(La), arr(Lg),
             arr(r), arr(ops.F), arr(ops.Fg), arr(z), arr(eps), arr(sawtooth), float(lag),
-            inv_var, float(period), int(iterations), int(gauss_newton_steps), z_out, eps_out,
-            cost)
+            inv_var, float(period), int(iterations), int(gauss_newton_steps),
+            -1.0 if stop_tol is None else float(stop_tol),
+            -1.0 if chord_tol is None else float(chord_tol), z_out, eps_out, cost)
     if workers == 1:
         kern.timed_descent(*args)
     else:
@@ -489,7 +531,8 @@ def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel
     Returns a :class:`imuarray.fusion.motion.Motion` with ``sdot``,
     ``dw_gyro`` and ``delay`` set, ``cov`` that of ``[s, ω, ω̇]`` (given the
     fitted ages) assembled at the first read. ``workers``: threads of the
-    compiled loop (:func:`timed_motion`)."""
+    compiled loop (:func:`timed_motion`, with ``tol`` =
+    :data:`MOTION_TOL`)."""
     from imuarray.fusion.motion import Motion
 
     n, K = accel.shape[:2]
@@ -516,7 +559,7 @@ def with_timing(plain, accel, gyro, positions, *, accel_valid, gyro_valid, accel
     z0 = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     out = timed_motion(ya, yg, z=z0, eps=np.zeros((s.shape[0], K)), sawtooth=tau[d],
                        lag=float(lag), remainder_std=remainder_std, period=float(period),
-                       iterations=int(iterations), workers=workers, **args)
+                       iterations=int(iterations), workers=workers, tol=MOTION_TOL, **args)
     z = np.full((n, N_TIMED), np.nan)
     z[d] = out.z
     age = np.full((n, K), np.nan)

@@ -174,15 +174,22 @@ def test_estimate_motion_with_timing_recovers_the_motion_and_matches_calibration
     assert np.sqrt(np.mean(err_t ** 2)) < 0.2 * np.sqrt(np.mean(err_0 ** 2))
     z = (timed.w - w) / timed.std[:, 3:6]
     assert 0.8 < np.sqrt(np.mean(z ** 2)) < 1.2
-    # the calibration's timed solve: the same numbers
+    # the calibration's timed solve (every step taken): the same numbers
+    # within 1e-6 of each σ (estimate_motion ends a converged descent early,
+    # fusion.timed_motion.MOTION_TOL)
     pb = tmod.TimingData(np.arange(n) / 62.5, np.where(p["va"][..., None], ya, 0.0),
                          np.where(p["vg"][..., None], yg, 0.0), p["va"], p["vg"], p["Ta"],
                          p["ba"], p["Tg"], p["bg"], p["r"], p["sa"], p["sg"])
     z0 = np.concatenate([plain.s, plain.w, plain.dw, 0 * plain.s, plain.dw], axis=1)
     zc, _, _ = tmod.timed_motion(pb, z0, np.zeros((n, K)), tau, p["lag"], None, period=1e-3,
                                  iterations=3)
-    np.testing.assert_allclose(zc[:, 3:6], timed.w, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(zc[:, 9:12], timed.sdot, rtol=1e-12, atol=1e-9)
+    assert np.abs((zc[:, 3:6] - timed.w) / timed.std[:, 3:6]).max() < 1e-6
+    sd_std = np.sqrt(np.diagonal(np.linalg.inv(tm.timed_information(
+        ya, yg, ops=tm.timed_operators(p["r"], p["Ta"], p["sa"], p["Tg"], p["sg"]),
+        accel_valid=p["va"], gyro_valid=p["vg"], accel_bias=p["ba"], gyro_bias=p["bg"],
+        accel_std=p["sa"], gyro_std=p["sg"], z=zc, delay=tau, lag=p["lag"])),
+        axis1=1, axis2=2))[:, 9:12]
+    assert np.abs((zc[:, 9:12] - timed.sdot) / sd_std).max() < 1e-6
     # on two threads of the compiled loop: the same to rounding
     two = estimate_motion(ya, yg, p["r"], delay=tau, lag=p["lag"], timed_iterations=3,
                           workers=2, **kw)
