@@ -55,11 +55,13 @@ MOTION_TOL = 1e-3
 
 #: With a ``tol``, a round's steps after its first are chord steps where
 #: the first moved every sample of a block by less than this many σ (in the
-#: metric of its information): at 32 + 32 triads × 100,000 samples the
-#: result then stays within 3e-9 σ of the full steps', where chord steps
-#: after the first round's first step (some hundreds of σ) would move it by
-#: up to 3e-3 σ.
-CHORD_SIZE = 30.0
+#: metric of its information). A chord step's error grows with that first
+#: step: with 3 the unknowns stay within 2e-9 σ of the full steps' at
+#: 32 + 32 triads × 100,000 samples (``benchmarks/bench_timed_motion.py``)
+#: and within 1.2e-8 σ on the test problems of 8 chips, with 30 within
+#: 3e-9 σ and 3e-5 σ, with no limit (chord steps after the first round's
+#: first step, some hundreds of σ) up to 3e-3 σ.
+CHORD_SIZE = 3.0
 
 
 @dataclass(frozen=True)
