@@ -7,16 +7,27 @@ temporaries and a batched LAPACK call. This loop (numba, compiled on first
 use and cached on disk) solves :data:`LANES` samples side by side, one SIMD
 lane each, in small work arrays: the structured normal equations, a
 15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
-with its wrap branches. It computes the same iterates as the numpy solve
-(to rounding), which stays the reference it is tested against
+with its wrap branches. Without an allowance (``stop_tol``, ``chord_tol``
+negative) it computes the same iterates as the numpy solve (to rounding),
+which stays the reference it is tested against
 (:mod:`imuarray.fusion.timed_motion`) and the path taken without numba or
-with ``NUMBA_DISABLE_JIT=1``.
+with ``NUMBA_DISABLE_JIT=1``; with one, it leaves out steps that move the
+result by far less than σ (``tol`` in
+:func:`imuarray.fusion.timed_motion.timed_motion`), deciding per block of
+:data:`LANES` samples.
 
 Where it saves work over the numpy solve, none of it changing the result:
 
 - The blocks ``M_p = Σ_k v_k τ_k^p ρ0_k ρ0_kᵀ ⊗ W_k`` (p = 0, 1, 2) and
   their gyroscope counterparts depend on the ages only, which stay fixed
-  within a round: formed once a round (upper triangles), not once a step.
+  within a round: formed once a round (upper triangles), not once a step;
+  ``M_0`` (the masks alone) once, and with the ages as given all of them
+  once.
+- The 15 × 15 solve takes ``ω̇_g``, which meets only ``ω``, first
+  (:func:`imuarray.fusion._timed_steps.factor_timed`): a 3 × 3 and a
+  12 × 12 factor. The functions that divide or take roots use numpy's
+  error model: numba's default tests every divisor, and the branch keeps
+  the loop from being vectorised.
 - A Gauss–Newton step visits no accelerometer. The model is linear in
   ``Ū = [s, C, −ṡ, −D]``, so the sums ``Σ_k ρ0_k ⊗ L_kᵀ r_k`` and
   ``Σ_k τ_k ρ0_k ⊗ L_kᵀ r_k`` that make ``Aᵀr`` move from one step to the
@@ -392,7 +403,8 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
                 substitute_timed(H, Hf, ok, g, dz, size)
                 last = 0.0
                 for b in range(B):
-                    last = max(last, size[b])
+                    if not size[b] <= last:  # a NaN stays: no lane left out
+                        last = size[b]
                     for i in range(15):
                         zt[i, b] += dz[i, b]
                 if last < stop2:
@@ -439,6 +451,12 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     inv_var : float — ``1/σ_ε²``; negative: ε stays as given
     period : float — ``P``, s
     iterations, steps : int
+    stop_tol : float — a step whose size ``√(dzᵀ H dz)`` is below it in
+        every lane of a block ends the block's round (with ε as given, its
+        descent); negative: never
+    chord_tol : float — a step after one below it in every lane of the
+        block reuses the round's last factor (a chord step); negative:
+        never
     z_out, eps_out : ndarray, shapes (n, 15), (n, K) — filled
     cost_out : ndarray, shape (n,) — each sample's whitened squared
         residuals plus its remainder prior, filled

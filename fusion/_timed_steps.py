@@ -1,7 +1,10 @@
 """The Gauss–Newton step of the compiled timed solve
 (:mod:`imuarray.fusion._timed_kernels`), :data:`LANES` samples side by
 side: the accelerometers' sums moved by the blocks, the gyroscopes' sums,
-the structured normal equations and the 15 × 15 solve. Internal API of
+the structured normal equations (and their right-hand side alone, for a
+chord step) and the 15 × 15 solve, dense (:func:`solve_lanes`) and with
+the timed matrix's zero blocks (:func:`factor_timed`,
+:func:`substitute_timed`). Internal API of
 :mod:`imuarray.fusion._timed_kernels`; notation as there.
 """
 

@@ -53,14 +53,15 @@ N_TIMED = 15
 #: ``estimate_motion`` with read-out timing) passes, in units of σ.
 MOTION_TOL = 1e-3
 
-#: With a ``tol``, a round's steps after its first are chord steps where
-#: the first moved every sample of a block by less than this many σ (in the
-#: metric of its information). A chord step's error grows with that first
-#: step: with 3 the unknowns stay within 2e-9 σ of the full steps' at
-#: 32 + 32 triads × 100,000 samples (``benchmarks/bench_timed_motion.py``)
-#: and within 1.2e-8 σ on the test problems of 8 chips, with 30 within
-#: 3e-9 σ and 3e-5 σ, with no limit (chord steps after the first round's
-#: first step, some hundreds of σ) up to 3e-3 σ.
+#: With a ``tol``, a step of a round is a chord step (the matrix of the
+#: round's last full step) where the step before it moved every sample of
+#: a block by less than this many σ (in the metric of its information). A
+#: chord step's error grows with that step: with 3 the unknowns stay within
+#: 2e-9 σ of the full steps' at 32 + 32 triads × 100,000 samples
+#: (``benchmarks/bench_timed_motion.py``) and within 1.2e-8 σ on the test
+#: problems of 8 chips; with 30 within 3e-9 σ and 3e-5 σ; with no limit
+#: (chord steps after the first round's first step, some hundreds of σ) up
+#: to 3e-3 σ.
 CHORD_SIZE = 3.0
 
 
@@ -364,8 +365,8 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
       Gauss–Newton is smaller still, about the square of it in units of
       σ); with the ages as given (``remainder_std=None``) the rounds are
       one Gauss–Newton descent, which then ends;
-    - where a round's first step was smaller than :data:`CHORD_SIZE` σ, its
-      later steps reuse that step's matrix (chord steps; only the
+    - a step after one smaller than :data:`CHORD_SIZE` σ reuses the
+      round's last matrix and its factor (a chord step: only the
       right-hand side is formed anew).
 
     The numpy solve ignores ``tol`` and takes every step (the reference).
