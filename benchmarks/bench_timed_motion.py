@@ -8,8 +8,10 @@ run side by side in one process with BLAS held at one thread:
 - ``estimate_motion`` without timing (its covariances left unread);
 - ``estimate_motion(..., delay=τ, lag=c)`` with the ages as given
   (``remainder_std=None``) and with a remainder per age
-  (``remainder_std=0.06 ms``), ``timed_iterations`` rounds each; the timed
-  estimate starts from the one without timing, whose time it includes;
+  (``remainder_std=0.06 ms``), ``timed_iterations`` rounds each (at most:
+  ``estimate_motion`` passes the allowance
+  ``fusion.timed_motion.MOTION_TOL``); the timed estimate starts from the
+  one without timing, whose time it includes;
 - the same two with the timed solve in numpy (the reference of the compiled
   loop, and the path without numba), unless ``--no-numpy``; the largest
   difference of ω̇ between the two is printed;
@@ -90,7 +92,8 @@ def baseline_solve(rev):
         src = subprocess.run(["git", "-C", root, "show", f"{rev}:fusion/{name}.py"], check=True,
                              capture_output=True, text=True).stdout
         src = (src.replace("cache=True", "cache=False")
-               .replace("from imuarray.fusion._timed_steps import", "from baseline_timed_steps import")
+               .replace("from imuarray.fusion._timed_steps import",
+                        "from baseline_timed_steps import")
                .replace("from imuarray.fusion import _timed_kernels as kern",
                         "import baseline_timed_kernels as kern")
                .replace("from imuarray.fusion import _timed_kernels",
@@ -221,9 +224,10 @@ def main():
         variants["timing, remainder, numpy"] = numpy_solve(variants["timing, remainder 0.06 ms"])
     pairs = [("timing, ages as given", "timing, ages as given, numpy"),
              ("timing, remainder 0.06 ms", "timing, remainder, numpy")]
-    warm = [lambda: tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)), eps=np.zeros((8, K)),
-                                    sawtooth=tau[:8], lag=lag, remainder_std=rs, period=1e-3,
-                                    **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
+    warm = [lambda rs=rs: tm.timed_motion(ya[:8], yg[:8], z=np.zeros((8, 15)),
+                                          eps=np.zeros((8, K)), sawtooth=tau[:8], lag=lag,
+                                          remainder_std=rs, period=1e-3,
+                                          **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
     if args.workers > 1:
         threaded = functools.partial(tm.timed_motion, workers=args.workers)
         for a, rs in (("timing, ages as given", None), ("timing, remainder 0.06 ms", 0.06e-3)):

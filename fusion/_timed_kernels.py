@@ -215,8 +215,8 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
     """One pass over the chips at ``z``: every chip's whitened residuals at
     its age ``saw + et`` (with ``update``, first ``et`` (K, B) replaced by
     the remainder of least cost given ``z``: in closed form from three sums
-    per lane, on the cheapest wrap branch: :func:`_update_remainder`), reduced to the accelerometers'
-    ``Br`` (25, B): rows 0–11 and 12–23 the sums of
+    per lane, on the cheapest wrap branch: :func:`_update_remainder`),
+    reduced to the accelerometers' ``Br`` (25, B): rows 0–11 and 12–23 the sums of
     :func:`imuarray.fusion._timed_steps.moved_sums`, row 24 the squared
     residuals. Work space: ``Z`` (33, B) (:func:`_cd`), ``X`` (12, B) (a
     chip's residuals, then their derivative in its age), ``de`` (B,).
