@@ -7,8 +7,7 @@ temporaries and a batched LAPACK call. This loop (numba, compiled on first
 use and cached on disk) solves :data:`LANES` samples side by side, one SIMD
 lane each, in small work arrays: the structured normal equations, a
 15 × 15 Cholesky solve, and the remainder ε of every chip in closed form
-with its wrap branches. Without an allowance (``stop_tol``, ``chord_tol``
-negative) it computes the same iterates as the numpy solve (to rounding),
+with its wrap branches. Without an allowance (``stop_tol`` negative) it computes the same iterates as the numpy solve (to rounding),
 which stays the reference it is tested against
 (:mod:`imuarray.fusion.timed_motion`) and the path taken without numba or
 with ``NUMBA_DISABLE_JIT=1``; with one, it leaves out steps that move the
@@ -69,7 +68,6 @@ from imuarray.fusion._timed_steps import (
     moved_sums,
     factor_timed,
     normal_equations,
-    normal_gradient,
     substitute_timed,
 )
 
@@ -323,7 +321,7 @@ def _chips(z, et, saw, lag, ya, yg, va, vg, La, Lg, r, Z, update, inv_var, perio
 @njit(cache=True, nogil=True)
 def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
                    gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period, iterations,
-                   steps, stop_tol, chord_tol, z_out, eps_out, cost_out):
+                   steps, stop_tol, z_out, eps_out, cost_out):
     """:func:`timed_descent` of the samples ``lo`` to ``hi`` (``lo`` a
     multiple of :data:`LANES`)."""
     K = eps.shape[1]
@@ -351,7 +349,6 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
     ok, size = np.empty(B, np.bool_), np.empty(B)
     update = inv_var >= 0.0
     stop2 = stop_tol * stop_tol if stop_tol >= 0.0 else -1.0
-    chord2 = chord_tol * chord_tol if chord_tol >= 0.0 else -1.0
     B = zt.shape[1]  # a run-time lane count: the loops over it vectorise
     for t0 in range(lo, hi, B):
         m_b = min(B, hi - t0)
@@ -386,7 +383,6 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
             for i in range(15):
                 for b in range(B):
                     zr[i, b] = zt[i, b]
-            last = np.inf  # the largest squared size of the block's last step
             done = False
             for step in range(steps):
                 gyro_sums(zt, gam, yg, vg, Lg, gy)
@@ -395,13 +391,10 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
                     factor_timed(H, Hf, ok)
                 else:
                     moved_sums(zt, zr, M, Br, dU, Bz)
-                    if last < chord2:
-                        normal_gradient(zt, Bz, gy, g)
-                    else:
-                        normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
-                        factor_timed(H, Hf, ok)
+                    normal_equations(zt, M, L, Bz, gy, H, g, P, Q)
+                    factor_timed(H, Hf, ok)
                 substitute_timed(H, Hf, ok, g, dz, size)
-                last = 0.0
+                last = 0.0  # the largest squared size of the step in the block
                 for b in range(B):
                     if not size[b] <= last:  # a NaN stays: no lane left out
                         last = size[b]
@@ -430,7 +423,7 @@ def _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyr
 @njit(cache=True, nogil=True)
 def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, accel_std,
                   gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
-                  iterations, steps, stop_tol, chord_tol, z_out, eps_out, cost_out):
+                  iterations, steps, stop_tol, z_out, eps_out, cost_out):
     """Block coordinate descent of the timed model, :data:`LANES` samples
     at a time.
 
@@ -454,22 +447,19 @@ def timed_descent(accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias, a
     stop_tol : float — a step whose size ``√(dzᵀ H dz)`` is below it in
         every lane of a block ends the block's round (with ε as given, its
         descent); negative: never
-    chord_tol : float — a step after one below it in every lane of the
-        block reuses the round's last factor (a chord step); negative:
-        never
     z_out, eps_out : ndarray, shapes (n, 15), (n, K) — filled
     cost_out : ndarray, shape (n,) — each sample's whitened squared
         residuals plus its remainder prior, filled
     """
     _descent_range(0, eps.shape[0], accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                    accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var, period,
-                   iterations, steps, stop_tol, chord_tol, z_out, eps_out, cost_out)
+                   iterations, steps, stop_tol, z_out, eps_out, cost_out)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                           accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
-                          period, iterations, steps, stop_tol, chord_tol, z_out, eps_out,
+                          period, iterations, steps, stop_tol, z_out, eps_out,
                           cost_out):
     """:func:`timed_descent` in ``chunks`` pieces of whole blocks on numba's
     threads. The blocks are those of :func:`timed_descent` whatever the
@@ -484,5 +474,5 @@ def timed_descent_threads(chunks, accel, gyro, accel_valid, gyro_valid, accel_bi
         if lo < hi:
             _descent_range(lo, hi, accel, gyro, accel_valid, gyro_valid, accel_bias, gyro_bias,
                            accel_std, gyro_std, La, Lg, r, F, Fg, z, eps, sawtooth, lag, inv_var,
-                           period, iterations, steps, stop_tol, chord_tol, z_out, eps_out,
+                           period, iterations, steps, stop_tol, z_out, eps_out,
                            cost_out)

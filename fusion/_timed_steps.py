@@ -1,8 +1,7 @@
 """The Gauss–Newton step of the compiled timed solve
 (:mod:`imuarray.fusion._timed_kernels`), :data:`LANES` samples side by
 side: the accelerometers' sums moved by the blocks, the gyroscopes' sums,
-the structured normal equations (and their right-hand side alone, for a
-chord step) and the 15 × 15 solve, dense (:func:`solve_lanes`) and with
+the structured normal equations and the 15 × 15 solve, dense (:func:`solve_lanes`) and with
 the timed matrix's zero blocks (:func:`factor_timed`,
 :func:`substitute_timed`). Internal API of
 :mod:`imuarray.fusion._timed_kernels`; notation as there.
@@ -13,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["LANES", "sym_times", "moved_sums", "gyro_sums", "normal_equations", "normal_gradient",
+__all__ = ["LANES", "sym_times", "moved_sums", "gyro_sums", "normal_equations",
            "factor_lanes", "substitute_lanes", "solve_lanes", "factor_timed", "substitute_timed"]
 
 _FAST = {"reassoc", "contract"}
@@ -217,16 +216,7 @@ def normal_equations(z, M, L, B01, gy, H, g, P, Q):
         for j in range(i, 3):
             for b in range(nb):
                 H[3 + i, 3 + j, b] += L[0, i, j, b]
-    normal_gradient(z, B01, gy, g)
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def normal_gradient(z, B01, gy, g):
-    """``Aᵀ r`` into ``g`` (15, B) at ``z`` from the chips' residuals
-    reduced to ``B01`` (25, B) and ``gy`` (2, 3, B): the right-hand side of
-    :func:`normal_equations` without its matrix (a chord step reuses the
-    matrix of the round's first step)."""
-    nb = z.shape[1]
+    # Aᵀ r
     for b in range(nb):
         w0, w1, w2 = z[3, b], z[4, b], z[5, b]
         a0, a1, a2 = z[6, b], z[7, b], z[8, b]

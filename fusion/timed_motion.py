@@ -44,7 +44,7 @@ from imuarray.fusion.model import skew
 
 __all__ = ["TimedMotion", "TimedOperators", "timed_operators", "timed_motion",
            "timed_residuals", "timed_information", "with_timing", "remainder", "N_TIMED",
-           "MOTION_TOL", "CHORD_SIZE"]
+           "MOTION_TOL"]
 
 #: Unknowns per sample: ``[s, ω, ω̇, ṡ, ω̇_g]``.
 N_TIMED = 15
@@ -52,17 +52,6 @@ N_TIMED = 15
 #: The ``tol`` of :func:`timed_motion` that :func:`with_timing` (and so
 #: ``estimate_motion`` with read-out timing) passes, in units of σ.
 MOTION_TOL = 1e-3
-
-#: With a ``tol``, a step of a round is a chord step (the matrix of the
-#: round's last full step) where the step before it moved every sample of
-#: a block by less than this many σ (in the metric of its information). A
-#: chord step's error grows with that step: with 3 the unknowns stay within
-#: 2e-9 σ of the full steps' at 32 + 32 triads × 100,000 samples
-#: (``benchmarks/bench_timed_motion.py``) and within 1.2e-8 σ on the test
-#: problems of 8 chips; with 30 within 3e-9 σ and 3e-5 σ; with no limit
-#: (chord steps after the first round's first step, some hundreds of σ) up
-#: to 3e-3 σ.
-CHORD_SIZE = 3.0
 
 
 @dataclass(frozen=True)
@@ -354,22 +343,17 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     default, one, leaves the threads to the caller (the calibrators run
     several solves at once on their own worker threads).
 
-    With a ``tol`` the compiled loop leaves out work that would move the
+    With a ``tol`` the compiled loop leaves out steps that would move the
     result by far less than ``tol`` σ (σ of each unknown given the others,
     from the Gauss–Newton information), deciding for each block of
-    :data:`imuarray.fusion._timed_steps.LANES` samples at once. The size of
-    a step ``dz`` is ``√(dzᵀ H dz)`` (``H`` the information; it bounds
-    ``|dz_i|/σ_i`` for every unknown):
-
-    - a step smaller than ``tol`` ends its round's steps (the next step of
-      Gauss–Newton is smaller still, about the square of it in units of
-      σ); with the ages as given (``remainder_std=None``) the rounds are
-      one Gauss–Newton descent, which then ends;
-    - a step after one smaller than :data:`CHORD_SIZE` σ reuses the
-      round's last matrix and its factor (a chord step: only the
-      right-hand side is formed anew).
-
-    The numpy solve ignores ``tol`` and takes every step (the reference).
+    :data:`imuarray.fusion._timed_steps.LANES` samples at once: a step
+    whose size ``√(dzᵀ H dz)`` (``H`` the information; it bounds
+    ``|dz_i|/σ_i`` for every unknown) is below ``tol`` in every sample of
+    the block ends its round's steps (the next Gauss–Newton step is smaller
+    still, about the square of it in units of σ); with the ages as given
+    (``remainder_std=None``) the rounds are one Gauss–Newton descent, which
+    then ends. The numpy solve ignores ``tol`` and takes every step (the
+    reference).
     With ``tol`` = :data:`MOTION_TOL` (1e-3) the unknowns of
     ``benchmarks/bench_timed_motion.py`` stay within 2e-8 σ of those
     without it, the ages within 1e-10 of their prior σ.
@@ -408,7 +392,7 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     if kern is None:
         return _descent_numpy(accel, gyro, **args)
     return _descent_compiled(accel, gyro, workers=int(workers), stop_tol=tol,
-                             chord_tol=None if tol is None else CHORD_SIZE, **args)
+                             **args)
 
 
 def _compiled():
@@ -429,12 +413,10 @@ def _compiled():
 
 def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_bias,
                       accel_std, gyro_std, z, eps, sawtooth, lag, remainder_std, period,
-                      iterations, gauss_newton_steps, workers=1, stop_tol=None, chord_tol=None):
+                      iterations, gauss_newton_steps, workers=1, stop_tol=None):
     """:func:`timed_motion` by the compiled per-sample loop, on ``workers``
-    threads; ``stop_tol``, ``chord_tol`` (σ, or None: never): the step size
-    that ends a round's steps, and the size of a round's first step below
-    which its later steps are chord steps (``tol`` and :data:`CHORD_SIZE`
-    in :func:`timed_motion`)."""
+    threads; ``stop_tol`` (σ, or None: never): the step size that ends a
+    round's steps (``tol`` in :func:`timed_motion`)."""
     from imuarray.fusion import _timed_kernels as kern  # lazy
 
     n, K = np.shape(eps)
@@ -453,8 +435,7 @@ def _descent_compiled(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, 
             arr(accel_bias), arr(gyro_bias), arr(accel_std), arr(gyro_std), arr(La), arr(Lg),
             arr(r), arr(ops.F), arr(ops.Fg), arr(z), arr(eps), arr(sawtooth), float(lag),
             inv_var, float(period), int(iterations), int(gauss_newton_steps),
-            -1.0 if stop_tol is None else float(stop_tol),
-            -1.0 if chord_tol is None else float(chord_tol), z_out, eps_out, cost)
+            -1.0 if stop_tol is None else float(stop_tol), z_out, eps_out, cost)
     if workers == 1:
         kern.timed_descent(*args)
     else:

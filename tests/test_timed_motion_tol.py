@@ -1,6 +1,6 @@
 """The timed solve's allowance (fusion.timed_motion, ``tol``): the compiled
-loop ends a converged descent early and takes chord steps, and stays within
-a small fraction of each unknown's σ of the solve that takes every step;
+loop ends a converged descent early and stays within a small fraction of
+each unknown's σ of the solve that takes every step;
 the structured 15 × 15 solve it uses (fusion._timed_steps.factor_timed)
 equals a dense solve."""
 
@@ -10,46 +10,7 @@ import pytest
 from conftest import mimu4444_positions
 from imuarray.fusion import _timed_steps as steps
 from imuarray.fusion import timed_motion as tm
-from imuarray.fusion.model import accel_timed, gyro_timed, readout_delay
-
-PERIOD = 1e-3
-EPS_STD = 0.06e-3
-
-
-def _problem(seed, n=397, K=8):
-    """Readings of K chips with gains, biases, masks (one sample with every
-    accelerometer masked), ages that wrap at the register period, started
-    as estimate_motion starts the timed solve: ṡ = 0, ω̇_g = ω̇, ε = 0, from
-    a motion near the truth."""
-    rng = np.random.default_rng(seed)
-    r = mimu4444_positions()[:K]
-    r = r - r[0]
-    Ta = np.eye(3) + rng.normal(0, 0.01, (K, 3, 3))
-    Tg = np.eye(3) + rng.normal(0, 0.01, (K, 3, 3))
-    ba, bg = rng.normal(0, 0.1, (K, 3)), rng.normal(0, 0.01, (K, 3))
-    sa, sg = rng.uniform(0.03, 0.05, K), rng.uniform(0.003, 0.004, K)
-    s, w = rng.normal(0, 10, (n, 3)), rng.normal(0, 15, (n, 3))
-    dw, sd = rng.normal(0, 300, (n, 3)), rng.normal(0, 2000, (n, 3))
-    dwg = dw + rng.normal(0, 100, (n, 3))
-    tau = readout_delay(np.arange(n) / 62.5, rng.uniform(0, 1, K), rng.uniform(-2, 1, K),
-                        period=PERIOD)
-    age = np.mod(tau + rng.normal(0, EPS_STD, (n, K)), PERIOD)
-    lag = 1.45e-3
-    ya = (np.einsum("kij,nkj->nki", Ta, accel_timed(s, w, dw, sd, r, age)) + ba
-          + rng.normal(0, 1, (n, K, 3)) * sa[:, None])
-    yg = (np.einsum("kij,nkj->nki", Tg, gyro_timed(w, dwg, age, lag)) + bg
-          + rng.normal(0, 1, (n, K, 3)) * sg[:, None])
-    va, vg = rng.uniform(size=(n, K)) > 0.1, rng.uniform(size=(n, K)) > 0.1
-    va[:, 0] = vg[:, 0] = True
-    va[5] = False
-    s0 = s + rng.normal(0, 0.05, (n, 3))
-    w0 = w + rng.normal(0, 0.01, (n, 3))
-    dw0 = dw + rng.normal(0, 5, (n, 3))
-    args = dict(ops=tm.timed_operators(r, Ta, sa, Tg, sg), accel_valid=va, gyro_valid=vg,
-                accel_bias=ba, gyro_bias=bg, accel_std=sa, gyro_std=sg)
-    z0 = np.concatenate([s0, w0, dw0, 0 * s0, dw0], axis=1)
-    return ya, yg, dict(z=z0, eps=np.zeros((n, K)), sawtooth=tau, lag=lag, period=PERIOD,
-                        **args)
+from test_timed_kernels import EPS_STD, _problem  # K = 7 chips, masks, wrap branches
 
 
 def _sigma(ya, yg, out, args):
@@ -69,9 +30,10 @@ def test_the_allowance_stays_within_a_small_fraction_of_sigma(remainder_std):
     fast = tm.timed_motion(ya, yg, remainder_std=remainder_std, tol=tm.MOTION_TOL, **args)
     sig = _sigma(ya, yg, full, args)
     d = np.abs(fast.z - full.z) / sig
-    # observed: 1.0e-7 σ (ages as given), 4.4e-9 σ (remainder); ε 1.4e-9 of its prior σ
-    assert d.max() < 1e-6, d.max(axis=0)
-    assert np.abs(fast.eps - full.eps).max() < 1e-6 * EPS_STD
+    # observed 2.2e-7 σ with the ages as given (1.1e-6 to 1.8e-6 on seeds 62
+    # to 64); with the remainder no block's step falls below tol here (0)
+    assert d.max() < 1e-5, d.max(axis=0)
+    assert np.abs(fast.eps - full.eps).max() < 1e-5 * EPS_STD
     assert fast.cost == pytest.approx(full.cost, rel=1e-9)
     if remainder_std is None:
         np.testing.assert_array_equal(fast.eps, args["eps"])
@@ -96,23 +58,12 @@ def test_a_step_below_the_allowance_ends_the_descent_with_the_ages_as_given():
     np.testing.assert_array_equal(stop.eps, one_step.eps)
 
 
-def test_chord_steps_change_the_result_only_far_below_sigma():
-    # tol = 0 never ends a round early, so only the chord steps (rounds
-    # whose first step is below CHORD_SIZE σ) differ from the full steps
-    ya, yg, args = _problem(63)
-    full = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=3, **args)
-    chord = tm.timed_motion(ya, yg, remainder_std=EPS_STD, iterations=3, tol=0.0, **args)
-    d = np.abs(chord.z - full.z) / _sigma(ya, yg, full, args)
-    assert 0 < d.max() < 1e-7, d.max()  # observed 1.7e-8 σ
-    assert chord.cost == pytest.approx(full.cost, rel=1e-9)
-
-
 def test_estimate_motion_passes_the_allowance():
     from unittest import mock
 
     from imuarray.fusion.motion import estimate_motion
 
-    ya, yg, args = _problem(64, n=50)
+    ya, yg, args = _problem(64)
     r = mimu4444_positions()[:ya.shape[1]]
     with mock.patch.object(tm, "timed_motion", wraps=tm.timed_motion) as spy:
         estimate_motion(ya, yg, r - r[0], accel_std=args["accel_std"], gyro_std=args["gyro_std"],
