@@ -141,103 +141,131 @@ def normal_equations(z, M, L, B01, gy, H, g, P, Q):
     ``imuarray.fusion.timed_motion._Piece.normal`` forms them, from the
     round's blocks ``M``, ``L`` and the chips' residuals reduced to ``B01``
     (25, B) and ``gy`` (2, 3, B) (see :func:`moved_sums`). Work space:
-    ``P``, ``Q`` (12, 6, B)."""
+    ``P``, ``Q`` (12, 6, B). Flat views with the row stride :data:`LANES`
+    (see :mod:`imuarray.fusion._timed_kernels`)."""
     nb = z.shape[1]
+    n = LANES
+    Mf, Lf, Pf, Qf, Hf = M.ravel(), L.ravel(), P.ravel(), Q.ravel(), H.ravel()
+    zf, Bf, gyf, gf = z.ravel(), B01.ravel(), gy.ravel(), g.ravel()
+
+    def m_(p, q, c):  # the start of row (p, q, c) of M, of H (15, 15), of L (3, 3, 3)
+        return ((12 * p + q) * 12 + c) * n
+
+    def h_(i, j):
+        return (15 * i + j) * n
+
+    def l_(p, i, j):
+        return ((3 * p + i) * 3 + j) * n
+
     # rows q of M_p[:, R] against G: P = M0 Gc − M1 Gd, Q = M1 Gc − M2 Gd
     for q in range(12):
+        o0, o1, o2 = m_(0, q, 0), m_(1, q, 0), m_(2, q, 0)
+        oq = 6 * q * n
         for b in range(nb):
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-            x = (M[0, q, 3, b], M[0, q, 4, b], M[0, q, 5, b], M[0, q, 6, b], M[0, q, 7, b],
-                 M[0, q, 8, b], M[0, q, 9, b], M[0, q, 10, b], M[0, q, 11, b])
-            y = (M[1, q, 3, b], M[1, q, 4, b], M[1, q, 5, b], M[1, q, 6, b], M[1, q, 7, b],
-                 M[1, q, 8, b], M[1, q, 9, b], M[1, q, 10, b], M[1, q, 11, b])
-            t = (M[2, q, 3, b], M[2, q, 4, b], M[2, q, 5, b], M[2, q, 6, b], M[2, q, 7, b],
-                 M[2, q, 8, b], M[2, q, 9, b], M[2, q, 10, b], M[2, q, 11, b])
+            w0, w1, w2 = zf[3 * n + b], zf[4 * n + b], zf[5 * n + b]
+            a0, a1, a2 = zf[6 * n + b], zf[7 * n + b], zf[8 * n + b]
+            x = (Mf[o0 + 3 * n + b], Mf[o0 + 4 * n + b], Mf[o0 + 5 * n + b],
+                 Mf[o0 + 6 * n + b], Mf[o0 + 7 * n + b], Mf[o0 + 8 * n + b],
+                 Mf[o0 + 9 * n + b], Mf[o0 + 10 * n + b], Mf[o0 + 11 * n + b])
+            y = (Mf[o1 + 3 * n + b], Mf[o1 + 4 * n + b], Mf[o1 + 5 * n + b],
+                 Mf[o1 + 6 * n + b], Mf[o1 + 7 * n + b], Mf[o1 + 8 * n + b],
+                 Mf[o1 + 9 * n + b], Mf[o1 + 10 * n + b], Mf[o1 + 11 * n + b])
+            t = (Mf[o2 + 3 * n + b], Mf[o2 + 4 * n + b], Mf[o2 + 5 * n + b],
+                 Mf[o2 + 6 * n + b], Mf[o2 + 7 * n + b], Mf[o2 + 8 * n + b],
+                 Mf[o2 + 9 * n + b], Mf[o2 + 10 * n + b], Mf[o2 + 11 * n + b])
             x_w = sym_times(*x, w0, w1, w2)
             y_w = sym_times(*y, w0, w1, w2)
             y_a = sym_times(*y, a0, a1, a2)
             t_w = sym_times(*t, w0, w1, w2)
             t_a = sym_times(*t, a0, a1, a2)
-            P[q, 0, b] = x_w[0] - y_a[0]
-            P[q, 1, b] = x_w[1] - y_a[1]
-            P[q, 2, b] = x_w[2] - y_a[2]
-            P[q, 3, b] = (x[5] - x[7]) - y_w[0]
-            P[q, 4, b] = (x[6] - x[2]) - y_w[1]
-            P[q, 5, b] = (x[1] - x[3]) - y_w[2]
-            Q[q, 0, b] = y_w[0] - t_a[0]
-            Q[q, 1, b] = y_w[1] - t_a[1]
-            Q[q, 2, b] = y_w[2] - t_a[2]
-            Q[q, 3, b] = (y[5] - y[7]) - t_w[0]
-            Q[q, 4, b] = (y[6] - y[2]) - t_w[1]
-            Q[q, 5, b] = (y[1] - y[3]) - t_w[2]
+            Pf[oq + b] = x_w[0] - y_a[0]
+            Pf[oq + n + b] = x_w[1] - y_a[1]
+            Pf[oq + 2 * n + b] = x_w[2] - y_a[2]
+            Pf[oq + 3 * n + b] = (x[5] - x[7]) - y_w[0]
+            Pf[oq + 4 * n + b] = (x[6] - x[2]) - y_w[1]
+            Pf[oq + 5 * n + b] = (x[1] - x[3]) - y_w[2]
+            Qf[oq + b] = y_w[0] - t_a[0]
+            Qf[oq + n + b] = y_w[1] - t_a[1]
+            Qf[oq + 2 * n + b] = y_w[2] - t_a[2]
+            Qf[oq + 3 * n + b] = (y[5] - y[7]) - t_w[0]
+            Qf[oq + 4 * n + b] = (y[6] - y[2]) - t_w[1]
+            Qf[oq + 5 * n + b] = (y[1] - y[3]) - t_w[2]
     # the accelerometers' rows and columns of s and ṡ
     for i in range(3):
         for j in range(3):
+            hs, hd, hsd = h_(i, j), h_(9 + i, 9 + j), h_(i, 9 + j)
+            m0, m1, m2 = m_(0, i, j), m_(1, i, j), m_(2, i, j)
             for b in range(nb):
-                H[i, j, b] = M[0, i, j, b]
-                H[9 + i, 9 + j, b] = M[2, i, j, b]
-                H[i, 9 + j, b] = -M[1, i, j, b]
+                Hf[hs + b] = Mf[m0 + b]
+                Hf[hd + b] = Mf[m2 + b]
+                Hf[hsd + b] = -Mf[m1 + b]
         for c in range(6):
+            hp, hq, pq = h_(i, 3 + c), h_(3 + c, 9 + i), (6 * i + c) * n
             for b in range(nb):
-                H[i, 3 + c, b] = P[i, c, b]
-                H[3 + c, 9 + i, b] = -Q[i, c, b]
+                Hf[hp + b] = Pf[pq + b]
+                Hf[hq + b] = -Qf[pq + b]
     # the gyroscopes: [ω, ω̇_g] with weights 1 and γ = c − τ; ω̇_g meets no
     # other unknown
     for i in range(3):
         for j in range(3):
+            hw, l1 = h_(3 + i, 12 + j), l_(1, min(i, j), max(i, j))
+            h0, h6, h9 = h_(i, 12 + j), h_(6 + i, 12 + j), h_(9 + i, 12 + j)
             for b in range(nb):
-                H[3 + i, 12 + j, b] = L[1, min(i, j), max(i, j), b]
-                H[i, 12 + j, b] = 0.0
-                H[6 + i, 12 + j, b] = 0.0
-                H[9 + i, 12 + j, b] = 0.0
+                Hf[hw + b] = Lf[l1 + b]
+                Hf[h0 + b] = 0.0
+                Hf[h6 + b] = 0.0
+                Hf[h9 + b] = 0.0
         for j in range(i, 3):
+            hg, l2 = h_(12 + i, 12 + j), l_(2, i, j)
             for b in range(nb):
-                H[12 + i, 12 + j, b] = L[2, i, j, b]
+                Hf[hg + b] = Lf[l2 + b]
     # ΩΩ = Gcᵀ P[R] − Gdᵀ Q[R], column by column
     for c in range(6):
         for b in range(nb):
-            w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-            a0, a1, a2 = z[6, b], z[7, b], z[8, b]
-            p = (P[3, c, b], P[4, c, b], P[5, c, b], P[6, c, b], P[7, c, b], P[8, c, b],
-                 P[9, c, b], P[10, c, b], P[11, c, b])
-            u = (Q[3, c, b], Q[4, c, b], Q[5, c, b], Q[6, c, b], Q[7, c, b], Q[8, c, b],
-                 Q[9, c, b], Q[10, c, b], Q[11, c, b])
+            w0, w1, w2 = zf[3 * n + b], zf[4 * n + b], zf[5 * n + b]
+            a0, a1, a2 = zf[6 * n + b], zf[7 * n + b], zf[8 * n + b]
+            p = (Pf[(18 + c) * n + b], Pf[(24 + c) * n + b], Pf[(30 + c) * n + b],
+                 Pf[(36 + c) * n + b], Pf[(42 + c) * n + b], Pf[(48 + c) * n + b],
+                 Pf[(54 + c) * n + b], Pf[(60 + c) * n + b], Pf[(66 + c) * n + b])
+            u = (Qf[(18 + c) * n + b], Qf[(24 + c) * n + b], Qf[(30 + c) * n + b],
+                 Qf[(36 + c) * n + b], Qf[(42 + c) * n + b], Qf[(48 + c) * n + b],
+                 Qf[(54 + c) * n + b], Qf[(60 + c) * n + b], Qf[(66 + c) * n + b])
             p_w = sym_times(*p, w0, w1, w2)
             u_a = sym_times(*u, a0, a1, a2)
             u_w = sym_times(*u, w0, w1, w2)
-            H[3, 3 + c, b] = p_w[0] - u_a[0]
-            H[4, 3 + c, b] = p_w[1] - u_a[1]
-            H[5, 3 + c, b] = p_w[2] - u_a[2]
-            H[6, 3 + c, b] = (p[5] - p[7]) - u_w[0]
-            H[7, 3 + c, b] = (p[6] - p[2]) - u_w[1]
-            H[8, 3 + c, b] = (p[1] - p[3]) - u_w[2]
+            Hf[(48 + c) * n + b] = p_w[0] - u_a[0]  # H[3, 3 + c]
+            Hf[(63 + c) * n + b] = p_w[1] - u_a[1]
+            Hf[(78 + c) * n + b] = p_w[2] - u_a[2]
+            Hf[(93 + c) * n + b] = (p[5] - p[7]) - u_w[0]
+            Hf[(108 + c) * n + b] = (p[6] - p[2]) - u_w[1]
+            Hf[(123 + c) * n + b] = (p[1] - p[3]) - u_w[2]
     for i in range(3):
         for j in range(i, 3):
+            hw, l0 = h_(3 + i, 3 + j), l_(0, i, j)
             for b in range(nb):
-                H[3 + i, 3 + j, b] += L[0, i, j, b]
+                Hf[hw + b] += Lf[l0 + b]
     # Aᵀ r
     for b in range(nb):
-        w0, w1, w2 = z[3, b], z[4, b], z[5, b]
-        a0, a1, a2 = z[6, b], z[7, b], z[8, b]
+        w0, w1, w2 = zf[3 * n + b], zf[4 * n + b], zf[5 * n + b]
+        a0, a1, a2 = zf[6 * n + b], zf[7 * n + b], zf[8 * n + b]
         for i in range(3):
-            g[i, b] = B01[i, b]
-            g[9 + i, b] = -B01[12 + i, b]
-            g[3 + i, b] = gy[0, i, b]
-            g[12 + i, b] = gy[1, i, b]
-        x = (B01[3, b], B01[4, b], B01[5, b], B01[6, b], B01[7, b],
-             B01[8, b], B01[9, b], B01[10, b], B01[11, b])
-        y = (B01[15, b], B01[16, b], B01[17, b], B01[18, b], B01[19, b],
-             B01[20, b], B01[21, b], B01[22, b], B01[23, b])
+            gf[i * n + b] = Bf[i * n + b]
+            gf[(9 + i) * n + b] = -Bf[(12 + i) * n + b]
+            gf[(3 + i) * n + b] = gyf[i * n + b]
+            gf[(12 + i) * n + b] = gyf[(3 + i) * n + b]
+        x = (Bf[3 * n + b], Bf[4 * n + b], Bf[5 * n + b], Bf[6 * n + b], Bf[7 * n + b],
+             Bf[8 * n + b], Bf[9 * n + b], Bf[10 * n + b], Bf[11 * n + b])
+        y = (Bf[15 * n + b], Bf[16 * n + b], Bf[17 * n + b], Bf[18 * n + b], Bf[19 * n + b],
+             Bf[20 * n + b], Bf[21 * n + b], Bf[22 * n + b], Bf[23 * n + b])
         x_w = sym_times(*x, w0, w1, w2)
         y_a = sym_times(*y, a0, a1, a2)
         y_w = sym_times(*y, w0, w1, w2)
-        g[3, b] += x_w[0] - y_a[0]
-        g[4, b] += x_w[1] - y_a[1]
-        g[5, b] += x_w[2] - y_a[2]
-        g[6, b] = (x[5] - x[7]) - y_w[0]
-        g[7, b] = (x[6] - x[2]) - y_w[1]
-        g[8, b] = (x[1] - x[3]) - y_w[2]
+        gf[3 * n + b] += x_w[0] - y_a[0]
+        gf[4 * n + b] += x_w[1] - y_a[1]
+        gf[5 * n + b] += x_w[2] - y_a[2]
+        gf[6 * n + b] = (x[5] - x[7]) - y_w[0]
+        gf[7 * n + b] = (x[6] - x[2]) - y_w[1]
+        gf[8 * n + b] = (x[1] - x[3]) - y_w[2]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
