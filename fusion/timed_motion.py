@@ -356,7 +356,8 @@ def timed_motion(accel, gyro, *, ops, accel_valid, gyro_valid, accel_bias, gyro_
     reference).
     With ``tol`` = :data:`MOTION_TOL` (1e-3) the unknowns of
     ``benchmarks/bench_timed_motion.py`` stay within 2e-8 σ of those
-    without it, the ages within 1e-10 of their prior σ.
+    without it with the ages as given (3 steps instead of 8); with the
+    remainder no step there falls below it.
 
     Parameters
     ----------
