@@ -37,6 +37,8 @@ from imuarray.calibration._inputs import noise_levels, problem_data, split_poses
 from imuarray.calibration._motion_blocks import motion_from_partial_gyros
 from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
+from imuarray.calibration.axis_points import (check_weights, report_axis_offsets,
+                                              resolve_axis_offsets, with_axis_offsets)
 from imuarray.calibration.crb import advice, excitation_report, position_information
 from imuarray.calibration.problem import Layout, Params, reduced_covariance
 from imuarray.calibration.result import MODELS, Calibration, CalibrationError
@@ -72,7 +74,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
               accel_std=None, gyro_std=None, max_iter=None, tol=1e-10, progress=False,
               gravity=GRAVITY, covariance="sandwich", segment_seconds=0.5,
               excitation_threshold=1e-3, workers=None, trim=None, timing="auto",
-              axis_masks=False):
+              axis_masks=False, axis_offsets="board", weights="auto"):
     """Calibrate an inertial sensor array from ordinary motion of the board.
 
     Parameters
@@ -169,10 +171,12 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         and the sawtooth explains at least a fifth of the gyroscope residual
         beyond a null test) and otherwise returns the calibration without
         timing unchanged. ``"off"`` (False) never. On the five real MIMU4444
-        recordings it takes the run-to-run position scatter from 53 to 28 µm
-        (median per coordinate) at 2.0–2.4× the CPU time of ``timing="off"``
-        (``benchmarks/RESULTS_timing.md``, "Speed of a timed calibrate"); each
-        pass after the first starts from the one before.
+        recordings, without the offsets and the weights, it takes the
+        run-to-run position scatter from 53 to 28 µm (median per coordinate;
+        ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
+        at 2.3× the CPU time of the calibration without any of the three
+        (``benchmarks/RESULTS_axis_offsets.md``). Each pass after the first
+        starts from the one before.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
@@ -187,6 +191,30 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         (``timing="off"``): scatter unchanged (51 against 53 µm median), every
         run's positions moved by a common ~55 µm, as fast samples move them
         under a model without read-out timing (``benchmarks/RESULTS_axis_masks.md``).
+    axis_offsets : {"board", "off"} or array_like, shape (K, 3, 3)
+        Per-axis sensing points (:mod:`imuarray.calibration.axis_points`):
+        axis ``a`` of accelerometer triad ``k`` senses at ``r_k + δ_ka``
+        (the accelerometer size effect). ``"board"`` (default) takes the
+        board's (``log.board.axis_offsets``; none when it has none, and the
+        calibration is then the one without them, bit for bit); ``"off"``
+        none; an array (m, board frame, ``[triad, board axis, xyz]``) those.
+        What they add is removed from the readings at every pass's motion
+        (after a first pass without them when the timing is off or not
+        identifiable); the positions are then each triad's reference point.
+        ``cal.axis_offsets`` reports them; with the board's σ,
+        ``metadata["axis_offset_position_std_m"]`` (K, 3) gives what that σ
+        moves the positions by, a systematic error common to every
+        recording calibrated with the same board data, which ``position_cov``
+        (this recording's) leaves out. The real MIMU4444 loader's board
+        carries the offsets measured over the shared recordings
+        (``benchmarks/RESULTS_axis_offsets.md``).
+    weights : {"auto", "off"}
+        Per-sample misfit weights (:func:`~imuarray.calibration.axis_points.misfit_weights`):
+        ``"auto"`` (default) weights the last pass of a calibration with
+        read-out timing (full model, Gauss–Newton, no ``trim``) by the
+        inverse of each sample's misfit, averaged over samples of like
+        ``|ω|``, ``|ω̇|``; ``"off"`` never. ``metadata["misfit_weights"]``
+        gives their range.
 
     Returns
     -------
@@ -212,7 +240,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_, start=None, final=True, defer_sandwich=False):
+        def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None):
             # the timing's intermediate passes start from the previous
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
@@ -223,17 +251,25 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
                               trim=trim_, start=start, axis_masks=axis_masks,
-                              defer_sandwich=defer_sandwich)
+                              defer_sandwich=defer_sandwich, sample_weights=sample_weights)
 
+        offsets, offset_std = resolve_axis_offsets(log_, axis_offsets)
+        use_weights = check_weights(weights, model=model, method=method, trim=trim)
         if mode == "off":
-            return run(log_, trim)
+            if offsets is None:
+                return run(log_, trim)
+            first = run(log_, None, final=False)
+            return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
         # last pass, after the timing terms are out of the residuals. Its
         # sandwich only when it is the result (the timing left out).
         first, finish = run(log_, None, defer_sandwich=True)
-        out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim)
+        out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim, axis_offsets=offsets,
+                                    axis_offset_std=offset_std, weights=use_weights)
         if out is not first:
-            return out
+            return report_axis_offsets(out, offsets, offset_std)
+        if offsets is not None:
+            return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         return run(log_, trim) if trim is not None else finish()
 
 

@@ -23,6 +23,7 @@ from imuarray.calibration._summary import summary_lines
 from imuarray.calibration.reading_times import ages_source, known_age_readings, known_ages
 from imuarray.calibration.schema import SCHEMA_VERSION
 from imuarray.calibration.timing import TimingEstimate, timed_readings
+from imuarray.calibration.axis_points import readings_without_offsets
 from imuarray.errors import CalibrationError, ImuArrayError, SchemaError  # noqa: F401
 from imuarray.fusion._checks import nonnegative
 from imuarray.fusion.model import remove_intrinsics
@@ -201,6 +202,16 @@ class Calibration:
         sawtooth, the accelerometer lag ``c``, with σ) when the calibration
         estimated it (:func:`~imuarray.calibration.calibrate`, ``timing=``);
         None otherwise.
+    axis_offsets : array_like, shape (K, 3, 3), optional
+        The per-axis sensing-point offsets the calibration used (from the
+        board, :attr:`imuarray.datasets.Board.axis_offsets`), m, board frame,
+        ``[triad, board axis, xyz]``, relative to each triad's position:
+        board axis ``a`` of triad ``k`` senses at ``positions[k] +
+        axis_offsets[k, a]``, and the positions are then each triad's
+        reference point. None: one sensing point per triad.
+    axis_offset_std : array_like, shape (K, 3, 3), optional
+        Standard deviation of every entry of ``axis_offsets``, m; None when
+        not known. Needs ``axis_offsets``.
 
     Raises
     ------
@@ -269,6 +280,8 @@ class Calibration:
     n_poses: int = 0
     metadata: dict = field(default_factory=dict)
     timing: TimingEstimate | None = None
+    axis_offsets: np.ndarray | None = None
+    axis_offset_std: np.ndarray | None = None
 
     # ------------------------------------------------------------ validation
     def __post_init__(self):
@@ -299,8 +312,16 @@ class Calibration:
                             ("accel_gain_std", (K, 3, 3)), ("accel_bias", (K, 3)),
                             ("accel_bias_std", (K, 3)), ("gyro_gain", (G, 3, 3)),
                             ("gyro_gain_std", (G, 3, 3)), ("gyro_bias", (G, 3)),
-                            ("gyro_bias_std", (G, 3))):
+                            ("gyro_bias_std", (G, 3)), ("axis_offsets", (K, 3, 3)),
+                            ("axis_offset_std", (K, 3, 3))):
             set_(self, name, _frozen_array(getattr(self, name), name, shape, optional=True))
+        if self.axis_offsets is None and self.axis_offset_std is not None:
+            raise ValueError("axis_offset_std given without axis_offsets; pass the offsets "
+                             "too, or neither")
+        if self.axis_offsets is not None and not np.all(np.isfinite(self.axis_offsets)):
+            raise ValueError("axis_offsets contain NaN or inf; pass finite metres")
+        if self.axis_offset_std is not None:
+            nonnegative(self.axis_offset_std, "axis_offset_std")
         if not np.all(np.isfinite(self.positions)):
             raise ValueError("positions contain NaN or inf; a calibration holds finite metres")
         if np.any(self.positions[self.reference] != 0):
@@ -489,8 +510,12 @@ class Calibration:
         ``positions + log.board.positions[reference]``: the origin of the
         board frame stays where the board's nominal layout puts it, and the
         reference triad stays at its nominal place (the calibration cannot
-        tell where it really is). ``metadata["calibration"]`` says what was
-        applied. Time, pose labels and truth are kept; the truth, if any,
+        tell where it really is). Where the calibration used per-axis
+        sensing points (``axis_offsets``), what they add is removed from the
+        accelerometer readings at each sample's ML motion (with the timing's
+        terms where there is timing), so that every triad reads at its one
+        point: the returned board has no per-axis offsets.
+        ``metadata["calibration"]`` says what was applied. Time, pose labels and truth are kept; the truth, if any,
         still describes the raw sensors (its intrinsics are those of the
         readings before correction).
 
@@ -535,6 +560,8 @@ class Calibration:
             else:
                 timing_ages = "reading_time"
                 raw_a, raw_g = known_age_readings(log_, self, ages)
+        elif self.axis_offsets is not None:
+            raw_a = readings_without_offsets(log_, self)
         accel = _correct(raw_a, log_.accel_valid, self.accel_gain, self.accel_bias)
         gyro = _correct(raw_g, log_.gyro_valid, self.gyro_gain, self.gyro_bias)
         b = log_.board
@@ -555,6 +582,8 @@ class Calibration:
             "gyro_corrected": self.gyro_gain is not None or self.gyro_bias is not None,
             "timing": None if self.timing is None else self.timing.to_dict(),
             "timing_ages": timing_ages,
+            "axis_offsets": None if self.axis_offsets is None else
+            "their terms removed from the accelerometer readings at each sample's motion",
             "correction": "u = T^-1 (y - b) per triad; identity/zero where not estimated",
             "positions": "calibrated, board frame, shifted by the board's nominal position "
                          f"of the reference IMU {self.reference}",

@@ -59,6 +59,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from imuarray.calibration._timing_sigma import timing_sigma
+from imuarray.calibration.axis_points import (axis_offset_terms, masked_offset_terms,
+                                              misfit_weights,
+                                              offset_position_sensitivity,
+                                              with_offset_uncertainty)
 from imuarray.fusion._readout_tracker import explained_share, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
@@ -70,7 +74,7 @@ __all__ = ["TimingEstimate", "TimingData", "moving_timing_data", "determined_tim
            "estimate_timing",
            "tone_periodogram", "gyro_delays",
            "calibrate_with_timing", "check_timing", "TIMING_MODES", "EXPLAINED_MIN",
-           "timed_readings", "readings_at_ages",
+           "timed_readings", "readings_at_ages", "without_offsets",
            "timed_motion", "timing_corrections", "BEAT_INSTABILITY", "TIMING_PASSES",
            "ESTIMATE_ROUNDS", "READINGS_ROUNDS", "GAUSS_NEWTON_STEPS"]
 
@@ -523,7 +527,8 @@ def determined_timing_data(log_, cal):
 
 
 def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
-                          remainder_std=0.06e-3, iterations=None):
+                          remainder_std=0.06e-3, iterations=None, axis_offsets=None,
+                          axis_offset_std=None, weights=False):
     """The calibration ``first`` (without timing) refined with per-chip
     read-out timing: estimate the timing from the moving samples, subtract
     the timing terms from the readings (first order), calibrate again;
@@ -543,6 +548,17 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     above 200 rad/s², or the
     sawtooth explains less than :data:`EXPLAINED_MIN` of the gyroscope
     residual variance beyond a null test (readings taken at one instant).
+
+    ``axis_offsets`` (K, 3, 3) m: per-axis sensing points
+    (:mod:`imuarray.calibration.axis_points`), whose terms every pass removes
+    from the readings with the timing's, at the same motion; the timing is
+    fitted to readings without them. With their σ ``axis_offset_std`` (K,
+    3, 3) m, what that σ moves the positions by is reported apart from σ
+    (:func:`~imuarray.calibration.axis_points.with_offset_uncertainty`).
+    ``weights``: the last pass weights every moving sample by its misfit
+    (:func:`~imuarray.calibration.axis_points.misfit_weights`, of the last
+    pass's corrected readings at the timed motion; ``recalibrate`` then
+    takes ``sample_weights=``); not with ``trim``.
     """
     from dataclasses import replace
 
@@ -554,9 +570,11 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     from imuarray.calibration import reading_times
     ages = reading_times.known_ages(log_)
     if ages is not None:
-        return reading_times.calibrate_with_reading_times(log_, first, recalibrate, ages,
-                                                          trim=trim, period=period,
-                                                          iterations=iterations)
+        cal = reading_times.calibrate_with_reading_times(log_, first, recalibrate, ages,
+                                                         trim=trim, period=period,
+                                                         iterations=iterations,
+                                                         axis_offsets=axis_offsets)
+        return cal
     K, G = log_.n_accel, log_.n_gyro
     if K != G:
         if mode == "on":
@@ -580,6 +598,10 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     for it in range(iterations):
         if it:
             idx, pb, motion = moving_timing_data(logged, cal, pose)
+        if axis_offsets is not None:
+            # the timing is fitted to readings without the offsets' terms
+            # (at the motion without timing; the timed motion refines it)
+            pb = without_offsets(pb, motion, axis_offsets)
         # the σ only of the estimate that is reported: the others start the next
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
                                      initial=tm, sigma=it == iterations - 1)
@@ -589,18 +611,44 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
                      tm.explained, EXPLAINED_MIN)
             return first
         da, dg = timing_corrections(pb, z, tau, tm.lag)
+        if axis_offsets is not None:
+            da = da + axis_offset_terms(pb.Ta, z[:, 3:6], z[:, 6:9], axis_offsets)
         accel = np.array(log_.accel, dtype=float)
         gyro = np.array(log_.gyro, dtype=float)
         accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
         gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
         corrected = _replace_readings(logged, accel, gyro)
         last = it == iterations - 1
-        cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
+        wa = None
+        if last and weights and trim is None:
+            # the corrected readings of the moving samples at the timed motion
+            # (the ML motion of the corrected log to first order)
+            pbc = replace(pb, accel=np.where(pb.accel_valid[..., None], accel[idx], 0.0),
+                          gyro=np.where(pb.gyro_valid[..., None], gyro[idx], 0.0))
+            wa, wg, winfo = misfit_weights(idx, pbc, (z[:, 0:3], z[:, 3:6], z[:, 6:9]),
+                                           log_.n_samples)
+            cal = recalibrate(corrected, None, start=cal, final=True, sample_weights=(wa, wg))
+            cal = replace(cal, metadata={**cal.metadata, "misfit_weights": winfo})
+        else:
+            cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
+    if axis_offsets is not None and axis_offset_std is not None:
+        G = offset_position_sensitivity(z[:, 3:6], z[:, 6:9], cal.positions, pb.accel_valid,
+                                        cal.accel_std, reference=cal.reference,
+                                        weights=None if wa is None else wa[idx], ages=tau)
+        cal = with_offset_uncertainty(cal, G, axis_offset_std)
     meta = dict(cal.metadata)
     meta["timing"] = {"iterations": iterations, "period_s": period,
                       "remainder_prior_s": remainder_std,
                       "correction": "first order; readings corrected and calibrated again"}
     return replace(cal, timing=tm, metadata=meta)
+
+
+def without_offsets(pb, motion, offsets):
+    """``pb`` with the terms of the per-axis sensing points ``offsets`` at
+    ``motion`` removed from its accelerometer readings (where finite)."""
+    from dataclasses import replace
+
+    return replace(pb, accel=pb.accel - masked_offset_terms(pb, motion[1], motion[2], offsets))
 
 
 def _replace_readings(log_, accel, gyro):
@@ -650,11 +698,16 @@ def readings_at_ages(log_, cal, ages_of, *, remainder_std, motion_rounds=None):
     s of the samples whose motion ``cal`` determines
     (:func:`determined_timing_data`); the others as they are. With
     ``remainder_std`` each age gets a fitted remainder, with None it is used
-    as given. Returns ``(accel, gyro)``, copies."""
+    as given. Where ``cal`` has per-axis sensing points (``axis_offsets``)
+    their terms go too, at the same motion. Returns ``(accel, gyro)``,
+    copies."""
     tm = cal.timing
     accel = np.array(log_.accel, dtype=float)
     gyro = np.array(log_.gyro, dtype=float)
     idx, pb, (s, w, dw) = determined_timing_data(log_, cal)
+    offsets = getattr(cal, "axis_offsets", None)
+    if offsets is not None:
+        pb = without_offsets(pb, (s, w, dw), offsets)
     tau = ages_of(idx, pb)
     z = np.concatenate([s, w, dw, np.zeros_like(s), dw], axis=1)
     z, eps, _ = timed_motion(pb, z, np.zeros_like(tau), tau, tm.lag, remainder_std,
@@ -662,6 +715,8 @@ def readings_at_ages(log_, cal, ages_of, *, remainder_std, motion_rounds=None):
                              iterations=READINGS_ROUNDS if motion_rounds is None
                              else int(motion_rounds))
     da, dg = timing_corrections(pb, z, tau + eps, tm.lag)
+    if offsets is not None:
+        da = da + axis_offset_terms(pb.Ta, z[:, 3:6], z[:, 6:9], offsets)
     accel[idx] -= np.where(pb.accel_valid[..., None], da, 0.0)
     gyro[idx] -= np.where(pb.gyro_valid[..., None], dg, 0.0)
     return accel, gyro

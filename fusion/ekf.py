@@ -81,6 +81,18 @@ are acquired from the first fast samples and tracked. ``timing="auto"``
 tells the two apart by the acquired phases; ``timing=False`` switches the
 correction off (the filter is then the one without timing, bit for bit).
 
+Per-axis sensing points (``axis_offsets``, the accelerometer size effect):
+axis ``a`` of triad ``k`` is Eq. 1 at ``r_k + δ_ka``, its term and motion
+Jacobian added to the prediction and ``H`` at the state
+(:func:`~imuarray.fusion.model.axis_offset_linearization`); the position
+Jacobian is unchanged. Chosen over correcting the readings at the predicted
+motion (the term without its Jacobian), at the same cost: on 30 s at
+62.5 Hz with the bottom triads' x and y axes 0.5 mm out both end 13–32 µm
+from the truth (without the offsets 129–165 µm, seeds 0–3), their errors
+within 0.5 µm of each other; in the online filter with read-out timing the
+exact term ends 7–13 µm closer (``benchmarks/RESULTS_ekf_real.md``). The
+read-out timing correction fits each sample without them.
+
 This module imports numpy and scipy; numba, python-control, threadpoolctl and
 tqdm are imported only by the functions that need them.
 """
@@ -92,12 +104,12 @@ import math
 
 import numpy as np
 
+from imuarray.fusion._checks import axis_offsets_array
 from imuarray.fusion.model import positions_array
 from imuarray.fusion._ekf_state import InformationState, per_triad_var, prior_position_cov
 from imuarray.fusion._ekf_update import (KERNELS, GatedUpdate, check_mask, chi2_ppf,
                                          load_kernels, update_buffers)
-from imuarray.fusion.model import (MOTION_SLICES, accel_jacobian_motion, accel_physical,
-                                   gain_inverse, remove_intrinsics)
+from imuarray.fusion.model import MOTION_SLICES, gain_inverse, remove_intrinsics
 from imuarray.fusion.ekf_observability import ObservabilityReport, observability
 from imuarray.fusion.process import discretize_motion, motion_noise, motion_state_space
 from imuarray.fusion.results import FilterResult, UpdateResult
@@ -176,6 +188,11 @@ class ArrayEKF(InformationState, GatedUpdate):
         on); ``"track"`` its beats and lag, the phases acquired from the
         log and tracked; ``"auto"`` (default, or True) the acquired phases
         decide between the two; ``"off"`` (or False) no correction.
+    axis_offsets : array_like, shape (K, 3, 3), optional, keyword-only
+        Each accelerometer axis's sensing point, m, board frame, indexed
+        ``[triad, board axis, xyz]``: axis ``a`` of triad ``k`` is Eq. 1
+        at ``r_k + δ_ka`` (see the module). None or zeros: one point per
+        triad (the filter is then the one without offsets, bit for bit).
 
     Examples
     --------
@@ -201,9 +218,10 @@ class ArrayEKF(InformationState, GatedUpdate):
                  omega_std=10.0, domega_std=1000.0, specific_force_std=30.0,
                  gate_probability=0.9999, accel_gain=None, accel_bias=None,
                  gyro_gain=None, gyro_bias=None, kernels="auto", readout_timing=None,
-                 timing="auto"):
+                 timing="auto", axis_offsets=None):
         r = positions_array(positions, reference)
         K = r.shape[0]
+        offsets = axis_offsets_array(axis_offsets, K)
         if kernels not in KERNELS:
             raise ValueError(f"kernels must be one of {KERNELS}; got {kernels!r}")
         self.kernels = kernels
@@ -233,7 +251,7 @@ class ArrayEKF(InformationState, GatedUpdate):
         self._gain_inv = tuple(None if g is None else gain_inverse(g)
                                for g in (self._intrinsics[0], self._intrinsics[2]))
 
-        InformationState.__init__(self, K, reference, accel_bias_std is not None)
+        InformationState.__init__(self, K, reference, accel_bias_std is not None, offsets)
         n = self.n_states
         rel = r - r[self.reference]
         x = np.zeros(n)
@@ -307,6 +325,9 @@ class ArrayEKF(InformationState, GatedUpdate):
             As for :class:`ArrayEKF`, ``cal.timing`` the read-out timing
             (a calibration without one gives the filter without timing).
 
+        The calibration's ``axis_offsets`` (each accelerometer axis's sensing
+        point, (K, 3, 3) m), if it has them, are the filter's.
+
         Returns
         -------
         ArrayEKF
@@ -346,7 +367,8 @@ class ArrayEKF(InformationState, GatedUpdate):
                    accel_bias=getattr(cal, "accel_bias", None),
                    gyro_gain=getattr(cal, "gyro_gain", None),
                    gyro_bias=getattr(cal, "gyro_bias", None),
-                   readout_timing=getattr(cal, "timing", None), timing=timing)
+                   readout_timing=getattr(cal, "timing", None), timing=timing,
+                   axis_offsets=getattr(cal, "axis_offsets", None))
 
     # ----------------------------------------------------------- discretise --
     def discretize(self, dt):
@@ -555,44 +577,6 @@ class ArrayEKF(InformationState, GatedUpdate):
 
         return run_filter(self, source, progress=progress, decimate=decimate,
                           initialize=initialize, std_every=std_every)
-
-    def initialize(self, accel, gyro, *, accel_valid=None, gyro_valid=None):
-        """Set the motion states from one sample, keeping the covariance.
-
-        ``w`` becomes the mean of the valid gyroscope triads; ``s`` and
-        ``dw`` the least-squares solution of Eq. 1 at the current positions
-        given that ``w``. Positions and biases are left alone.
-
-        Parameters
-        ----------
-        accel : array_like, shape (K, 3) — m/s²
-        gyro : array_like, shape (G, 3) — rad/s
-        accel_valid, gyro_valid : array_like of bool, optional
-        """
-        accel = np.asarray(accel, dtype=float)
-        gyro = np.asarray(gyro, dtype=float)
-        av = np.ones(accel.shape[0], bool) if accel_valid is None else np.asarray(accel_valid, bool)
-        gv = np.ones(gyro.shape[0], bool) if gyro_valid is None else np.asarray(gyro_valid, bool)
-        av = av & np.all(np.isfinite(accel), axis=1)
-        gv = gv & np.all(np.isfinite(gyro), axis=1)
-        accel, gyro = self._correct(accel, gyro)
-        if gv.any():
-            self._x[_W] = gyro[gv].mean(axis=0)
-        if av.any():
-            r = self.positions[av]
-            w = self._x[None, _W]
-            y = accel[av] - accel_physical(np.zeros((1, 3)), w, np.zeros((1, 3)), r)[0]
-            if self._bias is not None:
-                y = y - self.accel_bias_estimate[av]
-            if av.sum() < 3:  # dw is not determined: set s only
-                self._x[_S] = y.mean(axis=0)
-            else:
-                # y_k = s + dw x r_k is linear in [s, dw]: least squares
-                Jm = accel_jacobian_motion(w, r)[0]
-                M = np.concatenate([Jm[..., _S], Jm[..., _DW]], axis=2).reshape(-1, 6)
-                sol = np.linalg.lstsq(M, y.ravel(), rcond=None)[0]
-                self._x[_S] = sol[:3]
-                self._x[_DW] = sol[3:]
 
     @property
     def readout(self):
