@@ -19,8 +19,6 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from imuarray.errors import FilterDivergence
-from imuarray.fusion._batched import quadratic3
-from imuarray.fusion._ekf_state import spd_inverse_from_factor
 from imuarray.fusion.model import MOTION_SLICES
 
 __all__ = ["KERNELS", "load_kernels", "update_buffers", "check_mask",
@@ -83,7 +81,7 @@ _W_START = _W.start
 # updates between two recoveries of the own-state covariance blocks that the
 # per-triad gate uses (see imuarray.fusion.ekf)
 OWN_REFRESH = 16
-_I3 = np.arange(3)
+_EYE3 = np.eye(3)
 
 
 class Solution(tuple):
@@ -177,15 +175,23 @@ def solution(lam, Lr, dx, Pm, Pm_prior, nis, dof, info):
     return Solution((lam, Lr.T, dx, Pm, nis, dof))
 
 
-def leave_one_out(kern, P_new, P_own, dx_motion, dr, db, J, C, keep, nu, var, own, own_kind):
+def leave_one_out(lam, dx_motion, dr, db, J, C, keep, nu, var, own, own_kind):
     """χ²(3) statistic of each kept accel triad against the estimate from all
     the other readings: the posterior residual ``ε = ν − H δx`` over its
     covariance ``R_k − H_k P⁺ H_kᵀ``.
 
+    That covariance is the difference of two nearly equal matrices where the
+    triad's own reading decides its posterior (two triads kept, or a triad
+    whose own position the reading pins down), and formed so it loses every
+    digit: a reading changed by 1e-12 m/s² moved the statistic by 0.3 % and
+    gave negative ones. It is evaluated instead in the equal form
+    ``εᵀ R⁻¹ ε + yᵀ Λ₋⁻¹ y``, ``y = H_kᵀ R_k⁻¹ ε`` and ``Λ₋ = Λ⁺ − H_kᵀ R_k⁻¹ H_k``
+    the information without the triad (``R − H P⁺ Hᵀ = R (R + H P₋ Hᵀ)⁻¹ R``),
+    a sum of positive terms, ``Λ₋`` factored by Cholesky.
+
     Parameters
     ----------
-    P_new : ndarray, shape (n, n) — posterior covariance
-    P_own : ndarray, shape (K, m, m) — its own-state blocks per triad
+    lam : ndarray, shape (n, n) — posterior information ``Λ⁺`` (both triangles)
     dx_motion : ndarray, shape (9,) — state change of the motion
     dr : ndarray, shape (K, 3) — state change of every position (0 for the
         reference), m
@@ -200,15 +206,32 @@ def leave_one_out(kern, P_new, P_own, dx_motion, dr, db, J, C, keep, nu, var, ow
     eps = nu - J @ dx_motion - dr @ C.T
     if db is not None:
         eps -= db
-    S_post = np.empty((K, 3, 3))
-    # H P⁺ Hᵀ + R from the same loop as the prior statistics, then
-    # R − H P⁺ Hᵀ = 2 R − (H P⁺ Hᵀ + R)
-    kern.triad_stats(J, C, np.zeros((K, 3)), var, keep, np.ascontiguousarray(P_new[:9]),
-                     P_own, own, own_kind, S_post, np.empty(K))
-    D = -S_post[keep]
-    D[:, _I3, _I3] += 2.0 * var[keep]
     out = np.zeros(K)
-    out[keep] = quadratic3(D, eps[keep])
+    sel = np.flatnonzero(keep)
+    if not sel.size:
+        return out
+    n = lam.shape[0]
+    m = sel.size
+    H = np.zeros((m, 3, n))  # each kept triad's rows of H
+    H[:, :, :9] = J[sel]
+    for q in range(own.shape[1] // 3):
+        block = C if own_kind[q] == 0 else _EYE3
+        for j, k in enumerate(sel):
+            cols = own[k, 3 * q:3 * q + 3]
+            if cols[0] >= 0:
+                H[j][:, cols] = block
+    ri = 1.0 / var[sel]  # (m, 3)
+    u = eps[sel] * ri  # R⁻¹ ε
+    y = np.einsum("jan,ja->jn", H, u)
+    lam_minus = lam[None] - np.einsum("jan,ja,jap->jnp", H, ri, H)
+    try:
+        L = np.linalg.cholesky(lam_minus)
+    except np.linalg.LinAlgError:
+        raise FilterDivergence(
+            "the information without one accelerometer triad is not positive definite: "
+            "the covariance has degenerated; re-initialise the filter") from None
+    z = np.linalg.solve(L, y[..., None])[..., 0]
+    out[sel] = np.sum(eps[sel] * u, axis=1) + np.sum(z * z, axis=1)
     return out
 
 
@@ -332,10 +355,9 @@ class GatedUpdate:
     def _leave_one_out(self, sol, J, C, keep, nu):
         """:func:`~imuarray.fusion._ekf_update.leave_one_out` of the kept
         accel triads (zero for the others)."""
-        P_new = spd_inverse_from_factor(sol.L, reversed_order=True)
         dx = sol.dx
         dr = np.zeros((self.n_accel, 3))
         dr[self._nonref] = dx[self._pos].reshape(-1, 3)
         db = None if self._bias is None else dx[self._own[:, 3:6]]
-        return leave_one_out(self._kernels(), P_new, self._own_blocks(P_new), dx[:9], dr, db,
-                             J, C, keep, nu, self._accel_var, self._own, self._own_kind)
+        return leave_one_out(sol.lam, dx[:9], dr, db, J, C, keep, nu, self._accel_var,
+                             self._own, self._own_kind)
