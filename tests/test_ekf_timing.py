@@ -66,8 +66,8 @@ def test_timing_lowers_the_position_error_on_the_handheld_regime():
     """Eleven seeded 8 s records of the hand-held regime, the filter started
     from the truth 50 µm off-guard (σ 50 µm): the final position error with
     the timing over the error without, median over the records, is below
-    0.6 (measured 0.43; 9 of 11 records lower); a correction that does
-    nothing gives 1."""
+    0.6 (measured 0.477; 9 of 11 records lower; over seeds 1–41 0.56, 29
+    lower); a correction that does nothing gives 1."""
     regime = dataclasses.replace(REGIME, n_poses=0)
     ratios = []
     for seed in range(1, 12):
@@ -81,6 +81,42 @@ def test_timing_lowers_the_position_error_on_the_handheld_regime():
     ratios = np.array(ratios)
     assert np.median(ratios) < 0.6, ratios
     assert np.sum(ratios < 1) >= 8, ratios
+
+
+def test_timing_gain_does_not_move_with_rounding():
+    """The readings as the timing corrects them, changed by 1e-12 m/s² and
+    1e-13 rad/s (what separates two implementations of the timed solve), on
+    three records of the test above where the gate's choices used to follow
+    such changes: the final positions move by less than 5 µm (measured 0.43
+    µm on seed 4, below 0.001 on 9 and 10; with the leave-one-out
+    covariance ``R − H P⁺ Hᵀ`` formed by subtraction 295, 130 and 821 µm)
+    and the ratio of the errors with and without the timing by less than
+    0.01."""
+    regime = dataclasses.replace(REGIME, n_poses=0)
+    rng = np.random.default_rng(2)
+    for seed in (4, 9, 10):
+        log_ = regime.simulate(mimu4444(corners=True), duration=8.0, seed=seed)
+        cal = _truth_calibration(log_)
+
+        def final(accel, gyro):
+            got = ArrayEKF.from_calibration(cal, timing=False).run(ArrayLog(
+                log_.time, accel, gyro, board=log_.board, accel_valid=log_.accel_valid,
+                gyro_valid=log_.gyro_valid))
+            return got.final_positions
+
+        def err(p):
+            return np.sqrt(np.mean((p - cal.positions)[1:] ** 2))
+
+        ekf = ArrayEKF.from_calibration(cal)
+        ya, yg = ekf.readout.correct_log(log_.time, log_.accel, log_.gyro, log_.accel_valid,
+                                         log_.gyro_valid)
+        assert ekf.readout.source == "recording"
+        ref, off = final(ya, yg), err(final(log_.accel, log_.gyro))
+        for _ in range(2):
+            got = final(ya + 1e-12 * rng.standard_normal(ya.shape),
+                        yg + 1e-13 * rng.standard_normal(yg.shape))
+            assert np.abs(got - ref).max() < 5e-6, (seed, np.abs(got - ref).max())
+            assert abs(err(got) - err(ref)) / off < 0.01, seed
 
 
 def test_calibration_without_timing_gives_todays_filter(calibrated):
