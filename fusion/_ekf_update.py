@@ -16,6 +16,7 @@ import logging
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dtrtrs
 from scipy.special import gammaincinv
 
 from imuarray.errors import FilterDivergence
@@ -82,6 +83,7 @@ _W_START = _W.start
 # per-triad gate uses (see imuarray.fusion.ekf)
 OWN_REFRESH = 16
 _EYE3 = np.eye(3)
+_I3 = np.arange(3)
 
 
 class Solution(tuple):
@@ -211,27 +213,28 @@ def leave_one_out(lam, dx_motion, dr, db, J, C, keep, nu, var, own, own_kind):
     if not sel.size:
         return out
     n = lam.shape[0]
-    m = sel.size
-    H = np.zeros((m, 3, n))  # each kept triad's rows of H
+    H = np.zeros((sel.size, 3, n))  # each kept triad's rows of H
     H[:, :, :9] = J[sel]
     for q in range(own.shape[1] // 3):
-        block = C if own_kind[q] == 0 else _EYE3
-        for j, k in enumerate(sel):
-            cols = own[k, 3 * q:3 * q + 3]
-            if cols[0] >= 0:
-                H[j][:, cols] = block
+        cols = own[sel, 3 * q:3 * q + 3]
+        j = np.flatnonzero(cols[:, 0] >= 0)
+        H[j[:, None, None], _I3[None, :, None], cols[j][:, None, :]] = (
+            C if own_kind[q] == 0 else _EYE3)
     ri = 1.0 / var[sel]  # (m, 3)
     u = eps[sel] * ri  # R⁻¹ ε
-    y = np.einsum("jan,ja->jn", H, u)
-    lam_minus = lam[None] - np.einsum("jan,ja,jap->jnp", H, ri, H)
+    Ht = np.swapaxes(H, 1, 2)
+    y = Ht @ u[:, :, None]
     try:
-        L = np.linalg.cholesky(lam_minus)
+        L = np.linalg.cholesky(lam - Ht @ (H * ri[:, :, None]))
     except np.linalg.LinAlgError:
         raise FilterDivergence(
             "the information without one accelerometer triad is not positive definite: "
             "the covariance has degenerated; re-initialise the filter") from None
-    z = np.linalg.solve(L, y[..., None])[..., 0]
-    out[sel] = np.sum(eps[sel] * u, axis=1) + np.sum(z * z, axis=1)
+    zz = np.empty(sel.size)
+    for j in range(sel.size):
+        z, _ = dtrtrs(L[j], y[j], lower=1)
+        zz[j] = z[:, 0] @ z[:, 0]
+    out[sel] = np.sum(eps[sel] * u, axis=1) + zz
     return out
 
 
