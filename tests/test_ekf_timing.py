@@ -87,11 +87,11 @@ def test_timing_gain_does_not_move_with_rounding():
     """The readings as the timing corrects them, changed by 1e-12 m/s² and
     1e-13 rad/s (what separates two implementations of the timed solve), on
     three records of the test above where the gate's choices used to follow
-    such changes: the final positions move by less than 5 µm (measured 0.43
-    µm on seed 4, below 0.001 on 9 and 10; with the leave-one-out
-    covariance ``R − H P⁺ Hᵀ`` formed by subtraction 295, 130 and 821 µm)
+    such changes: the final positions move by less than 5 µm (measured 0.50
+    µm on seed 4, below 0.001 on 9 and 10; with the gate's leave-one-out
+    covariance ``R − H P⁺ Hᵀ`` formed by subtraction 614, 130 and 141 µm)
     and the ratio of the errors with and without the timing by less than
-    0.01."""
+    0.01 (measured 4e-4; by subtraction 0.63, 0.09 and 0.14)."""
     regime = dataclasses.replace(REGIME, n_poses=0)
     rng = np.random.default_rng(2)
     for seed in (4, 9, 10):
