@@ -11,7 +11,7 @@ import numpy as np
 from imuarray.fusion.model import accel_linearization, axis_offset_linearization
 
 __all__ = ["INTRINSICS", "Layout", "pose_information", "motion_start", "tangent", "ROW9",
-           "COL9"]
+           "COL9", "theta_rows"]
 
 #: The choices of ``intrinsics``: known (``"fixed"``), accelerometer biases
 #: estimated, or every gain and bias estimated.
@@ -187,3 +187,30 @@ def motion_start(ya, yg, av, gv, r, Ta, ba, Tg, bg, axis_offsets=None):
     Y = Y.ravel()
     sol = np.linalg.lstsq(X, Y, rcond=None)[0]
     return np.concatenate([sol[:3], w, sol[3:]])
+
+
+def theta_rows(lay, ia, ig, Ta, A, u, w, n_rows):
+    """One moving sample's Jacobian in ``θ``, shape (n_rows, lay.n): the
+    rows of its valid accelerometer triads ``ia`` (``T_k A`` in the
+    position, ``u`` in the gain's entries, the identity in the bias), then
+    of its valid gyroscope triads ``ig`` (``ω`` in the gain's entries, the
+    identity in the bias). ``A`` (3, 3) is Eq. 1's matrix of the position,
+    ``u`` (len(ia), 3) the triads' physical values, ``w`` (3,) rad/s."""
+    Ht = np.zeros((n_rows, lay.n))
+    for i, k in enumerate(ia):
+        rows = slice(3 * i, 3 * i + 3)
+        if k != lay.reference:
+            Ht[rows, lay.r[k]] = Ta[k] @ A
+        if lay.has_Ta[k].any():
+            hT = lay.has_Ta[k]
+            Ht[3 * i + ROW9[hT], lay.Ta[k][hT]] = u[i][COL9[hT]]
+        if lay.ba[k, 0] >= 0:
+            Ht[rows, lay.ba[k]] = np.eye(3)
+    off = 3 * len(ia)
+    for i, j in enumerate(ig):
+        rows = slice(off + 3 * i, off + 3 * i + 3)
+        if lay.Tg[j, 0] >= 0:
+            Ht[off + 3 * i + ROW9, lay.Tg[j]] = w[COL9]
+        if lay.bg[j, 0] >= 0:
+            Ht[rows, lay.bg[j]] = np.eye(3)
+    return Ht

@@ -124,7 +124,7 @@ from scipy.linalg import cho_factor, cho_solve
 from imuarray.errors import FilterDivergence
 from imuarray.fusion._checks import axis_offsets_array, noise_std
 from imuarray.fusion._online_parts import (
-    COL9, INTRINSICS, ROW9, Layout, motion_start)
+    INTRINSICS, Layout, motion_start, theta_rows)
 from imuarray.fusion._online_report import OnlineReport
 from imuarray.fusion._online_sandwich import SegmentSandwich
 from imuarray.fusion._online_static import StaticPoses
@@ -524,25 +524,8 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
             self.n_slow += 1
             return OnlineUpdate(False, m, 0.0, 0, np.zeros(K), np.zeros(G))
         # the sample's rows of the Jacobian in θ (only its own columns)
-        n = lay.n
         nr = e.size
-        Ht = np.zeros((nr, n))
-        for i, k in enumerate(ia):
-            rows = slice(3 * i, 3 * i + 3)
-            if k != ref:
-                Ht[rows, lay.r[k]] = Ta[k] @ A
-            if lay.has_Ta[k].any():
-                hT = lay.has_Ta[k]
-                Ht[3 * i + ROW9[hT], lay.Ta[k][hT]] = u[i][COL9[hT]]
-            if lay.ba[k, 0] >= 0:
-                Ht[rows, lay.ba[k]] = np.eye(3)
-        off = 3 * ia.size
-        for i, j in enumerate(ig):
-            rows = slice(off + 3 * i, off + 3 * i + 3)
-            if lay.Tg[j, 0] >= 0:
-                Ht[off + 3 * i + ROW9, lay.Tg[j]] = m[3 + COL9]
-            if lay.bg[j, 0] >= 0:
-                Ht[rows, lay.bg[j]] = np.eye(3)
+        Ht = theta_rows(lay, ia, ig, Ta, A, u, m[3:6], nr)
         used = np.flatnonzero(np.abs(Ht).sum(axis=0) > 0)
         Hu = Ht[:, used]
         HuW = Hu * Wt[:, None]
