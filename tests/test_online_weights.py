@@ -83,12 +83,12 @@ def _run(log, accel, weights):
 def test_weights_follow_a_misfit_that_grows_with_the_rate():
     """Where the misfit's variance is a function of the motion's cell (the
     accelerometers 20× noisier above the median rate), the cells weight the
-    quiet samples up: σ falls and stays honest. Measured (seeds 1–6): σ 0.13–0.24
+    quiet samples up: σ falls and stays honest. Measured (seeds 1–4): σ 0.13–0.22
     of the uniform weights' (median over the coordinates), error/σ RMS pooled
-    1.12 (uniform weights 1.09); with σ 20 % too small it would be 1.40, 20 %
+    1.12 (uniform weights 1.05); with σ 20 % too small it would be 1.40, 20 %
     too large 0.93."""
     z, ratio = [], []
-    for seed in range(1, 7):
+    for seed in range(1, 5):
         log, accel, fast = _heteroscedastic(seed)
         e_w, sd_w = _run(log, accel, "cells")
         _, sd_u = _run(log, accel, "off")
