@@ -7,6 +7,11 @@ For every seed and estimator: the RMS position error over the 21
 non-reference coordinates (in the batch calibrator's gauge), the median σ,
 and the RMS of error/σ (1 for an honest σ).
 
+``--bias``: instead, the batch's error against the truth over the seeds
+(``--batch-seeds``), weighted and not: its mean over the seeds (a bias
+common to the regime's records, which neither σ nor the scatter between
+records shows) against the seed-to-seed scatter.
+
 ``--real-slice SECONDS...``: instead, exp_1's static poses and first
 SECONDS of motion (as in ``tests/test_online_real.py``), the filter weighted
 and not, with and without the read-out timing, against the batch of the
@@ -16,6 +21,7 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights.py --seeds 0 1 2 \\
         [--batch-seeds 0 1 2 3 4] [--json out.json]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights.py --bias --batch-seeds 0 1 2 3 4
     OPENBLAS_NUM_THREADS=1 python benchmarks/study_online_weights.py --real-slice 45 90
 """
 
@@ -80,6 +86,25 @@ def _real_slices(seconds, data):
                       f"{(sd / sd_b).max():.2f}], NIS/dof {res.mean_nis_dof:.2f}", flush=True)
 
 
+def _bias(seeds):
+    errors = {"auto": [], "off": []}
+    for seed in seeds:
+        log, truth = _record(seed)
+        for w in errors:
+            cal = calibrate(log, model="full", weights=w)
+            errors[w].append((cal.positions - truth)[1:].ravel())
+    for w, e in errors.items():
+        e = np.array(e) * 1e6
+        m, s = e.mean(axis=0), e.std(axis=0, ddof=1)
+        print(f"batch weights {w}: error RMS {np.sqrt(np.mean(e ** 2)):.1f} µm; mean over "
+              f"{len(seeds)} seeds RMS {np.sqrt(np.mean(m ** 2)):.1f} µm, seed-to-seed std RMS "
+              f"{np.sqrt(np.mean(s ** 2)):.1f} µm, mean / its standard error RMS "
+              f"{np.sqrt(np.mean((m / (s / np.sqrt(len(seeds)))) ** 2)):.2f}")
+        print("  mean error per triad (x, y, z), µm:")
+        for k, row in enumerate(m.reshape(-1, 3), start=1):
+            print(f"  {k}: {row[0]:6.0f} {row[1]:6.0f} {row[2]:6.0f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -87,6 +112,7 @@ def main():
                     help="seeds of the batch (default: --seeds)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--real-slice", type=float, nargs="+", default=None, metavar="SECONDS")
+    ap.add_argument("--bias", action="store_true")
     ap.add_argument("--data", default=os.environ.get("IMUARRAY_MIMU4444",
                                                      "../shared/data/mimu4444"))
     a = ap.parse_args()
@@ -94,6 +120,9 @@ def main():
           f"{platform.python_version()}; load {os.getloadavg()[0]:.2f}")
     if a.real_slice:
         _real_slices(a.real_slice, a.data)
+        return
+    if a.bias:
+        _bias(a.batch_seeds or a.seeds)
         return
     out = {}
     for seed in sorted(set(a.seeds) | set(a.batch_seeds or a.seeds)):
