@@ -84,9 +84,24 @@ def _warm_up(log_, cal):
         print(f"no warm-up ({type(e).__name__}: {e})", file=sys.stderr)
 
 
-def measure(run, trim, *, warm_up=False):
+def _one(log_, trim, mode, bare):
+    from imuarray.calibration import calibrate
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    cal = calibrate(log_, model="full", trim=trim, timing=mode,
+                    **(bare if mode == "off" else {}))
+    return cal, time.perf_counter() - t0, time.process_time() - c0
+
+
+def measure(run, trim, *, warm_up=False, prime=False, repeat=1):
     """Both calibrations of one run: per mode wall and CPU seconds, residual
-    RMS, positions and σ (m), and the timing's fields."""
+    RMS, positions and σ (m), and the timing's fields.
+
+    ``prime``: each mode calibrated once, untimed, before the timing (every
+    lazy import, numba's cached kernels and the caches of numpy loaded in
+    this process, so that neither mode's time holds them). ``repeat``: the
+    modes timed in turn that many times; the times are the medians, with
+    every repetition's in ``cpu_all``, ``wall_all``."""
     from imuarray.calibration import calibrate
     from imuarray.datasets import load_mimu4444
 
@@ -97,25 +112,39 @@ def measure(run, trim, *, warm_up=False):
     # the library has per-axis offsets and misfit weights, without them too)
     bare = {k: "off" for k in ("axis_offsets", "weights")
             if k in inspect.signature(calibrate).parameters}
+    if prime:
+        for mode in MODES:
+            _one(log_, trim, mode, bare)
     row = {}
+    times = {mode: [] for mode in MODES}
+    for rep in range(repeat):
+        for mode in MODES:
+            cal, wall, cpu = _one(log_, trim, mode, bare)
+            times[mode].append((wall, cpu))
+            if warm_up and mode == "off" and rep == 0 and not prime:
+                _warm_up(log_, cal)
+            if rep == repeat - 1:
+                row[mode] = _fields(cal)
     for mode in MODES:
-        t0, c0 = time.perf_counter(), time.process_time()
-        cal = calibrate(log_, model="full", trim=trim, timing=mode,
-                        **(bare if mode == "off" else {}))
-        row[mode] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
-                     "accel_rms": float(np.sqrt(np.mean(cal.residual_rms_accel ** 2))),
-                     "gyro_rms_deg": float(np.rad2deg(np.sqrt(np.mean(cal.residual_rms_gyro ** 2)))),
-                     "positions": cal.positions.tolist(),
-                     "position_std": cal.position_std.tolist()}
-        if cal.timing is not None:
-            tm = cal.timing
-            row[mode].update(lag_ms=tm.lag * 1e3, lag_std_ms=tm.lag_std * 1e3,
-                             beat=tm.beat.tolist(), beat_std=tm.beat_std.tolist(),
-                             phase=tm.phase.tolist(), phase_std=tm.phase_std.tolist(),
-                             remainder_rms_ms=tm.remainder_rms * 1e3, explained=tm.explained)
-        if warm_up and mode == "off":
-            _warm_up(log_, cal)
+        wall, cpu = np.array(times[mode]).T
+        row[mode].update(seconds=float(np.median(wall)), cpu_seconds=float(np.median(cpu)),
+                         wall_all=wall.round(3).tolist(), cpu_all=cpu.round(3).tolist())
     return row
+
+
+def _fields(cal):
+    """What the report keeps of one calibration."""
+    out = {"accel_rms": float(np.sqrt(np.mean(cal.residual_rms_accel ** 2))),
+           "gyro_rms_deg": float(np.rad2deg(np.sqrt(np.mean(cal.residual_rms_gyro ** 2)))),
+           "positions": cal.positions.tolist(),
+           "position_std": cal.position_std.tolist()}
+    if cal.timing is not None:
+        tm = cal.timing
+        out.update(lag_ms=tm.lag * 1e3, lag_std_ms=tm.lag_std * 1e3,
+                   beat=tm.beat.tolist(), beat_std=tm.beat_std.tolist(),
+                   phase=tm.phase.tolist(), phase_std=tm.phase_std.tolist(),
+                   remainder_rms_ms=tm.remainder_rms * 1e3, explained=tm.explained)
+    return out
 
 
 def _export(rev, into):
@@ -137,7 +166,7 @@ def _export(rev, into):
     return pkg
 
 
-def _in_process(run, trim, path):
+def _in_process(run, trim, path, prime=False, repeat=1):
     """:func:`measure` of ``run`` in a fresh process, with ``path`` first on
     ``PYTHONPATH`` (None: the installed package)."""
     env = dict(os.environ)
@@ -147,6 +176,7 @@ def _in_process(run, trim, path):
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(run), "--json", f.name]
         if trim is not None:
             cmd += ["--trim", str(trim)]
+        cmd += ["--repeat", str(repeat)] + (["--prime"] if prime else [])
         subprocess.run(cmd, env=env, check=True, cwd=tempfile.gettempdir())
         return json.loads(Path(f.name).read_text())
 
@@ -211,16 +241,22 @@ def main():
     ap.add_argument("--json", default=None)
     ap.add_argument("--baseline", default=None,
                     help="git revision to time and compare side by side (fresh processes)")
+    ap.add_argument("--prime", action="store_true",
+                    help="calibrate each run once in both modes, untimed, before the timing")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time the two modes in turn this many times (medians)")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker is not None:  # one run in this process, for --baseline
-        Path(a.json).write_text(json.dumps(measure(a.worker, a.trim, warm_up=True)))
+        Path(a.json).write_text(json.dumps(measure(a.worker, a.trim, warm_up=True,
+                                                     prime=a.prime, repeat=a.repeat)))
         return
     out = {"machine": f"{platform.node()} {os.cpu_count()} cores, {platform.python_version()}",
-           "load_start": os.getloadavg()[0], "trim": a.trim, "runs": {}}
+           "load_start": os.getloadavg()[0], "trim": a.trim, "prime": a.prime,
+           "repeat": a.repeat, "runs": {}}
     if a.baseline is None:
         for run in a.runs:
-            out["runs"][run] = measure(run, a.trim)
+            out["runs"][run] = measure(run, a.trim, prime=a.prime, repeat=a.repeat)
             _print_run(run, out["runs"][run])
         out.update(_summary(list(out["runs"].values()), "this revision"))
     else:
@@ -231,7 +267,8 @@ def main():
             path = _export(rev, tmp)
             for i, run in enumerate(a.runs):
                 for which in (("new", "old") if i % 2 == 0 else ("old", "new")):
-                    row = _in_process(run, a.trim, None if which == "new" else path)
+                    row = _in_process(run, a.trim, None if which == "new" else path,
+                                      prime=a.prime, repeat=a.repeat)
                     (out["runs"] if which == "new" else out["baseline"]["runs"])[run] = row
                     _print_run(run, row, "this revision" if which == "new" else rev)
         out.update(_summary([out["runs"][r] for r in a.runs], "this revision"))
@@ -247,7 +284,7 @@ def _print_run(run, row, label="this revision"):
         print(label, run, mode, json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
                                             for k, v in row[mode].items()
                                             if k not in ("beat_std", "phase", "phase_std",
-                                                         "positions", "position_std")}),
+                                                         "positions", "position_std", "beat")}),
               flush=True)
 
 

@@ -42,9 +42,12 @@ _IU_R = np.triu_indices(_NR)
 _IU_V = np.triu_indices(_NV)
 
 
+_IU = {_NR: _IU_R, _NV: _IU_V}
+
+
 def _unpack_sym(flat, n):
     """Symmetric (n, n) matrices from their upper triangles (..., n(n+1)/2)."""
-    iu = np.triu_indices(n)
+    iu = _IU[n] if n in _IU else np.triu_indices(n)
     out = np.zeros(flat.shape[:-1] + (n, n))
     out[..., iu[0], iu[1]] = flat
     out[..., iu[1], iu[0]] = flat
@@ -148,7 +151,17 @@ class StructuredFull:
         return G
 
     def _prep(self, prm):
-        """Everything of a pass that depends on the parameters only."""
+        """Everything of a pass that depends on the parameters only; the
+        last one kept for the next call at the same ``prm`` (a solver
+        iteration's back-substitution from the point it accumulated at)."""
+        kept = getattr(self, "_kept_prep", None)
+        if kept is not None and kept[0] is prm:
+            return kept[1]
+        pre = self._prep_new(prm)
+        self._kept_prep = (prm, pre)
+        return pre
+
+    def _prep_new(self, prm):
         L = self.layout
         K, G = L.K, L.G
         rho = np.concatenate([np.ones((K, 1)), prm.r], axis=1)

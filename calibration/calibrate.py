@@ -30,6 +30,7 @@ How a run goes (each step logged at INFO):
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -240,7 +241,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     # on these 2-core machines (measured: a real run 36 s → 22 s).
     mode = check_timing(timing)
     with one_blas_thread():
-        def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None):
+        def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None,
+                provisional=False):
             # the timing's intermediate passes start from the previous
             # calibration and need no sandwich: only the last one is reported
             return _calibrate(lg, model=model, method=method, reference=reference,
@@ -251,7 +253,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               segment_seconds=segment_seconds,
                               excitation_threshold=excitation_threshold, workers=workers,
                               trim=trim_, start=start, axis_masks=axis_masks,
-                              defer_sandwich=defer_sandwich, sample_weights=sample_weights)
+                              defer_sandwich=defer_sandwich, sample_weights=sample_weights,
+                              provisional_tol=max(tol, PASS_TOL) if provisional else None)
 
         offsets, offset_std = resolve_axis_offsets(log_, axis_offsets)
         use_weights = check_weights(weights, model=model, method=method, trim=trim)
@@ -261,9 +264,12 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
             first = run(log_, None, final=False)
             return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
-        # last pass, after the timing terms are out of the residuals. Its
-        # sandwich only when it is the result (the timing left out).
-        first, finish = run(log_, None, defer_sandwich=True)
+        # last pass, after the timing terms are out of the residuals. It
+        # stops at PASS_TOL, as the intermediate passes do (it only starts
+        # the timing); when it is the result (the timing left out) finish()
+        # takes its solve on to tol and adds the sandwich.
+        first, finish = run(log_, None, defer_sandwich=True,
+                            provisional=method == "gauss-newton")
         out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim, axis_offsets=offsets,
                                     axis_offset_std=offset_std, weights=use_weights)
         if out is not first:
@@ -276,7 +282,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
 def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, max_iter, tol,
                progress, gravity, covariance, segment_seconds, excitation_threshold, workers,
                trim=None, axis_masks=True, start=None, sample_weights=None,
-               defer_sandwich=False):
+               defer_sandwich=False, provisional_tol=None):
     """One calibration of ``log_`` (see :func:`calibrate`); ``start``: a
     :class:`Calibration` of the same board in the same gauge (the previous
     pass of the read-out timing's iteration) whose positions and intrinsics
@@ -289,7 +295,11 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     ``defer_sandwich``: return ``(cal, finish)`` instead, ``cal`` with the
     white-noise σ and ``finish()`` the calibration as ``covariance`` asks
     (the same as without ``defer_sandwich``), for a caller that may not
-    need the sandwich (the read-out timing's first pass)."""
+    need the sandwich (the read-out timing's first pass).
+    ``provisional_tol`` (Gauss–Newton, with ``defer_sandwich``): ``cal``'s
+    last solve stops at this looser tolerance, and ``finish()`` takes it on
+    to ``tol`` from there (:func:`.solvers.gauss_newton`'s ``resume``: the
+    calibration the same as without ``provisional_tol``)."""
     reference, max_iter, trim = _check_arguments(
         log_, model=model, method=method, covariance=covariance, reference=reference,
         max_iter=max_iter, workers=workers, trim=trim, tol=tol, gravity=gravity,
@@ -319,20 +329,35 @@ def _calibrate(log_, *, model, method, reference, initial, accel_std, gyro_std, 
     # 4. and 5. solve, then the optional robust second pass
     seg_id, n_seg = _segments(data.n, log_.rate, segment_seconds)
     seg_length_s = data.n / n_seg / log_.rate
-    data, st, rep, seg_id, trimmed = _solve_passes(
+    provisional = (provisional_tol is not None and defer_sandwich and method == "gauss-newton"
+                   and provisional_tol > tol)
+    data, st, rep, seg_id, trimmed, last = _solve_passes(
         data, prm, g, layout, method=method, full=full, reference=reference, max_iter=max_iter,
         tol=tol, progress=progress, seg_id=seg_id, n_seg=n_seg, from_residuals=from_residuals,
-        trim=trim, workers=workers)
+        trim=trim, workers=workers, last_tol=provisional_tol if provisional else tol)
     # 6. uncertainty and excitation
-    def result(cov):
+    def result(cov, st, rep):
         return _result(log_, data, st, rep, layout, model=model, method=method,
                        reference=reference, covariance=cov, seg_id=seg_id, n_seg=n_seg,
                        seg_length_s=seg_length_s, threshold=excitation_threshold, names=names,
                        workers=workers, from_residuals=from_residuals, trimmed=trimmed)
 
+    def finish():
+        st_, rep_ = st, rep
+        if provisional and last.stopped_at_tol and last.iterations < max_iter:
+            # on to tol from where the provisional solve stopped
+            st_, more = solvers.gauss_newton(data, st, layout, full=full,
+                                             max_iter=max_iter - last.iterations, tol=tol,
+                                             workers=workers, resume=last)
+            more.cost_history = more.cost_history[1:]  # its start is rep's last
+            rep_ = _continue_report(replace(rep, cost_history=list(rep.cost_history)), more)
+            log.info("%s, on to tol=%g: %d iterations, converged=%s (%s)", method, tol,
+                     rep_.iterations, rep_.converged, rep_.reason)
+        return result(covariance, st_, rep_)
+
     if defer_sandwich:
-        return result("white"), (lambda: result(covariance))
-    return result(covariance)
+        return result("white", st, rep), finish
+    return result(covariance, st, rep)
 
 
 def _check_arguments(log_, *, model, method, covariance, reference, max_iter, workers, trim,
@@ -453,43 +478,49 @@ def _initial_estimate(data, t_dyn, initial, *, reference, full, start=None):
 
 
 def _solve_passes(data, prm, g, layout, *, method, full, reference, max_iter, tol, progress,
-                  seg_id, n_seg, from_residuals, trim, workers):
+                  seg_id, n_seg, from_residuals, trim, workers, last_tol=None):
     """Steps 4 and 5: the solve; again with noise levels from its residuals
-    when none were known; again on the trimmed readings with ``trim``.
+    when none were known; again on the trimmed readings with ``trim``; the
+    last of these solves stops at ``last_tol`` (``tol`` when None).
     Gauss–Newton hands back its last accumulation, with the reduced scores
     per time segment that step 6 needs. Returns ``(data, st, rep, seg_id,
-    trimmed)``: the data and time segments of the last pass, its state, the
-    report over all passes, and what trimming left out (a dict) or None."""
+    trimmed, last)``: the data and time segments of the last pass, its
+    state, the report over all passes, what trimming left out (a dict) or
+    None, and the last solve's own report."""
     bar = _progress(progress, max_iter, method)
     callback = None if bar is None else (lambda it, cost: (bar.update(1), bar.set_postfix(cost=f"{cost:.6g}")))
+    n_solves = 1 + bool(from_residuals) + (trim is not None)
+    last_tol = tol if last_tol is None else last_tol
 
-    def again(data, st, seg_id):
-        return _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol,
+    def again(data, st, seg_id, tol_):
+        return _solve(data, st.prm, st.g, layout, method, full, reference, max_iter, tol_,
                       callback, x=st.x, segments=(seg_id, n_seg), workers=workers)
 
     trimmed = None
     try:
-        st, rep, seg_id = _solve(data, prm, g, layout, method, full, reference, max_iter, tol,
-                                 callback, segments=(seg_id, n_seg), workers=workers)
+        st, rep, seg_id = _solve(data, prm, g, layout, method, full, reference, max_iter,
+                                 last_tol if n_solves == 1 else tol, callback,
+                                 segments=(seg_id, n_seg), workers=workers)
+        last = rep
         if from_residuals:
             # re-estimate the noise levels from the residuals, solve again
             a_std, g_std = _residual_std(data, st, layout, rep.accumulation)
             data.accel_std, data.gyro_std = a_std, g_std
             log.info("noise levels from the residuals: accel %.4g m/s², gyro %.4g rad/s (median)",
                      np.median(a_std), np.median(g_std))
-            st, rep2, seg_id = again(data, st, seg_id)
-            _continue_report(rep, rep2)
+            st, last, seg_id = again(data, st, seg_id, last_tol if trim is None else tol)
+            rep = _continue_report(replace(rep, cost_history=list(rep.cost_history)), last)
         if trim is not None:
             log.info("%s, first pass: %d iterations, converged=%s (%s)", method, rep.iterations,
                      rep.converged, rep.reason)
             data, st, seg_id, trimmed = trim_accel(data, st, trim, reference, seg_id)
-            st, rep2, seg_id = again(data, st, seg_id)
-            _continue_report(rep, rep2)
+            st, last, seg_id = again(data, st, seg_id, last_tol)
+            rep = _continue_report(replace(rep, cost_history=list(rep.cost_history)), last)
     finally:
         if bar is not None:
             bar.close()
     log.info("%s: %d iterations, converged=%s (%s)", method, rep.iterations, rep.converged, rep.reason)
-    return data, st, rep, seg_id, trimmed
+    return data, st, rep, seg_id, trimmed, last
 
 
 def _continue_report(rep, rep2):
@@ -501,6 +532,7 @@ def _continue_report(rep, rep2):
     rep.reason = rep2.reason
     rep.cost_history += rep2.cost_history
     rep.accumulation = rep2.accumulation
+    return rep
 
 
 def _result(log_, data, st, rep, layout, *, model, method, reference, covariance, seg_id, n_seg,

@@ -53,6 +53,8 @@ class SolveReport:
     cost_history: list = field(default_factory=list)
     reason: str = ""
     accumulation: object = None
+    damping: float = 1e-6
+    stopped_at_tol: bool = False
 
 
 def total_cost(data, st, *, chunk=20000):
@@ -143,7 +145,7 @@ def _trial(data, st, layout, delta, *, full, acc=None, with_cost=True):
 
 
 def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=None,
-                 score_segment=None, n_segments=0, workers=None):
+                 score_segment=None, n_segments=0, workers=None, resume=None):
     """Joint Levenberg–Marquardt over the sensor parameters and every
     sample's motion, the motion eliminated by the Schur complement.
 
@@ -159,6 +161,12 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
     at the trial point (an accepted step needs that accumulation next);
     only after a rejection are further trials from the same point costed
     alone. ``workers``: threads for the passes.
+
+    ``resume``: the report of an earlier call that stopped at ``st`` at a
+    looser ``tol`` (``stopped_at_tol``): the solve goes on from that call's
+    accumulation and damping, through the iterates the earlier call would
+    have taken with this ``tol``; the report counts the new iterations only
+    (pass ``max_iter`` less the earlier ones for the same limit).
     """
     rep = SolveReport()
 
@@ -166,10 +174,13 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
         return accumulate(data, state, layout, full=full, keep=True,
                           score_segment=score_segment, n_segments=n_segments, workers=workers)
 
-    acc = accumulate_at(st)
-    st = replace(st, cost=acc.cost)
+    if resume is None:
+        acc = accumulate_at(st)
+        st = replace(st, cost=acc.cost)
+        lam = 1e-6
+    else:
+        acc, lam = resume.accumulation, resume.damping
     rep.cost_history.append(st.cost)
-    lam = 1e-6
     for it in range(1, max_iter + 1):
         accepted, first, trial_acc = False, True, None
         while lam < 1e10:
@@ -206,12 +217,13 @@ def gauss_newton(data, st, layout, *, full, max_iter=20, tol=1e-10, callback=Non
             callback(it, st.cost)
         log.debug("gauss-newton iteration %d: cost %.9g (relative decrease %.3g)", it, st.cost, rel)
         if rel < tol:
-            rep.converged = True
+            rep.converged = rep.stopped_at_tol = True
             rep.reason = f"relative cost decrease {rel:.2g} < tol {tol:g}"
             break
     else:
         rep.reason = f"max_iter={max_iter} reached"
     rep.accumulation = acc
+    rep.damping = lam
     return st, rep
 
 

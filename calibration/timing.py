@@ -193,17 +193,23 @@ def tone_periodogram(time, tau, weight, beats, *, period):
     return out / max(weight.sum(), 1e-300)
 
 
-def _fit_tone(time, tau, weight, *, period, lo, hi, step):
+def _fit_tone(time, tau, weight, *, period, lo, hi, step, shifted=None):
     """Beat (Hz) and phase (cycles) of the peak of :func:`tone_periodogram`
     on the grid ``np.arange(lo, hi + step / 2, step)``, refined on 201
-    points between the peak's neighbours (in blocks, :func:`_grid_sums`);
+    points between the peak's neighbours (in blocks, :func:`_grid_sums`, or
+    :func:`_shifted_grid_sums` with its ``shifted`` tables when given);
     the phase at the refined peak."""
     nus = np.arange(lo, hi + step / 2, step)
     p = np.abs(tone_periodogram(time, tau, weight, nus, period=period))
     j = int(np.argmax(p))
     a, b = nus[max(j - 1, 0)], nus[min(j + 1, len(nus) - 1)]
     fine = np.linspace(a, b, 201)
-    pf = _grid_sums(time, weight * np.exp(2j * np.pi * tau / period), a, (b - a) / 200, 201)
+    z = weight * np.exp(2j * np.pi * tau / period)
+    if shifted is None:
+        pf = _grid_sums(time, z, a, (b - a) / 200, 201)
+    else:
+        # the bracket spans 0, 1 or 2 grid steps: one table per span
+        pf = _shifted_grid_sums(time, z, a, round((b - a) / step) * step / 200, 201, shifted)
     k = int(np.argmax(np.abs(pf)))
     ph = tone_periodogram(time, tau, weight, fine[k:k + 1], period=period)[0]
     return fine[k], (np.angle(ph) / (2 * np.pi)) % 1.0
@@ -230,6 +236,18 @@ def _grid_sums(time, z, lo, step, m, tables=None):
     and times, when several series share them."""
     left_e, right = _grid_tables(time, lo, step, m) if tables is None else tables
     return ((z[None, :] * left_e) @ right).ravel()[:m]
+
+
+def _shifted_grid_sums(time, z, lo, step, m, tables):
+    """:func:`_grid_sums` on the grid ``lo + j step``, j < m, from the
+    tables of the grid ``j step`` (kept in the dict ``tables`` per
+    ``(step, m)``, the same ``time`` at every call): ``Σ_i z_i exp(−2πi ν_j
+    t_i)`` is the sum of ``z_i exp(−2πi lo t_i)`` on that grid, so each
+    further grid costs one exponential a sample."""
+    key = (float(step), int(m))
+    if key not in tables:
+        tables[key] = _grid_tables(time, 0.0, step, m)
+    return _grid_sums(time, z * np.exp(-2j * np.pi * lo * time), 0.0, step, m, tables[key])
 
 
 @dataclass
@@ -290,18 +308,23 @@ def _remainder(eps, period):
     return remainder(eps, period)
 
 
-def _tone_peak(time, tau, weight, *, period, lo, hi, step, tables=None):
+def _tone_peak(time, tau, weight, *, period, lo, hi, step, tables=None, shifted=None):
     """The beat of the grid ``np.arange(lo, hi + step / 2, step)`` (Hz) where
     :func:`tone_periodogram` peaks, and its neighbours on the grid (the
     bracket that :func:`_fit_tone` refines).
 
     The same sums as :func:`tone_periodogram` on that grid, in blocks
-    (:func:`_grid_sums`; ``tables``: its exponentials, :func:`_grid_tables`).
+    (:func:`_grid_sums`; ``tables``: its exponentials, :func:`_grid_tables`;
+    ``shifted``: the tables of :func:`_shifted_grid_sums`, for grids that
+    differ in ``lo`` only).
     """
     nus = np.arange(lo, hi + step / 2, step)
     m = nus.size
-    p = np.abs(_grid_sums(time, weight * np.exp(2j * np.pi * tau / period), lo, step, m,
-                          tables))
+    z = weight * np.exp(2j * np.pi * tau / period)
+    if shifted is not None and tables is None:
+        p = np.abs(_shifted_grid_sums(time, z, lo, step, m, shifted))
+    else:
+        p = np.abs(_grid_sums(time, z, lo, step, m, tables))
     j = int(np.argmax(p))
     return nus[max(j - 1, 0)], nus[min(j + 1, m - 1)]
 
@@ -365,6 +388,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                          f"each); the log has {K} accelerometer and {G} gyroscope triads")
     tau_hat, wt, e, a = gyro_delays(pb.gyro, w, dw, pb.Tg, pb.bg, pb.gyro_valid, dw_min=dw_min)
     gw = pb.gyro_valid / pb.sg[None] ** 2
+    shifted = {}  # the refinements' exponentials, per grid step (_shifted_grid_sums)
     if initial is None:
         # only the delays relative to the chips' mean are known from the
         # residual (a common delay is a shift of the sample's instant, which
@@ -384,7 +408,7 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                 lo_k, hi_k = _tone_peak(t, x, wt[:, k], period=period, lo=beat_range[0],
                                         hi=beat_range[1], step=2e-3, tables=tables)
                 beat[k], phase[k] = _fit_tone(t, x, wt[:, k], period=period, lo=lo_k,
-                                              hi=hi_k, step=2e-3)
+                                              hi=hi_k, step=2e-3, shifted=shifted)
             saw = readout_delay(t, phase, beat, period=period)
             mean_model = (saw * cw).sum(1) / np.maximum(cw.sum(1), 1e-300)
         lag = float(lag0)
@@ -411,9 +435,10 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     new_phase, new_beat = phase.copy(), beat.copy()
     for k in range(K):
         lo_k, hi_k = _tone_peak(t, total[:, k], info[:, k], period=period,
-                                lo=beat[k] - 0.01, hi=beat[k] + 0.01, step=1e-4)
+                                lo=beat[k] - 0.01, hi=beat[k] + 0.01, step=1e-4,
+                                shifted=shifted)
         new_beat[k], new_phase[k] = _fit_tone(t, total[:, k], info[:, k], period=period,
-                                              lo=lo_k, hi=hi_k, step=1e-4)
+                                              lo=lo_k, hi=hi_k, step=1e-4, shifted=shifted)
     saw2 = readout_delay(t, new_phase, new_beat, period=period)
     z2, eps2, J2 = timed_motion(pb, z, eps, saw2, lag, remainder_std, period=period,
                                 iterations=nr)
