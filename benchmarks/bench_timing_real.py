@@ -245,14 +245,22 @@ def main():
                     help="calibrate each run once in both modes, untimed, before the timing")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time the two modes in turn this many times (medians)")
+    ap.add_argument("--pass-tol", type=float, default=None,
+                    help="the intermediate passes' tolerance (calibrate's PASS_TOL) for this "
+                         "revision's calibrations, a study of that setting")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.pass_tol is not None:
+        import importlib
+
+        importlib.import_module("imuarray.calibration.calibrate").PASS_TOL = a.pass_tol
     if a.worker is not None:  # one run in this process, for --baseline
         Path(a.json).write_text(json.dumps(measure(a.worker, a.trim, warm_up=True,
                                                      prime=a.prime, repeat=a.repeat)))
         return
     out = {"machine": f"{platform.node()} {os.cpu_count()} cores, {platform.python_version()}",
            "load_start": os.getloadavg()[0], "trim": a.trim, "prime": a.prime,
+           "pass_tol": a.pass_tol,
            "repeat": a.repeat, "runs": {}}
     if a.baseline is None:
         for run in a.runs:

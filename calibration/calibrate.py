@@ -55,13 +55,15 @@ __all__ = ["calibrate"]
 METHODS = ("gauss-newton", "alternating")
 COVARIANCES = ("sandwich", "white")
 
-#: Relative cost decrease at which the read-out timing's intermediate
-#: calibrations stop (the last one uses ``tol``): they only feed the next
-#: timing estimate. On the MIMU4444 runs the intermediate pass then stops
-#: after two Gauss–Newton iterations instead of three (the third lowered the
-#: cost by 2e-9 relative), and the final positions move by 0.007 µm RMS
-#: against 1e-6 (benchmarks/RESULTS_timing.md, "Speed of a timed calibrate").
-PASS_TOL = 1e-4
+#: Relative cost decrease at which the read-out timing's first and
+#: intermediate calibrations stop (the last one uses ``tol``): they only feed
+#: the next timing estimate. On the five MIMU4444 runs both then stop after
+#: two Gauss–Newton iterations (at 1e-4: three and three, at ``tol``: five
+#: and three); the final positions lie 0.07–0.16 µm RMS (at most 0.04 σ)
+#: from those at 1e-4 and the run-to-run scatter is the same (11.70 against
+#: 11.68 µm RMS) (benchmarks/RESULTS_timing.md, "The timed calibrate against
+#: the bare one").
+PASS_TOL = 1e-2
 
 
 def _segments(n, rate, seconds, minimum=30):
