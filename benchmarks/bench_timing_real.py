@@ -128,7 +128,8 @@ def measure(run, trim, *, warm_up=False, prime=False, repeat=1):
     for mode in MODES:
         wall, cpu = np.array(times[mode]).T
         row[mode].update(seconds=float(np.median(wall)), cpu_seconds=float(np.median(cpu)),
-                         wall_all=wall.round(3).tolist(), cpu_all=cpu.round(3).tolist())
+                         cpu_min=float(cpu.min()), wall_all=wall.round(3).tolist(),
+                         cpu_all=cpu.round(3).tolist())
     return row
 
 
@@ -208,6 +209,13 @@ def _summary(rows, label):
     print(label, "default / timing='off': wall", np.round(ratio[:, 0], 2).tolist(),
           f"(median {np.median(ratio[:, 0]):.2f}), CPU", np.round(ratio[:, 1], 2).tolist(),
           f"(median {np.median(ratio[:, 1]):.2f})")
+    if all("cpu_min" in r["off"] for r in rows):
+        # the least disturbed repetition of each mode (on a shared machine
+        # other jobs only add to a CPU time)
+        rmin = np.array([r["auto"]["cpu_min"] / r["off"]["cpu_min"] for r in rows])
+        out["ratio"].update(cpu_of_minima=rmin.tolist(), median_cpu_of_minima=float(np.median(rmin)))
+        print(label, "default / timing='off', CPU of each mode's fastest repetition",
+              np.round(rmin, 2).tolist(), f"(median {np.median(rmin):.2f})")
     return out
 
 

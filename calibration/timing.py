@@ -429,7 +429,8 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
     if curv > 0:
         lag = float(np.clip(lag - (Js[2] - Js[0]) / (2 * h) / curv, lag - 0.3e-3, lag + 0.3e-3))
     # the tones again, to the sawtooth plus remainder
-    _, _, Dt, _ = _residuals(pb, z, saw + eps, lag, jac=True)
+    at_fit = _residuals(pb, z, saw + eps, lag, jac=True)
+    Dt = at_fit[2]
     info = (Dt.reshape(n, 2, K, 3) ** 2).sum(axis=(1, 3))
     total = saw + eps
     new_phase, new_beat = phase.copy(), beat.copy()
@@ -444,8 +445,10 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
                                 iterations=nr)
     if J2 < J:
         phase, beat, saw, z, eps, J = new_phase, new_beat, saw2, z2, eps2, J2
+        at_fit = None
     if sigma:
-        r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True)
+        # at the refitted tones the residuals again, else those above
+        r, _, Dt, Dc = _residuals(pb, z, saw + eps, lag, jac=True) if at_fit is None else at_fit
         phase_std, beat_std, lag_std = timing_sigma(
             t, saw + eps, r, Dt, Dc, phase, beat, curv, period=period,
             segment_seconds=segment_seconds, beat_instability=beat_instability)

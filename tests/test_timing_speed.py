@@ -1,10 +1,11 @@
 """The read-out timing's fast paths give the results of the direct ones:
 the beat search in blocks equals the full periodogram grid (its refinement
-too), a calibration started from an earlier one (the timing's passes)
-reaches the same optimum as one from the closed form, the first pass's
-deferred sandwich is the sandwich, and the sandwich from the scores
-accumulated once at the optimum is that of scores accumulated in every
-iteration."""
+too, with the refinements' exponentials shared), a calibration started from
+an earlier one (the timing's passes) reaches the same optimum as one from
+the closed form, the first pass's deferred sandwich is the sandwich, a
+provisional first pass taken on to ``tol`` is the calibration solved to
+``tol`` at once, and the sandwich from the scores accumulated once at the
+optimum is that of scores accumulated in every iteration."""
 
 import importlib
 
@@ -78,6 +79,35 @@ def test_tone_refinement_in_blocks_equals_the_direct_sums(seed):
     assert abs(fast[0] - nu) < 2 * step and abs((fast[1] - ph + 0.5) % 1 - 0.5) < 0.05
 
 
+@pytest.mark.parametrize("seed", [46, 51])
+def test_refinements_with_shared_exponentials_equal_their_own(seed):
+    # the refinements of every chip and round share one table per grid step
+    # (_shifted_grid_sums): the same beats, the phases to rounding
+    rng = np.random.default_rng(seed)
+    shared = {}
+    for _ in range(4):
+        t, tau, w, nu, ph = _tone_series(rng, 3000, span=300.0, beat_max=2.5, noise=1e-4)
+        t = np.linspace(0, 300.0, 3000)  # one time axis, as in a timing fit
+        tau = 1e-3 * ((ph + nu * t) % 1) + rng.normal(0, 1e-4, t.size)
+        step = 1e-4
+        a = np.round(nu / step) * step - step
+        for lo, hi in ((a, a + 2 * step), (a + step, a + 2 * step), (a, a)):
+            own = tmod._fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step)
+            fast = tmod._fit_tone(t, tau, w, period=1e-3, lo=lo, hi=hi, step=step,
+                                  shifted=shared)
+            assert fast[0] == own[0]
+            assert abs((fast[1] - own[1] + 0.5) % 1 - 0.5) < 1e-12
+        assert tmod._tone_peak(t, tau, w, period=1e-3, lo=nu - 0.01, hi=nu + 0.01, step=step,
+                               shifted=shared) == tmod._tone_peak(
+            t, tau, w, period=1e-3, lo=nu - 0.01, hi=nu + 0.01, step=step)
+    z = w * np.exp(2j * np.pi * tau / 1e-3)
+    lo = nu - 0.01
+    np.testing.assert_allclose(tmod._shifted_grid_sums(t, z, lo, step, 201, shared),
+                               tmod._grid_sums(t, z, lo, step, 201), rtol=0,
+                               atol=1e-10 * np.abs(z).sum())
+    assert len(shared) <= 4  # a table per step and size, not per call
+
+
 def _full_log(seed):
     from imuarray.datasets import mimu4444, simulate
 
@@ -96,6 +126,29 @@ def test_deferred_sandwich_is_the_sandwich():
     assert "sandwich" in direct.sigma and "white" in first.sigma
     ratio = direct.position_std[1:] / first.position_std[1:]
     assert np.all(np.isfinite(ratio)) and np.abs(ratio - 1).max() > 1e-3  # not the same σ
+
+
+@pytest.mark.parametrize("model, seed, poses", [("full", 48, 12), ("positions", 50, 0)])
+def test_provisional_first_pass_taken_on_to_tol_is_the_calibration(model, seed, poses):
+    # the timing's first pass stops at a looser tolerance; when it is the
+    # result, finish() resumes its Gauss–Newton solve (accumulation and
+    # damping) to tol: the calibration solved to tol at once, bit for bit.
+    # The positions model without poses takes its noise levels from a first
+    # solve's residuals: only the last solve stops early.
+    from imuarray.datasets import mimu4444, simulate
+
+    log_ = simulate(mimu4444(corners=True), duration=4.0, rate=100.0, seed=seed, n_poses=poses)
+    kw = dict(model=model, method="gauss-newton", reference=0, initial=None, accel_std=None,
+              gyro_std=None, max_iter=30, tol=1e-10, progress=False, gravity=9.81,
+              segment_seconds=0.5, excitation_threshold=1e-3, workers=1)
+    direct = cm._calibrate(log_, covariance="sandwich", **kw)
+    first, finish = cm._calibrate(log_, covariance="sandwich", defer_sandwich=True,
+                                  provisional_tol=1e-4, **kw)
+    assert first.iterations < direct.iterations and "tol 0.0001" in first.metadata["solver"]
+    # stopped short of the optimum, near it
+    assert 0 < np.abs(first.positions - direct.positions).max() < 0.1 * direct.position_std[1:].min()
+    assert finish() == direct
+    assert finish() == direct  # and again: finish() leaves the provisional state as it was
 
 
 def test_sandwich_from_scores_at_the_optimum_equals_scores_in_every_iteration(monkeypatch):
