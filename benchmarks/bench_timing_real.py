@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tarfile
@@ -87,15 +88,21 @@ def _warm_up(log_, cal):
 def _one(log_, trim, mode, bare):
     from imuarray.calibration import calibrate
 
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
     t0, c0 = time.perf_counter(), time.process_time()
     cal = calibrate(log_, model="full", trim=trim, timing=mode,
                     **(bare if mode == "off" else {}))
-    return cal, time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    return cal, wall, cpu, r1.ru_utime - r0.ru_utime
 
 
 def measure(run, trim, *, warm_up=False, prime=False, repeat=1):
     """Both calibrations of one run: per mode wall and CPU seconds, residual
     RMS, positions and σ (m), and the timing's fields.
+
+    Times: wall, CPU (``process_time``, all threads, user and system) and
+    user CPU (``getrusage``).
 
     ``prime``: each mode calibrated once, untimed, before the timing (every
     lazy import, numba's cached kernels and the caches of numpy loaded in
@@ -119,17 +126,18 @@ def measure(run, trim, *, warm_up=False, prime=False, repeat=1):
     times = {mode: [] for mode in MODES}
     for rep in range(repeat):
         for mode in MODES:
-            cal, wall, cpu = _one(log_, trim, mode, bare)
-            times[mode].append((wall, cpu))
+            cal, wall, cpu, user = _one(log_, trim, mode, bare)
+            times[mode].append((wall, cpu, user))
             if warm_up and mode == "off" and rep == 0 and not prime:
                 _warm_up(log_, cal)
             if rep == repeat - 1:
                 row[mode] = _fields(cal)
     for mode in MODES:
-        wall, cpu = np.array(times[mode]).T
+        wall, cpu, user = np.array(times[mode]).T
         row[mode].update(seconds=float(np.median(wall)), cpu_seconds=float(np.median(cpu)),
-                         cpu_min=float(cpu.min()), wall_all=wall.round(3).tolist(),
-                         cpu_all=cpu.round(3).tolist())
+                         user_seconds=float(np.median(user)), cpu_min=float(cpu.min()),
+                         wall_all=wall.round(3).tolist(), cpu_all=cpu.round(3).tolist(),
+                         user_all=user.round(3).tolist())
     return row
 
 
@@ -209,6 +217,13 @@ def _summary(rows, label):
     print(label, "default / timing='off': wall", np.round(ratio[:, 0], 2).tolist(),
           f"(median {np.median(ratio[:, 0]):.2f}), CPU", np.round(ratio[:, 1], 2).tolist(),
           f"(median {np.median(ratio[:, 1]):.2f})")
+    if all("user_seconds" in r["off"] for r in rows):
+        # user CPU only: without the kernel's time (on a virtual machine its
+        # page faults for the large temporaries vary from call to call)
+        ru = np.array([r["auto"]["user_seconds"] / r["off"]["user_seconds"] for r in rows])
+        out["ratio"].update(user=ru.tolist(), median_user=float(np.median(ru)))
+        print(label, "default / timing='off', user CPU", np.round(ru, 2).tolist(),
+              f"(median {np.median(ru):.2f})")
     if all("cpu_min" in r["off"] for r in rows):
         # the least disturbed repetition of each mode (on a shared machine
         # other jobs only add to a CPU time)
