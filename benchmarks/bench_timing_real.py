@@ -26,6 +26,16 @@ Usage (from the repository root; heavy, run under nice with one BLAS thread)::
     OPENBLAS_NUM_THREADS=1 nice -n 15 python benchmarks/bench_timing_real.py --json out.json
     ... bench_timing_real.py --trim 2        # both variants with trim=2
     ... bench_timing_real.py --runs 1 3 --baseline main
+    ... bench_timing_real.py --baseline main --prime --repeat 3   # the acceptance figure
+
+``--prime`` calibrates each run once in both modes before the timing (the
+imports and compiled kernels then count in neither); ``--repeat N`` times
+the two modes in turn N times (medians). Besides the CPU time
+(``process_time``, user and kernel) the report gives the user CPU
+(``getrusage``): on a virtual machine the kernel's page faults for the
+calibration's large temporaries vary from call to call. ``--pass-tol X``
+sets ``calibrate``'s ``PASS_TOL`` for this revision (a study of that
+setting).
 """
 
 from __future__ import annotations

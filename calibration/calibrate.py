@@ -57,13 +57,16 @@ COVARIANCES = ("sandwich", "white")
 
 #: Relative cost decrease at which the read-out timing's first and
 #: intermediate calibrations stop (the last one uses ``tol``): they only feed
-#: the next timing estimate. On the five MIMU4444 runs both then stop after
-#: two Gauss–Newton iterations (at 1e-4: three and three, at ``tol``: five
-#: and three); the final positions lie 0.07–0.16 µm RMS (at most 0.04 σ)
-#: from those at 1e-4 and the run-to-run scatter is the same (11.70 against
-#: 11.68 µm RMS) (benchmarks/RESULTS_timing.md, "The timed calibrate against
-#: the bare one").
-PASS_TOL = 1e-2
+#: the next timing estimate. On the five MIMU4444 runs the first then takes
+#: two Gauss–Newton iterations (to ``tol``: five), the intermediate three
+#: (exp_4: two); the final positions lie 0.07–0.16 µm RMS (at most 0.04 σ)
+#: from those of the first to ``tol`` and the intermediate at 1e-4, and the
+#: run-to-run scatter is the same (11.70 against 11.68 µm RMS). At 1e-2 the
+#: intermediate takes two, the real runs move as little, but a simulated
+#: hand-held record with per-reading stamps (``tests/test_reading_times.py``)
+#: ends 176 µm from the truth instead of 128 (benchmarks/RESULTS_timing.md,
+#: "The timed calibrate against the bare one").
+PASS_TOL = 1e-3
 
 
 def _segments(n, rate, seconds, minimum=30):
@@ -177,9 +180,11 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         recordings, without the offsets and the weights, it takes the
         run-to-run position scatter from 53 to 28 µm (median per coordinate;
         ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
-        at 2.3× the CPU time of the calibration without any of the three
-        (``benchmarks/RESULTS_axis_offsets.md``). Each pass after the first
-        starts from the one before.
+        (``benchmarks/RESULTS_axis_offsets.md``) at 1.9× the user CPU time of
+        the calibration without any of the three (1.84–2.20× over the runs;
+        ``benchmarks/RESULTS_timing.md``, "The timed calibrate against the
+        bare one"). Each pass after the first starts from the one before; the
+        first and the intermediate ones stop at :data:`PASS_TOL`.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
