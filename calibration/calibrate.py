@@ -55,18 +55,25 @@ __all__ = ["calibrate"]
 METHODS = ("gauss-newton", "alternating")
 COVARIANCES = ("sandwich", "white")
 
-#: Relative cost decrease at which the read-out timing's first and
-#: intermediate calibrations stop (the last one uses ``tol``): they only feed
-#: the next timing estimate. On the five MIMU4444 runs the first then takes
-#: two Gauss–Newton iterations (to ``tol``: five), the intermediate three
-#: (exp_4: two); the final positions lie 0.07–0.16 µm RMS (at most 0.04 σ)
-#: from those of the first to ``tol`` and the intermediate at 1e-4, and the
-#: run-to-run scatter is the same (11.70 against 11.68 µm RMS). At 1e-2 the
-#: intermediate takes two, the real runs move as little, but a simulated
-#: hand-held record with per-reading stamps (``tests/test_reading_times.py``)
-#: ends 176 µm from the truth instead of 128 (benchmarks/RESULTS_timing.md,
-#: "The timed calibrate against the bare one").
-PASS_TOL = 1e-3
+#: Relative cost decrease at which the read-out timing's intermediate
+#: calibrations stop (the last one uses ``tol``): they only feed the next
+#: timing estimate, each started from the one before. On the five MIMU4444
+#: runs the intermediate pass then takes two Gauss–Newton iterations (at
+#: 1e-4: three) and, with :data:`FIRST_PASS_TOL`, the final positions lie
+#: 0.07–0.16 µm RMS (at most 0.04 σ) from those of a first pass to ``tol``
+#: and the intermediate at 1e-4; the run-to-run scatter is the same (11.70
+#: against 11.68 µm RMS) (benchmarks/RESULTS_timing.md, "The timed
+#: calibrate against the bare one").
+PASS_TOL = 1e-2
+
+#: The same for the first calibration when the timing may follow (it is
+#: then only the timing's start; where the timing is left out its solve goes
+#: on to ``tol``). It starts from the closed form, far from the optimum:
+#: at 1e-2 a simulated hand-held record with per-reading stamps
+#: (``tests/test_reading_times.py``) stops after a step of small relative
+#: decrease and ends 176 µm from the truth instead of 128. On the MIMU4444
+#: runs it takes two iterations (to ``tol``: five).
+FIRST_PASS_TOL = 1e-3
 
 
 def _segments(n, rate, seconds, minimum=30):
@@ -184,7 +191,8 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         the calibration without any of the three (1.84–2.20× over the runs;
         ``benchmarks/RESULTS_timing.md``, "The timed calibrate against the
         bare one"). Each pass after the first starts from the one before; the
-        first and the intermediate ones stop at :data:`PASS_TOL`.
+        first and the intermediate ones stop at :data:`FIRST_PASS_TOL` and
+        :data:`PASS_TOL`.
     axis_masks : bool
         Off by default: a triad with one axis at the rail is left out whole,
         a sample without a fully valid gyroscope dropped. True fits the valid
@@ -261,7 +269,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                               excitation_threshold=excitation_threshold, workers=workers,
                               trim=trim_, start=start, axis_masks=axis_masks,
                               defer_sandwich=defer_sandwich, sample_weights=sample_weights,
-                              provisional_tol=max(tol, PASS_TOL) if provisional else None)
+                              provisional_tol=max(tol, FIRST_PASS_TOL) if provisional else None)
 
         offsets, offset_std = resolve_axis_offsets(log_, axis_offsets)
         use_weights = check_weights(weights, model=model, method=method, trim=trim)
@@ -272,9 +280,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
             return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
         # the first pass untrimmed when timing is on: trimming belongs to the
         # last pass, after the timing terms are out of the residuals. It
-        # stops at PASS_TOL, as the intermediate passes do (it only starts
-        # the timing); when it is the result (the timing left out) finish()
-        # takes its solve on to tol and adds the sandwich.
+        # stops at FIRST_PASS_TOL (it only starts the timing); when it is the
+        # result (the timing left out) finish() takes its solve on to tol and
+        # adds the sandwich.
         first, finish = run(log_, None, defer_sandwich=True,
                             provisional=method == "gauss-newton")
         out = calibrate_with_timing(log_, first, run, mode=mode, trim=trim, axis_offsets=offsets,
