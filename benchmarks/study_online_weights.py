@@ -43,8 +43,14 @@ from imuarray.datasets.simulator import Regime
 from imuarray.fusion.online import OnlineCalibrator
 
 
+SHOCK_RATE = None  # --shock-rate: the hand-held motion's shocks per second (None: the preset's)
+
+
 def _record(seed):
     regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
+    if SHOCK_RATE is not None:
+        regime = dataclasses.replace(regime, handheld=dataclasses.replace(
+            regime.handheld, shock_rate=SHOCK_RATE))
     log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
     tr = log.truth
     t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
@@ -113,9 +119,13 @@ def main():
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--real-slice", type=float, nargs="+", default=None, metavar="SECONDS")
     ap.add_argument("--bias", action="store_true")
+    ap.add_argument("--shock-rate", type=float, default=None,
+                    help="shocks per second of the hand-held motion (default: the preset's)")
     ap.add_argument("--data", default=os.environ.get("IMUARRAY_MIMU4444",
                                                      "../shared/data/mimu4444"))
     a = ap.parse_args()
+    global SHOCK_RATE
+    SHOCK_RATE = a.shock_rate
     print(f"machine: {platform.node()}, {os.cpu_count()} cores, "
           f"{platform.python_version()}; load {os.getloadavg()[0]:.2f}")
     if a.real_slice:
