@@ -482,7 +482,8 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
             wa, wg = self._cells.weights(cell)
         self._excitation(float(time), m[3:6], ia, wa)
         Wwhite = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
-        W0 = np.concatenate([np.repeat(wa / va[ia], 3), np.repeat(wg / vg[ig], 3)])
+        W0 = Wwhite if self._cells is None else np.concatenate(
+            [np.repeat(wa / va[ia], 3), np.repeat(wg / vg[ig], 3)])
         hw = np.ones(ia.size + ig.size)
         Hg_m = np.zeros((3 * ig.size, 9))
         Hg_m[:, 3:6] = Tg[ig].reshape(-1, 3)
@@ -549,10 +550,10 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         self._eta_w[used] += dL @ th_lin[used] + dg
         self._solve()
         dth = self._th[used] - th_lin[used]
-        # the residual at the updated θ (and the motion refitted to it), white scale
-        e_post = e - Hu @ dth - Hm @ np.linalg.solve(Nm, gm - Ntm.T @ dth)
-        na3 = 3 * ia.size
         if self._cells is not None:
+            # the residual at the updated θ (the motion refitted to it), white scale
+            e_post = e - Hu @ dth - Hm @ np.linalg.solve(Nm, gm - Ntm.T @ dth)
+            na3 = 3 * ia.size
             self._cells.add(cell, float(np.mean(e_post[:na3] ** 2 * Wwhite[:na3])),
                             float(np.mean(e_post[na3:] ** 2 * Wwhite[na3:])))
         # misfit scales (each term clipped at 25 κ): κ_t from the innovation,
