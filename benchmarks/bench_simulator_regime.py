@@ -46,6 +46,10 @@ ROWS = [  # (label, key, unit, format)
     ("\\|s\\| p1", "accel_norm_p1", "m/s²", "{:.1f}"),
     ("\\|s\\| p50", "accel_norm_p50", "m/s²", "{:.1f}"),
     ("\\|s\\| p99", "accel_norm_p99", "m/s²", "{:.1f}"),
+    ("lever-arm \\|ω̇\\| p50", "lever_p50", "rad/s²", "{:.0f}"),
+    ("lever-arm \\|ω̇\\| p90", "lever_p90", "rad/s²", "{:.0f}"),
+    ("lever-arm \\|ω̇\\| p99", "lever_p99", "rad/s²", "{:.0f}"),
+    ("lever-arm \\|ω̇\\| > 3000 rad/s², share", "lever_burst_share", "", "{:.4f}"),
     ("power of s at 20–31.25 Hz", "band_share", "", "{:.3f}"),
     ("power of s at 20–31.25 Hz, of that above 1 Hz", "band_share_1hz", "", "{:.3f}"),
 ]
@@ -70,6 +74,8 @@ def statistics(log):
     for name, qs in (("rate", (50, 90, 99)), ("angular_accel", (50, 90, 99)),
                      ("accel_norm", (1, 50, 99))):
         out.update({f"{name}_p{q}": float(v) for q, v in zip(qs, getattr(st, name))})
+    out.update({f"lever_p{q}": float(v) for q, v in zip((50, 90, 99), st.lever_arm_angular_accel)})
+    out["lever_burst_share"] = st.lever_arm_burst_share
     above = motion_statistics(log, band=(1.0, np.inf)).band_share
     out["band_share_1hz"] = st.band_share / above
     seg = segment_static(log)

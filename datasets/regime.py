@@ -136,6 +136,13 @@ class MotionStatistics:
         valid gyroscope triads of a sample (samples without one left out).
     angular_accel : ndarray, shape (3,)
         The same percentiles of ``|Δw| / Δt`` between consecutive samples, rad/s².
+    lever_arm_angular_accel : ndarray, shape (3,)
+        The same percentiles of the ``|ω̇|`` the accelerometers' lever arms
+        give at each sample (:func:`~imuarray.fusion.motion.estimate_motion`
+        at the board's nominal layout, intrinsics unit), rad/s²: unlike
+        ``Δw/Δt`` it sees bursts shorter than a sample.
+    lever_arm_burst_share : float
+        Share of the samples where that ``|ω̇|`` exceeds 3000 rad/s².
     accel_norm : ndarray, shape (3,)
         1st, 50th, 99th percentile of ``|s|``, m/s², ``s`` the mean of the
         valid accelerometer triads.
@@ -152,6 +159,8 @@ class MotionStatistics:
     accel_norm: np.ndarray
     band_share: float
     band: tuple
+    lever_arm_angular_accel: np.ndarray
+    lever_arm_burst_share: float
 
 
 def _mean_valid(y, valid):
@@ -205,10 +214,24 @@ def motion_statistics(log, *, band=(20.0, 31.25)):
     power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
     f = np.fft.rfftfreq(x.shape[0], 1.0 / log.rate)
     inside = (f >= band[0]) & (f <= band[1])
+    lever = _lever_arm_angular_accel(log, part)
     return MotionStatistics(
         duration=float(log.time[stop - 1] - log.time[start]),
         saturated_share=float(invalid.any(axis=1).mean()),
         rate=np.nanpercentile(np.linalg.norm(w, axis=1), [50, 90, 99]),
         angular_accel=np.nanpercentile(dw, [50, 90, 99]),
         accel_norm=np.nanpercentile(np.linalg.norm(sf, axis=1), [1, 50, 99]),
-        band_share=float(power[inside].sum() / power[1:].sum()), band=tuple(band))
+        band_share=float(power[inside].sum() / power[1:].sum()), band=tuple(band),
+        lever_arm_angular_accel=np.nanpercentile(lever, [50, 90, 99]),
+        lever_arm_burst_share=float(np.mean(lever[np.isfinite(lever)] > 3000.0)))
+
+
+def _lever_arm_angular_accel(log, part):
+    """``|ω̇|`` (rad/s²) of every sample of ``part`` that the accelerometers
+    determine, at the board's nominal layout with unit intrinsics."""
+    from imuarray.fusion.motion import estimate_motion
+
+    m = estimate_motion(log.accel[part], log.gyro[part], log.board.positions,
+                        accel_std=0.04, gyro_std=0.0035, accel_valid=log.accel_valid[part],
+                        gyro_valid=log.gyro_valid[part])
+    return np.linalg.norm(m.dw, axis=1)
