@@ -33,7 +33,7 @@ Motion, in two phases:
    With ``motion="handheld"`` the dynamic phase is instead the abrupt
    motion of a board moved by hand and knocked about
    (:class:`~imuarray.datasets.trajectory.HandheldMotion`: a fast twist,
-   a slow wander and 60–200 Hz shocks).
+   a slow wander and shocks of 20–100 Hz).
 
 Read-out timing (``timing=ReadoutTiming(...)``): chip ``k``'s gyroscope
 reads the motion at ``t_i + τ_k(i)`` and its accelerometer at ``t_i +

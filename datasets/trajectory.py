@@ -19,10 +19,11 @@ hand and knocked about, as in the MIMU4444 recordings of H. Carlsson,
 I. Skog, J. Jaldén, "Self-Calibration of Inertial Sensor Arrays", IEEE
 Sensors Journal 21(6), 2021: a fast back-and-forth twist at a few hertz
 whose amplitude reaches past a 2000 °/s gyroscope range, a slower random
-wander, and shocks (Gabor pulses of 60–200 Hz in ``dw`` and in the linear
-acceleration) that ring far above a 62.5 Hz sampling rate, so that the
-sampled specific force carries aliased shock power and ``dw`` cannot be
-predicted from one sample to the next.
+wander, and shocks (Gabor pulses of 30–100 Hz in ``dw`` and of 20–45 Hz in
+the linear acceleration) that ring near and above the 31.25 Hz Nyquist
+frequency of 62.5 Hz sampling, so that the sampled specific force carries
+shock power up to and beyond it and ``dw`` cannot be predicted from one
+sample to the next.
 """
 
 from __future__ import annotations
@@ -403,6 +404,9 @@ class HandheldMotion:
     shock_angular_accel : float — rad/s²
     shock_accel : float — m/s²
     shock_frequency : tuple of float — Hz (at most 200 Hz: the grid resolves it)
+    shock_accel_frequency : tuple of float or None — Hz, the band of the
+        shocks' linear part when it rings apart from the angular part (None:
+        ``shock_frequency`` for both, one frequency per shock)
     shock_width : float — s
     shock_spread : float — std of the log of the shock amplitudes
     ramp : float — s, quintic ramp-in of the dynamic phase
@@ -417,30 +421,36 @@ class HandheldMotion:
     hand_accel: float = 11.0
     hand_band: tuple = (0.3, 8.0)
     shock_rate: float = 50.0
-    shock_angular_accel: float = 3000.0
-    shock_accel: float = 40.0
-    shock_frequency: tuple = (60.0, 200.0)
+    shock_angular_accel: float = 1300.0
+    shock_accel: float = 42.0
+    shock_frequency: tuple = (30.0, 100.0)
+    shock_accel_frequency: tuple | None = (20.0, 45.0)
     shock_width: float = 0.006
     shock_spread: float = 0.3
     ramp: float = 1.0
 
     def __post_init__(self):
         for name, value in asdict(self).items():
-            nonnegative(value, f"HandheldMotion.{name}")
-        for name in ("wander_band", "hand_band", "shock_frequency"):
+            if value is not None:
+                nonnegative(value, f"HandheldMotion.{name}")
+        for name in ("wander_band", "hand_band", "shock_frequency", "shock_accel_frequency"):
+            if getattr(self, name) is None:
+                continue
             lo, hi = getattr(self, name)
             if not 0 < lo < hi:
                 raise ValueError(f"HandheldMotion.{name} must be (low, high) Hz with "
                                  f"0 < low < high; got {(lo, hi)}")
-        if self.shock_frequency[1] > 200.0:
-            raise ValueError("HandheldMotion.shock_frequency must stay <= 200 Hz (the "
-                             "trajectory grid resolves that); lower its upper end")
+        for name in ("shock_frequency", "shock_accel_frequency"):
+            band = getattr(self, name)
+            if band is not None and band[1] > 200.0:
+                raise ValueError(f"HandheldMotion.{name} must stay <= 200 Hz (the "
+                                 "trajectory grid resolves that); lower its upper end")
         if not (self.shock_width > 0 and self.ramp > 0):
             raise ValueError("HandheldMotion.shock_width and ramp must be > 0")
 
     def as_dict(self):
         """The parameters as plain JSON values."""
-        return {k: (list(v) if isinstance(v, tuple) else float(v))
+        return {k: (list(v) if isinstance(v, tuple) else None if v is None else float(v))
                 for k, v in asdict(self).items()}
 
 
@@ -529,12 +539,19 @@ def handheld_nodes(params, rng_motion, rng_linear, rng_shocks, *, start, length,
     spread = np.exp(params.shock_spread * rng.standard_normal((2, count)))
     dirs = rng.standard_normal((2, count, 3))
     dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    linear_freqs, linear_phases = freqs, phases
+    if params.shock_accel_frequency is not None:
+        # the linear part rings in its own band (drawn after the rest, so
+        # that the angular part is the same shocks either way)
+        lo_a, hi_a = np.log(params.shock_accel_frequency[0]), np.log(params.shock_accel_frequency[1])
+        linear_freqs = np.exp(rng.uniform(lo_a, hi_a, count))
+        linear_phases = rng.uniform(0, 2 * np.pi, count)
     t0 = first * h
     # angular: peak dw ≈ amplitude · 2πf
     _add_pulses(t0, h, m, times, widths, freqs, phases,
                 params.shock_angular_accel * spread[0] / (2 * np.pi * freqs), dirs[0], w, dw, ddw)
-    _add_pulses(t0, h, m, times, widths, freqs, phases, params.shock_accel * spread[1],
-                dirs[1], a, da, dda)
+    _add_pulses(t0, h, m, times, widths, linear_freqs, linear_phases,
+                params.shock_accel * spread[1], dirs[1], a, da, dda)
     return w, dw, ddw, a, da, dda
 
 

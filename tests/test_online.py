@@ -141,13 +141,10 @@ def test_position_nees_in_the_95_band_on_the_realistic_regime(handheld_runs):
     every 2 s of motion (once every coordinate is excited) must lie in the
     95 % χ²(21) band at least 90 % of the time.
 
-    Measured (seeds 0–3, 60 checkpoints): 54 in the band (90.0 %, no
-    margin), median NEES 18.4; seeds 4 and 5, not run here (CI time), give
-    28 of 31. Every miss lies within 12 s after the timing locks, on both
-    sides (benchmarks/RESULTS_ekf_real.md). The test can fail: with every σ 20 % too small (NEES × 1.44)
-    the same checkpoints give 47 of 60 (78.3 %); with the timing unknowns
-    of the correction taken as known instead of eliminated with the motion,
-    30 of 60 (50 %, median NEES 34.8)."""
+    Measured (seeds 0–3, 60 checkpoints): 59 in the band (98.3 %), median
+    NEES 21.0. The test can fail: with every σ 20 % too small (NEES × 1.44)
+    the same checkpoints give 42 of 60 (70 %), with every σ 20 % too large
+    49 of 60 (81.7 %)."""
     from scipy.stats import chi2
 
     lo, hi = chi2.ppf([0.025, 0.975], 21)

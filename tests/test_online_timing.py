@@ -187,39 +187,43 @@ def test_handheld_regime_locks(handheld):
     assert out["auto"][0].timing_locked and not out["off"][0].timing_locked
 
 
-@pytest.mark.xfail(strict=True, reason="the tracked beats leave their 3σ on this record: chip 1 "
-                   "9.4 mHz from the others' median, 6.4 mHz common shift (docs/online_filter.md, "
-                   "Limits)")
-def test_handheld_regime_recovers_the_simulated_beats(handheld):
+_DRIFT = ("the online lag drifts after the lock on this record: 1.27 ms (seed 2) and "
+          "1.64 ms (seed 3) at the end for the simulated 1.5 ms, absorbing the tracked ages' "
+          "relative errors (docs/online_filter.md, Limits)")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3, pytest.param(2, marks=pytest.mark.xfail(
+    strict=True, reason="seed 2's tracked beats leave their 3σ: up to 4.0 mHz from the "
+    "others' median against 3.3 mHz, 11.4 mHz common shift (docs/online_filter.md, "
+    "Limits)"))])
+def test_handheld_regime_recovers_the_simulated_beats(handheld_runs, seed):
     """The simulator's beats are −ν in the age convention; the tracker's
     agree within 3σ plus 1 mHz relative to each other and 5 mHz in common
-    (a common shift, which only the wraps see)."""
-    log, _, out = handheld
-    f, _ = out["auto"]
+    (a common shift, which only the wraps see). Measured at the end of the
+    60 s records: at most 1.7, 0.7 and 3.1 mHz from the median on seeds 0,
+    1 and 3 (3σ + 1 mHz: 3.2–3.3 mHz), common shifts −1.1, 0.0 and −3.2 mHz."""
+    run = handheld_runs[seed]
+    f, log = run["filter"], run["log"]
     assert f.timing_locked
     d = f.readout_beat + log.truth.beat_frequency
     assert np.all(np.abs(d - np.median(d)) < 3 * f.readout_beat_std + 1e-3), d
     assert abs(np.median(d)) < 5e-3, d
 
 
-@pytest.mark.xfail(strict=True, reason="the online lag drifts after the lock on the hand-held "
-                   "regime: 1.53 ms at the lock, 1.16 ms at the end for the simulated 1.5 ms, "
-                   "absorbing the tracked ages' relative errors; held at the lock's value it "
-                   "stays (1.58 ms) but the real runs end further from the batch "
-                   "(docs/online_filter.md, Limits; benchmarks/RESULTS_ekf_real.md)")
-def test_handheld_regime_recovers_the_simulated_lag(handheld):
+@pytest.mark.parametrize("seed", [0, 1, pytest.param(2, marks=pytest.mark.xfail(
+    strict=True, reason=_DRIFT)), pytest.param(3, marks=pytest.mark.xfail(strict=True,
+                                                                         reason=_DRIFT))])
+def test_handheld_regime_recovers_the_simulated_lag(handheld_runs, seed):
     """The lag ``c`` within 0.1 ms of the simulated 1.5 ms, as the batch
-    calibration recovers it on this regime (1.55 ± 0.07 ms, 1.51 ± 0.03 ms
-    on two seeded records, benchmarks/RESULTS_timing.md)."""
-    log, _, out = handheld
-    f, _ = out["auto"]
-    assert abs(f.lag - log.truth.accel_delay) < 0.1e-3, f.lag
+    calibration recovers it on this regime. Measured at the end of the 60 s
+    records: 1.53 and 1.51 ms on seeds 0 and 1."""
+    run = handheld_runs[seed]
+    assert abs(run["filter"].lag - run["log"].truth.accel_delay) < 0.1e-3, run["filter"].lag
 
 
 def test_handheld_regime_timing_brings_the_positions_closer(handheld):
     """With the timing the positions' error is smaller than without (measured
-    102 against 244 µm RMS at the last NEES checkpoint, 58 s; its position
-    NEES there 18 for 21 degrees of freedom, 24 without the timing)."""
+    47 against 78 µm RMS at the end of the 60 s record)."""
     log, t, out = handheld
     err = {k: np.sqrt(np.mean((r - t.r)[1:] ** 2)) for k, (f, r) in out.items()}
     assert err["auto"] < 0.7 * err["off"], err

@@ -21,6 +21,12 @@ def _stamped(log_):
     return log_.with_reading_time(log_.time[:, None] + log_.truth.readout_offset)
 
 
+def _distance_um(a, b):
+    """RMS distance of two calibrations' positions relative to triad 0, µm."""
+    d = (a.positions - a.positions[0]) - (b.positions - b.positions[0])
+    return float(np.sqrt(np.mean(d[1:] ** 2)) * 1e6)
+
+
 def _rmse_um(cal, truth):
     p = cal.positions - cal.positions[0]
     q = truth.positions - truth.positions[0]
@@ -132,7 +138,8 @@ def test_stamps_recover_positions_and_lag():
     """Separate IMUs, each read with its own white jitter (0.3 ms std, no
     sawtooth): the timing the residuals could show is not identifiable, the
     stamps give it. Positions against the same recording simulated with
-    every reading at its frame time (what the timing costs at most)."""
+    every reading at its frame time (what the timing costs at most):
+    measured 54 µm RMS from it with the stamps, 107 µm without."""
     regime = dataclasses.replace(Regime.preset("mimu4444-handheld"),
                                  timing=ReadoutTiming(period=0.0, jitter=0.3e-3,
                                                       accel_delay=1.5e-3))
@@ -143,10 +150,10 @@ def test_stamps_recover_positions_and_lag():
     assert ignored.timing is None  # nothing the sawtooth estimate could use
     used = calibrate(_stamped(log_), timing="auto")
     reference = calibrate(still, timing="off")
-    e_ignored, e_used = _rmse_um(ignored, log_.truth), _rmse_um(used, log_.truth)
-    e_ref = _rmse_um(reference, still.truth)
-    assert e_used < 0.7 * e_ignored
-    assert e_used < 1.4 * e_ref
+    # the same seed draws the same noise and motion: the distance to the
+    # simultaneous record's result is what the timing costs
+    assert _distance_um(used, reference) < 0.7 * _distance_um(ignored, reference)
+    assert _rmse_um(used, log_.truth) < 1.4 * _rmse_um(reference, still.truth)
     tm = used.timing
     assert used.metadata["timing"]["ages"] == "reading_time"
     assert 0 < tm.lag_std < 0.1e-3
@@ -156,8 +163,8 @@ def test_stamps_recover_positions_and_lag():
 
 
 @pytest.mark.xfail(strict=True, reason="the first-order model's c trades with the instant its "
-                   "motion refers to (calibration.reading_times.centred_ages): 1.11-1.42 ms "
-                   "for a simulated 1.5 ms, beyond its σ")
+                   "motion refers to (calibration.reading_times.centred_ages): 1.23 ms "
+                   "on this record for a simulated 1.5 ms, beyond its σ")
 def test_stamps_recover_the_lag_within_its_sigma():
     regime = dataclasses.replace(Regime.preset("mimu4444-handheld"),
                                  timing=ReadoutTiming(period=0.0, jitter=0.3e-3,

@@ -34,13 +34,16 @@ REAL_RANGES = {
     "accel_norm_p1": (6.73, 7.76), "accel_norm_p50": (28.46, 31.32),
     "accel_norm_p99": (84.36, 99.08),
     "band_share": (0.204, 0.218),
+    "lever_arm_angular_accel_p50": (960.0, 1084.0), "lever_arm_angular_accel_p90": (1452.0, 1671.0),
+    "lever_arm_angular_accel_p99": (2471.0, 2775.0), "lever_burst_share": (0.0046, 0.0072),
 }
 
 
 def _flat(st):
-    out = {"saturated_share": st.saturated_share, "band_share": st.band_share}
+    out = {"saturated_share": st.saturated_share, "band_share": st.band_share,
+           "lever_burst_share": st.lever_arm_burst_share}
     for name, qs in (("rate", (50, 90, 99)), ("angular_accel", (50, 90, 99)),
-                     ("accel_norm", (1, 50, 99))):
+                     ("accel_norm", (1, 50, 99)), ("lever_arm_angular_accel", (50, 90, 99))):
         out.update({f"{name}_p{q}": v for q, v in zip(qs, getattr(st, name))})
     return out
 
@@ -69,7 +72,9 @@ def test_preset_motion_is_abrupt_and_beyond_the_gyro_range(preset_log):
     rate = np.linalg.norm(tr.w[moving], axis=1)
     accel = np.linalg.norm(tr.dw[moving], axis=1)
     assert np.percentile(rate, 99) > 1.2 * np.deg2rad(2000.0)
-    assert np.mean(accel > 3000.0) > 0.05 and accel.max() > 6000.0
+    # bursts past 3000 rad/s² in a few samples per thousand, as the real runs'
+    # lever-arm |ω̇| shows (REAL_RANGES: 0.4–0.7 % of the dynamic samples)
+    assert np.mean(accel > 3000.0) > 0.002 and accel.max() > 4000.0
     # no white-jerk prediction: dw changes by more than its own size from one
     # 16 ms sample to the next at a quarter of the samples
     step = np.linalg.norm(np.diff(tr.dw[moving], axis=0), axis=1)
@@ -374,3 +379,35 @@ def test_a_timed_log_pickles_with_its_continuous_motion(board8):
     t = np.linspace(0.0, log.time[-1], 50)
     for a, b in zip(log.truth.motion.evaluate(t), back.truth.motion.evaluate(t)):
         assert np.array_equal(a, b)
+
+
+def _power_share(x, step, lo, hi):
+    """Share of the power of x (n, 3) (mean removed) between lo and hi Hz."""
+    X = np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2
+    f = np.fft.rfftfreq(x.shape[0], step)
+    return float(X[(f >= lo) & (f <= hi)].sum() / X[1:].sum())
+
+
+def test_shocks_ring_in_their_bands(board8):
+    """The shocks' angular part rings in ``shock_frequency``, the linear part
+    in ``shock_accel_frequency`` (each a log-uniform frequency per shock,
+    under a Gaussian envelope of 6 ms, which spreads a pulse by about 27 Hz
+    RMS); with ``shock_accel_frequency=None`` both share one frequency."""
+    def spectra(**kw):
+        params = dict(twist_rate=0.0, wander_rate=0.0, hand_accel=0.0, shock_angular_accel=3000.0,
+                      shock_accel=40.0, shock_frequency=(120.0, 200.0))
+        params.update(kw)
+        log = simulate(board8, duration=30.0, rate=62.5, seed=4, n_poses=0, motion="handheld",
+                       handheld=HandheldMotion(**params), **NOISELESS)
+        m = log.truth.motion
+        keep = slice(int(2.0 / m.step), None)
+        return m.step, m.w[keep], m.s[keep]
+    step, w, s = spectra(shock_accel_frequency=(20.0, 45.0))
+    assert _power_share(w, step, 90.0, 260.0) > 0.9
+    assert _power_share(s, step, 0.0, 80.0) > 0.9
+    step, w, s = spectra(shock_accel_frequency=None)
+    assert _power_share(s, step, 90.0, 260.0) > 0.9
+    with pytest.raises(ValueError, match="shock_accel_frequency must stay <= 200 Hz"):
+        HandheldMotion(shock_accel_frequency=(50.0, 400.0))
+    with pytest.raises(ValueError, match="shock_accel_frequency must be"):
+        HandheldMotion(shock_accel_frequency=(45.0, 20.0))
