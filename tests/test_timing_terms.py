@@ -7,8 +7,8 @@ its model ``benchmarks/timing_terms.py``,
   out) has Jacobians that match central differences, and its first-order
   part equals the library's timed residuals: the study keeps measuring what
   it says while the library's solver changes inside.
-- On the hand-held preset the first-order model's position error comes
-  from the shocks: the same seeded record without shocks calibrates far
+- On the hand-held preset the shocks raise the first-order model's
+  position error: the same seeded record without shocks calibrates
   better.
 """
 
@@ -52,19 +52,20 @@ def _error_um(cal, truth):
 DURATION = 10.0
 
 #: The error with shocks must exceed the error without them by this factor.
-#: Measured at 10 s, seeds 1–5 (benchmarks/RESULTS_timing.md, "Beyond the
-#: first-order model"): 147 / 20, 282 / 29, 211 / 28, 461 / 52, 385 / 24 µm,
-#: ratios 7.4–16; at 60 s, seeds 1–3, 86–138 against 2.9–8.0 µm. A
-#: simulator that ignored the shock rate (the same record twice) gives 1.
-RATIO = 3.0
+#: Measured at 10 s with the preset's shocks matched to the real runs
+#: (benchmarks/RESULTS_timing_bias.md), seeds 1–5: 85 / 22, 77 / 27, 69 / 33,
+#: 107 / 66, 56 / 25 µm, ratios 1.6–3.8. A simulator that ignored the shock
+#: rate (the same record twice) gives 1.
+RATIO = 1.5
 
 
 def test_shocks_are_what_limits_the_first_order_model():
     """Seeded 10 s of the hand-held preset (read-out timing on), the
     default calibration without the misfit weights (the first-order model
     alone), with and without the shocks: without them the position error
-    against the truth is several times smaller. (The default's weights take
-    half the shocks' error away: 73 against 29 µm at seed 1.)"""
+    against the truth is smaller. (The default's weights take part of the
+    shocks' error away: 76 against 85 µm at seed 1, 40–76 against 56–107 µm
+    over seeds 1–5.)"""
     base = Regime.preset("mimu4444-handheld")
     calm = dataclasses.replace(base, handheld=dataclasses.replace(base.handheld, shock_rate=0.0))
     board = mimu4444(corners=True)
