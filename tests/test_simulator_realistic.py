@@ -411,3 +411,26 @@ def test_shocks_ring_in_their_bands(board8):
         HandheldMotion(shock_accel_frequency=(50.0, 400.0))
     with pytest.raises(ValueError, match="shock_accel_frequency must be"):
         HandheldMotion(shock_accel_frequency=(45.0, 20.0))
+
+
+#: The misfit the default calibration leaves on the real runs (mean whitened
+#: squared residual of the moving samples, ``metadata["misfit_weights"]``),
+#: exp_1..5 (benchmarks/RESULTS_simulator_regime.md, "The misfit a calibration
+#: leaves"): (lowest, highest run).
+REAL_MISFIT = {"accel_misfit": (75.4, 122.3), "gyro_misfit": (18.8, 36.2)}
+
+
+def test_preset_leaves_the_real_misfit_after_calibration(board8):
+    """A 60 s record of the preset (12 static poses, seed 0), the default
+    ``calibrate(log, model="full")``: the misfit it leaves is the real runs'.
+    The real misfit also holds what the simulator leaves out, so the
+    preset's may lie below the real range, by at most half its lowest run,
+    and above it by at most 20 %. Measured 95.9 (accelerometers) and 14.1
+    (gyroscopes); the shocks before (60–200 Hz, 3000 rad/s²) gave 1202.5
+    and 304.2."""
+    from imuarray.calibration import calibrate
+
+    log = dataclasses.replace(PRESET, n_poses=12).simulate(board8, duration=60.0, seed=0)
+    got = calibrate(log, model="full").metadata["misfit_weights"]
+    for name, (lo, hi) in REAL_MISFIT.items():
+        assert 0.5 * lo < got[name] < 1.2 * hi, (name, got[name], lo, hi)
