@@ -231,6 +231,8 @@ def _lever_arm_angular_accel(log, part):
     determine, at the board's nominal layout with unit intrinsics."""
     from imuarray.fusion.motion import estimate_motion
 
+    # the noise levels only weigh the accelerometers against the gyroscopes
+    # (ω̇ comes from the accelerometers alone): the MIMU4444's, per sample
     m = estimate_motion(log.accel[part], log.gyro[part], log.board.positions,
                         accel_std=0.04, gyro_std=0.0035, accel_valid=log.accel_valid[part],
                         gyro_valid=log.gyro_valid[part])
