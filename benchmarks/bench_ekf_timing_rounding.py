@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import platform
-from types import SimpleNamespace
+from pathlib import Path
 
 import numpy as np
 
@@ -41,17 +42,13 @@ from imuarray.fusion.ekf import ArrayEKF
 
 
 def truth_calibration(log_):
-    """The simulator's truth as a calibration (as the test builds it)."""
-    tr = log_.truth
-    K = tr.positions.shape[0]
-    timing = SimpleNamespace(period=tr.readout_period, phase=(-tr.readout_phase) % 1.0,
-                             beat=-tr.beat_frequency, lag=tr.accel_delay,
-                             remainder_std=0.06e-3)
-    return SimpleNamespace(positions=tr.positions - tr.positions[0],
-                           position_cov=np.broadcast_to((50e-6) ** 2 * np.eye(3), (K, 3, 3)),
-                           reference=0, accel_gain=tr.accel_gain, accel_bias=tr.accel_bias,
-                           gyro_gain=tr.gyro_gain, gyro_bias=tr.gyro_bias,
-                           accel_std=tr.accel_std, gyro_std=tr.gyro_std, timing=timing)
+    """The simulator's truth as a calibration, built as the test builds it
+    (``tests/test_ekf_timing.py``)."""
+    spec = importlib.util.spec_from_file_location(
+        "test_ekf_timing", Path(__file__).resolve().parents[1] / "tests" / "test_ekf_timing.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod._truth_calibration(log_)
 
 
 def subtraction_leave_one_out(self, sol, J, C, keep, nu):
