@@ -142,9 +142,9 @@ def test_position_nees_in_the_95_band_on_the_realistic_regime(handheld_runs):
     95 % χ²(21) band at least 90 % of the time.
 
     Measured (seeds 0–3, 60 checkpoints): 59 in the band (98.3 %), median
-    NEES 21.0. The test can fail: with every σ 20 % too small (NEES × 1.44)
-    the same checkpoints give 42 of 60 (70 %), with every σ 20 % too large
-    49 of 60 (81.7 %)."""
+    NEES 20.5. The test can fail: with every σ 20 % too small (NEES × 1.44)
+    the same checkpoints give 44 of 60 (73.3 %), with every σ 20 % too large
+    47 of 60 (78.3 %)."""
     from scipy.stats import chi2
 
     lo, hi = chi2.ppf([0.025, 0.975], 21)

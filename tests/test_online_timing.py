@@ -187,21 +187,14 @@ def test_handheld_regime_locks(handheld):
     assert out["auto"][0].timing_locked and not out["off"][0].timing_locked
 
 
-_DRIFT = ("the online lag drifts after the lock on this record: 1.27 ms (seed 2) and "
-          "1.64 ms (seed 3) at the end for the simulated 1.5 ms, absorbing the tracked ages' "
-          "relative errors (docs/online_filter.md, Limits)")
-
-
-@pytest.mark.parametrize("seed", [0, 1, 3, pytest.param(2, marks=pytest.mark.xfail(
-    strict=True, reason="seed 2's tracked beats leave their 3σ: up to 4.0 mHz from the "
-    "others' median against 3.3 mHz, 11.4 mHz common shift (docs/online_filter.md, "
-    "Limits)"))])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_handheld_regime_recovers_the_simulated_beats(handheld_runs, seed):
     """The simulator's beats are −ν in the age convention; the tracker's
     agree within 3σ plus 1 mHz relative to each other and 5 mHz in common
     (a common shift, which only the wraps see). Measured at the end of the
-    60 s records: at most 1.7, 0.7 and 3.1 mHz from the median on seeds 0,
-    1 and 3 (3σ + 1 mHz: 3.2–3.3 mHz), common shifts −1.1, 0.0 and −3.2 mHz."""
+    60 s records: at most 0.9, 0.5, 0.5 and 0.7 mHz from the median on
+    seeds 0–3 (3σ + 1 mHz: 2.9–3.0 mHz), common shifts −3.4, 0.0, 1.1 and
+    −0.6 mHz."""
     run = handheld_runs[seed]
     f, log = run["filter"], run["log"]
     assert f.timing_locked
@@ -210,20 +203,18 @@ def test_handheld_regime_recovers_the_simulated_beats(handheld_runs, seed):
     assert abs(np.median(d)) < 5e-3, d
 
 
-@pytest.mark.parametrize("seed", [0, 1, pytest.param(2, marks=pytest.mark.xfail(
-    strict=True, reason=_DRIFT)), pytest.param(3, marks=pytest.mark.xfail(strict=True,
-                                                                         reason=_DRIFT))])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_handheld_regime_recovers_the_simulated_lag(handheld_runs, seed):
     """The lag ``c`` within 0.1 ms of the simulated 1.5 ms, as the batch
     calibration recovers it on this regime. Measured at the end of the 60 s
-    records: 1.53 and 1.51 ms on seeds 0 and 1."""
+    records: 1.516, 1.505, 1.542 and 1.486 ms on seeds 0–3."""
     run = handheld_runs[seed]
     assert abs(run["filter"].lag - run["log"].truth.accel_delay) < 0.1e-3, run["filter"].lag
 
 
 def test_handheld_regime_timing_brings_the_positions_closer(handheld):
     """With the timing the positions' error is smaller than without (measured
-    47 against 78 µm RMS at the end of the 60 s record)."""
+    37.5 against 78 µm RMS at the end of the 60 s record)."""
     log, t, out = handheld
     err = {k: np.sqrt(np.mean((r - t.r)[1:] ** 2)) for k, (f, r) in out.items()}
     assert err["auto"] < 0.7 * err["off"], err
