@@ -2,7 +2,8 @@
 and on the simulator's hand-held regime, the default
 :class:`~imuarray.fusion.online.OnlineCalibrator` from the nominal layout is
 run up to its lock, and the report gives the lock's time, the moving and
-fast (``|ω̇| > 200 rad/s²``) samples buffered, the span of the fast ones,
+fast (``|ω̇| > 200 rad/s²``) samples buffered, the span of the middle 80 %
+of the fast ones (10th to 90th percentile of their times),
 and where the rule without the span (400 fast samples or 4000 moving)
 would have locked (where that is earlier, the span changed the result).
 
@@ -38,15 +39,16 @@ class _Probe(OnlineCalibrator):
         if self._t_state not in ("acquire", "warmup"):
             return super()._timing_update(ya, yg, t, av, gv)
         n_move = 1 + sum(1 for e in self._t_buf if e[0] == "move")
-        t0 = self._t_fast_t0
-        fast = self._t_fast
+        times = list(self._t_fast_times)
         out = super()._timing_update(ya, yg, t, av, gv)
         if self._t_state not in ("acquire", "warmup"):
-            span = float("nan") if t0 is None else t - t0
-            raise _Locked(dict(time=t, moving=n_move, fast=fast + 1, span=span,
+            times.append(t)  # the fast sample that locked (unless 4000 moving samples did)
+            raise _Locked(dict(time=t, moving=n_move, fast=len(times) - 1,
+                               span=online_timed.fast_span(times),
                                without_span=getattr(self, "_probe_first", None)))
         if self._t_fast >= online_timed.ACQUIRE_FAST and not hasattr(self, "_probe_first"):
-            self._probe_first = f"{t:.1f} s, {self._t_fast} fast over {t - self._t_fast_t0:.1f} s"
+            self._probe_first = (f"{t:.1f} s, {self._t_fast} fast, middle 80 % over "
+                                 f"{online_timed.fast_span(self._t_fast_times):.1f} s")
         return out
 
 
@@ -75,7 +77,7 @@ def main():
                                                      "../shared/data/mimu4444"))
     a = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
-    print("| record | lock at (s) | moving buffered | fast | fast span (s) | "
+    print("| record | lock at (s) | moving buffered | fast | middle 80 % of the fast (s) | "
           "the rule without the span would lock at |")
     print("|---|---|---|---|---|---|")
     for k in a.runs:

@@ -65,7 +65,7 @@ from imuarray.fusion._readout_tracker import (
 from imuarray.fusion.model import (accel_timed_jacobian, axis_offset_accel,
                                    axis_offset_linearization)
 
-__all__ = ["TIMING", "OnlineTiming", "TimingNuisance", "timed_fit", "common_level"]
+__all__ = ["TIMING", "OnlineTiming", "TimingNuisance", "timed_fit", "common_level", "fast_span"]
 
 log = logging.getLogger("imuarray.fusion.online")
 
@@ -73,11 +73,13 @@ log = logging.getLogger("imuarray.fusion.online")
 TIMING = ("auto", "on", "off")
 #: fast samples (|ω̇| > DW_MIN) in the buffer before the acquisition
 ACQUIRE_FAST = 400
-#: s: the buffer's fast samples span at least this long before the
-#: acquisition (the beats come from the span: over the 7 s that 400 fast
-#: samples of the simulator's shocks fill, chips' beats came out up to
-#: 8 mHz off, ages off by tens of µs over the buffer)
-ACQUIRE_MIN_SPAN = 20.0
+#: s: the middle 80 % of the buffer's fast samples (their times' 10th to
+#: 90th percentile) span at least this long before the acquisition (the
+#: beats come from the span: over the 7 s that 400 fast samples of the
+#: simulator's shocks fill, chips' beats came out up to 8 mHz off, ages off
+#: by tens of µs over the buffer; percentiles, so that a few fast samples
+#: in the static poses' transitions long before do not count as a span)
+ACQUIRE_MIN_SPAN = 16.0
 #: moving samples buffered at most: acquisition then with what there is
 ACQUIRE_MAX = 4000
 #: fast samples needed at all
@@ -269,6 +271,13 @@ def timing_dof(av, gv):
     return 6 + int(np.sum(np.asarray(av) | np.asarray(gv)))
 
 
+def fast_span(times):
+    """s: the 10th to 90th percentile of the fast samples' ``times`` (s), the
+    span the acquisition's beats come from."""
+    lo, hi = np.percentile(np.asarray(times, float), [10.0, 90.0])
+    return float(hi - lo)
+
+
 def common_level(tau_meas, saw, weight):
     """Measured ages with their mean over the chips replaced by the
     sawtooth's (no wrap branches): the fit's common ω and ``ṡ`` absorb
@@ -325,7 +334,7 @@ class OnlineTiming:
         self._t_buf = []
         self._t_snap = None
         self._t_fast = 0
-        self._t_fast_t0 = None  # s, the buffer's first fast sample
+        self._t_fast_times = []  # s, the buffer's fast samples
         self._tracker = None
         self.timing_explained = float("nan")
 
@@ -369,11 +378,10 @@ class OnlineTiming:
         res = self._update(ya, yg, t, av, gv)
         if res.used and np.linalg.norm(res.motion[6:9]) > DW_MIN:
             self._t_fast += 1
-            if self._t_fast_t0 is None:
-                self._t_fast_t0 = t
+            self._t_fast_times.append(t)
         n_move = sum(1 for e in self._t_buf if e[0] == "move")
-        spanned = self._t_fast_t0 is not None and t - self._t_fast_t0 >= ACQUIRE_MIN_SPAN
-        if (self._t_fast >= ACQUIRE_FAST and spanned) or n_move >= ACQUIRE_MAX:
+        if (self._t_fast >= ACQUIRE_FAST and fast_span(self._t_fast_times) >= ACQUIRE_MIN_SPAN
+                or n_move >= ACQUIRE_MAX):
             return self._end_buffer() or res
         return res
 
@@ -508,8 +516,9 @@ class OnlineTiming:
             noise[k] = 1.4826 * np.median(np.abs(d[sel, k])) if sel.sum() > 10 else 0.3
             X = np.c_[np.ones(sel.sum()), tf[sel] - t_end]
             cov[k] = 4.0 * noise[k] ** 2 * np.linalg.inv(X.T @ X + 1e-9 * np.eye(2))
-        log.info("read-out timing locked after %d moving samples (%d fast over %.1f s): beats "
-                 "%s Hz, c = %.3f ms, explained %.2f", t.size, fast.size, float(tf[-1] - tf[0]),
+        log.info("read-out timing locked after %d moving samples (%d fast, their middle 80 %% "
+                 "over %.1f s): beats %s Hz, c = %.3f ms, explained %.2f", t.size, fast.size,
+                 fast_span(tf),
                  np.round(beat, 3).tolist(), 1e3 * c, self.timing_explained)
         self._t_acq = dict(phase=phase, beat=beat, noise=noise, lag=c, cov=cov, t_end=t_end)
         return True
