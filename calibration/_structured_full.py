@@ -180,7 +180,14 @@ class StructuredFull:
         # Π per combination of accel and gyro pattern: (n_c, 240, P)
         # (4, 3, 16, K, 15): ρ_kα (T_kᵀ G_k[l])[a, p]
         n_g = len(self.gpatterns)
-        Pis = np.zeros((len(self.combos), _NR * _NV, L.size))
+        # the operators of the last parameters are not used again once new
+        # ones are made: their buffer is reused (its blocks off the
+        # accelerometer and gyroscope diagonals stay zero), which spares the
+        # kernel a fresh zeroed allocation of n_c × 240 × P doubles (28 MB on
+        # a MIMU4444 run: 67 combinations) at every new point of a solve
+        Pis = getattr(self, "_pis_buffer", None)
+        if Pis is None:
+            Pis = self._pis_buffer = np.zeros((len(self.combos), _NR * _NV, L.size))
         if not self._axis_a:
             Pa = np.einsum("kz,kia,klip->zalkp", rho, prm.Ta, Ga).reshape(12 * _NV, K, 15)
         if not self._axis_g:
