@@ -17,41 +17,61 @@ from imuarray.fusion._checks import noise_std
 log = logging.getLogger("imuarray.calibration.calibrate")
 
 __all__ = ["Split", "split_poses", "noise_levels", "problem_data", "noise_from_poses",
-           "pose_means", "partial_axis_mask"]
+           "pose_means", "pose_rows", "partial_axis_mask"]
 
 
-def noise_from_poses(y, valid, pose, n_poses):
-    """Pooled within-pose standard deviation per triad: (count,) or NaN."""
+def pose_rows(pose, n_poses):
+    """The samples of every static pose: for pose p (0..n_poses−1) its row
+    indices in increasing order, as a slice where they are one run of the
+    log (a pose is an interval of time), else as an index array. The same
+    rows in the same order as the mask ``pose == p`` selects, from one
+    stable sort instead of a pass over the log per pose."""
+    pose = np.asarray(pose)
+    order = np.argsort(pose, kind="stable")
+    bounds = np.searchsorted(pose[order], np.arange(n_poses + 1))
+    rows = []
+    for p in range(n_poses):
+        r = order[bounds[p]:bounds[p + 1]]
+        if r.size and r[-1] - r[0] + 1 == r.size:
+            r = slice(int(r[0]), int(r[-1]) + 1)
+        rows.append(r)
+    return rows
+
+
+def noise_from_poses(y, valid, pose, n_poses, rows=None):
+    """Pooled within-pose standard deviation per triad: (count,) or NaN.
+    ``rows``: :func:`pose_rows` of ``pose``, when at hand."""
     n, K, _ = y.shape
     ss = np.zeros(K)
     dof = np.zeros(K)
-    for p in range(n_poses):
-        sel = pose == p
+    for sel in (pose_rows(pose, n_poses) if rows is None else rows):
         v = valid[sel]  # (m, K)
-        yp = np.where(v[..., None], y[sel], 0.0)
+        ys = y[sel]
+        yp = np.where(v[..., None], ys, 0.0)
         cnt = v.sum(axis=0)
         mean = yp.sum(axis=0) / np.maximum(cnt, 1)[:, None]
-        dev = np.where(v[..., None], y[sel] - mean[None], 0.0)
+        dev = np.where(v[..., None], ys - mean[None], 0.0)
         ss += (dev ** 2).sum(axis=(0, 2))
         dof += 3 * np.maximum(cnt - 1, 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.sqrt(ss / dof)
 
 
-def pose_means(y, valid, pose, n_poses, std):
-    """Mean reading per pose and triad, counts, and the whitened scatter."""
+def pose_means(y, valid, pose, n_poses, std, rows=None):
+    """Mean reading per pose and triad, counts, and the whitened scatter.
+    ``rows``: :func:`pose_rows` of ``pose``, when at hand."""
     K = y.shape[1]
     means = np.zeros((n_poses, K, 3))
     counts = np.zeros((n_poses, K))
     const = 0.0
-    for p in range(n_poses):
-        sel = pose == p
+    for p, sel in enumerate(pose_rows(pose, n_poses) if rows is None else rows):
         v = valid[sel]
+        ys = y[sel]
         cnt = v.sum(axis=0)
-        yp = np.where(v[..., None], y[sel], 0.0)
+        yp = np.where(v[..., None], ys, 0.0)
         means[p] = yp.sum(axis=0) / np.maximum(cnt, 1)[:, None]
         counts[p] = cnt
-        dev = np.where(v[..., None], y[sel] - means[p][None], 0.0) / std[None, :, None]
+        dev = np.where(v[..., None], ys - means[p][None], 0.0) / std[None, :, None]
         const += float((dev ** 2).sum())
     return means, counts, const
 
@@ -136,8 +156,9 @@ def noise_levels(log_, split, accel_std, gyro_std):
     re-estimated from the residuals (the third value then True)."""
     a_est = g_est = None
     if split.n_poses:
-        a_est = noise_from_poses(log_.accel, split.av, split.pose, split.n_poses)
-        g_est = noise_from_poses(log_.gyro, split.gv, split.pose, split.n_poses)
+        rows = pose_rows(split.pose, split.n_poses)
+        a_est = noise_from_poses(log_.accel, split.av, split.pose, split.n_poses, rows)
+        g_est = noise_from_poses(log_.gyro, split.gv, split.pose, split.n_poses, rows)
     from_residuals = False
     if accel_std is None:
         if a_est is not None and np.all(np.isfinite(a_est) & (a_est > 0)):
@@ -166,8 +187,11 @@ def problem_data(log_, split, a_std, g_std, *, gravity, full):
                 gyro_axis_valid=None if split.gvx is None else split.gvx[idx])
     t_dyn = np.asarray(log_.time)[idx]
     if full:
-        data.pose_accel, data.pose_accel_n, ca = pose_means(log_.accel, av, pose, n_poses, a_std)
-        data.pose_gyro, data.pose_gyro_n, cg = pose_means(log_.gyro, gv, pose, n_poses, g_std)
+        rows = pose_rows(pose, n_poses)
+        data.pose_accel, data.pose_accel_n, ca = pose_means(log_.accel, av, pose, n_poses, a_std,
+                                                            rows)
+        data.pose_gyro, data.pose_gyro_n, cg = pose_means(log_.gyro, gv, pose, n_poses, g_std,
+                                                          rows)
         data.pose_const = ca + cg
         norms = np.linalg.norm(data.pose_accel, axis=2)[data.pose_accel_n > 0]
         ratio = float(np.median(norms)) / gravity
