@@ -449,19 +449,28 @@ def offset_position_sensitivity(w, dw, r, accel_valid, accel_std, *, reference, 
         if weights is not None:
             wt = wt * weights[sl, None]
         # per-sample unknowns' design of triad k's rows: (m, K, 3, q)
-        X = np.broadcast_to(X0, (m, K, 3, 6))
+        X = np.empty((m, K, 3, q))
+        X[..., :6] = X0
         if ages is not None:
-            X = np.concatenate([X, ages[sl, :, None, None] * eye], axis=3)
+            X[..., 6:] = ages[sl, :, None, None] * eye
         WX = (wt[:, :, None, None] * X).reshape(m, 3 * K, q)
-        M = np.swapaxes(WX, 1, 2) @ X.reshape(m, 3 * K, q) + 1e-12 * np.eye(q)
-        B = np.einsum("nkrq,nrc->nqkc", WX.reshape(m, K, 3, q), A).reshape(m, q, 3 * K)  # XᵀWD
+        WXt = np.ascontiguousarray(np.swapaxes(WX, 1, 2))  # (m, q, 3K)
+        M = WXt @ X.reshape(m, 3 * K, q) + 1e-12 * np.eye(q)
+        # XᵀWD: per triad X_kᵀ W_k A (q × 3), as (m, q, 3K)
+        B = np.swapaxes(np.swapaxes(WX.reshape(m, K, 3, q), 2, 3) @ A[:, None], 1, 2)
+        B = B.reshape(m, q, 3 * K)
         P = np.linalg.inv(M) @ B  # (m, q, 3K)
         H -= B.reshape(m * q, 3 * K).T @ P.reshape(m * q, 3 * K)
         # Xᵀ W E has column (k, a, c) = w_k X_k[a]ᵀ A[a, c]: Pᵀ XᵀWE through
-        # Q = Pᵀ (Xᵀ W) (m, 3K, 3K), its column (k, a) times A[a, c]
-        Q = np.swapaxes(P, 1, 2) @ np.swapaxes(WX, 1, 2)
-        Arep = np.tile(A, (1, K, 1))  # (m, 3K, 3): row (k, a) is A[a]
-        C -= np.einsum("nij,njc->ijc", Q, Arep).reshape(3 * K, 9 * K)
+        # Q = Pᵀ (Xᵀ W) (m, 3K, 3K), its column (k, a) times A[a, c]: per
+        # axis a one product over the samples (3K·K × m by m × 3)
+        Q = np.ascontiguousarray(np.swapaxes(P, 1, 2)) @ WXt  # (m, 3K, 3K)
+        Q = Q.reshape(m, 3 * K, K, 3)
+        QA = np.empty((3 * K, K, 3, 3))
+        for a in range(3):
+            QA[:, :, a] = (np.ascontiguousarray(Q[..., a]).reshape(m, -1).T
+                           @ A[:, a]).reshape(3 * K, K, 3)
+        C -= QA.reshape(3 * K, 9 * K)
         AtA = np.einsum("nk,nrc,nrd->kcd", wt, A, A)  # Dᵀ W D per triad
         for k in range(K):
             H[3 * k:3 * k + 3, 3 * k:3 * k + 3] += AtA[k]
