@@ -278,6 +278,11 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                 return run(log_, trim)
             first = run(log_, None, final=False)
             return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
+        if getattr(log_, "pose", False) is None and hasattr(log_, "with_pose"):
+            # the static poses found once, for the first pass and the timing's
+            from imuarray.datasets import segment_static
+
+            log_ = log_.with_pose(segment_static(log_).pose)
         # the first pass untrimmed when timing is on: trimming belongs to the
         # last pass, after the timing terms are out of the residuals. It
         # stops at FIRST_PASS_TOL (it only starts the timing); when it is the
