@@ -398,17 +398,22 @@ def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5
         tau_hat = tau_hat - ((tau_hat * cw).sum(1) / np.maximum(cw.sum(1), 1e-300))[:, None]
         phase, beat = np.zeros(K), np.zeros(K)
         mean_model = np.zeros(n)
-        # one grid for every chip and round: its exponentials once
-        tables = _grid_tables(t, beat_range[0], 2e-3,
+        # the sums over the samples that measure some chip's age (the others
+        # weigh 0 in every chip's); one grid for every chip and round: its
+        # exponentials once
+        sel = np.flatnonzero(wt.any(axis=1))
+        ts, wts = t[sel], wt[sel]
+        tables = _grid_tables(ts, beat_range[0], 2e-3,
                               np.arange(beat_range[0], beat_range[1] + 1e-3, 2e-3).size)
+        shifted_sel = {}  # the refinements' tables at these samples' times
         for _ in range(rounds):
             for k in range(K):
                 # the grid's peak found fast, then refined as on the whole grid
-                x = tau_hat[:, k] + mean_model
-                lo_k, hi_k = _tone_peak(t, x, wt[:, k], period=period, lo=beat_range[0],
+                x = tau_hat[sel, k] + mean_model[sel]
+                lo_k, hi_k = _tone_peak(ts, x, wts[:, k], period=period, lo=beat_range[0],
                                         hi=beat_range[1], step=2e-3, tables=tables)
-                beat[k], phase[k] = _fit_tone(t, x, wt[:, k], period=period, lo=lo_k,
-                                              hi=hi_k, step=2e-3, shifted=shifted)
+                beat[k], phase[k] = _fit_tone(ts, x, wts[:, k], period=period, lo=lo_k,
+                                              hi=hi_k, step=2e-3, shifted=shifted_sel)
             saw = readout_delay(t, phase, beat, period=period)
             mean_model = (saw * cw).sum(1) / np.maximum(cw.sum(1), 1e-300)
         lag = float(lag0)
