@@ -182,6 +182,12 @@ def _as_axis_mask(x, what, shape):
     return None if x is None else _as_mask(x, f"{what}_axis_valid", shape)
 
 
+def _all_axes(axis_valid):
+    """``axis_valid.all(axis=-1)`` of an (n, T, 3) mask, as two ``&`` of its
+    axes (a reduction over a last axis of 3 costs numpy ten times more)."""
+    return axis_valid[..., 0] & axis_valid[..., 1] & axis_valid[..., 2]
+
+
 def _combined_masks(x, axis_valid, what, shape):
     """Triad and per-axis masks that agree. Without a triad mask, the triads
     follow from their axes. With both, a triad that the triad mask marks
@@ -189,12 +195,12 @@ def _combined_masks(x, axis_valid, what, shape):
     the triad mask is then the all-axes reduction."""
     if axis_valid is None:
         return _as_mask(x, f"{what}_valid", shape), None
-    derived = axis_valid.all(axis=-1)
+    derived = _all_axes(axis_valid)
     if x is None:
         return derived, axis_valid
     triad = _as_mask(x, f"{what}_valid", shape)
     axis_valid = axis_valid & (triad | ~derived)[..., None]
-    return axis_valid.all(axis=-1), axis_valid
+    return _all_axes(axis_valid), axis_valid
 
 
 def _as_pose(pose, n):
