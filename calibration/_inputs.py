@@ -155,10 +155,12 @@ def noise_levels(log_, split, accel_std, gyro_std):
     from the scatter within the static poses, else provisional values to be
     re-estimated from the residuals (the third value then True)."""
     a_est = g_est = None
-    if split.n_poses:
+    if split.n_poses and (accel_std is None or gyro_std is None):
         rows = pose_rows(split.pose, split.n_poses)
-        a_est = noise_from_poses(log_.accel, split.av, split.pose, split.n_poses, rows)
-        g_est = noise_from_poses(log_.gyro, split.gv, split.pose, split.n_poses, rows)
+        if accel_std is None:
+            a_est = noise_from_poses(log_.accel, split.av, split.pose, split.n_poses, rows)
+        if gyro_std is None:
+            g_est = noise_from_poses(log_.gyro, split.gv, split.pose, split.n_poses, rows)
     from_residuals = False
     if accel_std is None:
         if a_est is not None and np.all(np.isfinite(a_est) & (a_est > 0)):

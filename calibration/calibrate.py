@@ -259,9 +259,15 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None,
                 provisional=False):
             # the timing's intermediate passes start from the previous
-            # calibration and need no sandwich: only the last one is reported
+            # calibration and need no sandwich: only the last one is reported.
+            # A pass started from ``start`` has its static poses (its readings
+            # corrected in the motion only): their noise levels are start's
+            a_std, g_std = accel_std, gyro_std
+            if start is not None and start.metadata.get("noise_from") != "residuals":
+                a_std = start.accel_std if a_std is None else a_std
+                g_std = start.gyro_std if g_std is None else g_std
             return _calibrate(lg, model=model, method=method, reference=reference,
-                              initial=initial, accel_std=accel_std, gyro_std=gyro_std,
+                              initial=initial, accel_std=a_std, gyro_std=g_std,
                               max_iter=max_iter, tol=tol if final else max(tol, PASS_TOL),
                               progress=progress, gravity=gravity,
                               covariance=covariance if final else "white",
