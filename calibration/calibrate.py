@@ -36,6 +36,7 @@ import numpy as np
 
 from imuarray.calibration._inputs import noise_levels, problem_data, split_poses
 from imuarray.calibration._motion_blocks import motion_from_partial_gyros
+from imuarray.calibration._pages import small_pages
 from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.axis_points import (check_weights, report_axis_offsets,
@@ -253,9 +254,11 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     (True, (8, 3))
     """
     # The work is many small products: threaded BLAS only adds contention
-    # on these 2-core machines (measured: a real run 36 s → 22 s).
+    # on these 2-core machines (measured: a real run 36 s → 22 s). Its
+    # temporaries on ordinary pages: a fresh huge page can cost the kernel a
+    # compaction (calibration/_pages.py).
     mode = check_timing(timing)
-    with one_blas_thread():
+    with one_blas_thread(), small_pages():
         def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None,
                 provisional=False):
             # the timing's intermediate passes start from the previous
