@@ -46,6 +46,12 @@ AXIS_OFFSET_MODES = ("board", "off")
 WEIGHT_BINS = 10
 
 _CHUNK = 4096
+#: Samples per chunk of :func:`offset_position_sensitivity`: its per-sample
+#: products (the largest (c, 3K, 3K), 4.7 MB for 8 triads) stay small enough
+#: to be served again from memory the process holds instead of fresh pages
+#: (at 4096 samples a default real calibration took 14 thousand page faults
+#: there, none at 1024)
+_SENSITIVITY_CHUNK = 1024
 
 
 def resolve_axis_offsets(log_, axis_offsets):
@@ -441,8 +447,8 @@ def offset_position_sensitivity(w, dw, r, accel_valid, accel_std, *, reference, 
     skew -= np.swapaxes(skew, 1, 2)  # [r_k]×
     X0 = np.concatenate([np.broadcast_to(eye, (K, 3, 3)), -skew], axis=2)  # (K, 3, 6)
     q = 6 if ages is None else 9
-    for a0 in range(0, n, _CHUNK):
-        sl = slice(a0, min(a0 + _CHUNK, n))
+    for a0 in range(0, n, _SENSITIVITY_CHUNK):
+        sl = slice(a0, min(a0 + _SENSITIVITY_CHUNK, n))
         m = sl.stop - sl.start
         A = centripetal_matrix(w[sl], dw[sl])  # (m, 3, 3) = ∂y_k/∂r_k
         wt = accel_valid[sl].astype(float) / accel_std[None, :] ** 2  # (m, K)
