@@ -189,7 +189,7 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         run-to-run position scatter from 53 to 28 µm (median per coordinate;
         ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
         (``benchmarks/RESULTS_axis_offsets.md``) at 1.9× the CPU time of the
-        calibration without any of the three (1.80–1.94× over the runs;
+        calibration without any of the three (1.80–1.97× over the runs;
         ``benchmarks/RESULTS_timing.md``, "Speed of the default
         calibration"). Each pass after the first starts from the one before; the
         first and the intermediate ones stop at :data:`FIRST_PASS_TOL` and
