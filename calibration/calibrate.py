@@ -36,6 +36,7 @@ import numpy as np
 
 from imuarray.calibration._inputs import noise_levels, problem_data, split_poses
 from imuarray.calibration._motion_blocks import motion_from_partial_gyros
+from imuarray.calibration._pages import small_pages
 from imuarray.calibration._sandwich import sandwich_covariance
 from imuarray.calibration._trim import check_trim, trim_accel
 from imuarray.calibration.axis_points import (check_weights, report_axis_offsets,
@@ -187,10 +188,10 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         recordings, without the offsets and the weights, it takes the
         run-to-run position scatter from 53 to 28 µm (median per coordinate;
         ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
-        (``benchmarks/RESULTS_axis_offsets.md``) at 1.9× the user CPU time of
-        the calibration without any of the three (1.84–2.20× over the runs;
-        ``benchmarks/RESULTS_timing.md``, "The timed calibrate against the
-        bare one"). Each pass after the first starts from the one before; the
+        (``benchmarks/RESULTS_axis_offsets.md``) at 1.9× the CPU time of the
+        calibration without any of the three (1.80–1.97× over the runs;
+        ``benchmarks/RESULTS_timing.md``, "Speed of the default
+        calibration"). Each pass after the first starts from the one before; the
         first and the intermediate ones stop at :data:`FIRST_PASS_TOL` and
         :data:`PASS_TOL`.
     axis_masks : bool
@@ -253,15 +254,23 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
     (True, (8, 3))
     """
     # The work is many small products: threaded BLAS only adds contention
-    # on these 2-core machines (measured: a real run 36 s → 22 s).
+    # on these 2-core machines (measured: a real run 36 s → 22 s). Its
+    # temporaries on ordinary pages: a fresh huge page can cost the kernel a
+    # compaction (calibration/_pages.py).
     mode = check_timing(timing)
-    with one_blas_thread():
+    with one_blas_thread(), small_pages():
         def run(lg, trim_, start=None, final=True, defer_sandwich=False, sample_weights=None,
                 provisional=False):
             # the timing's intermediate passes start from the previous
-            # calibration and need no sandwich: only the last one is reported
+            # calibration and need no sandwich: only the last one is reported.
+            # A pass started from ``start`` has its static poses (its readings
+            # corrected in the motion only): their noise levels are start's
+            a_std, g_std = accel_std, gyro_std
+            if start is not None and start.metadata.get("noise_from") != "residuals":
+                a_std = start.accel_std if a_std is None else a_std
+                g_std = start.gyro_std if g_std is None else g_std
             return _calibrate(lg, model=model, method=method, reference=reference,
-                              initial=initial, accel_std=accel_std, gyro_std=gyro_std,
+                              initial=initial, accel_std=a_std, gyro_std=g_std,
                               max_iter=max_iter, tol=tol if final else max(tol, PASS_TOL),
                               progress=progress, gravity=gravity,
                               covariance=covariance if final else "white",
@@ -278,6 +287,11 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
                 return run(log_, trim)
             first = run(log_, None, final=False)
             return with_axis_offsets(log_, first, run, offsets, offset_std, trim=trim)
+        if getattr(log_, "pose", False) is None and hasattr(log_, "with_pose"):
+            # the static poses found once, for the first pass and the timing's
+            from imuarray.datasets import segment_static
+
+            log_ = log_.with_pose(segment_static(log_).pose)
         # the first pass untrimmed when timing is on: trimming belongs to the
         # last pass, after the timing terms are out of the residuals. It
         # stops at FIRST_PASS_TOL (it only starts the timing); when it is the
