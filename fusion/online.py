@@ -104,7 +104,7 @@ Misfit weights (``misfit_weights="cells"``, opt-in): each moving sample
 weighted by one over the misfit the samples before it showed in its cell of
 ``|ω|``, ``|ω̇|`` (the batch calibrator's weights, streamed;
 :mod:`imuarray.fusion._online_weights`). Not the default: on the real runs
-σ falls to 1.25–1.91 times the weighted batch's, but on the simulator's
+σ falls to 1.26–1.49 times the weighted batch's, but on the simulator's
 hand-held regime σ comes out too small, as the weighted batch's does
 (``docs/online_filter.md``, "Misfit weights").
 

@@ -79,8 +79,8 @@ def test_misfit_weights_bring_the_timed_filter_to_the_weighted_batch(real_slice,
                                                                     real_slice_timed):
     """With the read-out timing, ``misfit_weights="cells"`` ends nearer the
     default (timed, weighted) batch of the slice than the uniform weights
-    and with a σ nearer the batch's. Measured: 20.9 µm and σ 2.00 times the
-    batch's (median), against 29.4 µm and 3.07
+    and with a σ nearer the batch's. Measured: 12.0 µm and σ 1.65 times the
+    batch's (median), against 28.4 µm and 3.02
     (``benchmarks/study_online_weights.py --real-slice 45``)."""
     sl = real_slice[0]
     _, res_u = real_slice_timed
