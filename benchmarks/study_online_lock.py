@@ -46,8 +46,9 @@ class _Probe(OnlineCalibrator):
             raise _Locked(dict(time=t, moving=n_move, fast=len(times) - 1,
                                span=online_timed.fast_span(times),
                                without_span=getattr(self, "_probe_first", None)))
-        if self._t_fast >= online_timed.ACQUIRE_FAST and not hasattr(self, "_probe_first"):
-            self._probe_first = (f"{t:.1f} s, {self._t_fast} fast, middle 80 % over "
+        n_fast = len(self._t_fast_times)
+        if n_fast >= online_timed.ACQUIRE_FAST and not hasattr(self, "_probe_first"):
+            self._probe_first = (f"{t:.1f} s, {n_fast} fast, middle 80 % over "
                                  f"{online_timed.fast_span(self._t_fast_times):.1f} s")
         return out
 

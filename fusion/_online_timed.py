@@ -333,7 +333,6 @@ class OnlineTiming:
         self._t_eta = 0.0  # Σ (h c_lin + score)
         self._t_buf = []
         self._t_snap = None
-        self._t_fast = 0
         self._t_fast_times = []  # s, the buffer's fast samples
         self._tracker = None
         self.timing_explained = float("nan")
@@ -377,10 +376,10 @@ class OnlineTiming:
         self._t_buf.append(("move", ya, yg, t, av, gv))
         res = self._update(ya, yg, t, av, gv)
         if res.used and np.linalg.norm(res.motion[6:9]) > DW_MIN:
-            self._t_fast += 1
             self._t_fast_times.append(t)
         n_move = sum(1 for e in self._t_buf if e[0] == "move")
-        if (self._t_fast >= ACQUIRE_FAST and fast_span(self._t_fast_times) >= ACQUIRE_MIN_SPAN
+        fast = self._t_fast_times
+        if (len(fast) >= ACQUIRE_FAST and fast_span(fast) >= ACQUIRE_MIN_SPAN
                 or n_move >= ACQUIRE_MAX):
             return self._end_buffer() or res
         return res
