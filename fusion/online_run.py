@@ -48,6 +48,7 @@ def run_online(f, log_, *, decimate=62, cov_every=10, progress=False, excitation
                          "accel_std= and gyro_std= (m/s², rad/s per sample), or label the "
                          "static poses (datasets.segment_static)")
     n_waiting = 0
+    t_used = None  # the last used sample's time
     with one_blas_thread():
         i = 0
         n = t_all.size
@@ -70,6 +71,7 @@ def run_online(f, log_, *, decimate=62, cov_every=10, progress=False, excitation
             res = f.update(A[i], Gy[i], time=t_all[i], accel_valid=av[i],
                               gyro_valid=gv[i])
             if res.used:
+                t_used = t_all[i]
                 if (f.n_used - 1) % decimate == 0:
                     if kept % cov_every == 0:
                         sd = f.position_std()
@@ -85,7 +87,18 @@ def run_online(f, log_, *, decimate=62, cov_every=10, progress=False, excitation
             if bar is not None:
                 bar.update(1)
             i += 1
-        f.settle_timing()  # a recording shorter than the acquisition: decided at its end
+        # a recording shorter than the acquisition: decided at its end, and
+        # the replayed state is what its last sample reports
+        res = f.settle_timing()
+        if res is not None and res.used and t_used is not None:
+            if not (rec["t"] and rec["t"][-1] == t_used):
+                for v in rec.values():
+                    v.append(None)
+                rec["t"][-1] = t_used
+            for k, v in (("m", res.motion), ("r", f.positions), ("sd", f.position_std()),
+                         ("sh", f.excitation_std() <= excitation_std), ("nis", res.nis),
+                         ("dof", res.dof)):
+                rec[k][-1] = v
     if bar is not None:
         bar.close()
     if n_waiting:

@@ -123,3 +123,46 @@ def test_cli_filter_takes_the_misfit_weights(tmp_path):
         assert cols, list(rows[-1])
         sd[w] = np.median([float(rows[-1][c]) for c in cols if float(rows[-1][c]) > 0])
     assert sd["cells"] < 0.5 * sd["off"], sd
+
+
+def _filter(log, weights):
+    return OnlineCalibrator(log.board.positions, accel_std=log.truth.accel_std,
+                            gyro_std=log.truth.gyro_std, n_gyro=log.n_gyro, intrinsics="fixed",
+                            timing="off", misfit_weights=weights, initial_misfit=1.0)
+
+
+def test_buffer_first_pass_is_unweighted():
+    """While the filter buffers its first samples (to learn the weights, or
+    the read-out timing), it updates them with uniform weights: their
+    readings are taken again with the weights they taught. Until then the
+    weighted and the unweighted filter hold the same state."""
+    log, accel, _ = _heteroscedastic(2)
+    f = {w: _filter(log, w) for w in ("cells", "off")}
+    for i in range(600):
+        for g in f.values():
+            g.update(accel[i], log.gyro[i], time=log.time[i], accel_valid=log.accel_valid[i],
+                     gyro_valid=log.gyro_valid[i])
+    np.testing.assert_allclose(f["cells"].positions, f["off"].positions, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(f["cells"].position_cov, f["off"].position_cov, rtol=1e-12,
+                               atol=0)
+    # the weighted filter has learnt its table meanwhile: taken again, the
+    # buffer moves it (the 20× noisier fast samples weighted down)
+    f["cells"].settle_timing()
+    sd = {w: np.median(np.sqrt(np.diag(g.position_cov.reshape(21, 21)))) for w, g in f.items()}
+    assert sd["cells"] < 0.5 * sd["off"], sd
+
+
+def test_run_reports_the_state_the_end_of_recording_replay_leaves():
+    """A recording shorter than the buffer is taken again at its end (with
+    the weights it taught): the last row ``run`` records is that state, the
+    one of ``final_positions`` and ``final_position_cov``."""
+    from imuarray.datasets import ArrayLog
+
+    log, accel, _ = _heteroscedastic(2)
+    noisy = ArrayLog(log.time, accel, log.gyro, board=log.board, accel_valid=log.accel_valid,
+                     gyro_valid=log.gyro_valid)
+    res = _filter(log, "cells").run(noisy)
+    assert res.time[-1] == log.time[-1] and np.all(np.diff(res.time) > 0)
+    np.testing.assert_array_equal(res.positions[-1], res.final_positions)
+    sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
+    np.testing.assert_allclose(res.position_std[-1, 1:].ravel(), sd, rtol=1e-12)
