@@ -479,7 +479,10 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         wa = wg = 1.0
         if self._cells is not None:
             cell = self._cells.cell(m[3:6], m[6:9])
-            wa, wg = self._cells.weights(cell)
+            if self._t_state not in ("acquire", "warmup"):
+                # the buffer's first pass is unweighted: its readings are not
+                # yet corrected, and it is taken again with the weights it taught
+                wa, wg = self._cells.weights(cell)
         self._excitation(float(time), m[3:6], ia, wa)
         Wwhite = np.concatenate([np.repeat(1.0 / va[ia], 3), np.repeat(1.0 / vg[ig], 3)])
         W0 = Wwhite if self._cells is None else np.concatenate(
