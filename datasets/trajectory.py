@@ -385,7 +385,12 @@ class HandheldMotion:
     ``shock_frequency`` under a Gaussian envelope of std ``shock_width``,
     with peak angular acceleration ``shock_angular_accel`` and peak linear
     acceleration ``shock_accel`` (medians; log-normal spread
-    ``shock_spread``), in random directions.
+    ``shock_spread``), in random directions. Both peaks scale with the
+    smooth rotation rate at the shock's time, ``(|w|/w_rms)^shock_rate_power``
+    (``w_rms`` that power's RMS over the phase, so that the mean shock power
+    stays): on the real recordings the misfit a calibration leaves grows
+    with ``|ω|`` as the square (``benchmarks/RESULTS_simulator_regime.md``).
+    ``shock_rate_power=0``: shocks independent of the motion.
 
     The defaults are the MIMU4444 hand-held regime, tuned against the real
     recordings (``benchmarks/RESULTS_simulator_regime.md``).
@@ -409,6 +414,8 @@ class HandheldMotion:
         ``shock_frequency`` for both, one frequency per shock)
     shock_width : float — s
     shock_spread : float — std of the log of the shock amplitudes
+    shock_rate_power : float — exponent of the shocks' growth with the
+        smooth rotation rate (0: independent of it)
     ramp : float — s, quintic ramp-in of the dynamic phase
     """
 
@@ -421,12 +428,13 @@ class HandheldMotion:
     hand_accel: float = 11.0
     hand_band: tuple = (0.3, 8.0)
     shock_rate: float = 50.0
-    shock_angular_accel: float = 1300.0
+    shock_angular_accel: float = 1380.0
     shock_accel: float = 42.0
     shock_frequency: tuple = (30.0, 100.0)
     shock_accel_frequency: tuple | None = (20.0, 45.0)
     shock_width: float = 0.006
     shock_spread: float = 0.3
+    shock_rate_power: float = 1.0
     ramp: float = 1.0
 
     def __post_init__(self):
@@ -547,12 +555,27 @@ def handheld_nodes(params, rng_motion, rng_linear, rng_shocks, *, start, length,
         linear_freqs = np.exp(rng.uniform(lo_a, hi_a, count))
         linear_phases = rng.uniform(0, 2 * np.pi, count)
     t0 = first * h
+    spread = spread * _rate_gain(params.shock_rate_power, w, t0, h, start + params.ramp, times)
     # angular: peak dw ≈ amplitude · 2πf
     _add_pulses(t0, h, m, times, widths, freqs, phases,
                 params.shock_angular_accel * spread[0] / (2 * np.pi * freqs), dirs[0], w, dw, ddw)
     _add_pulses(t0, h, m, times, widths, linear_freqs, linear_phases,
                 params.shock_accel * spread[1], dirs[1], a, da, dda)
     return w, dw, ddw, a, da, dda
+
+
+def _rate_gain(power, w, t0, h, begin, times):
+    """``(|w(t)| / w_rms)^power`` at the shock ``times`` (s), ``w`` (m, 3)
+    the smooth angular velocity at the nodes ``t0 + j·h``; ``w_rms`` the RMS
+    of ``|w|^power`` over the nodes from ``begin`` on (1 where there are none)."""
+    if power == 0 or times.size == 0:
+        return np.ones(times.size)
+    tn = t0 + h * np.arange(w.shape[0])
+    rate = np.linalg.norm(w, axis=1)
+    ref = np.sqrt(np.mean(rate[tn >= begin] ** (2 * power)))
+    if not ref > 0:
+        return np.ones(times.size)
+    return np.interp(times, tn, rate) ** power / ref
 
 
 def rigid_body_nodes(q0, h, w, dw, ddw, a, da, dda):

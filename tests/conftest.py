@@ -41,6 +41,18 @@ def random_motion(rng, n, rate):
     return s, w, dw
 
 
+def shocks_everywhere(regime):
+    """``regime`` with hand-held shocks independent of the rotation rate
+    (``shock_rate_power=0``, at the 1300 rad/s² that matches the real runs'
+    bursts that way): the first-order read-out timing terms are then the
+    main misfit all through the motion, not only in its fastest part as
+    on the real runs and the preset."""
+    import dataclasses
+
+    return dataclasses.replace(regime, handheld=dataclasses.replace(
+        regime.handheld, shock_rate_power=0.0, shock_angular_accel=1300.0))
+
+
 def mimu4444_data_dir():
     """The real recordings, or None where they are absent."""
     env = os.environ.get("IMUARRAY_MIMU4444")

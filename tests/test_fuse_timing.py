@@ -21,7 +21,10 @@ from imuarray.calibration.fuse import frame_readings, residual_spread
 from imuarray.datasets import mimu4444
 from imuarray.datasets.simulator import Regime
 
-REGIME = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=8)
+from conftest import shocks_everywhere
+
+# shocks all through the motion: the timing terms the main misfit everywhere
+REGIME = dataclasses.replace(shocks_everywhere(Regime.preset("mimu4444-handheld")), n_poses=8)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +49,8 @@ def test_timing_makes_the_sensors_agree_with_the_fused_motion(recordings, which,
                                                                 accel_max):
     """Gyroscope and accelerometer spread about the fused motion with the
     timing over without it: measured 0.19 / 0.36 on the calibration's own
-    record and 0.47 / 0.42 on the other (phases estimated again); the
+    record and 0.47 / 0.42 on the other (phases estimated again; on the
+    preset, whose shocks grow with the rotation rate, 0.55 / 0.60); the
     readings as recorded give 1."""
     own, other, cal = recordings
     log_ = own if which == "own" else other
