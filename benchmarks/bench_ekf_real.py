@@ -66,8 +66,8 @@ def main(argv=None):
                     help="the online filter with the log's board offsets only (the loader's "
                          "measured board; the batch uses them by default)")
     ap.add_argument("--offsets-form", default="exact", choices=["exact", "corrected"])
-    ap.add_argument("--misfit-weights", default="off", choices=["off", "cells"],
-                    help="the online filter's misfit_weights (default off)")
+    ap.add_argument("--misfit-weights", default="auto", choices=["auto", "off", "cells"],
+                    help="the online filter's misfit_weights (default auto, the library's)")
     ap.add_argument("--offsets-only", action="store_true",
                     help="with --axis-offsets: only the runs with them")
     ap.add_argument("--json", type=Path, default=None,

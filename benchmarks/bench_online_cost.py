@@ -1,6 +1,7 @@
 """CPU per moving sample of the online self-calibrating filter on a real
-MIMU4444 run, with its read-out timing (the default) and without, side by
-side in one process.
+MIMU4444 run, with its read-out timing and misfit weights (the default),
+with the timing and uniform weights, and without the timing, side by side
+in one process.
 
 Every ``OnlineCalibrator.update`` call of ``run`` is timed with the process's
 CPU clock (BLAS held at one thread by the caller); reported per variant: the
@@ -23,11 +24,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def measure(posed, timing):
+def measure(posed, timing, weights="auto"):
     """(total CPU s, per-update CPU s after the lock, longest update s, n updates)."""
     from imuarray.fusion import OnlineCalibrator
 
-    f = OnlineCalibrator(posed.board.positions, n_gyro=posed.n_gyro, timing=timing)
+    f = OnlineCalibrator(posed.board.positions, n_gyro=posed.n_gyro, timing=timing,
+                         misfit_weights=weights)
     update, rec = f.update, []
 
     def timed(*args, **kwargs):
@@ -60,12 +62,12 @@ def main(argv=None):
     log_ = load_mimu4444(path)
     posed = log_.with_pose(segment_static(log_).pose)
     print(f"{a.run}: {log_.n_samples} samples; load average {os.getloadavg()[0]:.2f}")
-    print("| timing | whole run CPU (s) | updates | after the lock: median / mean CPU (ms) | "
-          "longest update (s) |")
-    print("|---|---|---|---|---|")
-    for timing in ("auto", "off"):
-        total, after, longest, n = measure(posed, timing)
-        print(f"| {timing} | {total:.1f} | {n} | {np.median(after) * 1e3:.2f} / "
+    print("| timing | weights | whole run CPU (s) | updates | after the lock: median / mean "
+          "CPU (ms) | longest update (s) |")
+    print("|---|---|---|---|---|---|")
+    for timing, weights in (("auto", "auto"), ("auto", "off"), ("off", "auto")):
+        total, after, longest, n = measure(posed, timing, weights)
+        print(f"| {timing} | {weights} | {total:.1f} | {n} | {np.median(after) * 1e3:.2f} / "
               f"{after.mean() * 1e3:.2f} | {longest:.1f} |", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     return 0

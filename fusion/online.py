@@ -100,12 +100,16 @@ at ``r_k + δ_ka`` in every sample's motion fit, Jacobian and timed fit; on the
 real runs (five-run mean offsets) κ̄ falls by 13–22 % and the run-to-run
 scatter of the positions from 30.3 to 24.8 µm (``benchmarks/RESULTS_ekf_real.md``).
 
-Misfit weights (``misfit_weights="cells"``, opt-in): each moving sample
-weighted by one over the misfit the samples before it showed in its cell of
-``|ω|``, ``|ω̇|`` (the batch calibrator's weights, streamed;
-:mod:`imuarray.fusion._online_weights`). Not the default: on the real runs
-σ falls to 1.26–1.49 times the weighted batch's, but on the simulator's
-hand-held regime σ comes out too small, as the weighted batch's does
+Misfit weights (``misfit_weights="cells"``, the default unless
+``timing="off"``): each moving sample weighted by one over the misfit the
+samples before it showed in its cell of ``|ω|``, ``|ω̇|`` (the batch
+calibrator's weights, streamed; :mod:`imuarray.fusion._online_weights`).
+On the real runs the misfit grows with ``|ω|`` (near the white noise below
+10 rad/s, 80–430 times it above 20 rad/s), and the weights bring the
+positions from nominal to 7.9–10.4 µm of the weighted batch with σ
+1.25–1.51 times its σ, where uniform weights end 18.6–30.1 µm away with σ
+2.9–3.6 times. Without the read-out timing the misfit is the timing's
+unmodelled terms, not a variance, and weighting it makes σ too small
 (``docs/online_filter.md``, "Misfit weights").
 
 Static poses (:meth:`OnlineCalibrator.update_static`) enter the same way:
@@ -199,12 +203,15 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         ``δ_ka``, m, ``[triad, board axis, xyz]``: axis ``a`` of triad ``k``
         reads Eq. 1 at ``r_k + δ_ka`` (e.g. a board's ``axis_offsets``; see
         the module). None or zeros: the filter without them, bit for bit.
-    misfit_weights : {"off", "cells"}
+    misfit_weights : {"auto", "cells", "off"}
         ``"cells"``: each moving sample's accelerometer and gyroscope rows
         weighted by one over the misfit that the samples before it showed
         in its cell of ``|ω|`` and ``|ω̇|`` (the batch calibrator's weights,
-        streamed; see the module, "Misfit weights"). Default ``"off"``: the
-        white-noise weights and one misfit scale.
+        streamed; see the module, "Misfit weights"). ``"off"``: the
+        white-noise weights and one misfit scale. Default ``"auto"``:
+        ``"cells"``, or ``"off"`` where the filter runs without the read-out
+        timing (``timing="off"``, or not one gyroscope per accelerometer).
+        The choice made is the attribute ``misfit_weights``.
 
     Examples
     --------
@@ -231,15 +238,21 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
                  gauge_weight=1e12, min_rate=0.0, timing="auto", timing_beat=None,
                  timing_lag=None, timing_lag_std=5e-3, timing_period=1e-3,
                  timing_beat_range=(-3.0, 3.0), timing_remainder_std=0.06e-3,
-                 axis_offsets=None, misfit_weights="off"):
+                 axis_offsets=None, misfit_weights="auto"):
         r = np.asarray(positions, dtype=float)
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 3 or not np.all(np.isfinite(r)):
             raise ValueError(f"positions must be finite metres of shape (K, 3) with K >= 3; "
                              f"got shape {r.shape}")
         K, G = r.shape[0], int(n_gyro)
         self.axis_offsets = axis_offsets_array(axis_offsets, K)  # (K, 3, 3) m or None
-        if misfit_weights not in ("cells", "off"):
-            raise ValueError(f"misfit_weights must be 'cells' or 'off'; got {misfit_weights!r}")
+        if misfit_weights not in ("auto", "cells", "off"):
+            raise ValueError(f"misfit_weights must be 'auto', 'cells' or 'off'; "
+                             f"got {misfit_weights!r}")
+        if misfit_weights == "auto":
+            # without the timing (a gyroscope per accelerometer needed) the
+            # misfit is its unmodelled terms, not a variance
+            misfit_weights = "off" if timing == "off" or K != G else "cells"
+        self.misfit_weights = misfit_weights
         self._cells = MisfitCells() if misfit_weights == "cells" else None
         self.white_misfit = float(initial_misfit)
         self._chi_white = 0.0
@@ -617,6 +630,11 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         Returns
         -------
         OnlineResult
+            One row per kept estimate; where the recording ends while the
+            filter still buffers (:meth:`settle_timing` then takes the
+            buffer again), the last row is the state that leaves, at the
+            last used sample (a row of its own when decimation kept none
+            there).
         """
         from imuarray.fusion.online_run import run_online  # the loop lives there
 

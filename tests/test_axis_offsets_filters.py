@@ -176,22 +176,26 @@ def online_offsets_runs():
                            tr.gyro_bias).r
     out = {}
     for name, delta in (("none", None), ("true", d), ("reversed", -d)):
-        res = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro,
-                               axis_offsets=delta).run(log)
+        f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, axis_offsets=delta)
+        res = f.run(log)
         e = (res.final_positions - truth)[1:].ravel()
-        out[name] = dict(rms=np.sqrt(np.mean(e ** 2)), res=res,
+        out[name] = dict(rms=np.sqrt(np.mean(e ** 2)), res=res, filter=f,
                          nees=e @ np.linalg.solve(res.final_position_cov.reshape(21, 21), e))
     return out
 
 
 def test_online_with_the_true_offsets_ends_closer_to_the_truth(online_offsets_runs):
     o = online_offsets_runs
-    # measured (seed 0): none 153 µm (NEES 215), true 12 µm (15.5), reversed 316 µm (220)
+    # measured (seed 0): none 82.4 µm (NEES 806), true 14.1 µm (20.2), reversed
+    # 147.5 µm (1155)
     assert o["true"]["rms"] < 0.2 * o["none"]["rms"]
     assert o["reversed"]["rms"] > 1.5 * o["none"]["rms"]
     assert o["true"]["nees"] < CHI2_21_999 < o["none"]["nees"]
-    # the readings fit the model: the misfit scale is the white noise's (none: 3.2)
-    assert 0.9 < o["true"]["res"].misfit_scale < 1.1 < 2.0 < o["none"]["res"].misfit_scale
+    # the readings fit the model: their misfit is the white noise's (true
+    # 0.96, none 3.77; the filters' misfit scales are in units of their
+    # misfit weights)
+    misfit = {k: o[k]["filter"].white_misfit for k in ("true", "none")}
+    assert 0.9 < misfit["true"] < 1.1 < 2.0 < misfit["none"], misfit
 
 
 def test_zero_offsets_leave_the_online_filter_bit_for_bit():

@@ -32,8 +32,10 @@ def test_filter_writes_csv_and_refuses_to_overwrite(log_file, tmp_path, capsys):
     head = out.read_text().splitlines()[0].split(",")
     assert head[:4] == ["time_s", "s_x_mps2", "s_y_mps2", "s_z_mps2"] and head[-1] == "dof"
     data = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert data.shape == (20, len(head))
-    np.testing.assert_allclose(data[:, 0], log.time[::10])
+    # every tenth sample, and the last one: 200 samples end inside the
+    # filter's buffer, whose replay at the end gives the final state
+    assert data.shape == (21, len(head))
+    np.testing.assert_allclose(data[:, 0], np.r_[log.time[::10], log.time[-1]])
     # the positions stay near the truth (the simulated log has no offsets)
     r = data[-1, 10:10 + 24].reshape(8, 3)
     assert np.abs(r - log.board.positions).max() < 2e-3

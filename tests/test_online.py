@@ -136,15 +136,16 @@ def test_unexcited_coordinates_are_named():
 def test_position_nees_in_the_95_band_on_the_realistic_regime(handheld_runs):
     """Seeded Monte Carlo on the simulator's ``mimu4444-handheld`` regime
     (62.5 Hz, hand-held bursts, saturation, per-chip read-out timing, the real
-    noise), the default filter (``timing="auto"``: it locks on the regime's
-    sawtooth and corrects the readings): the position NEES at checkpoints
+    noise, shocks that grow with the rotation rate), the default filter
+    (``timing="auto"``: it locks on the regime's sawtooth and corrects the
+    readings; ``misfit_weights="cells"``): the position NEES at checkpoints
     every 2 s of motion (once every coordinate is excited) must lie in the
     95 % χ²(21) band at least 90 % of the time.
 
-    Measured (seeds 0–3, 60 checkpoints): 59 in the band (98.3 %), median
-    NEES 20.5. The test can fail: with every σ 20 % too small (NEES × 1.44)
-    the same checkpoints give 44 of 60 (73.3 %), with every σ 20 % too large
-    47 of 60 (78.3 %)."""
+    Measured (seeds 0–3, 60 checkpoints; ``benchmarks/study_online_nees.py``):
+    57 in the band (95.0 %), median NEES 22.7. The test can fail: with every
+    σ 20 % too small (NEES × 1.44) the same checkpoints give 37 of 60
+    (61.7 %), with every σ 20 % too large 53 of 60 (88.3 %)."""
     from scipy.stats import chi2
 
     lo, hi = chi2.ppf([0.025, 0.975], 21)

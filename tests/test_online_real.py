@@ -36,9 +36,11 @@ def real_slice():
 
 @pytest.fixture(scope="module")
 def real_slice_timed(real_slice):
+    """The filter with the read-out timing (``timing="auto"``) and uniform
+    weights (its misfit scale is then comparable with ``timing="off"``'s)."""
     sl = real_slice[0]
-    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro,  # timing="auto"
-                         axis_offsets=sl.board.axis_offsets)
+    f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro,
+                         axis_offsets=sl.board.axis_offsets, misfit_weights="off")
     return f, f.run(sl)
 
 
@@ -75,18 +77,19 @@ def test_online_timing_locks_and_explains_the_misfit(real_slice, real_slice_time
 
 
 @needs_data
-def test_misfit_weights_bring_the_timed_filter_to_the_weighted_batch(real_slice,
-                                                                    real_slice_timed):
-    """With the read-out timing, ``misfit_weights="cells"`` ends nearer the
-    default (timed, weighted) batch of the slice than the uniform weights
-    and with a σ nearer the batch's. Measured: 12.0 µm and σ 1.65 times the
-    batch's (median), against 28.4 µm and 3.02
-    (``benchmarks/study_online_weights.py --real-slice 45``)."""
+def test_default_filter_meets_the_weighted_batch(real_slice, real_slice_timed):
+    """The default filter (read-out timing, ``misfit_weights="cells"``) from
+    the nominal layout with no other argument ends nearer the default
+    (timed, weighted) batch of the slice than with uniform weights, with a
+    σ within 2× of the batch's (median) where the uniform weights' is not.
+    Measured: 13.7 µm and σ 1.61 times the batch's (median), against 28.4 µm
+    and 3.02 (``benchmarks/study_online_weights.py --real-slice 45``)."""
     sl = real_slice[0]
     _, res_u = real_slice_timed
     cal = calibrate(sl, model="full")
     f = OnlineCalibrator(sl.board.positions, n_gyro=sl.n_gyro,
-                         axis_offsets=sl.board.axis_offsets, misfit_weights="cells")
+                         axis_offsets=sl.board.axis_offsets)
+    assert f.misfit_weights == "cells"
     res = f.run(sl)
     assert f.timing_locked
     sd_b = np.sqrt(np.diagonal(cal.position_cov, axis1=1, axis2=2))[1:].ravel()
@@ -96,5 +99,6 @@ def test_misfit_weights_bring_the_timed_filter_to_the_weighted_batch(real_slice,
         ratio[k] = np.median(np.sqrt(np.diag(r.final_position_cov.reshape(21, 21))) / sd_b)
     assert rms["cells"] < 0.8 * rms["uniform"], rms
     assert ratio["cells"] < 0.75 * ratio["uniform"], ratio
+    assert 0.5 < ratio["cells"] < 2.0 < ratio["uniform"], ratio
     assert 0.7 <= res.mean_nis_dof <= 1.5
     assert res.nothing_share < 0.02 and res.downweighted_share < 0.02

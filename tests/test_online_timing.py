@@ -192,9 +192,9 @@ def test_handheld_regime_recovers_the_simulated_beats(handheld_runs, seed):
     """The simulator's beats are −ν in the age convention; the tracker's
     agree within 3σ plus 1 mHz relative to each other and 5 mHz in common
     (a common shift, which only the wraps see). Measured at the end of the
-    60 s records: at most 0.8, 0.5, 0.5 and 0.6 mHz from the median on
-    seeds 0–3 (3σ + 1 mHz: 3.0 mHz), common shifts −3.4, −0.1, 0.9 and
-    −0.7 mHz."""
+    60 s records: at most 1.2, 0.5, 0.5 and 1.2 mHz from the median on
+    seeds 0–3 (3σ + 1 mHz: 2.9–3.0 mHz), common shifts −3.6, −0.0, 0.9 and
+    −0.9 mHz."""
     run = handheld_runs[seed]
     f, log = run["filter"], run["log"]
     assert f.timing_locked
@@ -207,14 +207,15 @@ def test_handheld_regime_recovers_the_simulated_beats(handheld_runs, seed):
 def test_handheld_regime_recovers_the_simulated_lag(handheld_runs, seed):
     """The lag ``c`` within 0.1 ms of the simulated 1.5 ms, as the batch
     calibration recovers it on this regime. Measured at the end of the 60 s
-    records: 1.507, 1.504, 1.536 and 1.486 ms on seeds 0–3."""
+    records: 1.512, 1.520, 1.541 and 1.533 ms on seeds 0–3."""
     run = handheld_runs[seed]
     assert abs(run["filter"].lag - run["log"].truth.accel_delay) < 0.1e-3, run["filter"].lag
 
 
 def test_handheld_regime_timing_brings_the_positions_closer(handheld):
-    """With the timing the positions' error is smaller than without (measured
-    44.3 against 78 µm RMS at the end of the 60 s record)."""
+    """With the timing (and the misfit weights it brings) the positions'
+    error is smaller than without (measured 31.5 against 97.2 µm RMS at the
+    end of the 60 s record)."""
     log, t, out = handheld
     err = {k: np.sqrt(np.mean((r - t.r)[1:] ** 2)) for k, (f, r) in out.items()}
     assert err["auto"] < 0.7 * err["off"], err

@@ -50,9 +50,10 @@ def register(subparsers):
     p.add_argument("--filter", choices=("online", "ekf"), default="online",
                    help="online: the self-calibrating filter (default); ekf: the "
                    "motion-model EKF with known intrinsics")
-    p.add_argument("--misfit-weights", choices=("off", "cells"), default="off",
+    p.add_argument("--misfit-weights", choices=("auto", "cells", "off"), default="auto",
                    help="online filter: weight each sample by the misfit of its cell of |ω|, "
-                        "|ω̇| (cells; the batch's weights, streamed) or not (default off)")
+                        "|ω̇| (cells; the batch's weights, streamed) or not (off); default "
+                        "auto: cells, off where the filter runs without the read-out timing")
     p.add_argument("--known-intrinsics", action="store_true",
                    help="with --init: keep the calibration's gains and biases fixed")
     p.add_argument("--decimate", type=int, default=1,
