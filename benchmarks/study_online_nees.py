@@ -6,7 +6,8 @@ arguments but ``misfit_weights``) runs from the nominal layout over a
 ``mimu4444-handheld`` record of the 8-IMU corner board with 12 static poses
 first. Every 2 s of motion, once every coordinate is excited, the NEES of
 the 21 relative positions against the truth (in the batch calibrator's
-gauge) is taken, as ``tests/test_online.py`` does; the report gives the
+gauge) is taken by ``tests/conftest.py``'s ``handheld_checkpoints``, the
+CI test's own runs; the report gives the
 share inside the 95 % χ²(21) band, seed by seed and pooled, the median
 NEES, and at the end of the record the RMS error, the median σ and the
 error/σ RMS.
@@ -26,47 +27,16 @@ Usage (from the repository root)::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import platform
+import sys
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
 
-from imuarray.calibration.solvers import truth_in_gauge
-from imuarray.datasets import mimu4444
-from imuarray.datasets.simulator import Regime
-from imuarray.fusion._threads import one_blas_thread
-from imuarray.fusion.online import OnlineCalibrator
-from imuarray.fusion.online_run import add_pose
-
-CHECK_EVERY = 2.0  # s of motion between checkpoints, as the CI test
-
-
-def checkpoints(log_, truth, weights):
-    """The filter over ``log_``; its NEES at every checkpoint and the filter."""
-    f = OnlineCalibrator(log_.board.positions, n_gyro=log_.n_gyro, misfit_weights=weights)
-    nees, last, i = [], None, 0
-    with one_blas_thread():
-        while i < log_.n_samples:
-            if log_.pose[i] >= 0:
-                j = i
-                while j < log_.n_samples and log_.pose[j] == log_.pose[i]:
-                    j += 1
-                add_pose(f, log_.accel[i:j], log_.gyro[i:j], log_.accel_valid[i:j],
-                         log_.gyro_valid[i:j])
-                i = j
-                continue
-            if f.noise_levels_known:
-                f.update(log_.accel[i], log_.gyro[i], time=log_.time[i],
-                         accel_valid=log_.accel_valid[i], gyro_valid=log_.gyro_valid[i])
-                if (f.n_used and (last is None or log_.time[i] - last >= CHECK_EVERY)
-                        and not f.not_excited()):
-                    last = log_.time[i]
-                    e = (f.positions - truth.r)[1:].ravel()
-                    nees.append(float(e @ np.linalg.solve(f.position_cov.reshape(21, 21), e)))
-            i += 1
-    return np.array(nees), f
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from conftest import handheld_checkpoints  # noqa: E402  (the CI test's own runs)
 
 
 def main(argv=None):
@@ -77,12 +47,6 @@ def main(argv=None):
     p.add_argument("--pose-seconds", type=float, default=None)
     p.add_argument("--transition-seconds", type=float, default=None)
     a = p.parse_args(argv)
-    kw = dict(n_poses=12)
-    if a.pose_seconds is not None:
-        kw["pose_duration"] = a.pose_seconds
-    if a.transition_seconds is not None:
-        kw["transition_duration"] = a.transition_seconds
-    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), **kw)
     lo, hi = chi2.ppf([0.025, 0.975], 21)
     print(f"# {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}; {a.duration:g} s records, 12 poses "
@@ -93,11 +57,10 @@ def main(argv=None):
     for w in a.weights:
         pooled, raw = [], []
         for seed in a.seeds:
-            log_ = regime.simulate(mimu4444(corners=True), duration=a.duration, seed=seed)
-            tr = log_.truth
-            truth = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain,
-                                   tr.gyro_bias)
-            nees, f = checkpoints(log_, truth, w)
+            run = handheld_checkpoints(seed, duration=a.duration, pose_duration=a.pose_seconds,
+                                       transition_duration=a.transition_seconds,
+                                       misfit_weights=w)
+            log_, truth, f, nees = run["log"], run["truth"], run["filter"], run["nees"]
             inside = (nees > lo) & (nees < hi)
             pooled.append(inside)
             raw.append(nees)

@@ -64,12 +64,16 @@ def mimu4444_data_dir():
 HANDHELD_SEEDS = (0, 1, 2, 3)
 
 
-def _handheld_checkpoints(seed):
+def handheld_checkpoints(seed, *, duration=60.0, pose_duration=None, transition_duration=None,
+                         misfit_weights="auto"):
     """The default :class:`~imuarray.fusion.online.OnlineCalibrator` (read-out
-    timing ``"auto"``) from the nominal layout on one 60 s record of the
-    ``mimu4444-handheld`` regime (12 static poses first), with the position
-    NEES against the truth (in the batch calibrator's gauge) at checkpoints
-    every 2 s of motion once every coordinate is excited."""
+    timing ``"auto"``; ``misfit_weights`` as given) from the nominal layout on
+    one record of the ``mimu4444-handheld`` regime (12 static poses first, of
+    ``pose_duration`` s and ``transition_duration`` s, the simulator's
+    defaults when None; ``duration`` s in all), with the position NEES
+    against the truth (in the batch calibrator's gauge) at checkpoints every
+    2 s of motion once every coordinate is excited (also
+    ``benchmarks/study_online_nees.py``)."""
     import dataclasses
 
     from imuarray.calibration.solvers import truth_in_gauge
@@ -79,11 +83,13 @@ def _handheld_checkpoints(seed):
     from imuarray.fusion.online import OnlineCalibrator
     from imuarray.fusion.online_run import add_pose
 
-    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12)
-    log = regime.simulate(mimu4444(corners=True), duration=60.0, seed=seed)
+    poses = {k: v for k, v in (("pose_duration", pose_duration),
+                               ("transition_duration", transition_duration)) if v is not None}
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=12, **poses)
+    log = regime.simulate(mimu4444(corners=True), duration=duration, seed=seed)
     tr = log.truth
     t = truth_in_gauge(tr.positions, tr.accel_gain, tr.accel_bias, tr.gyro_gain, tr.gyro_bias)
-    f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro)
+    f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, misfit_weights=misfit_weights)
     nees = []
     i, last = 0, None
     with one_blas_thread():  # small products: one BLAS thread is the fast one
@@ -113,4 +119,4 @@ def handheld_runs():
     seeded 60 s record per seed of :data:`HANDHELD_SEEDS` (shared by the
     NEES test and the read-out timing tests, the costliest runs of the
     online filter's tests)."""
-    return {seed: _handheld_checkpoints(seed) for seed in HANDHELD_SEEDS}
+    return {seed: handheld_checkpoints(seed) for seed in HANDHELD_SEEDS}
