@@ -61,13 +61,13 @@ things apart:
   estimate that leaves it out (CR3) and the sandwich is shrunk towards the
   model covariance scaled by the measured design effect, with the
   Ledoit–Wolf weight (:mod:`imuarray.fusion._online_sandwich`; derivation
-  and measurements in ``docs/online_filter.md``). On the five runs σ is
-  0.81–1.30 times the batch σ from the nominal layout and 0.60–1.01 from
-  another run's calibration (with timing; without: 0.72–1.26 and
-  0.50–0.87); on the simulator's ``mimu4444-handheld`` regime 90.1 % of
-  the NEES checkpoints lie in the 95 % χ²(21) band with the default
-  read-out timing, 93.4 % without (the plain sandwich: median NEES 79–80
-  for 21; ``docs/online_filter.md``).
+  and measurements in ``docs/online_filter.md``). With the defaults
+  (read-out timing, misfit weights) σ is 1.25–1.51 times the default
+  batch's σ on the five real runs from the nominal layout (median) and
+  0.64–0.76 from another run's calibration; on the simulator's
+  ``mimu4444-handheld`` regime 95.0 % of the CI test's NEES checkpoints
+  lie in the 95 % χ²(21) band (the plain sandwich, before the
+  correction, gave a median NEES of 79–80 for 21).
 
 The innovation statistics use a local misfit scale ``κ_t`` (an exponential
 average of ``χ²/dof`` with time constant ``misfit_time_constant``): the NIS
