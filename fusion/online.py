@@ -104,8 +104,8 @@ Misfit weights (``misfit_weights="cells"``, the default unless
 ``timing="off"``): each moving sample weighted by one over the misfit the
 samples before it showed in its cell of ``|ω|``, ``|ω̇|`` (the batch
 calibrator's weights, streamed; :mod:`imuarray.fusion._online_weights`).
-On the real runs the misfit grows with ``|ω|`` (near the white noise below
-10 rad/s, 80–430 times it above 20 rad/s), and the weights bring the
+On the real runs the misfit grows with ``|ω|`` (1–19 times the white noise
+below 10 rad/s, 137–416 times it above 20 rad/s), and the weights bring the
 positions from nominal to 7.9–10.4 µm of the weighted batch with σ
 1.25–1.51 times its σ, where uniform weights end 18.6–30.1 µm away with σ
 2.9–3.6 times. Without the read-out timing the misfit is the timing's
