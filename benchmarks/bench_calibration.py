@@ -424,7 +424,7 @@ def run_scipy(n, repeats, budget_s):
     import scipy.sparse
     from threadpoolctl import threadpool_limits
 
-    from imuarray.calibration import calibrate, solvers
+    from imuarray.calibration import solvers
     from imuarray.calibration.problem import Data, Params
     from imuarray.fusion.model import accel_physical
 

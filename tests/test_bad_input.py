@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from imuarray.calibration import Calibration, CalibrationError, calibrate
+from imuarray.calibration import CalibrationError, calibrate
 from imuarray.cli import main
 from imuarray.datasets import ArrayLog, Board, mimu4444, read_mcap, simulate, write_mcap
 from imuarray.datasets.mcap_io import SCHEMA_NAME, TOPIC, FrameClass, frame_descriptor_set

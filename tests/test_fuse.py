@@ -14,7 +14,7 @@ def true_calibration(log, *, model="full"):
     """A Calibration holding the simulation's truth (positions relative to
     triad 0, intrinsics, noise levels): what a perfect calibration returns."""
     tr = log.truth
-    K, G = log.n_accel, log.n_gyro
+    K = log.n_accel
     cov = np.zeros((K, 3, 3))
     full = model == "full"
     return Calibration(
