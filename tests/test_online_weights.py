@@ -99,10 +99,11 @@ def test_weights_follow_a_misfit_that_grows_with_the_rate():
     assert 0.95 < z < 1.3, z
 
 
-def test_cli_filter_takes_the_misfit_weights(tmp_path):
+def test_cli_filter_takes_the_misfit_weights(tmp_path, capsys):
     """``imuarray filter --misfit-weights cells`` runs the weighted filter:
     on readings that misfit more above the median rate its final σ is
-    below the unweighted run's."""
+    below the unweighted run's; the summary gives the residuals against the
+    static-pose noise either way, and the weighted misfit too."""
     from imuarray.cli import main
     from imuarray.datasets import ArrayLog, write_mcap
 
@@ -118,6 +119,9 @@ def test_cli_filter_takes_the_misfit_weights(tmp_path):
                      str(float(np.median(log.truth.gyro_std))), "--no-progress"]) == 0
         import csv
 
+        said = capsys.readouterr().out
+        assert "× the static-pose noise" in said
+        assert ("over the misfit weights" in said) == (w == "cells"), said
         rows = list(csv.DictReader(open(out)))
         cols = [c for c in rows[-1] if "std" in c and c.startswith("r")]
         assert cols, list(rows[-1])

@@ -167,11 +167,14 @@ def _print_online_summary(res, f, start):
     K = res.final_positions.shape[0]
     moved = np.linalg.norm(res.final_positions - start, axis=1) * 1e3
     sd = f.position_std() * 1e3
+    misfit = f"residuals {np.sqrt(f.white_misfit):.1f}× the static-pose noise"
+    if f.misfit_weights == "cells":
+        misfit += f", {np.sqrt(res.misfit_scale):.1f}× over the misfit weights"
     print(f"filtered {res.n_samples} samples ({res.n_used} moving samples used, "
           f"{res.n_static_poses} static poses), reference IMU {f.reference}, intrinsics "
-          f"{f.intrinsics}; mean NIS/dof {res.mean_nis_dof:.2f}; misfit {np.sqrt(res.misfit_scale):.1f}× "
-          f"the static-pose noise; down-weighted {100 * res.downweighted_share:.2f} % of the "
-          f"triads ({100 * res.nothing_share:.2f} % to nothing)")
+          f"{f.intrinsics}; mean NIS/dof {res.mean_nis_dof:.2f}; {misfit}; down-weighted "
+          f"{100 * res.downweighted_share:.2f} % of the triads "
+          f"({100 * res.nothing_share:.2f} % to nothing)")
     if f.timing_locked:
         print(f"read-out timing: beats {np.array2string(f.readout_beat, precision=3)} Hz, "
               f"accelerometer lag c = {1e3 * f.lag:.3f} ms (readings corrected to each "
