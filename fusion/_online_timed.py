@@ -323,6 +323,7 @@ class OnlineTiming:
         self._t_state = (("warmup" if self._cells is not None else "off") if self.timing == "off"
                          else "acquire")
         self._t_beat0 = beat
+        self._t_misfit = 0.0  # the gyroscopes' misfit at the acquisition, × their noise
         self._t_period = float(period)
         self._t_band = tuple(float(b) for b in beat_range)
         self._t_eps_std = float(remainder_std)
@@ -390,6 +391,15 @@ class OnlineTiming:
         misfit weights it taught (:meth:`_replay_plain`), or let go."""
         if self._t_state == "acquire" and self._acquire():
             return self._replay()
+        if (self._cells is not None and self._weights_auto
+                and self._t_misfit >= MISFIT_MIN):
+            # the gyroscopes misfit simultaneous readings and no sawtooth
+            # explains it: a misfit of terms not modelled, not a variance to
+            # weight by; the buffer's unweighted first pass stands
+            log.info("misfit weights left out with the read-out timing (gyroscope misfit "
+                     "%.2f × noise)", self._t_misfit)
+            self._cells = None
+            self.misfit_weights = "off"
         if self._cells is not None:
             return self._replay_plain()
         self._t_buf, self._t_snap = [], None
@@ -454,6 +464,7 @@ class OnlineTiming:
         sg = np.sqrt(vg)
         rms = np.sqrt((e ** 2).sum((0, 2)) / np.maximum(3 * gv.sum(0), 1))
         misfit = float(np.median(rms / sg))
+        self._t_misfit = misfit
         n_fast = int((np.linalg.norm(dw, axis=1) > DW_MIN).sum())
         if self.timing == "auto" and (misfit < MISFIT_MIN or n_fast < ACQUIRE_MIN_FAST):
             log.info("read-out timing left out: gyroscope misfit %.2f × noise, %d fast samples",

@@ -210,8 +210,10 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         streamed; see the module, "Misfit weights"). ``"off"``: the
         white-noise weights and one misfit scale. Default ``"auto"``:
         ``"cells"``, or ``"off"`` where the filter runs without the read-out
-        timing (``timing="off"``, or not one gyroscope per accelerometer).
-        The choice made is the attribute ``misfit_weights``.
+        timing (``timing="off"``, or not one gyroscope per accelerometer, or
+        the timing not acquired while the gyroscopes misfit the
+        simultaneous model). The choice made is the attribute
+        ``misfit_weights``.
 
     Examples
     --------
@@ -248,9 +250,11 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         if misfit_weights not in ("auto", "cells", "off"):
             raise ValueError(f"misfit_weights must be 'auto', 'cells' or 'off'; "
                              f"got {misfit_weights!r}")
+        self._weights_auto = misfit_weights == "auto"
         if misfit_weights == "auto":
             # without the timing (a gyroscope per accelerometer needed) the
-            # misfit is its unmodelled terms, not a variance
+            # misfit is its unmodelled terms, not a variance (and where the
+            # timing is looked for and not found, see _online_timed)
             misfit_weights = "off" if timing == "off" or K != G else "cells"
         self.misfit_weights = misfit_weights
         self._cells = MisfitCells() if misfit_weights == "cells" else None

@@ -170,3 +170,27 @@ def test_run_reports_the_state_the_end_of_recording_replay_leaves():
     np.testing.assert_array_equal(res.positions[-1], res.final_positions)
     sd = np.sqrt(np.diag(res.final_position_cov.reshape(21, 21)))
     np.testing.assert_allclose(res.position_std[-1, 1:].ravel(), sd, rtol=1e-12)
+
+
+def test_default_weights_leave_with_a_timing_not_acquired():
+    """Read-out timing in the readings but too little fast motion to acquire
+    it (6 s of the hand-held regime, 4 static poses): the gyroscopes misfit
+    the simultaneous model, so the default weights (``"auto"``) leave too
+    and the result is the uniform filter's, bit for bit; asked for,
+    ``"cells"`` stays."""
+    import dataclasses
+
+    from imuarray.datasets import mimu4444
+    from imuarray.datasets.simulator import Regime
+
+    regime = dataclasses.replace(Regime.preset("mimu4444-handheld"), n_poses=4)
+    log = regime.simulate(mimu4444(corners=True), duration=6.0, seed=3)
+    out = {}
+    for w in ("auto", "off", "cells"):
+        f = OnlineCalibrator(log.board.positions, n_gyro=log.n_gyro, misfit_weights=w)
+        assert f.misfit_weights == ("cells" if w == "auto" else w)
+        out[w] = (f, f.run(log))
+    assert not out["auto"][0].timing_locked
+    assert out["auto"][0].misfit_weights == "off" and out["cells"][0].misfit_weights == "cells"
+    np.testing.assert_array_equal(out["auto"][1].final_positions, out["off"][1].final_positions)
+    assert not np.array_equal(out["cells"][1].final_positions, out["off"][1].final_positions)
