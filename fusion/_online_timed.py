@@ -399,7 +399,6 @@ class OnlineTiming:
             log.info("misfit weights left out with the read-out timing (gyroscope misfit "
                      "%.2f × noise)", self._t_misfit)
             self._cells = None
-            self.misfit_weights = "off"
         if self._cells is not None:
             return self._replay_plain()
         self._t_buf, self._t_snap = [], None

@@ -256,7 +256,6 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
             # misfit is its unmodelled terms, not a variance (and where the
             # timing is looked for and not found, see _online_timed)
             misfit_weights = "off" if timing == "off" or K != G else "cells"
-        self.misfit_weights = misfit_weights
         self._cells = MisfitCells() if misfit_weights == "cells" else None
         self.white_misfit = float(initial_misfit)
         self._chi_white = 0.0
@@ -611,6 +610,12 @@ class OnlineCalibrator(StaticPoses, SegmentSandwich, OnlineReport, OnlineTiming,
         gw = np.zeros(G)
         gw[ig] = hw[ia.size:]
         return OnlineUpdate(True, m, nis, dof, aw, gw)
+
+    @property
+    def misfit_weights(self):
+        """``"cells"`` or ``"off"``: the misfit weights in use (see the
+        constructor's ``misfit_weights``)."""
+        return "off" if self._cells is None else "cells"
 
     def run(self, log_, *, decimate=62, cov_every=10, progress=False, excitation_std=1e-4):
         """Filter a whole recording in time order.
