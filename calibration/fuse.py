@@ -92,8 +92,8 @@ def _timing_of_recording(log, cal):
     None (with a warning) where the recording does not show it."""
     import warnings
 
-    from imuarray.calibration.timing import (EXPLAINED_MIN, determined_timing_data,
-                                             estimate_timing)
+    from imuarray.calibration.timing import (EXPLAINED_MIN, FAST_MIN, determined_timing_data,
+                                             estimate_timing, fast_threshold, noise_threshold)
 
     tm = cal.timing
     if tm.n_chips != log.n_accel or log.n_gyro != log.n_accel:
@@ -101,13 +101,15 @@ def _timing_of_recording(log, cal):
                          f"{log.n_accel} accelerometers and {log.n_gyro} gyroscopes; fuse a "
                          f"log of the board it was estimated on")
     _, pb, motion = determined_timing_data(log, cal)
-    fast = np.linalg.norm(motion[2], axis=1) > 200.0
+    dw_min = fast_threshold(motion[2], cal.gyro_std, tm.period)
     why = None
-    if fast.sum() < 200:
-        why = f"{int(fast.sum())} samples above 200 rad/s² (200 needed)"
+    if dw_min is None:
+        low = noise_threshold(cal.gyro_std, tm.period)
+        fast = np.linalg.norm(motion[2], axis=1) > low
+        why = f"{int(fast.sum())} samples above {low:.0f} rad/s² ({FAST_MIN} needed)"
     else:
         new, _, _ = estimate_timing(pb, motion, period=tm.period,
-                                    remainder_std=tm.remainder_std, lag0=tm.lag)
+                                    remainder_std=tm.remainder_std, lag0=tm.lag, dw_min=dw_min)
         if new.explained >= EXPLAINED_MIN:
             logger.info("read-out timing of this recording: c = %.3f ms (calibration %.3f ms)",
                       new.lag * 1e3, tm.lag * 1e3)

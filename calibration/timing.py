@@ -509,6 +509,45 @@ MISFIT_MIN = 2.0
 EXPLAINED_MIN = 0.2
 
 
+#: Samples whose gyroscope residuals measure the read-out age that the
+#: timing needs (:func:`fast_threshold`); the null test of
+#: :data:`EXPLAINED_MIN` then decides whether the sawtooth is there. 100
+#: lets the 2 s records of ``benchmarks/bench_timing_efficiency.py`` (200
+#: samples) find it.
+FAST_MIN = 100
+
+#: rad/s²: the |ω̇| above which a sample's gyroscope residuals measure its
+#: read-out age (:func:`fast_threshold`); the MIMU4444 runs have thousands.
+DW_MIN = 200.0
+
+#: A gyroscope reading measures its age with σ ``σ_g / |T ω̇|``; motion too
+#: slow for :data:`FAST_MIN` samples above :data:`DW_MIN` takes the samples
+#: where that σ is at most ``period / AGE_SNR`` instead.
+AGE_SNR = 20.0
+
+
+def noise_threshold(gyro_std, period):
+    """rad/s²: the |ω̇| at which a gyroscope reading measures its read-out
+    age to ``period / AGE_SNR`` (the noisiest gyroscope's)."""
+    return AGE_SNR * float(np.max(gyro_std)) / float(period)
+
+
+def fast_threshold(dw, gyro_std, period):
+    """The |ω̇| (rad/s²) above which the moving samples ``dw`` (n, 3) are
+    taken to measure every chip's read-out age: :data:`DW_MIN` where
+    :data:`FAST_MIN` samples exceed it (as on the MIMU4444 runs), else the
+    gyroscopes' noise threshold (:func:`noise_threshold`, lower for quiet
+    gyroscopes) where that many exceed that; None when neither holds (the
+    timing is not identifiable)."""
+    mag = np.linalg.norm(np.asarray(dw, float), axis=1)
+    if (mag > DW_MIN).sum() >= FAST_MIN:
+        return DW_MIN
+    low = noise_threshold(gyro_std, period)
+    if low < DW_MIN and (mag > low).sum() >= FAST_MIN:
+        return low
+    return None
+
+
 def check_timing(timing):
     """``timing`` as one of :data:`TIMING_MODES` (True → "on", False/None → "off")."""
     if timing is True:
@@ -577,8 +616,8 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     With ``mode="auto"`` the result is ``first`` itself, unchanged, when
     the timing is not identifiable: the log has not one gyroscope per
     accelerometer, the gyroscopes fit the simultaneous model (residual RMS
-    below :data:`MISFIT_MIN` × their noise), fewer than 200 moving samples
-    above 200 rad/s², or the
+    below :data:`MISFIT_MIN` × their noise), too few moving samples whose
+    gyroscopes measure their age (:func:`fast_threshold`), or the
     sawtooth explains less than :data:`EXPLAINED_MIN` of the gyroscope
     residual variance beyond a null test (readings taken at one instant).
 
@@ -620,11 +659,14 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     pose = log_.pose if log_.pose is not None else segment_static(log_).pose
     pose = np.asarray(pose)
     idx, pb, motion = moving_timing_data(log_, first, pose)
-    fast = np.linalg.norm(motion[2], axis=1) > 200.0
-    if fast.sum() < 200:
+    dw_min = fast_threshold(motion[2], first.gyro_std, period)
+    if dw_min is None:
         if mode == "on":
-            raise ValueError(f"read-out timing needs fast motion: {int(fast.sum())} moving "
-                             f"samples above 200 rad/s² (200 needed); pass timing='off'")
+            n_fast = int((np.linalg.norm(motion[2], axis=1) > noise_threshold(
+                first.gyro_std, period)).sum())
+            raise ValueError(f"read-out timing needs fast motion: {n_fast} moving samples "
+                             f"above {noise_threshold(first.gyro_std, period):.0f} rad/s² "
+                             f"({FAST_MIN} needed); pass timing='off'")
         return first
     logged = log_ if log_.pose is not None else log_.with_pose(pose)
     cal, tm = first, None
@@ -637,7 +679,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
             pb = without_offsets(pb, motion, axis_offsets)
         # the σ only of the estimate that is reported: the others start the next
         tm, z, tau = estimate_timing(pb, motion, period=period, remainder_std=remainder_std,
-                                     initial=tm, sigma=it == iterations - 1)
+                                     initial=tm, sigma=it == iterations - 1, dw_min=dw_min)
         if it == 0 and mode == "auto" and not tm.explained >= EXPLAINED_MIN:
             log.info("read-out timing not identifiable (explains %.2f of the gyroscope "
                      "residual variance beyond the null test, %.2f needed): left out",

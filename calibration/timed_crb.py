@@ -1,0 +1,301 @@
+"""The Cramér–Rao bound of the accelerometer positions when every chip reads
+its sensors at its own instant (read-out timing), with the timing unknown.
+
+The model is the shared model's first-order timed reading
+(:func:`imuarray.fusion.model.accel_timed`, :func:`~imuarray.fusion.model.gyro_timed`),
+the one the timed calibration fits (:mod:`imuarray.calibration.timing`):
+
+* per sample the motion ``[s, ω, ω̇, ṡ, ω̇_g]`` (15 nuisance parameters);
+* per chip the position ``r_k`` and the sawtooth of its read-out age,
+  ``τ_k(i) = P·frac(φ_k + ν_k t_i) + ε_k(i)``: phase ``φ_k`` and beat
+  ``ν_k`` unknown, the remainder ``ε_k(i)`` white with a known prior σ
+  (marginalised: it adds ``σ_ε² d dᵀ`` to the chip's reading covariance,
+  ``d`` the reading's derivative in ``τ_k``);
+* one accelerometer–gyroscope lag ``c``.
+
+The Fisher information of the chips' parameters (positions, phases,
+beats, lag) with the motion eliminated sample by sample (Schur
+complement), inverted: its position block is the bound. With the timing
+known (``known=("phase", "beat", "lag")``) it can only be smaller; with
+readings that are simultaneous (``period``, ``remainder_std`` and ``lag``
+zero, the lag known) it is :func:`imuarray.calibration.crb.position_crb`
+(the sawtooth's columns then carry no information and are left out, as is
+a timing parameter that the elimination of the motion leaves with less
+than ``1e-7`` of its own information). The model needs the chips' ages to
+differ: were they all equal and the lag not zero, the gyroscopes' own
+``ω̇_g`` would take up their whole reading.
+
+A common shift of every chip's age is taken up, at first order, by the
+sample's instant: the phases' and beats' common parts are determined only
+through the small terms that break that symmetry. The inverse is taken
+over the directions the information determines (eigenvalues above
+``1e-12`` of the largest), as a pseudo-inverse, which leaves the position
+block as it is when those directions carry no position.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from imuarray.fusion._checks import noise_std
+from imuarray.fusion.model import (accel_timed_jacobian, gyro_timed_jacobian,
+                                   readout_delay)
+
+__all__ = ["timed_position_crb", "timed_information", "simulated_timed_crb"]
+
+_CHUNK = 2048  # samples per block of the accumulation (memory ~ 2048 × K × 6 × 21)
+
+
+def _axis_mask(valid, n, K, name):
+    if valid is None:
+        return np.ones((n, K, 3), bool)
+    v = np.asarray(valid, bool)
+    if v.shape == (n, K):
+        return np.repeat(v[..., None], 3, axis=-1)
+    if v.shape != (n, K, 3):
+        raise ValueError(f"{name} must have shape ({n}, {K}) or ({n}, {K}, 3); got {v.shape}")
+    return v
+
+
+def timed_information(time, w, dw, positions, *, phase, beat, lag, period, remainder_std,
+                      accel_std, gyro_std, sdot=None, dw_gyro=None, reference=0,
+                      accel_valid=None, gyro_valid=None, _raw=False):
+    """Fisher information of ``[r (3K), φ (K), ν (K), c]`` with every
+    sample's motion eliminated (see the module docstring).
+
+    Parameters
+    ----------
+    time : array_like, shape (n,) — sample times, s
+    w, dw : array_like, shape (n, 3) — ω (rad/s) and ω̇ (rad/s²) at each sample
+    positions : array_like, shape (K, 3) — m (the reference's is the origin)
+    phase, beat : array_like, shape (K,) — the chips' sawtooth in the
+        calibration's convention (the *age* of a reading,
+        :func:`imuarray.fusion.model.readout_delay`), cycles and Hz
+    lag : float — ``c``, s
+    period : float — P, s
+    remainder_std : float — prior σ of the per-sample remainder ``ε``, s
+    accel_std : float or (K,) — m/s²; gyro_std : float or (K,) — rad/s
+    sdot : array_like, shape (n, 3), optional — ṡ, m/s³ (default zero)
+    dw_gyro : array_like, shape (n, 3), optional — ω̇ at the gyroscopes'
+        instant (default ``dw``)
+    reference : int
+    accel_valid, gyro_valid : optional masks, (n, K) per triad or (n, K, 3)
+        per axis: the readings that count
+
+    Returns
+    -------
+    ndarray, shape (5K + 1, 5K + 1) — the reference's position rows and
+    columns zero; units 1/m², 1/cycle², 1/Hz², 1/s² and their products
+    """
+    t = np.asarray(time, float)
+    w = np.atleast_2d(np.asarray(w, float))
+    dw = np.atleast_2d(np.asarray(dw, float))
+    r = np.asarray(positions, float)
+    r = r - r[reference]
+    n, K = w.shape[0], r.shape[0]
+    if t.shape != (n,) or dw.shape != (n, 3) or w.shape != (n, 3):
+        raise ValueError(f"time (n,), w and dw (n, 3) must agree; got {t.shape}, {w.shape}, "
+                         f"{dw.shape}")
+    sdot = np.zeros((n, 3)) if sdot is None else np.asarray(sdot, float)
+    dwg = dw if dw_gyro is None else np.asarray(dw_gyro, float)
+    if sdot.shape != (n, 3) or dwg.shape != (n, 3):
+        raise ValueError(f"sdot and dw_gyro must have shape ({n}, 3)")
+    phase, beat = np.asarray(phase, float), np.asarray(beat, float)
+    if phase.shape != (K,) or beat.shape != (K,):
+        raise ValueError(f"phase and beat need one value per chip ({K})")
+    if not (period >= 0 and remainder_std >= 0):
+        raise ValueError("period and remainder_std must be non-negative")
+    sa, sg = noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, K, "gyro_std")
+    av, gv = _axis_mask(accel_valid, n, K, "accel_valid"), _axis_mask(gyro_valid, n, K,
+                                                                       "gyro_valid")
+    S, raw = _information(t, w, dw, sdot, dwg, r, phase, beat, float(lag), float(period),
+                          float(remainder_std), sa, sg, av, gv, reference)
+    return (S, raw) if _raw else S
+
+
+def _information(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, sg, av, gv,
+                 reference):
+    """The reduced information and the diagonal of the one before the
+    motion's elimination (what each parameter's readings alone would say)."""
+    n, K = w.shape[0], r.shape[0]
+    tc = t - t.mean()  # the beat's column about the middle: conditioning only
+    F = np.zeros((6 * K, 6 * K))  # per chip [r (3), φ, ν, c]
+    raw = np.zeros(6 * K)
+    for a in range(0, n, _CHUNK):
+        b = min(n, a + _CHUNK)
+        Fc, rc = _chunk_information(tc[a:b], t[a:b], w[a:b], dw[a:b], sdot[a:b], dwg[a:b], r,
+                                    phase, beat, lag, period, eps_std, sa, sg, av[a:b],
+                                    gv[a:b])
+        F += Fc
+        raw += rc
+    # chip blocks → [r (3K), φ (K), ν (K), c]
+    k = np.arange(K)
+    idx = np.stack([3 * k, 3 * k + 1, 3 * k + 2, 3 * K + k, 4 * K + k,
+                    np.full(K, 5 * K)], axis=1).ravel()
+    out = np.zeros((5 * K + 1, 5 * K + 1))
+    np.add.at(out, (idx[:, None], idx[None, :]), F)
+    raw_out = np.zeros(5 * K + 1)
+    np.add.at(raw_out, idx, raw)
+    ref = slice(3 * reference, 3 * reference + 3)
+    out[ref] = 0.0
+    out[:, ref] = 0.0
+    raw_out[ref] = 0.0
+    return out, raw_out
+
+
+def _chunk_information(tc, t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, sg,
+                       av, gv):
+    n, K = w.shape[0], r.shape[0]
+    tau = readout_delay(t, phase, beat, period=period)  # (n, K)
+    Ja, Jda, Jr = accel_timed_jacobian(w, dw, sdot, r, tau)
+    Jg, Jdg, Jc = gyro_timed_jacobian(dwg, tau, lag)
+    # per chip and sample: 6 readings × [15 motion | r (3), φ, ν, c]
+    J = np.zeros((n, K, 6, 21))
+    J[:, :, 0:3, 0:12] = Ja
+    J[:, :, 3:6, 3:6] = Jg[..., 0:3]
+    J[:, :, 3:6, 12:15] = Jg[..., 3:6]
+    J[:, :, 0:3, 15:18] = Jr
+    d = np.concatenate([Jda, Jdg], axis=2)  # (n, K, 6): d reading / d τ_k
+    J[..., 18] = period * d
+    J[..., 19] = period * tc[:, None, None] * d
+    J[:, :, 3:6, 20] = Jc
+    # the readings' information, the remainder marginalised (Woodbury)
+    Dinv = np.concatenate([av / sa[None, :, None] ** 2, gv / sg[None, :, None] ** 2], axis=2)
+    L = Dinv[..., None] * J  # D⁻¹ J
+    M = np.einsum("nkri,nkrj->nkij", J, L)
+    if eps_std > 0:
+        u = np.einsum("nkr,nkri->nki", d, L)  # dᵀ D⁻¹ J
+        den = 1.0 / eps_std ** 2 + (d * d * Dinv).sum(-1)
+        M -= u[..., :, None] * u[..., None, :] / den[..., None, None]
+    A = M[:, :, :15, :15].sum(axis=1)  # (n, 15, 15)
+    B = M[:, :, 15:, :15].reshape(n, 6 * K, 15)
+    C = M[:, :, 15:, 15:]
+    Ainv = np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+    Y = B @ Ainv  # (n, 6K, 15)
+    F = -np.einsum("nai,nbi->ab", Y, B)
+    Csum = C.sum(axis=0)  # (K, 6, 6)
+    for k in range(K):
+        F[6 * k:6 * k + 6, 6 * k:6 * k + 6] += Csum[k]
+    return F, np.diagonal(Csum, axis1=1, axis2=2).ravel()
+
+
+_KNOWN = ("phase", "beat", "lag")
+
+
+def timed_position_crb(time, w, dw, positions, *, phase, beat, lag, period, remainder_std,
+                       accel_std, gyro_std, sdot=None, dw_gyro=None, reference=0, full=False,
+                       accel_valid=None, gyro_valid=None, known=()):
+    """Cramér–Rao bound of the positions with the read-out timing unknown.
+
+    Arguments as :func:`timed_information`; ``full``: False for the (K, 3,
+    3) diagonal blocks, True for the (3K, 3K) matrix, as
+    :func:`imuarray.calibration.crb.position_crb`; ``known``: any of
+    ``"phase"``, ``"beat"``, ``"lag"``, taken as known instead (the
+    remainder stays unknown with its prior).
+
+    Returns
+    -------
+    ndarray, shape (K, 3, 3) or (3K, 3K) — m²; the reference's block zero
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When the motion leaves a position direction undetermined.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from imuarray.calibration import position_crb
+    >>> rng = np.random.default_rng(0)
+    >>> r = 0.01 * np.vstack([np.zeros(3), np.eye(3)])
+    >>> t = np.arange(300) / 62.5
+    >>> w, dw = 10 * rng.normal(size=(300, 3)), 300 * rng.normal(size=(300, 3))
+    >>> kw = dict(accel_std=0.04, gyro_std=0.0035)
+    >>> timed = timed_position_crb(t, w, dw, r, phase=rng.uniform(size=4),
+    ...                            beat=rng.uniform(-2, 1, 4), lag=1.5e-3, period=1e-3,
+    ...                            remainder_std=0.06e-3, **kw)
+    >>> plain = position_crb(w, dw, r, n_gyro=4, **kw)
+    >>> bool(np.all(np.trace(timed, axis1=1, axis2=2) >= np.trace(plain, axis1=1, axis2=2)))
+    True
+    """
+    known = (known,) if isinstance(known, str) else tuple(known)
+    bad = [k for k in known if k not in _KNOWN]
+    if bad:
+        raise ValueError(f"known must name some of {_KNOWN}; got {bad}")
+    K = np.asarray(positions).shape[0]
+    S, raw = timed_information(time, w, dw, positions, phase=phase, beat=beat, lag=lag,
+                               period=period, remainder_std=remainder_std,
+                               accel_std=accel_std, gyro_std=gyro_std, sdot=sdot,
+                               dw_gyro=dw_gyro, reference=reference, accel_valid=accel_valid,
+                               gyro_valid=gyro_valid, _raw=True)
+    keep = np.ones(5 * K + 1, bool)
+    keep[3 * reference:3 * reference + 3] = False
+    # the timing's columns that the motion's elimination leaves without
+    # information (simultaneous readings) left out
+    diag = np.diagonal(S)
+    keep[3 * K:] &= diag[3 * K:] > 1e-7 * raw[3 * K:]
+    for name, cols in (("phase", slice(3 * K, 4 * K)), ("beat", slice(4 * K, 5 * K)),
+                       ("lag", slice(5 * K, 5 * K + 1))):
+        if name in known:
+            keep[cols] = False
+    f = np.flatnonzero(keep)
+    Sf = S[np.ix_(f, f)]
+    # scaled to unit diagonal: the blocks' units differ by many decades
+    sc = 1.0 / np.sqrt(np.diagonal(Sf))
+    vals, vecs = np.linalg.eigh(sc[:, None] * Sf * sc[None, :])
+    good = vals > 1e-12 * vals[-1]
+    pos = f < 3 * K
+    Vp = vecs[pos][:, good] * sc[pos][:, None]
+    if (~good).any():
+        # a direction the information leaves undetermined must carry no position
+        leak = np.abs(vecs[pos][:, ~good]).max()
+        if leak > 1e-3:
+            raise np.linalg.LinAlgError("the motion leaves a position direction undetermined "
+                                        "(see imuarray.calibration.excitation_report)")
+    Cp = (Vp / vals[good]) @ Vp.T
+    C = np.zeros((3 * K, 3 * K))
+    idx = f[pos]
+    C[np.ix_(idx, idx)] = Cp
+    if full:
+        return C
+    return np.stack([C[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(K)])
+
+
+def simulated_timed_crb(log_, *, known=(), full=False):
+    """:func:`timed_position_crb` at the truth of a simulated log with
+    read-out timing (``simulate(..., timing=ReadoutTiming(...))``), over
+    its moving samples (all of them without static poses) and the readings
+    the calibration fits (an accelerometer triad with an axis at the rail
+    left out whole, a gyroscope axis at the rail alone): the true ω, ω̇, the rate ``ṡ`` of the
+    specific force (central differences of the simulated trajectory), ``ω̇``
+    also at the gyroscopes' instant, the true phases and beats in the
+    calibration's convention (the age of a reading: both negated), lag and
+    remainder σ.
+
+    Returns
+    -------
+    ndarray, shape (K, 3, 3) or (3K, 3K) — m²
+    """
+    tr = getattr(log_, "truth", None)
+    timing = (log_.metadata.get("simulate", {}).get("timing")
+              if isinstance(getattr(log_, "metadata", None), dict) else None)
+    if tr is None or timing is None or getattr(tr, "motion", None) is None:
+        raise ValueError("simulated_timed_crb needs a log simulated with read-out timing "
+                         "(simulate(..., timing=ReadoutTiming(...)))")
+    t = np.asarray(log_.time, float)
+    moving = np.ones(t.size, bool) if log_.pose is None else np.asarray(log_.pose) < 0
+    motion = tr.motion
+    h = 1e-4
+    lo, hi = motion.first * motion.step, motion.end
+    t_plus, t_minus = np.minimum(t + h, hi), np.maximum(t - h, lo)
+    sdot = ((motion.evaluate(t_plus)[0] - motion.evaluate(t_minus)[0])
+            / (t_plus - t_minus)[:, None])
+    av = np.asarray(log_.accel_valid, bool)
+    gv = np.asarray(log_.gyro_axis_valid, bool)
+    m = moving
+    return timed_position_crb(
+        t[m], np.asarray(tr.w)[m], np.asarray(tr.dw)[m], tr.positions,
+        phase=-np.asarray(tr.readout_phase), beat=-np.asarray(tr.beat_frequency),
+        lag=float(tr.accel_delay), period=float(tr.readout_period),
+        remainder_std=float(timing["jitter"]), accel_std=tr.accel_std, gyro_std=tr.gyro_std,
+        sdot=sdot[m], accel_valid=av[m], gyro_valid=gv[m], known=known, full=full)

@@ -1,0 +1,130 @@
+"""The Cramér–Rao bound with the read-out timing unknown
+(:mod:`imuarray.calibration.timed_crb`): against a dense Fisher information
+built by finite differences of the shared model, and against the bound of
+simultaneous readings."""
+
+import numpy as np
+import pytest
+
+from imuarray.calibration import position_crb, timed_position_crb
+from imuarray.fusion.model import accel_timed, gyro_timed, readout_delay
+
+SA, SG = 0.04, 0.0035  # m/s², rad/s
+
+
+def _motion(rng, n):
+    t = np.arange(n) / 62.5
+    w = 8.0 * rng.normal(size=(n, 3))
+    dw = 300.0 * rng.normal(size=(n, 3))
+    sdot = 200.0 * rng.normal(size=(n, 3))
+    dwg = dw + 20.0 * rng.normal(size=(n, 3))
+    return t, w, dw, sdot, dwg
+
+
+def _dense_crb(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std):
+    """Every unknown in one vector — per sample [s, ω, ω̇, ṡ, ω̇_g] and each
+    chip's remainder ε, the positions (not the reference's), the phases' and
+    beats' departures from the given ones, the lag — the readings' Jacobian
+    by central differences of the shared model, the remainder's prior
+    added; the position block of the inverse."""
+    n, K = w.shape[0], r.shape[0]
+    tau0 = readout_delay(t, phase, beat, period=period)
+    tc = t - t.mean()
+
+    def readings(x):
+        z = x[:15 * n].reshape(n, 15)
+        i = 15 * n
+        eps = x[i:i + n * K].reshape(n, K)
+        i += n * K
+        rr = np.vstack([np.zeros(3), x[i:i + 3 * (K - 1)].reshape(K - 1, 3)])
+        i += 3 * (K - 1)
+        dph, dbt, c = x[i:i + K], x[i + K:i + 2 * K], x[i + 2 * K]
+        tau = tau0 + period * (dph[None] + dbt[None] * tc[:, None]) + eps
+        a = accel_timed(z[:, 0:3], z[:, 3:6], z[:, 6:9], z[:, 9:12], rr, tau)
+        g = gyro_timed(z[:, 3:6], z[:, 12:15], tau, c)
+        return np.concatenate([(a / SA).ravel(), (g / SG).ravel()])
+
+    x0 = np.concatenate([np.concatenate([np.zeros((n, 3)), w, dw, sdot, dwg], axis=1).ravel(),
+                         np.zeros(n * K), r[1:].ravel(), np.zeros(2 * K), [lag]])
+    J = np.empty((2 * n * K * 3, x0.size))
+    for j in range(x0.size):
+        e = np.zeros_like(x0)
+        e[j] = 1e-4 if j < 15 * n else 1e-7
+        J[:, j] = (readings(x0 + e) - readings(x0 - e)) / (2 * e[j])
+    F = J.T @ J
+    i = 15 * n
+    F[i:i + n * K, i:i + n * K] += np.eye(n * K) / eps_std ** 2
+    C = np.linalg.inv(F)
+    p = slice(15 * n + n * K, 15 * n + n * K + 3 * (K - 1))
+    return C[p, p]
+
+
+def test_timed_bound_matches_a_dense_fisher_information():
+    """The structured bound (the remainder marginalised by Woodbury, the
+    motion by a Schur complement per sample) equals the inverse of the dense
+    information within 1e-5."""
+    rng = np.random.default_rng(3)
+    n, K = 30, 4
+    t, w, dw, sdot, dwg = _motion(rng, n)
+    beat = np.array([0.3, -2.5, 0.8, 1.1])
+    phase = rng.uniform(size=K)
+    r = np.array([[0, 0, 0], [0.03, 0.001, 0.0], [0.0, 0.03, 0.002], [0.02, 0.01, 0.03]])
+    lag, period, eps_std = 1.5e-3, 1e-3, 0.06e-3
+    dense = _dense_crb(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std)
+    C = timed_position_crb(t, w, dw, r, phase=phase, beat=beat, lag=lag, period=period,
+                           remainder_std=eps_std, accel_std=SA, gyro_std=SG, sdot=sdot,
+                           dw_gyro=dwg, full=True)[3:, 3:]
+    np.testing.assert_allclose(C, dense, rtol=1e-5, atol=1e-5 * np.abs(dense).max())
+
+
+def test_simultaneous_readings_give_the_plain_bound():
+    """Period, remainder and lag zero, the lag known: the bound of
+    simultaneous readings, to 1e-9."""
+    rng = np.random.default_rng(4)
+    n, K = 400, 6
+    t, w, dw, _, _ = _motion(rng, n)
+    r = 0.02 * rng.normal(size=(K, 3))
+    r[0] = 0
+    timed = timed_position_crb(t, w, dw, r, phase=np.zeros(K), beat=np.zeros(K), lag=0.0,
+                               period=0.0, remainder_std=0.0, accel_std=SA, gyro_std=SG,
+                               full=True, known="lag")
+    plain = position_crb(w, dw, r, accel_std=SA, gyro_std=SG, n_gyro=K, full=True)
+    np.testing.assert_allclose(timed, plain, rtol=1e-9, atol=1e-9 * np.abs(plain).max())
+
+
+def test_unknown_timing_costs_position_information():
+    """The timing unknown can only widen the bound; on a hand-held-like
+    motion it widens it by a measurable amount, and a looser remainder
+    prior widens it further."""
+    rng = np.random.default_rng(5)
+    n, K = 600, 8
+    t, w, dw, _, _ = _motion(rng, n)
+    r = 0.03 * rng.normal(size=(K, 3))
+    r[0] = 0
+    kw = dict(phase=rng.uniform(size=K), beat=rng.uniform(-2.6, 1.1, K), lag=1.5e-3,
+              period=1e-3, accel_std=SA, gyro_std=SG)
+    plain = np.trace(position_crb(w, dw, r, accel_std=SA, gyro_std=SG, n_gyro=K),
+                     axis1=1, axis2=2)[1:]
+    tight = np.trace(timed_position_crb(t, w, dw, r, remainder_std=0.06e-3, **kw),
+                     axis1=1, axis2=2)[1:]
+    loose = np.trace(timed_position_crb(t, w, dw, r, remainder_std=0.6e-3, **kw),
+                     axis1=1, axis2=2)[1:]
+    assert np.all(tight >= plain * (1 - 1e-9)) and np.all(loose >= tight * (1 - 1e-9))
+    assert np.median(tight / plain) > 1.01, np.median(tight / plain)
+
+
+def test_bad_shapes_are_refused():
+    rng = np.random.default_rng(6)
+    t, w, dw, _, _ = _motion(rng, 20)
+    r = 0.02 * rng.normal(size=(3, 3))
+    with pytest.raises(ValueError, match="one value per chip"):
+        timed_position_crb(t, w, dw, r, phase=np.zeros(2), beat=np.zeros(3), lag=0.0,
+                           period=1e-3, remainder_std=0.0, accel_std=SA, gyro_std=SG)
+    with pytest.raises(ValueError, match="known must name"):
+        timed_position_crb(t, w, dw, r, phase=np.zeros(3), beat=np.zeros(3), lag=0.0,
+                           period=1e-3, remainder_std=0.0, accel_std=SA, gyro_std=SG,
+                           known=("delay",))
+    with pytest.raises(ValueError, match="accel_valid"):
+        timed_position_crb(t, w, dw, r, phase=np.zeros(3), beat=np.zeros(3), lag=0.0,
+                           period=1e-3, remainder_std=0.0, accel_std=SA, gyro_std=SG,
+                           accel_valid=np.ones((20, 2), bool))
