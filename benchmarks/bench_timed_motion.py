@@ -15,8 +15,10 @@ run side by side in one process with BLAS held at one thread:
 - the same two with the timed solve in numpy (the reference of the compiled
   loop, and the path without numba), unless ``--no-numpy``; the largest
   difference of ω̇ between the two is printed;
-- with ``--workers N``, the two timed variants with the compiled loop on
-  ``N`` threads (``estimate_motion(..., workers=N)``);
+- the timed variants run with ``estimate_motion``'s default threads (the
+  cores this process may use, at most 4); with ``--workers N`` (default 1)
+  where that differs, also on ``N`` threads (``estimate_motion(...,
+  workers=N)``);
 - with ``--baseline REV``, the same two with the timed solve of the commit
   ``REV`` (its ``fusion/timed_motion.py``, ``_timed_kernels.py`` and
   ``_timed_steps.py``, read with ``git show`` and compiled here, not cached
@@ -190,7 +192,8 @@ def main():
     ap.add_argument("--no-numpy", action="store_true", help="skip the numpy timed solve")
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--baseline", metavar="REV", help="also time the timed solve of commit REV")
-    ap.add_argument("--workers", type=int, default=1, help="also time the loop on N threads")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="also time the loop on N threads (where not the default)")
     args = ap.parse_args()
     n = 10_000 if args.quick else 100_000
     rng = np.random.default_rng(0)
@@ -228,7 +231,11 @@ def main():
                                           eps=np.zeros((8, K)), sawtooth=tau[:8], lag=lag,
                                           remainder_std=rs, period=1e-3,
                                           **array_args(r, sa, sg, 8)) for rs in (None, 1e-4)]
-    if args.workers > 1:
+    from imuarray.fusion._threads import available_cores
+
+    default_threads = available_cores(4)
+    print(f"estimate_motion's default threads here: {default_threads}")
+    if args.workers != default_threads:
         threaded = functools.partial(tm.timed_motion, workers=args.workers)
         for a, rs in (("timing, ages as given", None), ("timing, remainder 0.06 ms", 0.06e-3)):
             b = f"{a}, {args.workers} threads"
@@ -240,6 +247,8 @@ def main():
                                      eps=np.zeros((64, K)), sawtooth=tau[:64], lag=lag,
                                      remainder_std=None, period=1e-3,
                                      **array_args(r, sa, sg, 64)))
+    warm.append(lambda: estimate_motion(ya[:64], yg[:64], r, accel_std=sa, gyro_std=sg,
+                                        delay=tau[:64], lag=lag, remainder_std=1e-4))
     base = None
     if args.baseline:
         base = baseline_solve(args.baseline)

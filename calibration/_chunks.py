@@ -20,13 +20,9 @@ def default_workers():
     """Threads for the passes over the samples: the cores this process may
     use, at most 4 (numpy releases the GIL inside the chunk's array
     operations; BLAS stays at one thread per worker)."""
-    import os
+    from imuarray.fusion._threads import available_cores
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, 4))
+    return available_cores(4)
 
 
 def map_chunks(fn, n, chunk, workers=None):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 
-__all__ = ["one_blas_thread"]
+__all__ = ["one_blas_thread", "available_cores"]
 
 
 class _OneBlasThread:
@@ -67,3 +67,16 @@ def one_blas_thread():
     True
     """
     return _ONE_BLAS_THREAD
+
+
+def available_cores(limit=4):
+    """The cores this process may use (its CPU affinity where the system
+    reports it), at most ``limit``: the default thread count of the passes
+    over the samples."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, int(limit)))

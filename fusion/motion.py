@@ -50,6 +50,7 @@ import numpy as np
 
 from imuarray.fusion._batched import inv3, mask_patterns, matvec3, rows_times, solve3
 from imuarray.fusion._checks import noise_std
+from imuarray.fusion._threads import available_cores
 from imuarray.fusion.motion_information import (
     gain_stack,
     information_from_weights,
@@ -461,7 +462,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
                     accel_valid=None, gyro_valid=None, reference=0,
                     accel_gain=None, accel_bias=None, gyro_gain=None,
                     gyro_bias=None, w_init=None, max_iter=30, tol=1e-12, delay=None,
-                    lag=0.0, remainder_std=None, period=1e-3, timed_iterations=4, workers=1):
+                    lag=0.0, remainder_std=None, period=1e-3, timed_iterations=4, workers=None):
     """Maximum-likelihood ``s, ω, ω̇`` at every sample, given the positions
     (and, optionally, the intrinsics ``y = T u + b`` of every triad).
 
@@ -510,8 +511,9 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
     workers : int, keyword-only
         Threads of the timed solve's compiled loop (with ``delay``; the
         samples are independent, and the result is the same to rounding:
-        1e-15 of each unknown's scale). One by default, as the calibrators
-        run their solves on threads of their own.
+        1e-15 of each unknown's scale). Default: the cores this process may
+        use, at most 4, as :func:`imuarray.calibration.calibrate` (whose
+        own timed solves run on one thread each).
 
     Returns
     -------
@@ -573,7 +575,7 @@ def estimate_motion(accel, gyro, positions, *, accel_std, gyro_std,
                        accel_bias=ba, gyro_gain=Tg, gyro_bias=bg, accel_std=1.0 / a_ws,
                        gyro_std=1.0 / np.sqrt(g_w), delay=delay, lag=lag,
                        remainder_std=remainder_std, period=period, iterations=timed_iterations,
-                       workers=workers)
+                       workers=available_cores(4) if workers is None else workers)
 
 
 def _estimate_piece(accel, gyro, av, gv, accel_ops, g_w, gyro_ops, ba, bg, w_init,
