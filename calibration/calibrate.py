@@ -141,7 +141,13 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         configuration: 8 and 32 IMUs, 2 and 20 s, both models): 0.93–1.07
         corrected, 1.02–1.31 plain. The correction adds
         0.2–0.8 s to an 8-IMU full calibration (2–20 s of motion) and
-        1.5–3 s to a 32-IMU one, one to two times its time.
+        1.5–3 s to a 32-IMU one, one to two times its time. With read-out
+        timing either σ is widened per coordinate by what estimating the
+        timing costs, ``√(timed bound / Eq. 1's bound)``
+        (:func:`~imuarray.calibration.timed_crb.timing_sigma_factor`,
+        ``metadata["timing_position_std_factor"]``; 1.12–1.14 median on the
+        MIMU4444 runs): error/σ RMS 1.01–1.14 on simulated timed readings
+        (``benchmarks/RESULTS_timing_efficiency.md``).
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported
         as not excited, and the calibration refused.

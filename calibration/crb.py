@@ -24,7 +24,8 @@ _AXES = "xyz"
 
 
 def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0,
-                         accel_valid=None, gyro_valid=None, gyro_axis_valid=None, workers=None):
+                         accel_valid=None, gyro_valid=None, gyro_axis_valid=None, workers=None,
+                         accel_weight=None, gyro_weight=None):
     """Fisher information of the positions with the motion as nuisance.
 
     Parameters
@@ -40,6 +41,8 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
         ``all(axis=-1)`` and need not be given
     workers : int, optional — threads for the accumulation (the result does
         not depend on it; default as :func:`imuarray.calibration.calibrate`)
+    accel_weight, gyro_weight : optional (n,) — per-sample weights of the
+        readings' inverse variance (as ``calibrate``'s misfit weights)
 
     Returns
     -------
@@ -65,7 +68,9 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
     data = Data(np.zeros((n, K, 3)), np.zeros((n, G, 3)),
                 np.ones((n, K), bool) if accel_valid is None else np.asarray(accel_valid, bool),
                 gv, noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, G, "gyro_std"),
-                gyro_axis_valid=gvx)
+                gyro_axis_valid=gvx,
+                accel_weight=None if accel_weight is None else np.asarray(accel_weight, float),
+                gyro_weight=None if gyro_weight is None else np.asarray(gyro_weight, float))
     layout = Layout(K, G, full=False, reference=reference)
     x = np.concatenate([np.zeros((n, 3)), w, dw], axis=1)
     acc = accumulate(data, State(Params.identity(r, G), x, None), layout, full=False,
@@ -78,7 +83,8 @@ def position_information(w, dw, positions, *, accel_std, gyro_std, n_gyro, refer
 
 
 def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, full=False,
-                 accel_valid=None, gyro_valid=None, gyro_axis_valid=None):
+                 accel_valid=None, gyro_valid=None, gyro_axis_valid=None, accel_weight=None,
+                 gyro_weight=None):
     """Cramér–Rao bound of the accelerometer positions for a given motion.
 
     The position block of the inverse Fisher information of the joint
@@ -98,6 +104,7 @@ def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, 
         False: the (K, 3, 3) diagonal blocks; True: the whole (3K, 3K) matrix.
     accel_valid, gyro_valid, gyro_axis_valid : optional masks
         As :func:`position_information`: the readings a calibration fits.
+    accel_weight, gyro_weight : optional (n,) — as :func:`position_information`
 
     Returns
     -------
@@ -122,7 +129,8 @@ def position_crb(w, dw, positions, *, accel_std, gyro_std, n_gyro, reference=0, 
     K = np.asarray(positions).shape[0]
     S = position_information(w, dw, positions, accel_std=accel_std, gyro_std=gyro_std,
                              n_gyro=n_gyro, reference=reference, accel_valid=accel_valid,
-                             gyro_valid=gyro_valid, gyro_axis_valid=gyro_axis_valid)
+                             gyro_valid=gyro_valid, gyro_axis_valid=gyro_axis_valid,
+                             accel_weight=accel_weight, gyro_weight=gyro_weight)
     layout = Layout(K, int(n_gyro), full=False, reference=reference)
     C = reduced_covariance(S, layout)
     if full:

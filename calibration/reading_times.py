@@ -31,7 +31,9 @@ from dataclasses import replace
 import numpy as np
 
 from imuarray.calibration.axis_points import axis_offset_terms
-from imuarray.calibration.timing import (TimingEstimate, moving_timing_data, readings_at_ages,
+from imuarray.calibration.timed_crb import timing_sigma_factor, with_timing_sigma
+from imuarray.calibration.timing import (SIGMA_FACTOR_SAMPLES, TimingEstimate,
+                                         moving_timing_data, readings_at_ages,
                                          without_offsets,
                                          timed_motion, timing_corrections, tone_periodogram)
 from imuarray.fusion.model import readout_delay
@@ -229,6 +231,12 @@ def calibrate_with_reading_times(log_, first, recalibrate, ages, *, trim, period
         last = it == iterations - 1
         cal = recalibrate(_with_readings(logged, accel, gyro), trim if last else None,
                           start=cal, final=last)
+    # Eq. 1's σ widened by what the timed model's unknowns take away
+    cal = with_timing_sigma(cal, timing_sigma_factor(
+        pb.time, z, cal.positions, tm, accel_std=cal.accel_std, gyro_std=cal.gyro_std,
+        accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid, reference=cal.reference,
+        stride=max(1, round(pb.time.size / SIGMA_FACTOR_SAMPLES)), delay=tau,
+        remainder_std=0.0 if remainder_std is None else remainder_std))
     meta = dict(cal.metadata)
     meta["timing"] = {"iterations": iterations, "period_s": period, "ages": "reading_time",
                       "correction": "first order at the known ages; readings corrected and "

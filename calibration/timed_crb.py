@@ -41,7 +41,8 @@ from imuarray.fusion._checks import noise_std
 from imuarray.fusion.model import (accel_timed_jacobian, gyro_timed_jacobian,
                                    readout_delay)
 
-__all__ = ["timed_position_crb", "timed_information", "simulated_timed_crb"]
+__all__ = ["timed_position_crb", "timed_information", "simulated_timed_crb", "timing_sigma_factor",
+           "with_timing_sigma"]
 
 _CHUNK = 2048  # samples per block of the accumulation (memory ~ 2048 × K × 6 × 21)
 
@@ -59,7 +60,8 @@ def _axis_mask(valid, n, K, name):
 
 def timed_information(time, w, dw, positions, *, phase, beat, lag, period, remainder_std,
                       accel_std, gyro_std, sdot=None, dw_gyro=None, reference=0,
-                      accel_valid=None, gyro_valid=None, _raw=False):
+                      accel_valid=None, gyro_valid=None, accel_weight=None, gyro_weight=None,
+                      delay=None, _raw=False, _weights=None):
     """Fisher information of ``[r (3K), φ (K), ν (K), c]`` with every
     sample's motion eliminated (see the module docstring).
 
@@ -81,6 +83,11 @@ def timed_information(time, w, dw, positions, *, phase, beat, lag, period, remai
     reference : int
     accel_valid, gyro_valid : optional masks, (n, K) per triad or (n, K, 3)
         per axis: the readings that count
+    accel_weight, gyro_weight : optional (n,) — per-sample weights of the
+        readings' inverse variance (as ``calibrate``'s misfit weights)
+    delay : optional (n, K) — the ages themselves, s (a recording that
+        stamps every reading): used instead of the sawtooth, whose phase
+        and beat columns then carry nothing
 
     Returns
     -------
@@ -100,6 +107,13 @@ def timed_information(time, w, dw, positions, *, phase, beat, lag, period, remai
     dwg = dw if dw_gyro is None else np.asarray(dw_gyro, float)
     if sdot.shape != (n, 3) or dwg.shape != (n, 3):
         raise ValueError(f"sdot and dw_gyro must have shape ({n}, 3)")
+    if delay is not None:
+        delay = np.asarray(delay, float)
+        if delay.shape != (n, K):
+            raise ValueError(f"delay must have shape ({n}, {K}); got {delay.shape}")
+        phase, beat, period_cols = np.zeros(K), np.zeros(K), 0.0
+    else:
+        period_cols = float(period)
     phase, beat = np.asarray(phase, float), np.asarray(beat, float)
     if phase.shape != (K,) or beat.shape != (K,):
         raise ValueError(f"phase and beat need one value per chip ({K})")
@@ -108,13 +122,22 @@ def timed_information(time, w, dw, positions, *, phase, beat, lag, period, remai
     sa, sg = noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, K, "gyro_std")
     av, gv = _axis_mask(accel_valid, n, K, "accel_valid"), _axis_mask(gyro_valid, n, K,
                                                                        "gyro_valid")
+    av, gv = av.astype(float), gv.astype(float)
+    if _weights is not None:  # the readings' weights (n, K, 3), masks included
+        av, gv = _weights
+    for mask, wt, name in ((av, accel_weight, "accel_weight"), (gv, gyro_weight, "gyro_weight")):
+        if wt is not None:
+            wt = np.asarray(wt, float)
+            if wt.shape != (n,) or not np.all(np.isfinite(wt) & (wt >= 0)):
+                raise ValueError(f"{name} must be {n} finite non-negative weights")
+            mask *= wt[:, None, None]
     S, raw = _information(t, w, dw, sdot, dwg, r, phase, beat, float(lag), float(period),
-                          float(remainder_std), sa, sg, av, gv, reference)
+                          float(remainder_std), sa, sg, av, gv, reference, delay, period_cols)
     return (S, raw) if _raw else S
 
 
 def _information(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, sg, av, gv,
-                 reference):
+                 reference, delay=None, period_cols=None):
     """The reduced information and the diagonal of the one before the
     motion's elimination (what each parameter's readings alone would say)."""
     n, K = w.shape[0], r.shape[0]
@@ -125,7 +148,8 @@ def _information(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, 
         b = min(n, a + _CHUNK)
         Fc, rc = _chunk_information(tc[a:b], t[a:b], w[a:b], dw[a:b], sdot[a:b], dwg[a:b], r,
                                     phase, beat, lag, period, eps_std, sa, sg, av[a:b],
-                                    gv[a:b])
+                                    gv[a:b], None if delay is None else delay[a:b],
+                                    period if period_cols is None else period_cols)
         F += Fc
         raw += rc
     # chip blocks → [r (3K), φ (K), ν (K), c]
@@ -144,9 +168,10 @@ def _information(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, 
 
 
 def _chunk_information(tc, t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, sg,
-                       av, gv):
+                       av, gv, delay=None, period_cols=None):
     n, K = w.shape[0], r.shape[0]
-    tau = readout_delay(t, phase, beat, period=period)  # (n, K)
+    tau = readout_delay(t, phase, beat, period=period) if delay is None else delay  # (n, K)
+    period = period if period_cols is None else period_cols  # the φ, ν columns' scale
     Ja, Jda, Jr = accel_timed_jacobian(w, dw, sdot, r, tau)
     Jg, Jdg, Jc = gyro_timed_jacobian(dwg, tau, lag)
     # per chip and sample: 6 readings × [15 motion | r (3), φ, ν, c]
@@ -162,17 +187,17 @@ def _chunk_information(tc, t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps
     # the readings' information, the remainder marginalised (Woodbury)
     Dinv = np.concatenate([av / sa[None, :, None] ** 2, gv / sg[None, :, None] ** 2], axis=2)
     L = Dinv[..., None] * J  # D⁻¹ J
-    M = np.einsum("nkri,nkrj->nkij", J, L)
+    M = np.swapaxes(J, -1, -2) @ L
     if eps_std > 0:
-        u = np.einsum("nkr,nkri->nki", d, L)  # dᵀ D⁻¹ J
+        u = (d[..., None, :] @ L)[..., 0, :]  # dᵀ D⁻¹ J
         den = 1.0 / eps_std ** 2 + (d * d * Dinv).sum(-1)
-        M -= u[..., :, None] * u[..., None, :] / den[..., None, None]
+        M -= u[..., :, None] * (u / den[..., None])[..., None, :]
     A = M[:, :, :15, :15].sum(axis=1)  # (n, 15, 15)
     B = M[:, :, 15:, :15].reshape(n, 6 * K, 15)
     C = M[:, :, 15:, 15:]
     Ainv = np.linalg.pinv(A, rcond=1e-12, hermitian=True)
     Y = B @ Ainv  # (n, 6K, 15)
-    F = -np.einsum("nai,nbi->ab", Y, B)
+    F = -np.tensordot(Y, B, axes=([0, 2], [0, 2]))  # Σ_n Y_n B_nᵀ
     Csum = C.sum(axis=0)  # (K, 6, 6)
     for k in range(K):
         F[6 * k:6 * k + 6, 6 * k:6 * k + 6] += Csum[k]
@@ -184,7 +209,8 @@ _KNOWN = ("phase", "beat", "lag")
 
 def timed_position_crb(time, w, dw, positions, *, phase, beat, lag, period, remainder_std,
                        accel_std, gyro_std, sdot=None, dw_gyro=None, reference=0, full=False,
-                       accel_valid=None, gyro_valid=None, known=()):
+                       accel_valid=None, gyro_valid=None, accel_weight=None, gyro_weight=None,
+                       known=(), delay=None, _weights=None):
     """Cramér–Rao bound of the positions with the read-out timing unknown.
 
     Arguments as :func:`timed_information`; ``full``: False for the (K, 3,
@@ -223,11 +249,17 @@ def timed_position_crb(time, w, dw, positions, *, phase, beat, lag, period, rema
     if bad:
         raise ValueError(f"known must name some of {_KNOWN}; got {bad}")
     K = np.asarray(positions).shape[0]
+    if delay is not None:
+        known = known + ("phase", "beat")
+        phase = np.zeros(K) if phase is None else phase
+        beat = np.zeros(K) if beat is None else beat
     S, raw = timed_information(time, w, dw, positions, phase=phase, beat=beat, lag=lag,
                                period=period, remainder_std=remainder_std,
                                accel_std=accel_std, gyro_std=gyro_std, sdot=sdot,
                                dw_gyro=dw_gyro, reference=reference, accel_valid=accel_valid,
-                               gyro_valid=gyro_valid, _raw=True)
+                               gyro_valid=gyro_valid, accel_weight=accel_weight,
+                               gyro_weight=gyro_weight, delay=delay, _raw=True,
+                               _weights=_weights)
     keep = np.ones(5 * K + 1, bool)
     keep[3 * reference:3 * reference + 3] = False
     # the timing's columns that the motion's elimination leaves without
@@ -299,3 +331,106 @@ def simulated_timed_crb(log_, *, known=(), full=False):
         lag=float(tr.accel_delay), period=float(tr.readout_period),
         remainder_std=float(timing["jitter"]), accel_std=tr.accel_std, gyro_std=tr.gyro_std,
         sdot=sdot[m], accel_valid=av[m], gyro_valid=gv[m], known=known, full=full)
+
+
+def _plain_position_information(w, dw, r, sa, sg, av, gv, reference):
+    """Eq. 1's position information (3K, 3K) with every sample's ``[s, ω,
+    ω̇]`` eliminated, per-reading weights ``av``, ``gv`` (n, K, 3) (mask
+    times weight): :func:`imuarray.calibration.crb.position_information`
+    for any weights, in the layout of :func:`timed_information`'s chip
+    blocks."""
+    from imuarray.fusion.model import accel_jacobian_motion, centripetal_matrix
+
+    n, K = w.shape[0], r.shape[0]
+    F = np.zeros((3 * K, 3 * K))
+    for a in range(0, n, _CHUNK):
+        b = min(n, a + _CHUNK)
+        m = b - a
+        J = np.zeros((m, K, 6, 12))
+        J[:, :, 0:3, 0:9] = accel_jacobian_motion(w[a:b], r)
+        J[:, :, 3:6, 3:6] = np.eye(3)
+        J[:, :, 0:3, 9:12] = centripetal_matrix(w[a:b], dw[a:b])[:, None]
+        Dinv = np.concatenate([av[a:b] / sa[None, :, None] ** 2,
+                               gv[a:b] / sg[None, :, None] ** 2], axis=2)
+        M = np.swapaxes(J, -1, -2) @ (Dinv[..., None] * J)
+        A = M[:, :, :9, :9].sum(axis=1)
+        B = M[:, :, 9:, :9].reshape(m, 3 * K, 9)
+        Y = B @ np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+        F -= np.tensordot(Y, B, axes=([0, 2], [0, 2]))
+        Cs = M[:, :, 9:, 9:].sum(axis=0)
+        for k in range(K):
+            F[3 * k:3 * k + 3, 3 * k:3 * k + 3] += Cs[k]
+    ref = slice(3 * reference, 3 * reference + 3)
+    F[ref] = 0.0
+    F[:, ref] = 0.0
+    return F
+
+
+def timing_sigma_factor(time, motion, positions, timing, *, accel_std, gyro_std, accel_valid,
+                        gyro_valid, reference=0, accel_weight=None, gyro_weight=None,
+                        stride=1, delay=None, remainder_std=None):
+    """How much larger the positions' σ is when the read-out timing is
+    estimated than when the readings are taken as simultaneous: per
+    coordinate ``√(timed bound / simultaneous bound)``, (K, 3), 1 at the
+    reference.
+
+    Both bounds at the fitted timed motion ``motion`` (n, 15) ``[s, ω, ω̇,
+    ṡ, ω̇_g]`` of the moving samples at ``time`` (n,), the fitted timing
+    (:class:`~imuarray.calibration.timing.TimingEstimate`), the readings'
+    masks (n, K) and per-sample weights (n,), over every ``stride``-th
+    sample (the ratio of two informations that grow alike with the
+    samples). ``delay`` (n, K): known ages instead of the sawtooth (a
+    recording that stamps every reading; ``remainder_std`` then 0, or as
+    given: otherwise the timing's). The timed calibration corrects the readings with the fitted
+    terms and solves Eq. 1 on them; its σ is that of Eq. 1, which holds
+    neither the per-sample ``ṡ`` and ``ω̇_g`` nor the timing: this factor is
+    what they take away (``benchmarks/RESULTS_timing_efficiency.md``).
+    """
+    z = np.asarray(motion, float)[::stride]
+    t = np.asarray(time, float)[::stride]
+    r = np.asarray(positions, float)
+    r = r - r[reference]
+    K = r.shape[0]
+    sub = (lambda x: None if x is None else np.asarray(x)[::stride])
+    av = _axis_mask(sub(accel_valid), t.size, K, "accel_valid").astype(float)
+    gv = _axis_mask(sub(gyro_valid), t.size, K, "gyro_valid").astype(float)
+    for mask, wt in ((av, sub(accel_weight)), (gv, sub(gyro_weight))):
+        if wt is not None:
+            mask *= np.asarray(wt, float)[:, None, None]
+    sa, sg = noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, K, "gyro_std")
+    if remainder_std is None:
+        remainder_std = 0.0 if delay is not None else timing.remainder_std
+    timed = timed_position_crb(t, z[:, 3:6], z[:, 6:9], r, phase=timing.phase,
+                               beat=timing.beat, lag=timing.lag, period=timing.period,
+                               remainder_std=remainder_std, sdot=z[:, 9:12],
+                               dw_gyro=z[:, 12:15], accel_std=sa, gyro_std=sg,
+                               reference=reference, accel_valid=av > 0, gyro_valid=gv > 0,
+                               accel_weight=None, gyro_weight=None, _weights=(av, gv),
+                               delay=sub(delay))
+    S = _plain_position_information(z[:, 3:6], z[:, 6:9], r, sa, sg, av, gv, reference)
+    free = np.ones(3 * K, bool)
+    free[3 * reference:3 * reference + 3] = False
+    C = np.zeros((3 * K, 3 * K))
+    C[np.ix_(free, free)] = np.linalg.inv(S[np.ix_(free, free)])
+    a = np.diagonal(timed, axis1=1, axis2=2)
+    b = np.diagonal(C).reshape(K, 3)
+    f = np.ones_like(a)
+    ok = b > 0
+    f[ok] = np.sqrt(np.maximum(a[ok] / b[ok], 1.0))
+    f[reference] = 1.0
+    return f
+
+
+def with_timing_sigma(cal, factor):
+    """``cal`` with its positions' covariance widened by ``factor`` (K, 3)
+    per coordinate (:func:`timing_sigma_factor`): ``D C_k D``, ``D =
+    diag(factor_k)``; the factor in ``metadata["timing_position_std_factor"]``
+    and named in ``cal.sigma``."""
+    from dataclasses import replace
+
+    f = np.asarray(factor, float)
+    cov = np.asarray(cal.position_cov) * f[:, :, None] * f[:, None, :]
+    meta = {**cal.metadata, "timing_position_std_factor": f.tolist()}
+    sigma = (f"{cal.sigma}; widened by what estimating the read-out timing costs "
+             f"(timed / simultaneous bound, median ×{np.median(f[f != 1.0]) if (f != 1.0).any() else 1.0:.2f})")
+    return replace(cal, position_cov=cov, metadata=meta, sigma=sigma)

@@ -495,6 +495,12 @@ GAUSS_NEWTON_STEPS = 2
 #: The same in :func:`timed_readings` (its ``motion_rounds`` when not given).
 READINGS_ROUNDS = 3
 
+#: The σ factor of the timing's unknowns (:func:`~imuarray.calibration.timed_crb.timing_sigma_factor`)
+#: is taken over about this many moving samples (every ``round(n / 2000)``-th):
+#: on exp_1 every 4th changes it by at most 0.7 % against every sample, at
+#: 0.15 s instead of 1.75 s of CPU.
+SIGMA_FACTOR_SAMPLES = 2000
+
 #: What ``calibrate(timing=...)`` accepts.
 TIMING_MODES = ("auto", "on", "off")
 
@@ -634,6 +640,7 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
     """
     from dataclasses import replace
 
+    from imuarray.calibration.timed_crb import timing_sigma_factor, with_timing_sigma
     from imuarray.datasets import segment_static
 
     iterations = TIMING_PASSES if iterations is None else int(iterations)
@@ -706,6 +713,13 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
             cal = replace(cal, metadata={**cal.metadata, "misfit_weights": winfo})
         else:
             cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
+    # Eq. 1's σ on the corrected readings, widened by what the timing's
+    # unknowns take away (calibration.timed_crb.timing_sigma_factor)
+    cal = with_timing_sigma(cal, timing_sigma_factor(
+        pb.time, z, cal.positions, tm, accel_std=cal.accel_std, gyro_std=cal.gyro_std,
+        accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid, reference=cal.reference,
+        accel_weight=None if wa is None else wa[idx], gyro_weight=None if wa is None else wg[idx],
+        stride=max(1, round(pb.time.size / SIGMA_FACTOR_SAMPLES))))
     if axis_offsets is not None and axis_offset_std is not None:
         G = offset_position_sensitivity(z[:, 3:6], z[:, 6:9], cal.positions, pb.accel_valid,
                                         cal.accel_std, reference=cal.reference,

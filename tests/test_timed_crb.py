@@ -128,3 +128,85 @@ def test_bad_shapes_are_refused():
         timed_position_crb(t, w, dw, r, phase=np.zeros(3), beat=np.zeros(3), lag=0.0,
                            period=1e-3, remainder_std=0.0, accel_std=SA, gyro_std=SG,
                            accel_valid=np.ones((20, 2), bool))
+
+
+def test_plain_information_with_weights_matches_the_timed_one_at_zero_timing():
+    """Eq. 1's position information of ``timing_sigma_factor`` (its own
+    elimination of ``[s, ω, ω̇]``) equals ``position_information`` without
+    weights, and, with per-sample weights, the timed information at zero
+    period, remainder and lag (an independent elimination) to 1e-9."""
+    from imuarray.calibration import position_information
+    from imuarray.calibration.timed_crb import _plain_position_information, timed_information
+
+    rng = np.random.default_rng(7)
+    n, K = 300, 5
+    t, w, dw, _, _ = _motion(rng, n)
+    r = 0.02 * rng.normal(size=(K, 3))
+    r[0] = 0
+    av = rng.uniform(size=(n, K)) > 0.1
+    gv = rng.uniform(size=(n, K)) > 0.1
+    ones = np.ones((n, K, 3))
+    # (position_information also drops the samples with fewer than three
+    # accelerometers, as the calibrator does: compared without masks)
+    plain = _plain_position_information(w, dw, r, np.full(K, SA), np.full(K, SG), ones, ones, 0)
+    ref = position_information(w, dw, r, accel_std=SA, gyro_std=SG, n_gyro=K)
+    np.testing.assert_allclose(plain, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+    wa, wg = rng.uniform(0.05, 1, n), rng.uniform(0.05, 1, n)
+    weighted = _plain_position_information(w, dw, r, np.full(K, SA), np.full(K, SG),
+                                           ones * (av * wa[:, None])[..., None],
+                                           ones * (gv * wg[:, None])[..., None], 0)
+    timed = timed_information(t, w, dw, r, phase=np.zeros(K), beat=np.zeros(K), lag=0.0,
+                              period=0.0, remainder_std=0.0, accel_std=SA, gyro_std=SG,
+                              accel_valid=av, gyro_valid=gv, accel_weight=wa,
+                              gyro_weight=wg)[:3 * K, :3 * K]
+    np.testing.assert_allclose(weighted, timed, rtol=1e-9, atol=1e-9 * np.abs(timed).max())
+    assert not np.allclose(weighted, plain, rtol=0.05)
+
+
+def test_sigma_factor_is_the_ratio_of_the_two_bounds():
+    """``timing_sigma_factor`` is √(timed bound / Eq. 1's bound) per
+    coordinate, 1 at the reference; over every 4th sample it stays within
+    3 % of the factor over all of them."""
+    from imuarray.calibration.timed_crb import timing_sigma_factor
+    from imuarray.calibration.timing import TimingEstimate
+
+    rng = np.random.default_rng(8)
+    n, K = 2000, 8
+    t, w, dw, sdot, dwg = _motion(rng, n)
+    r = 0.03 * rng.normal(size=(K, 3))
+    r[0] = 0
+    nan = np.full(K, np.nan)
+    tm = TimingEstimate(period=1e-3, phase=rng.uniform(size=K), phase_std=nan,
+                        beat=rng.uniform(-2.6, 1.1, K), beat_std=nan, lag=1.5e-3,
+                        lag_std=np.nan, remainder_std=0.06e-3, remainder_rms=0.06e-3)
+    z = np.concatenate([np.zeros((n, 3)), w, dw, sdot, dwg], axis=1)
+    valid = np.ones((n, K), bool)
+    kw = dict(accel_std=SA, gyro_std=SG, accel_valid=valid, gyro_valid=valid)
+    f = timing_sigma_factor(t, z, r, tm, **kw)
+    timed = timed_position_crb(t, w, dw, r, phase=tm.phase, beat=tm.beat, lag=tm.lag,
+                               period=1e-3, remainder_std=0.06e-3, sdot=sdot, dw_gyro=dwg,
+                               **kw)
+    plain = position_crb(w, dw, r, n_gyro=K, **kw)
+    expect = np.sqrt(np.diagonal(timed, axis1=1, axis2=2) / np.diagonal(plain, axis1=1, axis2=2)
+                     .clip(1e-300))
+    np.testing.assert_allclose(f[1:], expect[1:], rtol=1e-8)
+    assert np.all(f[0] == 1.0) and np.all(f[1:] > 1.0)
+    f4 = timing_sigma_factor(t, z, r, tm, stride=4, **kw)
+    np.testing.assert_allclose(f4, f, rtol=0.03)
+
+
+def test_known_ages_are_the_sawtooth_with_its_phases_and_beats_known():
+    """``delay=`` the ages themselves gives the bound of the sawtooth with its
+    phases and beats known (the lag still unknown), to 1e-9."""
+    rng = np.random.default_rng(9)
+    n, K = 500, 6
+    t, w, dw, sdot, dwg = _motion(rng, n)
+    r = 0.03 * rng.normal(size=(K, 3))
+    r[0] = 0
+    phase, beat = rng.uniform(size=K), rng.uniform(-2.6, 1.1, K)
+    kw = dict(lag=1.5e-3, period=1e-3, remainder_std=0.0, accel_std=SA, gyro_std=SG,
+              sdot=sdot, dw_gyro=dwg)
+    saw = timed_position_crb(t, w, dw, r, phase=phase, beat=beat, known=("phase", "beat"), **kw)
+    ages = timed_position_crb(t, w, dw, r, phase=None, beat=None,
+                              delay=readout_delay(t, phase, beat, period=1e-3), **kw)
+    np.testing.assert_allclose(ages, saw, rtol=1e-9, atol=1e-9 * np.abs(saw).max())

@@ -20,7 +20,8 @@ PERFECT = dict(accel_gain_std=0, accel_bias_std=0, gyro_gain_std=0, gyro_bias_st
 
 def _runs(K, seconds, seeds, timing):
     """Per run: squared errors, timed-bound and plain-bound variances of
-    the non-reference coordinates, and whether the timing was estimated."""
+    the non-reference coordinates, whether the timing was estimated, and
+    the reported σ's variances."""
     out = []
     for seed in seeds:
         lg = simulate(mimu4444(corners=K == 8), duration=seconds, rate=100.0, seed=seed,
@@ -35,7 +36,8 @@ def _runs(K, seconds, seeds, timing):
                                          accel_valid=lg.accel_valid,
                                          gyro_axis_valid=lg.gyro_axis_valid),
                             axis1=1, axis2=2)[1:]
-        out.append((err2, bound, plain, cal.timing is not None))
+        out.append((err2, bound, plain, cal.timing is not None,
+                    np.asarray(cal.position_std)[1:] ** 2))
     return out
 
 
@@ -44,11 +46,15 @@ def test_default_is_efficient_against_the_timed_bound(K, seconds):
     """√(mean error²) / √(mean timed bound) over 16 seeded runs × the
     non-reference coordinates is at most 1.20, with the timing found in
     every run; ``timing="off"`` on the same records is at least 1.5 (the
-    timing's terms then bias the positions).
+    timing's terms then bias the positions). The reported σ is honest:
+    error/σ RMS in [0.9, 1.1] (a σ 20 % off either way leaves it).
 
     Measured with these seeds: 8 IMUs, 20 s: 0.870 (off 1.922); 32 IMUs,
     2 s: 0.865 (off 2.347); the timed bound's σ is 1.10 and 1.04 times the
-    bound of simultaneous readings. The slow motion (median |ω̇| about 40 rad/s²) has no
+    bound of simultaneous readings. error/σ RMS 1.018 and 1.027 with the σ
+    widened by the timing's cost (``metadata["timing_position_std_factor"]``);
+    Eq. 1's σ on the corrected readings alone gave 1.15 and 1.05 over the
+    40 seeds of the benchmark. The slow motion (median |ω̇| about 40 rad/s²) has no
     sample above 200 rad/s²: the timing is found where the gyroscopes'
     noise lets a reading measure its age
     (:func:`imuarray.calibration.timing.fast_threshold`)."""
@@ -60,6 +66,8 @@ def test_default_is_efficient_against_the_timed_bound(K, seconds):
     assert np.all(bound.mean(axis=0) >= plain.mean(axis=0))
     eff = float(np.sqrt(err2.mean() / bound.mean()))
     assert eff <= 1.20, eff
+    z = float(np.sqrt((err2 / np.array([r[4] for r in runs])).mean()))
+    assert 0.9 <= z <= 1.1, z
     off = _runs(K, seconds, range(16), "off")
     eff_off = float(np.sqrt(np.array([r[0] for r in off]).mean() / bound.mean()))
     assert eff_off >= 1.5, eff_off
