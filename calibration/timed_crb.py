@@ -44,7 +44,7 @@ from imuarray.fusion.model import (accel_timed_jacobian, gyro_timed_jacobian,
 __all__ = ["timed_position_crb", "timed_information", "simulated_timed_crb", "timing_sigma_factor",
            "with_timing_sigma"]
 
-_CHUNK = 2048  # samples per block of the accumulation (memory ~ 2048 × K × 6 × 21)
+_CHUNK = 512  # samples per block of the accumulation (its temporaries stay in cache)
 
 
 def _axis_mask(valid, n, K, name):
@@ -167,6 +167,23 @@ def _information(t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, 
     return out, raw_out
 
 
+def _times_inverse(B, A):
+    """``B A⁻¹`` for every sample, ``A`` (n, m, m) symmetric: by LU (scaled
+    to a unit diagonal) where every ``A`` is regular, else by the
+    pseudo-inverse (a motion unknown without information, as ``ṡ`` with
+    simultaneous readings, is then left out)."""
+    d = np.sqrt(np.maximum(np.diagonal(A, axis1=1, axis2=2), 1e-300))
+    As = A / d[:, :, None] / d[:, None, :]  # unit diagonal: the condition of the unknowns' scales
+    if np.all(np.diagonal(A, axis1=1, axis2=2) > 0):
+        try:
+            X = np.linalg.solve(As, np.swapaxes(B / d[:, None, :], 1, 2))
+            if np.all(np.isfinite(X)):
+                return np.swapaxes(X, 1, 2) / d[:, None, :]
+        except np.linalg.LinAlgError:
+            pass
+    return B @ np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+
+
 def _chunk_information(tc, t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps_std, sa, sg,
                        av, gv, delay=None, period_cols=None):
     n, K = w.shape[0], r.shape[0]
@@ -195,8 +212,7 @@ def _chunk_information(tc, t, w, dw, sdot, dwg, r, phase, beat, lag, period, eps
     A = M[:, :, :15, :15].sum(axis=1)  # (n, 15, 15)
     B = M[:, :, 15:, :15].reshape(n, 6 * K, 15)
     C = M[:, :, 15:, 15:]
-    Ainv = np.linalg.pinv(A, rcond=1e-12, hermitian=True)
-    Y = B @ Ainv  # (n, 6K, 15)
+    Y = _times_inverse(B, A)  # B A⁻¹, (n, 6K, 15)
     F = -np.tensordot(Y, B, axes=([0, 2], [0, 2]))  # Σ_n Y_n B_nᵀ
     Csum = C.sum(axis=0)  # (K, 6, 6)
     for k in range(K):
@@ -355,7 +371,7 @@ def _plain_position_information(w, dw, r, sa, sg, av, gv, reference):
         M = np.swapaxes(J, -1, -2) @ (Dinv[..., None] * J)
         A = M[:, :, :9, :9].sum(axis=1)
         B = M[:, :, 9:, :9].reshape(m, 3 * K, 9)
-        Y = B @ np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+        Y = _times_inverse(B, A)
         F -= np.tensordot(Y, B, axes=([0, 2], [0, 2]))
         Cs = M[:, :, 9:, 9:].sum(axis=0)
         for k in range(K):

@@ -498,7 +498,7 @@ READINGS_ROUNDS = 3
 #: The σ factor of the timing's unknowns (:func:`~imuarray.calibration.timed_crb.timing_sigma_factor`)
 #: is taken over about this many moving samples (every ``round(n / 2000)``-th):
 #: on exp_1 every 4th changes it by at most 0.7 % against every sample, at
-#: 0.15 s instead of 1.75 s of CPU.
+#: 0.10 s instead of 0.38 s of CPU.
 SIGMA_FACTOR_SAMPLES = 2000
 
 #: What ``calibrate(timing=...)`` accepts.
