@@ -194,10 +194,10 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         recordings, without the offsets and the weights, it takes the
         run-to-run position scatter from 53 to 28 µm (median per coordinate;
         ``benchmarks/RESULTS_timing.md``); with them (the default), to 9–10 µm
-        (``benchmarks/RESULTS_axis_offsets.md``) at 1.9× the CPU time of the
-        calibration without any of the three (1.80–1.97× over the runs;
-        ``benchmarks/RESULTS_timing.md``, "Speed of the default
-        calibration"). Each pass after the first starts from the one before; the
+        (``benchmarks/RESULTS_axis_offsets.md``) at 1.8× the CPU time of the
+        calibration without any of the three (1.67–1.92× over the runs;
+        ``benchmarks/RESULTS_timing.md``, "The default's time with its σ
+        widened for the timing"). Each pass after the first starts from the one before; the
         first and the intermediate ones stop at :data:`FIRST_PASS_TOL` and
         :data:`PASS_TOL`.
     axis_masks : bool
