@@ -146,7 +146,9 @@ def calibrate(log_, *, model="positions", method="gauss-newton", reference=0, in
         timing costs, ``√(timed bound / Eq. 1's bound)``
         (:func:`~imuarray.calibration.timed_crb.timing_sigma_factor`,
         ``metadata["timing_position_std_factor"]``; 1.12–1.14 median on the
-        MIMU4444 runs): error/σ RMS 1.01–1.14 on simulated timed readings
+        MIMU4444 runs; without the misfit weights the ratio of the two
+        sandwiches under the misfit those weights model): error/σ RMS
+        1.01–1.14 on simulated timed readings
         (``benchmarks/RESULTS_timing_efficiency.md``).
     excitation_threshold : float
         A position coordinate whose predicted σ exceeds this (m) is reported

@@ -276,6 +276,15 @@ def timed_position_crb(time, w, dw, positions, *, phase, beat, lag, period, rema
                                gyro_valid=gyro_valid, accel_weight=accel_weight,
                                gyro_weight=gyro_weight, delay=delay, _raw=True,
                                _weights=_weights)
+    C = _position_covariance(S, raw, K, reference, known)
+    if full:
+        return C
+    return np.stack([C[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(K)])
+
+
+def _position_covariance(S, raw, K, reference, known, meat=None):
+    """The (3K, 3K) position block of ``S⁺`` (or of ``S⁺ meat S⁺``) over the
+    columns the information determines (see the module docstring)."""
     keep = np.ones(5 * K + 1, bool)
     keep[3 * reference:3 * reference + 3] = False
     # the timing's columns that the motion's elimination leaves without
@@ -293,20 +302,23 @@ def timed_position_crb(time, w, dw, positions, *, phase, beat, lag, period, rema
     vals, vecs = np.linalg.eigh(sc[:, None] * Sf * sc[None, :])
     good = vals > 1e-12 * vals[-1]
     pos = f < 3 * K
-    Vp = vecs[pos][:, good] * sc[pos][:, None]
     if (~good).any():
         # a direction the information leaves undetermined must carry no position
         leak = np.abs(vecs[pos][:, ~good]).max()
         if leak > 1e-3:
             raise np.linalg.LinAlgError("the motion leaves a position direction undetermined "
                                         "(see imuarray.calibration.excitation_report)")
-    Cp = (Vp / vals[good]) @ Vp.T
+    if meat is None:
+        Vp = vecs[pos][:, good] * sc[pos][:, None]
+        Cp = (Vp / vals[good]) @ Vp.T
+    else:
+        V = vecs[:, good] * sc[:, None]
+        Pinv = (V / vals[good]) @ V.T  # S⁺ over the kept columns
+        Cp = (Pinv @ meat[np.ix_(f, f)] @ Pinv)[np.ix_(pos, pos)]
     C = np.zeros((3 * K, 3 * K))
     idx = f[pos]
     C[np.ix_(idx, idx)] = Cp
-    if full:
-        return C
-    return np.stack([C[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(K)])
+    return C
 
 
 def simulated_timed_crb(log_, *, known=(), full=False):
@@ -384,23 +396,30 @@ def _plain_position_information(w, dw, r, sa, sg, av, gv, reference):
 
 def timing_sigma_factor(time, motion, positions, timing, *, accel_std, gyro_std, accel_valid,
                         gyro_valid, reference=0, accel_weight=None, gyro_weight=None,
-                        stride=1, delay=None, remainder_std=None):
+                        stride=1, delay=None, remainder_std=None, accel_var=None,
+                        gyro_var=None):
     """How much larger the positions' σ is when the read-out timing is
     estimated than when the readings are taken as simultaneous: per
-    coordinate ``√(timed bound / simultaneous bound)``, (K, 3), 1 at the
-    reference.
+    coordinate ``√(timed / Eq. 1's)`` of the positions' variance, (K, 3), 1
+    at the reference.
 
-    Both bounds at the fitted timed motion ``motion`` (n, 15) ``[s, ω, ω̇,
-    ṡ, ω̇_g]`` of the moving samples at ``time`` (n,), the fitted timing
+    Both at the fitted timed motion ``motion`` (n, 15) ``[s, ω, ω̇, ṡ,
+    ω̇_g]`` of the moving samples at ``time`` (n,), the fitted timing
     (:class:`~imuarray.calibration.timing.TimingEstimate`), the readings'
-    masks (n, K) and per-sample weights (n,), over every ``stride``-th
-    sample (the ratio of two informations that grow alike with the
-    samples). ``delay`` (n, K): known ages instead of the sawtooth (a
-    recording that stamps every reading; ``remainder_std`` then 0, or as
-    given: otherwise the timing's). The timed calibration corrects the readings with the fitted
-    terms and solves Eq. 1 on them; its σ is that of Eq. 1, which holds
-    neither the per-sample ``ṡ`` and ``ω̇_g`` nor the timing: this factor is
-    what they take away (``benchmarks/RESULTS_timing_efficiency.md``).
+    masks (n, K) and the per-sample weights ``w`` (n,) the estimator used
+    (None: 1), over every ``stride``-th sample (the ratio of two
+    informations that grow alike with the samples). With the readings'
+    per-sample variance factors ``v`` (``accel_var``, ``gyro_var`` (n,):
+    their misfit over the white noise) the variances are the sandwich
+    ``A⁻¹ B A⁻¹`` of an estimator weighted by ``w`` (``A`` the information
+    with weights ``w``, ``B`` with ``w² v``); without them, the bounds
+    ``A⁻¹`` (``w`` then taken as the readings' inverse variance).
+    ``delay`` (n, K): known ages instead of the sawtooth (a recording that
+    stamps every reading; ``remainder_std`` then 0, or as given: otherwise
+    the timing's). The timed calibration corrects the readings with the
+    fitted terms and solves Eq. 1 on them; its σ is that of Eq. 1, which
+    holds neither the per-sample ``ṡ`` and ``ω̇_g`` nor the timing: this
+    factor is what they take away (``benchmarks/RESULTS_timing_efficiency.md``).
     """
     z = np.asarray(motion, float)[::stride]
     t = np.asarray(time, float)[::stride]
@@ -408,28 +427,43 @@ def timing_sigma_factor(time, motion, positions, timing, *, accel_std, gyro_std,
     r = r - r[reference]
     K = r.shape[0]
     sub = (lambda x: None if x is None else np.asarray(x)[::stride])
-    av = _axis_mask(sub(accel_valid), t.size, K, "accel_valid").astype(float)
-    gv = _axis_mask(sub(gyro_valid), t.size, K, "gyro_valid").astype(float)
-    for mask, wt in ((av, sub(accel_weight)), (gv, sub(gyro_weight))):
-        if wt is not None:
-            mask *= np.asarray(wt, float)[:, None, None]
+    av0 = _axis_mask(sub(accel_valid), t.size, K, "accel_valid").astype(float)
+    gv0 = _axis_mask(sub(gyro_valid), t.size, K, "gyro_valid").astype(float)
+    ones = np.ones(t.size)
+    wa = ones if accel_weight is None else np.asarray(sub(accel_weight), float)
+    wg = ones if gyro_weight is None else np.asarray(sub(gyro_weight), float)
     sa, sg = noise_std(accel_std, K, "accel_std"), noise_std(gyro_std, K, "gyro_std")
     if remainder_std is None:
         remainder_std = 0.0 if delay is not None else timing.remainder_std
-    timed = timed_position_crb(t, z[:, 3:6], z[:, 6:9], r, phase=timing.phase,
-                               beat=timing.beat, lag=timing.lag, period=timing.period,
-                               remainder_std=remainder_std, sdot=z[:, 9:12],
-                               dw_gyro=z[:, 12:15], accel_std=sa, gyro_std=sg,
-                               reference=reference, accel_valid=av > 0, gyro_valid=gv > 0,
-                               accel_weight=None, gyro_weight=None, _weights=(av, gv),
-                               delay=sub(delay))
-    S = _plain_position_information(z[:, 3:6], z[:, 6:9], r, sa, sg, av, gv, reference)
+    sandwich = accel_var is not None or gyro_var is not None
+    sets = [(wa, wg)]
+    if sandwich:
+        va = ones if accel_var is None else np.asarray(sub(accel_var), float)
+        vg = ones if gyro_var is None else np.asarray(sub(gyro_var), float)
+        sets.append((wa ** 2 * va, wg ** 2 * vg))
+    timed, plain, raw = [], [], None
+    for ua, ug in sets:
+        av, gv = av0 * ua[:, None, None], gv0 * ug[:, None, None]
+        S, raw_ = timed_information(
+            t, z[:, 3:6], z[:, 6:9], r, phase=np.zeros(K) if delay is not None else timing.phase,
+            beat=np.zeros(K) if delay is not None else timing.beat, lag=timing.lag,
+            period=timing.period, remainder_std=remainder_std, accel_std=sa, gyro_std=sg,
+            sdot=z[:, 9:12], dw_gyro=z[:, 12:15], reference=reference, delay=sub(delay),
+            _raw=True, _weights=(av, gv))
+        raw = raw_ if raw is None else raw
+        timed.append(S)
+        plain.append(_plain_position_information(z[:, 3:6], z[:, 6:9], r, sa, sg, av, gv,
+                                                 reference))
+    known = ("phase", "beat") if delay is not None else ()
+    Ct = _position_covariance(timed[0], raw, K, reference, known,
+                              meat=timed[1] if sandwich else None)
     free = np.ones(3 * K, bool)
     free[3 * reference:3 * reference + 3] = False
-    C = np.zeros((3 * K, 3 * K))
-    C[np.ix_(free, free)] = np.linalg.inv(S[np.ix_(free, free)])
-    a = np.diagonal(timed, axis1=1, axis2=2)
-    b = np.diagonal(C).reshape(K, 3)
+    Ainv = np.linalg.inv(plain[0][np.ix_(free, free)])
+    Cp = np.zeros((3 * K, 3 * K))
+    Cp[np.ix_(free, free)] = Ainv @ plain[1][np.ix_(free, free)] @ Ainv if sandwich else Ainv
+    a = np.diagonal(Ct).reshape(K, 3)
+    b = np.diagonal(Cp).reshape(K, 3)
     f = np.ones_like(a)
     ok = b > 0
     f[ok] = np.sqrt(np.maximum(a[ok] / b[ok], 1.0))
@@ -448,5 +482,5 @@ def with_timing_sigma(cal, factor):
     cov = np.asarray(cal.position_cov) * f[:, :, None] * f[:, None, :]
     meta = {**cal.metadata, "timing_position_std_factor": f.tolist()}
     sigma = (f"{cal.sigma}; widened by what estimating the read-out timing costs "
-             f"(timed / simultaneous bound, median ×{np.median(f[f != 1.0]) if (f != 1.0).any() else 1.0:.2f})")
+             f"(timed / Eq. 1 variance, median ×{np.median(f[f != 1.0]) if (f != 1.0).any() else 1.0:.2f})")
     return replace(cal, position_cov=cov, metadata=meta, sigma=sigma)

@@ -714,12 +714,22 @@ def calibrate_with_timing(log_, first, recalibrate, *, mode, trim, period=1e-3,
         else:
             cal = recalibrate(corrected, trim if last else None, start=cal, final=last)
     # Eq. 1's σ on the corrected readings, widened by what the timing's
-    # unknowns take away (calibration.timed_crb.timing_sigma_factor)
+    # unknowns take away (calibration.timed_crb.timing_sigma_factor): for
+    # the weighted last pass the ratio of the bounds with its weights; for
+    # an unweighted one the ratio of sandwiches under the misfit that the
+    # weights would have modelled (its fast samples, where the timing costs
+    # the most, misfit the most)
+    factor_kw = dict(accel_weight=None if wa is None else wa[idx],
+                     gyro_weight=None if wa is None else wg[idx])
+    if wa is None:
+        pbc = replace(pb, accel=np.where(pb.accel_valid[..., None], accel[idx], 0.0),
+                      gyro=np.where(pb.gyro_valid[..., None], gyro[idx], 0.0))
+        ma, mg, _ = misfit_weights(idx, pbc, (z[:, 0:3], z[:, 3:6], z[:, 6:9]), log_.n_samples)
+        factor_kw = dict(accel_var=1.0 / ma[idx], gyro_var=1.0 / mg[idx])
     cal = with_timing_sigma(cal, timing_sigma_factor(
         pb.time, z, cal.positions, tm, accel_std=cal.accel_std, gyro_std=cal.gyro_std,
         accel_valid=pb.accel_valid, gyro_valid=pb.gyro_valid, reference=cal.reference,
-        accel_weight=None if wa is None else wa[idx], gyro_weight=None if wa is None else wg[idx],
-        stride=max(1, round(pb.time.size / SIGMA_FACTOR_SAMPLES))))
+        stride=max(1, round(pb.time.size / SIGMA_FACTOR_SAMPLES)), **factor_kw))
     if axis_offsets is not None and axis_offset_std is not None:
         G = offset_position_sensitivity(z[:, 3:6], z[:, 6:9], cal.positions, pb.accel_valid,
                                         cal.accel_std, reference=cal.reference,

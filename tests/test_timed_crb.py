@@ -210,3 +210,36 @@ def test_known_ages_are_the_sawtooth_with_its_phases_and_beats_known():
     ages = timed_position_crb(t, w, dw, r, phase=None, beat=None,
                               delay=readout_delay(t, phase, beat, period=1e-3), **kw)
     np.testing.assert_allclose(ages, saw, rtol=1e-9, atol=1e-9 * np.abs(saw).max())
+
+
+def test_sigma_factor_of_a_weighted_estimator_in_sandwich_form():
+    """With the readings' variance factors ``v`` the factor is the ratio of
+    sandwiches ``A⁻¹ B A⁻¹``: the bound's ratio where the weights are ``1/v``
+    (then ``B = A``), to 1e-8; for an unweighted estimator under a variance
+    that grows with |ω̇| it differs from the white-noise ratio."""
+    from imuarray.calibration.timed_crb import timing_sigma_factor
+    from imuarray.calibration.timing import TimingEstimate
+
+    rng = np.random.default_rng(10)
+    n, K = 1500, 8
+    t, w, dw, sdot, dwg = _motion(rng, n)
+    r = 0.03 * rng.normal(size=(K, 3))
+    r[0] = 0
+    nan = np.full(K, np.nan)
+    tm = TimingEstimate(period=1e-3, phase=rng.uniform(size=K), phase_std=nan,
+                        beat=rng.uniform(-2.6, 1.1, K), beat_std=nan, lag=1.5e-3,
+                        lag_std=np.nan, remainder_std=0.06e-3, remainder_rms=0.06e-3)
+    z = np.concatenate([np.zeros((n, 3)), w, dw, sdot, dwg], axis=1)
+    valid = np.ones((n, K), bool)
+    kw = dict(accel_std=SA, gyro_std=SG, accel_valid=valid, gyro_valid=valid)
+    va = 1.0 + (np.linalg.norm(dw, axis=1) / 300.0) ** 2
+    vg = 1.0 + 0.5 * (np.linalg.norm(dw, axis=1) / 300.0) ** 2
+    weighted = timing_sigma_factor(t, z, r, tm, accel_weight=1 / va, gyro_weight=1 / vg, **kw)
+    sandwich = timing_sigma_factor(t, z, r, tm, accel_weight=1 / va, gyro_weight=1 / vg,
+                                   accel_var=va, gyro_var=vg, **kw)
+    np.testing.assert_allclose(sandwich, weighted, rtol=1e-8)
+    white = timing_sigma_factor(t, z, r, tm, **kw)
+    uniform = timing_sigma_factor(t, z, r, tm, accel_var=va, gyro_var=vg, **kw)
+    np.testing.assert_allclose(timing_sigma_factor(t, z, r, tm, accel_var=np.ones(n),
+                                                   gyro_var=np.ones(n), **kw), white, rtol=1e-8)
+    assert np.abs(uniform[1:] / white[1:] - 1).max() > 0.005
