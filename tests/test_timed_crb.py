@@ -163,15 +163,12 @@ def test_plain_information_with_weights_matches_the_timed_one_at_zero_timing():
     assert not np.allclose(weighted, plain, rtol=0.05)
 
 
-def test_sigma_factor_is_the_ratio_of_the_two_bounds():
-    """``timing_sigma_factor`` is √(timed bound / Eq. 1's bound) per
-    coordinate, 1 at the reference; over every 4th sample it stays within
-    3 % of the factor over all of them."""
-    from imuarray.calibration.timed_crb import timing_sigma_factor
+def _factor_case(seed, n, K=8):
+    """A record's motion, an 8-chip layout, a fitted-looking timing, the
+    timed motion ``z`` and the noise and mask arguments of the σ factor."""
     from imuarray.calibration.timing import TimingEstimate
 
-    rng = np.random.default_rng(8)
-    n, K = 2000, 8
+    rng = np.random.default_rng(seed)
     t, w, dw, sdot, dwg = _motion(rng, n)
     r = 0.03 * rng.normal(size=(K, 3))
     r[0] = 0
@@ -182,6 +179,17 @@ def test_sigma_factor_is_the_ratio_of_the_two_bounds():
     z = np.concatenate([np.zeros((n, 3)), w, dw, sdot, dwg], axis=1)
     valid = np.ones((n, K), bool)
     kw = dict(accel_std=SA, gyro_std=SG, accel_valid=valid, gyro_valid=valid)
+    return t, w, dw, sdot, dwg, r, tm, z, kw
+
+
+def test_sigma_factor_is_the_ratio_of_the_two_bounds():
+    """``timing_sigma_factor`` is √(timed bound / Eq. 1's bound) per
+    coordinate, 1 at the reference; over every 4th sample it stays within
+    3 % of the factor over all of them."""
+    from imuarray.calibration.timed_crb import timing_sigma_factor
+
+    t, w, dw, sdot, dwg, r, tm, z, kw = _factor_case(8, 2000)
+    K = r.shape[0]
     f = timing_sigma_factor(t, z, r, tm, **kw)
     timed = timed_position_crb(t, w, dw, r, phase=tm.phase, beat=tm.beat, lag=tm.lag,
                                period=1e-3, remainder_std=0.06e-3, sdot=sdot, dw_gyro=dwg,
@@ -218,20 +226,9 @@ def test_sigma_factor_of_a_weighted_estimator_in_sandwich_form():
     (then ``B = A``), to 1e-8; for an unweighted estimator under a variance
     that grows with |ω̇| it differs from the white-noise ratio."""
     from imuarray.calibration.timed_crb import timing_sigma_factor
-    from imuarray.calibration.timing import TimingEstimate
 
-    rng = np.random.default_rng(10)
-    n, K = 1500, 8
-    t, w, dw, sdot, dwg = _motion(rng, n)
-    r = 0.03 * rng.normal(size=(K, 3))
-    r[0] = 0
-    nan = np.full(K, np.nan)
-    tm = TimingEstimate(period=1e-3, phase=rng.uniform(size=K), phase_std=nan,
-                        beat=rng.uniform(-2.6, 1.1, K), beat_std=nan, lag=1.5e-3,
-                        lag_std=np.nan, remainder_std=0.06e-3, remainder_rms=0.06e-3)
-    z = np.concatenate([np.zeros((n, 3)), w, dw, sdot, dwg], axis=1)
-    valid = np.ones((n, K), bool)
-    kw = dict(accel_std=SA, gyro_std=SG, accel_valid=valid, gyro_valid=valid)
+    t, w, dw, sdot, dwg, r, tm, z, kw = _factor_case(10, 1500)
+    n = t.size
     va = 1.0 + (np.linalg.norm(dw, axis=1) / 300.0) ** 2
     vg = 1.0 + 0.5 * (np.linalg.norm(dw, axis=1) / 300.0) ** 2
     weighted = timing_sigma_factor(t, z, r, tm, accel_weight=1 / va, gyro_weight=1 / vg, **kw)
