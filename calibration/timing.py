@@ -63,7 +63,7 @@ from imuarray.calibration.axis_points import (axis_offset_terms, masked_offset_t
                                               misfit_weights,
                                               offset_position_sensitivity,
                                               with_offset_uncertainty)
-from imuarray.fusion._readout_tracker import explained_share, gyro_delays
+from imuarray.fusion._readout_tracker import DW_MIN, explained_share, gyro_delays
 from imuarray.fusion.model import accel_physical, accel_timed, gyro_timed, readout_delay
 from imuarray.fusion.timed_motion import remainder, timed_operators, timed_residuals
 from imuarray.fusion.timed_motion import timed_motion as _timed_motion
@@ -350,7 +350,7 @@ BEAT_INSTABILITY = 1.1e-3
 
 
 def estimate_timing(pb, motion, *, period, remainder_std, initial=None, lag0=1.5e-3,
-                    dw_min=200.0, beat_range=(-3.0, 3.0), segment_seconds=10.0,
+                    dw_min=DW_MIN, beat_range=(-3.0, 3.0), segment_seconds=10.0,
                     rounds=3, beat_instability=BEAT_INSTABILITY, motion_rounds=None,
                     sigma=True):
     """Read-out timing of every chip from the moving samples ``pb`` given a
@@ -522,12 +522,8 @@ EXPLAINED_MIN = 0.2
 #: samples) find it.
 FAST_MIN = 100
 
-#: rad/s²: the |ω̇| above which a sample's gyroscope residuals measure its
-#: read-out age (:func:`fast_threshold`); the MIMU4444 runs have thousands.
-DW_MIN = 200.0
-
 #: A gyroscope reading measures its age with σ ``σ_g / |T ω̇|``; motion too
-#: slow for :data:`FAST_MIN` samples above :data:`DW_MIN` takes the samples
+#: slow for :data:`FAST_MIN` samples above ``DW_MIN`` takes the samples
 #: where that σ is at most ``period / AGE_SNR`` instead.
 AGE_SNR = 20.0
 
@@ -540,7 +536,8 @@ def noise_threshold(gyro_std, period):
 
 def fast_threshold(dw, gyro_std, period):
     """The |ω̇| (rad/s²) above which the moving samples ``dw`` (n, 3) are
-    taken to measure every chip's read-out age: :data:`DW_MIN` where
+    taken to measure every chip's read-out age: ``DW_MIN`` (200 rad/s², the
+    online filter's too, :mod:`imuarray.fusion._readout_tracker`) where
     :data:`FAST_MIN` samples exceed it (as on the MIMU4444 runs), else the
     gyroscopes' noise threshold (:func:`noise_threshold`, lower for quiet
     gyroscopes) where that many exceed that; None when neither holds (the
