@@ -51,7 +51,7 @@ def test_default_is_efficient_against_the_timed_bound(K, seconds):
 
     Measured with these seeds: 8 IMUs, 20 s: 0.870 (off 1.922); 32 IMUs,
     2 s: 0.865 (off 2.347); the timed bound's σ is 1.10 and 1.04 times the
-    bound of simultaneous readings. error/σ RMS 1.018 and 1.027 with the σ
+    bound of simultaneous readings. error/σ RMS 1.018 and 1.026 with the σ
     widened by the timing's cost (``metadata["timing_position_std_factor"]``);
     Eq. 1's σ on the corrected readings alone gave 1.15 and 1.05 over the
     40 seeds of the benchmark. The slow motion (median |ω̇| about 40 rad/s²) has no
